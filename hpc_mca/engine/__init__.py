@@ -1,0 +1,1 @@
+"""engine: the time loop that drives the solvers, diagnostics and outputs."""

@@ -1,0 +1,64 @@
+"""Progress line on rank 0: step, simulated time, steps/s, ETA, total energy.
+
+On a terminal the line is rewritten in place; in a batch log (not a TTY) a plain line is
+printed every ``interval`` steps (automatic: about every 5 % of the run or 30 s).
+"""
+import sys
+import time
+
+
+def _hms(seconds):
+    if seconds != seconds or seconds == float("inf"):
+        return "--:--:--"
+    s = int(seconds)
+    return f"{s // 3600:02d}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class Progress:
+    def __init__(self, total_steps, interval=0, enabled=True, stream=None):
+        self.total = max(int(total_steps), 1)
+        self.enabled = enabled
+        self.stream = stream or sys.stdout
+        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.interval = interval
+        self.auto_every = max(self.total // 20, 1)
+        self.t_start = None
+        self.t_last = None
+        self.step_first = 0
+
+    def start(self, sim):
+        self.t_start = self.t_last = time.perf_counter()
+        self.step_first = sim.step
+
+    def _line(self, sim, now):
+        done = sim.step - self.step_first
+        rate = done / (now - self.t_start) if now > self.t_start else 0.0
+        eta = (self.total - sim.step) / rate if rate > 0 else float("inf")
+        ke, ie, _ = sim.energy
+        return (f"step {sim.step:>8d}/{self.total}  t = {sim.t:.4e} s  "
+                f"{rate:8.1f} steps/s  ETA {_hms(eta)}  E = {ke + ie:.4e} J/m")
+
+    def update(self, sim):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if self.tty:
+            if now - self.t_last >= 0.5:
+                self.stream.write("\r" + self._line(sim, now))
+                self.stream.flush()
+                self.t_last = now
+            return
+        due = (sim.step % self.interval == 0) if self.interval > 0 else \
+            (sim.step % self.auto_every == 0 or now - self.t_last >= 30.0)
+        if due:
+            self.stream.write(self._line(sim, now) + "\n")
+            self.stream.flush()
+            self.t_last = now
+
+    def finish(self, sim, wall):
+        if not self.enabled:
+            return
+        if self.tty:
+            self.stream.write("\r" + self._line(sim, time.perf_counter()) + "\n")
+        self.stream.write(f"done: {sim.step} steps, t = {sim.t:.6e} s, wall {wall:.2f} s\n")
+        self.stream.flush()

@@ -1,0 +1,1 @@
+"""io: sensor records (netCDF), state dumps and, later, checkpoints (HDF5)."""

@@ -1,0 +1,115 @@
+"""Sensor records as a CF-style netCDF file that ``xarray.open_dataset`` opens.
+
+Layout (format version 1; stable so that checkpointed runs can append later):
+
+* dimensions ``time`` (unlimited) and ``sensor``;
+* ``time(time)`` s, ``step(time)``; ``sensor_name(sensor)``, ``x(sensor)``, ``y(sensor)`` m;
+* ``vx``, ``vy`` (m s-1), ``stress_intensity``, ``pressure`` (Pa), each (time, sensor);
+* global attributes: job name, job file text, code version, format version.
+
+Only one rank (rank 0) writes; the others send it their samples.
+"""
+import datetime
+
+import numpy as np
+
+from hpc_mca import __version__
+
+FORMAT_VERSION = 1
+VARIABLES = {
+    "vx": ("m s-1", "x component of velocity", "velocity_x"),
+    "vy": ("m s-1", "y component of velocity", "velocity_y"),
+    "stress_intensity": ("Pa", "stress intensity (von Mises equivalent stress)", None),
+    "pressure": ("Pa", "pressure, minus the mean normal stress", None),
+}
+
+
+class SensorWriter:
+    """Appends samples to ``path``; call :meth:`append` with batches, then :meth:`close`."""
+
+    def __init__(self, path, sensors, job):
+        import netCDF4
+
+        self.ds = netCDF4.Dataset(path, "w", format="NETCDF4")
+        ds = self.ds
+        ds.Conventions = "CF-1.8"
+        ds.title = f"hpc_mca sensor records of job {job.name}"
+        ds.source = f"hpc_mca {__version__}"
+        ds.format_version = FORMAT_VERSION
+        ds.job_name = job.name
+        ds.job_text = job.text
+        ds.history = f"created {datetime.datetime.now(datetime.timezone.utc).isoformat()}"
+        ds.createDimension("time", None)
+        ds.createDimension("sensor", len(sensors))
+        t = ds.createVariable("time", "f8", ("time",))
+        t.units = "s"
+        t.standard_name = "time"
+        t.long_name = "simulated time"
+        st = ds.createVariable("step", "i8", ("time",))
+        st.long_name = "time step index"
+        name = ds.createVariable("sensor_name", str, ("sensor",))
+        name.long_name = "sensor name"
+        for s, sen in enumerate(sensors):
+            name[s] = sen.name
+        for coord, vals in (("x", [s.x for s in sensors]), ("y", [s.y for s in sensors])):
+            v = ds.createVariable(coord, "f8", ("sensor",))
+            v.units = "m"
+            v.long_name = f"reference {coord} position of the sensor"
+            v[:] = np.array(vals, dtype=float)
+        for key, (units, long_name, std) in VARIABLES.items():
+            v = ds.createVariable(key, "f8", ("time", "sensor"), fill_value=np.nan)
+            v.units = units
+            v.long_name = long_name
+            v.coordinates = "x y sensor_name"
+            if std:
+                v.standard_name = std
+        self.n = 0
+
+    def append(self, times, steps, values):
+        """times (m,), steps (m,), values (m, n_sensors, 4) in the order of VARIABLES."""
+        m = len(times)
+        if m == 0:
+            return
+        ds = self.ds
+        sl = slice(self.n, self.n + m)
+        ds["time"][sl] = np.asarray(times)
+        ds["step"][sl] = np.asarray(steps)
+        for q, key in enumerate(VARIABLES):
+            ds[key][sl, :] = values[:, :, q]
+        self.n += m
+        ds.sync()
+
+    def close(self):
+        self.ds.close()
+
+
+class SensorRecorder:
+    """Buffers samples on every rank and hands them to rank 0's writer in batches."""
+
+    def __init__(self, world, writer, n_sensors, flush_every=256):
+        self.world = world
+        self.writer = writer            # None on ranks other than 0
+        self.n_sensors = n_sensors
+        self.flush_every = flush_every
+        self.times, self.steps, self.values = [], [], []
+
+    def record(self, t, step, values):
+        self.times.append(t)
+        self.steps.append(step)
+        self.values.append(values)
+        if len(self.times) >= self.flush_every:
+            self.flush()
+
+    def flush(self):
+        """Collective: every rank must call it at the same point."""
+        if self.n_sensors == 0:
+            self.times, self.steps, self.values = [], [], []
+            return
+        local = np.array(self.values).reshape(len(self.times), self.n_sensors, 4)
+        parts = self.world.gather(local, root=0)
+        if self.writer is not None:
+            merged = parts[0].copy()
+            for p in parts[1:]:
+                merged = np.where(np.isnan(merged), p, merged)
+            self.writer.append(self.times, self.steps, merged)
+        self.times, self.steps, self.values = [], [], []

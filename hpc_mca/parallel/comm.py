@@ -1,0 +1,162 @@
+"""All MPI communication of hpc_mca (the only module that imports mpi4py).
+
+Physics kernels never see a communicator: solvers call the small, buffer-based operations
+below (halo exchange of column blocks, column hand-over between neighbours, reductions).
+
+* :func:`init` starts MPI and installs an exception hook so that an uncaught exception on
+  one rank prints that rank's message and aborts every rank instead of hanging the job.
+* :class:`World` wraps ``COMM_WORLD`` with the few collectives the code needs.
+"""
+import sys
+import traceback
+
+import numpy as np
+
+_WORLD = None
+
+
+def init():
+    """Start MPI (idempotent) and return the :class:`World`.
+
+    An uncaught exception on any rank is printed with its rank prefix and then
+    ``MPI_Abort`` is called, so a failure on one rank never leaves the others waiting.
+    """
+    global _WORLD
+    if _WORLD is not None:
+        return _WORLD
+    from mpi4py import MPI
+
+    _WORLD = World(MPI.COMM_WORLD)
+    if _WORLD.size > 1:
+        previous = sys.excepthook
+
+        def _abort_on_exception(exc_type, exc, tb):
+            msg = "".join(traceback.format_exception(exc_type, exc, tb))
+            sys.stderr.write(f"[rank {_WORLD.rank}/{_WORLD.size}] uncaught exception, "
+                             f"aborting all ranks:\n{msg}")
+            sys.stderr.flush()
+            try:
+                MPI.COMM_WORLD.Abort(1)
+            finally:
+                previous(exc_type, exc, tb)
+
+        sys.excepthook = _abort_on_exception
+    return _WORLD
+
+
+class World:
+    """Thin wrapper of an mpi4py communicator with the operations the solvers use."""
+
+    def __init__(self, comm):
+        from mpi4py import MPI
+
+        self._mpi = MPI
+        self.comm = comm
+        self.rank = comm.Get_rank()
+        self.size = comm.Get_size()
+
+    # -- collectives ----------------------------------------------------------------------
+    def min_array(self, values):
+        """Element-wise global minimum of a small float64 array (exact, order free)."""
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        out = np.empty_like(values)
+        self.comm.Allreduce(values, out, op=self._mpi.MIN)
+        return out
+
+    def sum_array(self, values):
+        """Element-wise global sum of a small float64 array (diagnostics only)."""
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        out = np.empty_like(values)
+        self.comm.Allreduce(values, out, op=self._mpi.SUM)
+        return out
+
+    def allgather(self, obj):
+        return self.comm.allgather(obj)
+
+    def gather(self, obj, root=0):
+        return self.comm.gather(obj, root=root)
+
+    def bcast(self, obj, root=0):
+        return self.comm.bcast(obj, root=root)
+
+    def barrier(self):
+        self.comm.Barrier()
+
+    def abort(self, code=1):
+        self.comm.Abort(code)
+
+    # -- neighbour exchange ---------------------------------------------------------------
+    def exchange(self, sends, recvs, tag_base=0):
+        """Non-blocking point-to-point exchange of contiguous numpy buffers.
+
+        sends : list of (dest_rank, tag, array) — arrays must stay alive until return.
+        recvs : list of (source_rank, tag, array) — filled in place.
+        A message to this rank itself is a plain copy (periodic wrap on one rank).
+        """
+        requests = []
+        local = {}
+        for dest, tag, buf in sends:
+            if dest == self.rank:
+                local[tag] = buf
+            else:
+                requests.append(self.comm.Isend(buf, dest=dest, tag=tag_base + tag))
+        for src, tag, buf in recvs:
+            if src == self.rank:
+                buf[...] = local[tag]
+            else:
+                requests.append(self.comm.Irecv(buf, source=src, tag=tag_base + tag))
+        if requests:
+            self._mpi.Request.Waitall(requests)
+
+    def exchange_objects(self, sends, recvs_from):
+        """Neighbour exchange of small picklable objects (counts, metadata).
+
+        sends : dict dest_rank -> object; recvs_from : list of source ranks.
+        Returns dict source_rank -> object.
+        """
+        requests = []
+        for dest, obj in sends.items():
+            if dest != self.rank:
+                requests.append(self.comm.isend(obj, dest=dest, tag=7007))
+        out = {}
+        for src in recvs_from:
+            out[src] = sends[src] if src == self.rank else self.comm.recv(source=src, tag=7007)
+        for r in requests:
+            r.wait()
+        return out
+
+
+class SerialWorld:
+    """Stand-in with the same interface for one process without MPI (tests, tools)."""
+
+    rank = 0
+    size = 1
+
+    def min_array(self, values):
+        return np.array(values, dtype=np.float64)
+
+    def sum_array(self, values):
+        return np.array(values, dtype=np.float64)
+
+    def allgather(self, obj):
+        return [obj]
+
+    def gather(self, obj, root=0):
+        return [obj]
+
+    def bcast(self, obj, root=0):
+        return obj
+
+    def barrier(self):
+        pass
+
+    def abort(self, code=1):
+        raise SystemExit(code)
+
+    def exchange(self, sends, recvs, tag_base=0):
+        local = {tag: buf for dest, tag, buf in sends}
+        for src, tag, buf in recvs:
+            buf[...] = local[tag]
+
+    def exchange_objects(self, sends, recvs_from):
+        return {src: sends[src] for src in recvs_from}

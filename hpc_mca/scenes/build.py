@@ -1,0 +1,79 @@
+"""Turn a validated job into the solvers' global descriptions (same on every rank).
+
+* the material table ``mats`` (n_materials, MAT_NC);
+* the grid parts: the grid blocks are laid on one lattice of the common cell size and
+  split into connected components, each of which must be a rectangle (a part).
+"""
+import numpy as np
+from scipy import ndimage
+
+from hpc_mca.grid import layout as L
+from hpc_mca.grid.part import PartGeometry
+
+
+class SceneError(ValueError):
+    """A job that is valid TOML but describes a scene this version cannot build."""
+
+
+def material_table(job):
+    """(n_materials, MAT_NC) float64: rho, G, K, yield stress (inf if elastic), H, c_p."""
+    mats = np.zeros((len(job.materials), L.MAT_NC))
+    for m, mat in enumerate(job.materials):
+        mats[m, L.M_RHO] = mat.density
+        mats[m, L.M_G] = mat.shear_modulus
+        mats[m, L.M_K] = mat.bulk_modulus
+        mats[m, L.M_Y0] = mat.yield_stress
+        mats[m, L.M_H] = mat.hardening
+        mats[m, L.M_CP] = mat.cp
+    return mats
+
+
+def grid_parts(job):
+    """Grid parts of the job as a list of :class:`PartGeometry` (may be empty)."""
+    h = job.grid_cell
+    if h is None:
+        return []
+    x_lo, x_hi, y_lo, y_hi = job.bounds
+    nx = int(round((x_hi - x_lo) / h))
+    ny = int(round((y_hi - y_lo) / h))
+    mat = np.full((nx, ny), -1, dtype=np.int32)
+    for b in job.blocks:
+        if b.kind != "grid":
+            continue
+        i0 = int(round((b.x0 - x_lo) / h))
+        j0 = int(round((b.y0 - y_lo) / h))
+        mat[i0:i0 + b.nx, j0:j0 + b.ny] = job.material_index(b.material)
+    labels, count = ndimage.label(mat >= 0)      # 4-connected components
+    parts = []
+    for lab in range(1, count + 1):
+        comp = labels == lab
+        ii = np.flatnonzero(comp.any(axis=1))
+        jj = np.flatnonzero(comp.any(axis=0))
+        i0, i1, j0, j1 = ii[0], ii[-1] + 1, jj[0], jj[-1] + 1
+        if comp.sum() != (i1 - i0) * (j1 - j0):
+            raise SceneError(
+                f"blocks: the grid blocks around x={x_lo + i0 * h:.4g} m, "
+                f"y={y_lo + j0 * h:.4g} m form a non-rectangular region; grid blocks "
+                "that touch must together form a rectangle")
+        periodic = job.periodic_x and i0 == 0 and i1 == nx
+        if job.periodic_x and not periodic:
+            raise SceneError(
+                f"blocks: with domain.periodic_x every grid region must span the whole "
+                f"width; the one at y={y_lo + j0 * h:.4g} m does not")
+        parts.append(PartGeometry(index=len(parts), x0=x_lo + i0 * h, y0=y_lo + j0 * h,
+                                  h=h, nxz=int(i1 - i0), ny=int(j1 - j0),
+                                  periodic=periodic,
+                                  zone_material=np.ascontiguousarray(mat[i0:i1, j0:j1])))
+    return parts
+
+
+def column_costs(parts, zone_cost=1.0):
+    """Centre x and estimated cost of every grid column (for the strip decomposition)."""
+    xs, cs = [], []
+    for g in parts:
+        cols = np.arange(g.nxz)
+        xs.append(g.node_x(cols) + 0.5 * g.h)
+        cs.append(zone_cost * (g.zone_material >= 0).sum(axis=1))
+    if not xs:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(xs), np.concatenate(cs).astype(float)
