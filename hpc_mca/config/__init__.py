@@ -1,0 +1,48 @@
+"""Job files: load, validate and represent a run (TOML, SI units, schema version 1).
+
+>>> from hpc_mca.config import load_job, JobError
+>>> job = load_job("jobs/lamb.toml")          # doctest: +SKIP
+>>> job.material("steel").cp                  # doctest: +SKIP
+
+Every problem is a :class:`JobError` whose ``str()`` is one line
+``"<source>: <key path>[ = <value>]: <problem>"``, e.g.
+``job.toml: materials[0].poisson = 0.6: must be in (-1, 0.5)``.
+
+Schema (units: m, s, kg, Pa; ``*`` = required)::
+
+    [job]          name = str (default: file stem), description = str
+    [time]*        end = s > 0  |  steps = int > 0   (exactly one)
+                   courant* in (0, 1.0]; (0, 0.8] when any block is mca
+    [domain]       periodic_x = bool (default false)
+    [[materials]]* name*, density* kg/m^3 > 0, young* Pa > 0, poisson* in (-1, 0.5),
+                   yield_stress Pa > 0 (default inf), hardening Pa >= 0 (default 0)
+    [[blocks]]*    name (default "block<i>"), kind* "grid"|"mca", material*,
+                   x* = [x0, x1], y* = [y0, y1], cell* m > 0 (whole number of cells),
+                   packing "square"|"hex_x"|"hex_y" (mca only, default "square")
+                   -> blocks tile their bounding box (the domain) without overlap; grid
+                   blocks share one cell and lie on the lattice x_min + k*cell, y_min + k*cell
+    [grid]         viscosity_quadratic >= 0, viscosity_linear >= 0, hourglass in [0, 0.5]
+    [[boundaries]] side* "left"|"right"|"bottom"|"top", type* "free"|"fixed"|"velocity"|
+                   "traction", range = [a, b] (default whole side),
+                   vx/vy (velocity, m/s), tx/ty (traction, Pa): histories (see history.py)
+    [[sensors]]    name*, x*, y* inside the domain
+    [output]       dir (default "output"), sensor_interval int >= 1, progress_interval >= 0
+
+Modules: :mod:`.errors` (JobError), :mod:`.fields` (typed readers), :mod:`.history`
+(time functions), :mod:`.model` (dataclasses), :mod:`.sections` (per-section parsers),
+:mod:`.geometry` (tiling checks), :mod:`.loader` (entry points).
+"""
+from .errors import JobError
+from .history import HISTORY_KINDS, History
+from .loader import load_job, parse_job
+from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
+                    GridOptions, Job, Material, OutputSpec, Sensor, TimeSpec)
+from .sections import COURANT_LIMIT_GRID, COURANT_LIMIT_MCA
+
+SCHEMA_VERSION = 1
+"""Version of the job-file schema this loader implements."""
+
+__all__ = ["load_job", "parse_job", "JobError", "Job", "Material", "Block", "Boundary",
+           "History", "Sensor", "TimeSpec", "GridOptions", "OutputSpec", "SCHEMA_VERSION",
+           "HISTORY_KINDS", "BLOCK_KINDS", "BOUNDARY_TYPES", "PACKINGS", "SIDES",
+           "COURANT_LIMIT_GRID", "COURANT_LIMIT_MCA"]

@@ -1,0 +1,255 @@
+"""One parser per job-file section.  Each takes the root :class:`Table` (plus what it
+depends on) and returns dataclasses, raising a one-line :class:`JobError` at the first
+problem.  See :mod:`hpc_mca.config` for the schema.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import PurePath
+
+from .errors import JobError, did_you_mean
+from .fields import Table, fmt_num, unknown_key_error
+from .geometry import AREA_RTOL, LATTICE_TOL
+from .history import parse_history
+from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
+                    GridOptions, Material, OutputSpec, Sensor, TimeSpec)
+
+__all__ = ["ROOT_KEYS", "parse_header", "parse_domain", "parse_materials", "parse_blocks",
+           "parse_time", "parse_grid", "parse_boundaries", "parse_sensors", "parse_output"]
+
+ROOT_KEYS = ("job", "time", "domain", "materials", "blocks", "grid", "boundaries",
+             "sensors", "output")
+JOB_KEYS = ("name", "description")
+TIME_KEYS = ("end", "steps", "courant")
+DOMAIN_KEYS = ("periodic_x",)
+MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardening")
+BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing")
+GRID_KEYS = ("viscosity_quadratic", "viscosity_linear", "hourglass")
+BOUNDARY_BASE_KEYS = ("side", "type", "range")
+BOUNDARY_COMPONENTS = {"free": (), "fixed": (), "velocity": ("vx", "vy"),
+                       "traction": ("tx", "ty")}
+BOUNDARY_KEYS = BOUNDARY_BASE_KEYS + ("vx", "vy", "tx", "ty")
+SENSOR_KEYS = ("name", "x", "y")
+OUTPUT_KEYS = ("dir", "sensor_interval", "progress_interval")
+
+COURANT_LIMIT_GRID = 1.0
+"""Courant bound of the explicit Wilkins scheme (dt <= h / c_p)."""
+COURANT_LIMIT_MCA = 0.8
+"""Courant bound when any block is MCA (rotational / translational stability of automata)."""
+
+
+def _unique(name: str, seen: dict[str, int], section: str, t: Table) -> None:
+    if name in seen:
+        raise JobError(f"duplicate name; already used by {section}[{seen[name]}]",
+                       key=t.key("name"), value=name)
+    seen[name] = len(seen)
+
+
+def parse_header(root: Table, source: str) -> tuple[str, str]:
+    """``[job]`` -> (name, description).  name defaults to the stem of ``source``."""
+    default = PurePath(source).stem or "job"
+    t = root.subtable("job")
+    if t is None:
+        return default, ""
+    t.check_keys(JOB_KEYS)
+    return t.string("name", default), t.string("description", "", nonempty=False)
+
+
+def parse_domain(root: Table) -> bool:
+    """``[domain]`` -> periodic_x."""
+    t = root.subtable("domain")
+    if t is None:
+        return False
+    t.check_keys(DOMAIN_KEYS)
+    return t.boolean("periodic_x", False)
+
+
+def parse_materials(root: Table) -> tuple[Material, ...]:
+    """``[[materials]]`` (at least one, unique names)."""
+    out, seen = [], {}
+    for t in root.tables("materials", required=True):
+        t.check_keys(MATERIAL_KEYS)
+        name = t.string("name")
+        _unique(name, seen, "materials", t)
+        out.append(Material(
+            name=name,
+            density=t.number("density", gt=0),
+            young=t.number("young", gt=0),
+            poisson=t.number("poisson", gt=-1, lt=0.5),
+            yield_stress=t.number("yield_stress", math.inf, allow_inf=True, gt=0),
+            hardening=t.number("hardening", 0.0, ge=0),
+        ))
+    return tuple(out)
+
+
+def _whole_cells(t: Table, axis: str, lo: float, hi: float, cell: float) -> None:
+    n = (hi - lo) / cell
+    r = round(n)
+    if r < 1 or abs(n - r) > LATTICE_TOL * n:
+        raise JobError(f"({axis}1 - {axis}0)/cell = {n:.6g} must be a whole number of cells "
+                       f"({axis} = [{fmt_num(lo)}, {fmt_num(hi)}])", key=t.key("cell"),
+                       value=t.data["cell"])
+
+
+def parse_blocks(root: Table, materials: tuple[Material, ...]) -> tuple[Block, ...]:
+    """``[[blocks]]`` (at least one), each checked on its own; see
+    :func:`hpc_mca.config.geometry.check_blocks` for the checks between blocks."""
+    names = [m.name for m in materials]
+    out, seen = [], {}
+    for i, t in enumerate(root.tables("blocks", required=True)):
+        t.check_keys(BLOCK_KEYS)
+        name = t.string("name", f"block{i}")
+        _unique(name, seen, "blocks", t)
+        kind = t.string("kind", choices=BLOCK_KINDS)
+        material = t.string("material")
+        if material not in names:
+            hint = did_you_mean(material, names)
+            raise JobError("no such material; defined: " + ", ".join(names)
+                           + (f" (did you mean '{hint}'?)" if hint else ""),
+                           key=t.key("material"), value=material)
+        x0, x1 = t.pair("x", "x0", "x1")
+        y0, y1 = t.pair("y", "y0", "y1")
+        cell = t.number("cell", gt=0)
+        _whole_cells(t, "x", x0, x1, cell)
+        _whole_cells(t, "y", y0, y1, cell)
+        if kind == "grid":
+            if t.has("packing"):
+                raise JobError("only allowed for kind 'mca' (grid blocks have no packing)",
+                               key=t.key("packing"), value=t.data["packing"])
+            packing = None
+        else:
+            packing = t.string("packing", "square", choices=PACKINGS)
+        out.append(Block(name, kind, material, x0, x1, y0, y1, cell, packing))
+    return tuple(out)
+
+
+def parse_time(root: Table, has_mca: bool) -> TimeSpec:
+    """``[time]`` (required): exactly one of end / steps, and courant."""
+    t = root.subtable("time", required=True)
+    t.check_keys(TIME_KEYS)
+    if t.has("end") and t.has("steps"):
+        raise JobError("give exactly one of 'end' (s) and 'steps', not both", key="time")
+    if not t.has("end") and not t.has("steps"):
+        raise JobError("exactly one of 'end' (s) and 'steps' is required; got neither",
+                       key="time")
+    end = t.number("end", None, gt=0)
+    steps = t.integer("steps", None, gt=0)
+    if has_mca:
+        limit, why = COURANT_LIMIT_MCA, ("limit 0.8 because a block is 'mca': MCA "
+                                         "rotational/translational stability limit")
+    else:
+        limit, why = COURANT_LIMIT_GRID, "explicit grid scheme is unstable above dt = h/c_p"
+    courant = t.number("courant", gt=0, le=limit, why=why)
+    return TimeSpec(end=end, steps=steps, courant=courant)
+
+
+def parse_grid(root: Table) -> GridOptions:
+    """``[grid]`` (optional): artificial viscosity and hourglass control."""
+    t = root.subtable("grid")
+    if t is None:
+        return GridOptions()
+    t.check_keys(GRID_KEYS)
+    return GridOptions(viscosity_quadratic=t.number("viscosity_quadratic", 0.0, ge=0),
+                       viscosity_linear=t.number("viscosity_linear", 0.0, ge=0),
+                       hourglass=t.number("hourglass", 0.0, ge=0, le=0.5))
+
+
+def _boundary_keys(t: Table) -> tuple[str, ...]:
+    kind = t.data.get("type")
+    if isinstance(kind, str) and kind in BOUNDARY_COMPONENTS:
+        return BOUNDARY_BASE_KEYS + BOUNDARY_COMPONENTS[kind]
+    return BOUNDARY_KEYS
+
+
+def _claims(bc: Boundary) -> set[str]:
+    """Velocity components ('x', 'y') a boundary condition prescribes (free/fixed: both)."""
+    if bc.type in ("free", "fixed"):
+        return {"x", "y"}
+    return {c[1] for c in ("vx", "vy", "tx", "ty") if getattr(bc, c) is not None}
+
+
+def parse_boundaries(root: Table, bounds: tuple[float, float, float, float],
+                     periodic_x: bool) -> tuple[Boundary, ...]:
+    """``[[boundaries]]`` (optional).  Segments default to the whole side; two entries on
+    the same side may overlap only if they prescribe different components."""
+    X0, X1, Y0, Y1 = bounds
+    out: list[Boundary] = []
+    for i, t in enumerate(root.tables("boundaries")):
+        allowed = _boundary_keys(t)
+        for key in t.data:
+            if key not in BOUNDARY_KEYS:
+                raise unknown_key_error(t.path, key, allowed)
+        side = t.string("side", choices=SIDES)
+        if periodic_x and side in ("left", "right"):
+            raise JobError("not allowed when domain.periodic_x = true (left and right are "
+                           "joined periodically); allowed sides: 'bottom', 'top'",
+                           key=t.key("side"), value=side)
+        kind = t.string("type", choices=BOUNDARY_TYPES)
+        for key in t.data:
+            if key not in allowed:
+                comps = ", ".join(BOUNDARY_COMPONENTS[kind]) or "no components"
+                raise JobError(f"not allowed for type '{kind}' (it takes {comps}); allowed: "
+                               + ", ".join(allowed), key=t.key(key))
+        axis, lo, hi = ("y", Y0, Y1) if side in ("left", "right") else ("x", X0, X1)
+        if t.has("range"):
+            a, b = t.pair("range", "a", "b")
+            tol = AREA_RTOL * (hi - lo)
+            if a < lo - tol or b > hi + tol:
+                raise JobError(f"must lie within the {side} side, {axis} in "
+                               f"[{fmt_num(lo)}, {fmt_num(hi)}]", key=t.key("range"),
+                               value=t.data["range"])
+            a, b = max(a, lo), min(b, hi)
+        else:
+            a, b = lo, hi
+        comps = {c: parse_history(t.data[c], t.key(c))
+                 for c in BOUNDARY_COMPONENTS[kind] if c in t.data}
+        if BOUNDARY_COMPONENTS[kind] and not comps:
+            c1, c2 = BOUNDARY_COMPONENTS[kind]
+            unit = "m/s" if kind == "velocity" else "Pa"
+            raise JobError(f"type '{kind}' needs {c1} and/or {c2} ({unit})", key=t.path)
+        bc = Boundary(side=side, type=kind, a=a, b=b, **comps)
+        for j, other in enumerate(out):
+            if other.side != side:
+                continue
+            tol = AREA_RTOL * (hi - lo)
+            s0, s1 = max(a, other.a), min(b, other.b)
+            common = _claims(bc) & _claims(other)
+            if s1 - s0 > tol and common:
+                raise JobError(
+                    f"overlaps boundaries[{j}] on side '{side}' ({axis} in [{fmt_num(s0)}, "
+                    f"{fmt_num(s1)}]) and both set the {'/'.join(sorted(common))} "
+                    "component; each part of a side takes one condition per component",
+                    key=t.path)
+        out.append(bc)
+    return tuple(out)
+
+
+def parse_sensors(root: Table, bounds: tuple[float, float, float, float]) -> tuple[Sensor, ...]:
+    """``[[sensors]]`` (optional): named points inside the closed domain rectangle."""
+    X0, X1, Y0, Y1 = bounds
+    out, seen = [], {}
+    for t in root.tables("sensors"):
+        t.check_keys(SENSOR_KEYS)
+        name = t.string("name")
+        _unique(name, seen, "sensors", t)
+        x, y = t.number("x"), t.number("y")
+        for axis, v, lo, hi in (("x", x, X0, X1), ("y", y, Y0, Y1)):
+            tol = AREA_RTOL * (hi - lo)
+            if not lo - tol <= v <= hi + tol:
+                raise JobError(f"sensor '{name}' lies outside the domain; {axis} must be in "
+                               f"[{fmt_num(lo)}, {fmt_num(hi)}]", key=t.key(axis),
+                               value=t.data[axis])
+        out.append(Sensor(name, min(max(x, X0), X1), min(max(y, Y0), Y1)))
+    return tuple(out)
+
+
+def parse_output(root: Table) -> OutputSpec:
+    """``[output]`` (optional)."""
+    t = root.subtable("output")
+    if t is None:
+        return OutputSpec()
+    t.check_keys(OUTPUT_KEYS)
+    return OutputSpec(dir=t.string("dir", "output"),
+                      sensor_interval=t.integer("sensor_interval", 1, ge=1),
+                      progress_interval=t.integer("progress_interval", 0, ge=0))
+
