@@ -70,7 +70,8 @@ def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt
 
     Returns
     -------
-    (kinetic energy at t^n estimated as the mean of |v|^2 at t^{n-1/2} and t^{n+1/2}, J/m;
+    (kinetic energy at t^n as 1/2 m v^{n-1/2}.v^{n+1/2}, J/m: with the mid-step stress
+     work this is the energy leapfrog conserves exactly for a linear system;
      work of external forces and of boundary reactions over the step, J/m)
     """
     ny1 = nodes.shape[1]
@@ -115,7 +116,7 @@ def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt
                 work += m * (vs - vy) * 0.5 * (vyo + vs)
                 vy = vs
             work += dt_v * (ex * 0.5 * (vxo + vx) + ey * 0.5 * (vyo + vy))
-            ke += 0.25 * m * (vxo * vxo + vyo * vyo + vx * vx + vy * vy)
+            ke += 0.5 * m * (vxo * vx + vyo * vy)
             nodes[i, j, N_VX] = vx
             nodes[i, j, N_VY] = vy
             nodes[i, j, N_DX] += dt_x * vx

@@ -1,0 +1,64 @@
+"""Shared helpers of the test-suite: run a job in-process or under mpiexec."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MPI_TIMEOUT = 300   # s: a hung MPI job fails the test instead of stalling CI
+
+
+def run_inprocess(text, tmp_path, name="job.toml", max_steps=None, out="out"):
+    """Parse and run a job text on one process (no MPI); returns the Simulation."""
+    from hpc_mca.config import parse_job
+    from hpc_mca.engine.simulation import Simulation
+    from hpc_mca.parallel.comm import SerialWorld
+
+    job = parse_job(text, source=name)
+    out_dir = os.path.join(str(tmp_path), out)
+    os.makedirs(out_dir, exist_ok=True)
+    sim = Simulation(job, SerialWorld(), out_dir=out_dir, max_steps=max_steps,
+                     log=lambda *a: None)
+    from hpc_mca.engine.progress import Progress
+    sim.stats = sim.run(progress=Progress(1, enabled=False))
+    sim.close()
+    sim.out_dir = out_dir
+    return sim
+
+
+def mpiexec():
+    exe = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+    return exe if os.path.exists(exe) else "mpiexec"
+
+
+def run_cli(args, ranks=None, cwd=None, timeout=MPI_TIMEOUT):
+    """Run ``hpc-mca ARGS`` (under ``mpiexec -n ranks`` if given); returns CompletedProcess."""
+    cmd = [sys.executable, "-m", "hpc_mca"] + list(args)
+    if ranks is not None:
+        cmd = [mpiexec(), "-n", str(ranks)] + cmd
+    env = dict(os.environ)
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def read_sensors(out_dir):
+    import xarray as xr
+
+    with xr.open_dataset(os.path.join(out_dir, "sensors.nc")) as ds:
+        return ds.load()
+
+
+def xcorr_lag(a, b, dt):
+    """Delay of record b relative to a (s), from the cross-correlation peak refined by a
+    parabola through the three samples around it (sub-sample accuracy)."""
+    a = np.asarray(a) - np.mean(a)
+    b = np.asarray(b) - np.mean(b)
+    c = np.correlate(b, a, mode="full")
+    k = int(np.argmax(c))
+    frac = 0.0
+    if 0 < k < len(c) - 1:
+        y0, y1, y2 = c[k - 1], c[k], c[k + 1]
+        frac = 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
+    return (k - (len(a) - 1) + frac) * dt
