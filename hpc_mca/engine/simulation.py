@@ -63,6 +63,7 @@ class Simulation:
         self.work = 0.0            # local accumulated external work, J/m
         self.ke_last = 0.0
         self.e_max = 0.0
+        self.e0 = None
         self.w_max = 0.0
         self.energy = (0.0, 0.0, 0.0)     # (kinetic, internal, external work) global
         self.energy_history = []          # (step, t, kinetic, internal, work) at checks
@@ -146,7 +147,9 @@ class Simulation:
                                   "numerical blow-up")
         self.e_max = max(self.e_max, abs(total))
         self.w_max = max(self.w_max, abs(w))
-        created = total - w
+        if self.e0 is None:
+            self.e0 = total - w            # energy present at the start (initial fields)
+        created = total - w - self.e0
         scale = max(self.e_max, self.w_max)
         if self.step > 0 and scale > 0 and created > ENERGY_GROWTH_LIMIT * scale:
             raise SimulationError(

@@ -1,0 +1,1 @@
+"""analysis sub-package."""

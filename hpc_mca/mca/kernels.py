@@ -1,0 +1,760 @@
+"""Numba stage kernels of the MCA step (PHYSICS.md section 1).
+
+All kernels are pure functions over arrays (no globals, no allocation inside the loops, no
+fastmath). Pair states are written as literals: 1 = LINKED, 0 = CONTACT, -1 = NEAR (see
+:mod:`hpc_mca.mca.fields`).
+
+Stage order of one step (t^n -> t^{n+1}); each per-automaton sum over pairs runs over the CSR
+adjacency ``row_ptr/col_pair/col_side`` whose rows are sorted by partner gid, so every sum is
+accumulated in a fixed order that does not depend on storage order:
+
+(a) ``pair_kinematics_kernel``   per pair: r, n, dh, dl, contact on/off, elastic partition de0
+(b) ``mean_stress_kernel``       per automaton: d(sigma_mean) closed form (1.4), W_i
+(c) ``pair_update_kernel``       per pair: equal-force split (1.3), pair stresses, q, contact
+                                  rules (no tension, Coulomb), work, r_prev
+(d) ``automaton_stress_kernel``  per automaton: Love stress (1.5), sigma_zz, von Mises return
+                                  mapped to the automaton's own pair halves (1.11)
+(e) ``fracture_bonding_kernel``  per pair: fracture of linked pairs (1.12), bonding (1.14)
+(f) ``force_kernel``             per automaton: forces and torques (1.8)
+(g) ``integrate_kernel``         per automaton: leapfrog (translation of non-coupled only)
+
+Box: ``box`` is a float64[12] array: H (row-major 2x2, columns = periodic lattice vectors),
+H^-1, and dH/dt (affine box velocity, used for the relative velocity of periodic images).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+@njit(cache=True)
+def min_image(dx, dy, box, px, py):
+    """Minimum-image separation and the integer image shift (k0, k1) removed from it."""
+    k0 = 0.0
+    k1 = 0.0
+    if px != 0 or py != 0:
+        s0 = box[4] * dx + box[5] * dy
+        s1 = box[6] * dx + box[7] * dy
+        if px != 0:
+            k0 = np.floor(s0 + 0.5)
+        if py != 0:
+            k1 = np.floor(s1 + 0.5)
+        dx = dx - (box[0] * k0 + box[1] * k1)
+        dy = dy - (box[2] * k0 + box[3] * k1)
+    return dx, dy, k0, k1
+
+
+@njit(cache=True)
+def von_mises(sxx, syy, szz, sxy):
+    """Stress intensity sqrt(1/2[(sxx-syy)^2+(syy-szz)^2+(szz-sxx)^2] + 3 sxy^2)."""
+    a = sxx - syy
+    b = syy - szz
+    c = szz - sxx
+    return np.sqrt(0.5 * (a * a + b * b + c * c) + 3.0 * sxy * sxy)
+
+
+# --------------------------------------------------------------------------------------------
+# adjacency (rebuilt only when the pair list changes)
+@njit(cache=True)
+def build_adjacency_kernel(n_auto, pi, pj, gid, row_ptr, col_pair, col_side, col_gid):
+    """Per-automaton CSR adjacency of the pair list, each row sorted by partner gid.
+
+    Outputs (preallocated): row_ptr[n_auto+1], col_pair/col_side/col_gid[2*n_pairs].
+    ``col_side`` is 0 when the automaton is the pair's first member (i), 1 when it is j.
+    """
+    npair = pi.shape[0]
+    for a in range(n_auto + 1):
+        row_ptr[a] = 0
+    for p in range(npair):
+        row_ptr[pi[p] + 1] += 1
+        row_ptr[pj[p] + 1] += 1
+    for a in range(n_auto):
+        row_ptr[a + 1] += row_ptr[a]
+    # fill, using col_gid temporarily as a per-row cursor start
+    fill = np.zeros(n_auto, dtype=np.int64)
+    for p in range(npair):
+        i = pi[p]
+        j = pj[p]
+        k = row_ptr[i] + fill[i]
+        fill[i] += 1
+        col_pair[k] = p
+        col_side[k] = 0
+        col_gid[k] = gid[j]
+        k = row_ptr[j] + fill[j]
+        fill[j] += 1
+        col_pair[k] = p
+        col_side[k] = 1
+        col_gid[k] = gid[i]
+    # insertion sort of each (short) row by partner gid
+    for a in range(n_auto):
+        lo = row_ptr[a]
+        hi = row_ptr[a + 1]
+        for k in range(lo + 1, hi):
+            g = col_gid[k]
+            pp = col_pair[k]
+            ss = col_side[k]
+            m = k - 1
+            while m >= lo and col_gid[m] > g:
+                col_gid[m + 1] = col_gid[m]
+                col_pair[m + 1] = col_pair[m]
+                col_side[m + 1] = col_side[m]
+                m -= 1
+            col_gid[m + 1] = g
+            col_pair[m + 1] = pp
+            col_side[m + 1] = ss
+
+
+# --------------------------------------------------------------------------------------------
+# neighbour search (cell list); orthogonal box only (H diagonal)
+@njit(cache=True)
+def candidate_pairs_kernel(x, y, gid, rad, skin, box, px, py, cell, out_i, out_j):
+    """All pairs with r < rad_i + rad_j + skin (minimum image), found with a cell list.
+
+    Each pair is reported once, as (a, b) local indices with gid[a] < gid[b]. Returns the
+    number of pairs found; if it exceeds ``out_i.size`` only the count is exact and the caller
+    must retry with larger outputs. Positions need not be wrapped into the box.
+    """
+    n = x.shape[0]
+    if n == 0:
+        return 0
+    Lx = box[0]
+    Ly = box[3]
+    # extent per dimension
+    if px != 0:
+        x_lo = 0.0
+        ext_x = Lx
+    else:
+        x_lo = x[0]
+        x_hi = x[0]
+        for a in range(n):
+            x_lo = min(x_lo, x[a])
+            x_hi = max(x_hi, x[a])
+        ext_x = x_hi - x_lo
+    if py != 0:
+        y_lo = 0.0
+        ext_y = Ly
+    else:
+        y_lo = y[0]
+        y_hi = y[0]
+        for a in range(n):
+            y_lo = min(y_lo, y[a])
+            y_hi = max(y_hi, y[a])
+        ext_y = y_hi - y_lo
+    if px != 0:
+        ncx = max(1, int(np.floor(ext_x / cell)))
+    else:
+        ncx = int(np.floor(ext_x / cell)) + 1
+    if py != 0:
+        ncy = max(1, int(np.floor(ext_y / cell)))
+    else:
+        ncy = int(np.floor(ext_y / cell)) + 1
+    wx = ext_x / ncx if px != 0 else cell
+    wy = ext_y / ncy if py != 0 else cell
+    ncell = ncx * ncy
+    head = np.zeros(ncell + 1, dtype=np.int64)
+    cid = np.empty(n, dtype=np.int64)
+    for a in range(n):
+        if px != 0:
+            sx = x[a] - Lx * np.floor(x[a] / Lx)
+        else:
+            sx = x[a] - x_lo
+        if py != 0:
+            sy = y[a] - Ly * np.floor(y[a] / Ly)
+        else:
+            sy = y[a] - y_lo
+        cx = min(ncx - 1, max(0, int(np.floor(sx / wx))))
+        cy = min(ncy - 1, max(0, int(np.floor(sy / wy))))
+        c = cx * ncy + cy
+        cid[a] = c
+        head[c + 1] += 1
+    for c in range(ncell):
+        head[c + 1] += head[c]
+    order = np.empty(n, dtype=np.int64)
+    cur = head[:ncell].copy()
+    for a in range(n):
+        c = cid[a]
+        order[cur[c]] = a
+        cur[c] += 1
+    # unique neighbour offsets per dimension (periodic with < 3 cells: no double visits)
+    offx = np.empty(3, dtype=np.int64)
+    offy = np.empty(3, dtype=np.int64)
+    if px != 0 and ncx < 3:
+        nox = ncx
+        for k in range(ncx):
+            offx[k] = k
+    else:
+        nox = 3
+        offx[0] = -1
+        offx[1] = 0
+        offx[2] = 1
+    if py != 0 and ncy < 3:
+        noy = ncy
+        for k in range(ncy):
+            offy[k] = k
+    else:
+        noy = 3
+        offy[0] = -1
+        offy[1] = 0
+        offy[2] = 1
+    cap = out_i.shape[0]
+    count = 0
+    for a in range(n):
+        ca = cid[a]
+        cxa = ca // ncy
+        cya = ca - cxa * ncy
+        for ix in range(nox):
+            cx = cxa + offx[ix] if not (px != 0 and ncx < 3) else offx[ix]
+            if px != 0:
+                cx = cx % ncx
+            elif cx < 0 or cx >= ncx:
+                continue
+            for iy in range(noy):
+                cy = cya + offy[iy] if not (py != 0 and ncy < 3) else offy[iy]
+                if py != 0:
+                    cy = cy % ncy
+                elif cy < 0 or cy >= ncy:
+                    continue
+                c = cx * ncy + cy
+                for kk in range(head[c], head[c + 1]):
+                    b = order[kk]
+                    if gid[b] <= gid[a]:
+                        continue
+                    ddx, ddy, k0, k1 = min_image(x[b] - x[a], y[b] - y[a], box, px, py)
+                    cut = rad[a] + rad[b] + skin
+                    if ddx * ddx + ddy * ddy < cut * cut:
+                        if count < cap:
+                            out_i[count] = a
+                            out_j[count] = b
+                        count += 1
+    return count
+
+
+@njit(cache=True)
+def max_disp2_kernel(x, y, xb, yb):
+    """Maximum squared displacement since the last neighbour rebuild."""
+    m = 0.0
+    for a in range(x.shape[0]):
+        dx = x[a] - xb[a]
+        dy = y[a] - yb[a]
+        d2 = dx * dx + dy * dy
+        if d2 > m:
+            m = d2
+    return m
+
+
+# --------------------------------------------------------------------------------------------
+# (a) pair kinematics
+@njit(cache=True)
+def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
+                           sig_ij, sig_ji, tau_ij, tau_ji, work,
+                           x, y, vx, vy, omega, mat, mat_G, mat_overlap,
+                           box, px, py, dt,
+                           nx, ny, rcur, dh, dl, de0_ij, de0_ji):
+    """Stage (a). Reads positions R^n, velocities V^{n-1/2}, omega^{n-1/2} of both members.
+
+    Writes n, r, dh = r^n - r^{n-1}, dl (1.3 kinematics, rotation included), the elastic
+    partition de0 (scheme E step 1); switches NEAR -> CONTACT on touch (h < 0; q set to q0 and
+    r_prev to q0_ij + q0_ji so the first increment is the overlap) and CONTACT -> NEAR on
+    separation (sigma = tau = 0). Returns the index of the overlapping pair with the smallest
+    (gid_i, gid_j), or -1.
+    """
+    npair = pi.shape[0]
+    bad = -1
+    for p in range(npair):
+        i = pi[p]
+        j = pj[p]
+        ddx, ddy, k0, k1 = min_image(x[j] - x[i], y[j] - y[i], box, px, py)
+        r = np.sqrt(ddx * ddx + ddy * ddy)
+        if r > 0.0:
+            ex = ddx / r
+            ey = ddy / r
+        else:
+            ex = 1.0
+            ey = 0.0
+        nx[p] = ex
+        ny[p] = ey
+        rcur[p] = r
+        r0 = q0_ij[p] + q0_ji[p]
+        lim = 0.5 * (mat_overlap[mat[i]] + mat_overlap[mat[j]]) * r0
+        if r < lim:
+            if bad < 0:
+                bad = p
+            else:
+                gb = gid[pi[bad]]
+                if gid[i] < gb or (gid[i] == gb and gid[j] < gid[pj[bad]]):
+                    bad = p
+        h = r - r0
+        st = state[p]
+        if st == -1 and h < 0.0:
+            st = 0
+            state[p] = 0
+            sig_ij[p] = 0.0
+            sig_ji[p] = 0.0
+            tau_ij[p] = 0.0
+            tau_ji[p] = 0.0
+            work[p] = 0.0
+            q_ij[p] = q0_ij[p]
+            q_ji[p] = q0_ji[p]
+            r_prev[p] = r0
+        elif st == 0 and h >= 0.0:
+            st = -1
+            state[p] = -1
+            sig_ij[p] = 0.0
+            sig_ji[p] = 0.0
+            tau_ij[p] = 0.0
+            tau_ji[p] = 0.0
+            work[p] = 0.0
+        if st < 0:
+            dh[p] = 0.0
+            dl[p] = 0.0
+            de0_ij[p] = 0.0
+            de0_ji[p] = 0.0
+            continue
+        dhp = r - r_prev[p]
+        dvx = vx[j] - vx[i] - (box[8] * k0 + box[9] * k1)
+        dvy = vy[j] - vy[i] - (box[10] * k0 + box[11] * k1)
+        # t = e_z x n = (-n_y, n_x)
+        dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * q_ij[p] + omega[j] * q_ji[p])) * dt
+        dh[p] = dhp
+        dl[p] = dlp
+        gi = mat_G[mat[i]]
+        gj = mat_G[mat[j]]
+        qi = q_ij[p]
+        qj = q_ji[p]
+        e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
+        de0_ij[p] = e0
+        de0_ji[p] = (dhp - qi * e0) / qj
+    return bad
+
+
+# --------------------------------------------------------------------------------------------
+# (b) mean-stress increment, scheme E closed form (1.4)
+@njit(cache=True)
+def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
+                       mat, mat_G, mat_D, dsm, wsum):
+    """Stage (b). d(sigma_mean)_i = 2 G_i sum_c w_ic de0_ic / (3 - D_i (1 + W_i)).
+
+    Reads de0 of all pairs of i (so pairs with ghost partners must have been through (a)).
+    """
+    n = row_ptr.shape[0] - 1
+    for a in range(n):
+        s = 0.0
+        W = 0.0
+        for k in range(row_ptr[a], row_ptr[a + 1]):
+            p = col_pair[k]
+            if state[p] < 0:
+                continue
+            if col_side[k] == 0:
+                w = w_ij[p]
+                s += w * de0_ij[p]
+            else:
+                w = w_ji[p]
+                s += w * de0_ji[p]
+            W += w
+        m = mat[a]
+        dsm[a] = 2.0 * mat_G[m] * s / (3.0 - mat_D[m] * (1.0 + W))
+        wsum[a] = W
+
+
+# --------------------------------------------------------------------------------------------
+# (c) split and pair update
+@njit(cache=True)
+def pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
+                       sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji,
+                       work, S, mat, mat_G, mat_D, mat_mu, dsm):
+    """Stage (c). Equal-force split (1.3) with this step's d(sigma_mean) of both members,
+    incremental Hooke law (1.2), q update, contact rules for unlinked contacts (sigma <= 0,
+    |tau| <= mu |sigma| on both halves), trapezoidal work of the pair force, r_prev <- r.
+    """
+    npair = pi.shape[0]
+    for p in range(npair):
+        st = state[p]
+        if st >= 0:
+            i = pi[p]
+            j = pj[p]
+            mi = mat[i]
+            mj = mat[j]
+            gi = mat_G[mi]
+            gj = mat_G[mj]
+            di = mat_D[mi] * dsm[i]
+            dj = mat_D[mj] * dsm[j]
+            qi = q_ij[p]
+            qj = q_ji[p]
+            den = 2.0 * gi * qj + 2.0 * gj * qi
+            dhp = dh[p]
+            dlp = dl[p]
+            s_old = 0.5 * (sig_ij[p] + sig_ji[p])
+            t_old = 0.5 * (tau_ij[p] + tau_ji[p])
+            dei = (2.0 * gj * dhp + qj * (sig_ji[p] - sig_ij[p] + dj - di)) / den
+            dej = (dhp - qi * dei) / qj
+            dgi = (2.0 * gj * dlp + qj * (tau_ji[p] - tau_ij[p])) / den
+            dgj = (dlp - qi * dgi) / qj
+            sij = sig_ij[p] + 2.0 * gi * dei + di
+            sji = sig_ji[p] + 2.0 * gj * dej + dj
+            tij = tau_ij[p] + 2.0 * gi * dgi
+            tji = tau_ji[p] + 2.0 * gj * dgj
+            q_ij[p] = qi * (1.0 + dei)
+            q_ji[p] = qj * (1.0 + dej)
+            eps_ij[p] += dei
+            eps_ji[p] += dej
+            gam_ij[p] += dgi
+            gam_ji[p] += dgj
+            if st == 0:
+                mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
+                if sij > 0.0:
+                    sij = 0.0
+                if sji > 0.0:
+                    sji = 0.0
+                lim = -mu * sij
+                if tij > lim:
+                    tij = lim
+                elif tij < -lim:
+                    tij = -lim
+                lim = -mu * sji
+                if tji > lim:
+                    tji = lim
+                elif tji < -lim:
+                    tji = -lim
+            sig_ij[p] = sij
+            sig_ji[p] = sji
+            tau_ij[p] = tij
+            tau_ji[p] = tji
+            work[p] += S[p] * (0.5 * (s_old + 0.5 * (sij + sji)) * dhp
+                               + 0.5 * (t_old + 0.5 * (tij + tji)) * dlp)
+        r_prev[p] = rcur[p]
+
+
+# --------------------------------------------------------------------------------------------
+# (d) averaged stress, sigma_zz, plasticity
+@njit(cache=True)
+def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
+                            sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H,
+                            dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p):
+    """Stage (d). Love stress (1.5) with reference weights from i's own half values,
+    symmetrised; sigma_zz += D d(sigma_mean); von Mises radial return (1.11) on
+    (sxx, syy, sxy, szz) mapped back to i's halves: sigma_ic <- s_m + M(sigma_ic - s_m),
+    tau_ic <- M tau_ic. Writes only i's own pair halves (no race between automata).
+    """
+    n = row_ptr.shape[0] - 1
+    for a in range(n):
+        axx = 0.0
+        ayy = 0.0
+        axy = 0.0
+        ayx = 0.0
+        fxx = 0.0
+        fyy = 0.0
+        fxy = 0.0
+        for k in range(row_ptr[a], row_ptr[a + 1]):
+            p = col_pair[k]
+            if state[p] < 0:
+                continue
+            ex = nx[p]
+            ey = ny[p]
+            # n_ji = -n_ij and t_ji = -t_ij: n n and n t products are side independent
+            tx = -ey
+            ty = ex
+            if col_side[k] == 0:
+                w = w_ij[p]
+                s = sig_ij[p]
+                t = tau_ij[p]
+            else:
+                w = w_ji[p]
+                s = sig_ji[p]
+                t = tau_ji[p]
+            axx += w * (s * ex * ex + t * ex * tx)
+            ayy += w * (s * ey * ey + t * ey * ty)
+            axy += w * (s * ex * ey + t * ex * ty)
+            ayx += w * (s * ey * ex + t * ey * tx)
+            fxx += w * ex * ex
+            fyy += w * ey * ey
+            fxy += w * ex * ey
+        m = mat[a]
+        bxy = 0.5 * (axy + ayx)
+        zz = szz[a] + mat_D[m] * dsm[a]
+        smean_acc[a] += dsm[a]
+        sm = (axx + ayy + zz) / 3.0
+        si = von_mises(axx, ayy, zz, bxy)
+        Y = mat_Y0[m] + mat_H[m] * eps_p[a]
+        if si > Y:
+            Hm = mat_H[m]
+            dep = (si - Y) / (3.0 * mat_G[m] + Hm)
+            M = (Y + Hm * dep) / si
+            for k in range(row_ptr[a], row_ptr[a + 1]):
+                p = col_pair[k]
+                if state[p] < 0:
+                    continue
+                if col_side[k] == 0:
+                    sig_ij[p] = sm + M * (sig_ij[p] - sm)
+                    tau_ij[p] = M * tau_ij[p]
+                else:
+                    sig_ji[p] = sm + M * (sig_ji[p] - sm)
+                    tau_ji[p] = M * tau_ji[p]
+            # Love sum of the corrected halves: s_m A + M (sigma - s_m A), A = sum w n n
+            axx = sm * fxx + M * (axx - sm * fxx)
+            ayy = sm * fyy + M * (ayy - sm * fyy)
+            bxy = sm * fxy + M * (bxy - sm * fxy)
+            zz = sm + M * (zz - sm)
+            eps_p[a] += dep
+            sm = (axx + ayy + zz) / 3.0
+            si = von_mises(axx, ayy, zz, bxy)
+        sxx[a] = axx
+        syy[a] = ayy
+        sxy[a] = bxy
+        szz[a] = zz
+        smean[a] = sm
+        sint[a] = si
+
+
+# --------------------------------------------------------------------------------------------
+# (e) fracture and bonding
+@njit(cache=True)
+def _breaks(c, f, sm, si, h, sc, st, scrit, hbreak):
+    if c == 1:
+        alpha = sc / st
+        seq = 0.5 * (alpha + 1.0) * si + 1.5 * (alpha - 1.0) * sm
+        return seq >= f * sc
+    elif c == 2:
+        return si >= f * scrit
+    elif c == 3:
+        return h >= f * hbreak
+    return False
+
+
+@njit(cache=True)
+def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_ji,
+                            tau_ij, tau_ji, strength, work, mat,
+                            mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu,
+                            mat_bond, mat_sbond, mat_vbond, mat_weld,
+                            sxx, syy, sxy, szz, dt):
+    """Stage (e). Linked pairs: criterion of either member's material on the symmetric pair
+    stress 1/2(sigma^i + sigma^j) (Love stresses after (d)); a broken pair becomes a contact
+    if h < 0 (tension dropped, Coulomb applied) else NEAR. Contacts present at entry of two
+    bondable materials link when -sigma_hat >= sigma_bond and |dl|/dt <= v_bond.
+    Returns (n_broken, n_bonded).
+    """
+    nb = 0
+    nw = 0
+    for p in range(pi.shape[0]):
+        st = state[p]
+        if st < 0:
+            continue
+        i = pi[p]
+        j = pj[p]
+        mi = mat[i]
+        mj = mat[j]
+        h = rcur[p] - (q0_ij[p] + q0_ji[p])
+        if st == 1:
+            axx = 0.5 * (sxx[i] + sxx[j])
+            ayy = 0.5 * (syy[i] + syy[j])
+            axy = 0.5 * (sxy[i] + sxy[j])
+            azz = 0.5 * (szz[i] + szz[j])
+            sm = (axx + ayy + azz) / 3.0
+            si = von_mises(axx, ayy, azz, axy)
+            f = strength[p]
+            brk = _breaks(mat_fcrit[mi], f, sm, si, h, mat_sc[mi], mat_st[mi],
+                          mat_scrit[mi], mat_hbreak[mi])
+            if not brk:
+                brk = _breaks(mat_fcrit[mj], f, sm, si, h, mat_sc[mj], mat_st[mj],
+                              mat_scrit[mj], mat_hbreak[mj])
+            if brk:
+                nb += 1
+                if h >= 0.0:
+                    state[p] = -1
+                    sig_ij[p] = 0.0
+                    sig_ji[p] = 0.0
+                    tau_ij[p] = 0.0
+                    tau_ji[p] = 0.0
+                    work[p] = 0.0
+                else:
+                    state[p] = 0
+                    mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
+                    sij = min(sig_ij[p], 0.0)
+                    sji = min(sig_ji[p], 0.0)
+                    lim = -mu * sij
+                    tij = min(max(tau_ij[p], -lim), lim)
+                    lim = -mu * sji
+                    tji = min(max(tau_ji[p], -lim), lim)
+                    sig_ij[p] = sij
+                    sig_ji[p] = sji
+                    tau_ij[p] = tij
+                    tau_ji[p] = tji
+        else:
+            if mat_bond[mi] != 0 and mat_bond[mj] != 0:
+                sb = 0.5 * (mat_sbond[mi] + mat_sbond[mj])
+                vb = 0.5 * (mat_vbond[mi] + mat_vbond[mj])
+                shat = 0.5 * (sig_ij[p] + sig_ji[p])
+                if -shat >= sb and abs(dl[p]) <= vb * dt:
+                    state[p] = 1
+                    strength[p] = min(mat_weld[mi], mat_weld[mj])
+                    nw += 1
+    return nb, nw
+
+
+# --------------------------------------------------------------------------------------------
+# (f) forces and torques
+@njit(cache=True)
+def force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
+                 sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq):
+    """Stage (f). F_i = sum_c S (sigma_hat n_ic + tau_hat t_ic) + F_ext,
+    T_i = sum_c q_ic S tau_hat + T_ext, sigma_hat/tau_hat = pair averages of the halves.
+    """
+    n = row_ptr.shape[0] - 1
+    for a in range(n):
+        fxa = 0.0
+        fya = 0.0
+        ta = 0.0
+        for k in range(row_ptr[a], row_ptr[a + 1]):
+            p = col_pair[k]
+            if state[p] < 0:
+                continue
+            sh = 0.5 * (sig_ij[p] + sig_ji[p])
+            th = 0.5 * (tau_ij[p] + tau_ji[p])
+            if col_side[k] == 0:
+                ex = nx[p]
+                ey = ny[p]
+                q = q_ij[p]
+            else:
+                ex = -nx[p]
+                ey = -ny[p]
+                q = q_ji[p]
+            sp = S[p]
+            fxa += sp * (sh * ex - th * ey)
+            fya += sp * (sh * ey + th * ex)
+            ta += q * sp * th
+        fx[a] = fxa + fx_ext[a]
+        fy[a] = fya + fy_ext[a]
+        tq[a] = ta + tq_ext[a]
+
+
+# --------------------------------------------------------------------------------------------
+# (g) leapfrog
+@njit(cache=True)
+def integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta, omega, dt,
+                     advance_coupled):
+    """Stage (g). V^{n+1/2} = V^{n-1/2} + dt F/m, R^{n+1} = R^n + dt V^{n+1/2} for
+    non-coupled automata; rotation (omega, theta) for all automata (coupled ones keep their
+    own rotation, PHYSICS.md 3.1). With ``advance_coupled`` != 0 coupled automata are moved
+    kinematically, R += dt V (V unchanged). Returns the kinetic energy at t^n in the leapfrog
+    product form 1/2 sum m V^{n-1/2} . V^{n+1/2} + 1/2 sum J omega^{n-1/2} omega^{n+1/2}.
+    """
+    ke = 0.0
+    for a in range(x.shape[0]):
+        w0 = omega[a]
+        w1 = w0 + dt * tq[a] / inertia[a]
+        omega[a] = w1
+        theta[a] += dt * w1
+        ke += 0.5 * inertia[a] * w0 * w1
+        if coupled[a] == 0:
+            ux0 = vx[a]
+            uy0 = vy[a]
+            ux1 = ux0 + dt * fx[a] / mass[a]
+            uy1 = uy0 + dt * fy[a] / mass[a]
+            vx[a] = ux1
+            vy[a] = uy1
+            x[a] += dt * ux1
+            y[a] += dt * uy1
+            ke += 0.5 * mass[a] * (ux0 * ux1 + uy0 * uy1)
+        else:
+            ke += 0.5 * mass[a] * (vx[a] * vx[a] + vy[a] * vy[a])
+            if advance_coupled != 0:
+                x[a] += dt * vx[a]
+                y[a] += dt * vy[a]
+    return ke
+
+
+# --------------------------------------------------------------------------------------------
+# diagnostics
+@njit(cache=True)
+def rot_stiffness_kernel(row_ptr, col_pair, col_side, state, S, q_ij, q_ji, out):
+    """out[i] = sum over active pairs of q_ic S_ic (rotational stiffness / 2G, section 1.9)."""
+    n = row_ptr.shape[0] - 1
+    for a in range(n):
+        s = 0.0
+        for k in range(row_ptr[a], row_ptr[a + 1]):
+            p = col_pair[k]
+            if state[p] < 0:
+                continue
+            if col_side[k] == 0:
+                s += q_ij[p] * S[p]
+            else:
+                s += q_ji[p] * S[p]
+        out[a] = s
+
+
+@njit(cache=True)
+def pair_energy_kernel(state, work):
+    e = 0.0
+    for p in range(state.shape[0]):
+        if state[p] >= 0:
+            e += work[p]
+    return e
+
+
+# --------------------------------------------------------------------------------------------
+# serial multi-step driver: the same stage kernels, called in the same order as
+# MCASystem.step(); used to avoid Python call overhead in long serial runs.
+# The tuples are built in this order by MCASystem (names listed here, next to the unpacking).
+DRIVER_A = ("gid", "x", "y", "vx", "vy", "theta", "omega", "mass", "inertia", "mat",
+            "coupled", "sxx", "syy", "sxy", "szz", "smean", "sint", "smean_acc", "eps_p",
+            "fx_ext", "fy_ext", "tq_ext", "dsm", "wsum", "fx", "fy", "tq", "xb", "yb")
+DRIVER_P = ("i", "j", "state", "q_ij", "q_ji", "q0_ij", "q0_ji", "r_prev", "sig_ij",
+            "sig_ji", "tau_ij", "tau_ji", "S", "w_ij", "w_ji", "eps_ij", "eps_ji", "gam_ij",
+            "gam_ji", "strength", "work", "nx", "ny", "rcur", "dh", "dl", "de0_ij", "de0_ji")
+DRIVER_M = ("G", "D", "Y0", "H", "fcrit", "sigma_c", "sigma_t", "sigma_crit", "h_break",
+            "mu", "bondable", "sigma_bond", "v_bond", "weld_factor", "overlap_frac")
+
+
+@njit(cache=True)
+def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box, px, py,
+                     A, P, C, M, ke_trace, ee_trace):
+    """Run up to ``nsteps`` steps. Before each step, if ``check_rebuild`` and the maximum
+    displacement since the last rebuild exceeds half the skin, return STATUS_REBUILD (1)
+    without stepping. Returns (steps_done, status, bad_pair, n_broken, n_bonded);
+    status 2 = overlap (the step was not completed). ``ke_trace``/``ee_trace`` (length >=
+    nsteps, or 0 to skip) receive the kinetic energy at t^n and the pair work after each step.
+    """
+    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
+     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, fx, fy, tq,
+     xb, yb) = A
+    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     de0_ij, de0_ji) = P
+    row_ptr, col_pair, col_side = C
+    (mG, mD, mY0, mH, mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mvb, mweld, movl) = M
+    ntr = ke_trace.shape[0]
+    nbt = 0
+    nwt = 0
+    for n in range(nsteps):
+        if check_rebuild != 0:
+            if max_disp2_kernel(x, y, xb, yb) > half_skin2:
+                return n, 1, -1, nbt, nwt
+        bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
+                                     sig_ij, sig_ji, tau_ij, tau_ji, work,
+                                     x, y, vx, vy, omega, mat, mG, movl, box, px, py, dt,
+                                     nx, ny, rcur, dh, dl, de0_ij, de0_ji)
+        if bad >= 0:
+            return n, 2, bad, nbt, nwt
+        mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
+                           mat, mG, mD, dsm, wsum)
+        pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
+                           sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji,
+                           work, S, mat, mG, mD, mmu, dsm)
+        automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
+                                sig_ij, sig_ji, tau_ij, tau_ji, mat, mG, mD, mY0, mH,
+                                dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p)
+        nb, nw = fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij,
+                                         sig_ji, tau_ij, tau_ji, strength, work, mat,
+                                         mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mvb,
+                                         mweld, sxx, syy, sxy, szz, dt)
+        nbt += nb
+        nwt += nw
+        force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
+                     sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+        ke = integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta,
+                              omega, dt, advance_coupled)
+        if n < ntr:
+            ke_trace[n] = ke
+            ee_trace[n] = pair_energy_kernel(state, work)
+    return nsteps, 0, -1, nbt, nwt

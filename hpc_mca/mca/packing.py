@@ -1,0 +1,159 @@
+"""Regular MCA packings (PHYSICS.md 1.2): square, hex_x (close-packed rows along x, row
+spacing sqrt(3)/2 d) and hex_y (close-packed columns along y).
+
+Reference geometry per automaton (size d): Omega = d^2 / (sqrt(3)/2) d^2, contact area
+S = d / (d/sqrt(3)), q0 = d/2, Love weight w = q0 S / Omega = 1/2 / 1/3 (sum W = 2 inside),
+J = jfac m d^2 with jfac = 1/6 / 5/36 (polygon, default) or 1/8 (disc).
+Linked pairs are the lattice neighbours at distance d (periodic images included where the
+packing is periodic).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .box import Box
+from .kernels import candidate_pairs_kernel
+
+SQ3 = math.sqrt(3.0)
+KINDS = ("square", "hex_x", "hex_y")
+
+
+@dataclass
+class Packing:
+    """Geometry of one block of automata (no material data except the material id)."""
+
+    kind: str
+    d: float
+    x: np.ndarray
+    y: np.ndarray
+    vol: np.ndarray
+    sref: np.ndarray
+    dsize: np.ndarray
+    jfac: np.ndarray
+    mat: np.ndarray
+    pair_i: np.ndarray
+    pair_j: np.ndarray
+    period: tuple = (None, None)          # lattice period per direction (None: not periodic)
+    index: dict = field(default_factory=dict)  # e.g. {"col": ..., "row": ...} lattice indices
+
+    @property
+    def n(self) -> int:
+        return self.x.shape[0]
+
+
+def _jfac(kind, inertia):
+    if isinstance(inertia, (int, float)) and not isinstance(inertia, bool):
+        return float(inertia)
+    if inertia == "polygon":
+        return 1.0 / 6.0 if kind == "square" else 5.0 / 36.0
+    if inertia == "disc":
+        return 1.0 / 8.0
+    raise ValueError(f"inertia must be 'polygon', 'disc' or a number, got {inertia!r}")
+
+
+def lattice_pairs(x, y, d, box: Box, tol=0.01):
+    """Pairs (i, j), i < j, at distance d (within tol*d) using the cell list."""
+    n = x.shape[0]
+    gid = np.arange(n, dtype=np.int64)
+    rad = np.full(n, 0.5 * d)
+    cap = 4 * n + 16
+    while True:
+        oi = np.empty(cap, np.int64)
+        oj = np.empty(cap, np.int64)
+        cnt = candidate_pairs_kernel(x, y, gid, rad, tol * d, box.arr, box.px, box.py,
+                                     (1.0 + 2 * tol) * d, oi, oj)
+        if cnt <= cap:
+            return oi[:cnt].copy(), oj[:cnt].copy()
+        cap = cnt
+
+
+def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), material: int = 0,
+                 periodic=(False, False), inertia="polygon", mask=None) -> Packing:
+    """Lattice of ``nx`` x ``ny`` automata of size ``d`` (counts along x and y).
+
+    square: x = ox + (k+1/2) d, y = oy + (m+1/2) d, period (nx d, ny d).
+    hex_x : rows m at y = oy + d/2 + m sqrt(3)/2 d, x = ox + (k + 1/2 + (m%2)/2) d,
+            period (nx d, ny sqrt(3)/2 d); ny must be even if periodic in y.
+    hex_y : columns k at x = ox + d/2 + k sqrt(3)/2 d, y = oy + (m + 1/2 + (k%2)/2) d,
+            period (nx sqrt(3)/2 d, ny d); nx must be even if periodic in x.
+    ``mask(x, y) -> bool array`` optionally removes automata (before pairing).
+    """
+    if kind not in KINDS:
+        raise ValueError(f"packing kind must be one of {KINDS}, got {kind!r}")
+    ox, oy = float(origin[0]), float(origin[1])
+    k, m = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    k = k.ravel()
+    m = m.ravel()
+    h = 0.5 * SQ3 * d
+    if kind == "square":
+        x = ox + (k + 0.5) * d
+        y = oy + (m + 0.5) * d
+        Lx, Ly = nx * d, ny * d
+        vol, sref = d * d, d
+    elif kind == "hex_x":
+        x = ox + (k + 0.5 + 0.5 * (m % 2)) * d
+        y = oy + 0.5 * d + m * h
+        Lx, Ly = nx * d, ny * h
+        vol, sref = h * d, d / SQ3
+        if periodic[1] and ny % 2:
+            raise ValueError("hex_x periodic in y needs an even number of rows")
+    else:
+        x = ox + 0.5 * d + k * h
+        y = oy + (m + 0.5 + 0.5 * (k % 2)) * d
+        Lx, Ly = nx * h, ny * d
+        vol, sref = h * d, d / SQ3
+        if periodic[0] and nx % 2:
+            raise ValueError("hex_y periodic in x needs an even number of columns")
+    if mask is not None:
+        keep = np.asarray(mask(x, y), dtype=bool)
+        x, y, k, m = x[keep], y[keep], k[keep], m[keep]
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    n = x.shape[0]
+    period = (Lx if periodic[0] else None, Ly if periodic[1] else None)
+    box = Box.rectangular(*period)
+    pi, pj = lattice_pairs(x, y, d, box)
+    return Packing(kind=kind, d=d, x=x, y=y, vol=np.full(n, vol), sref=np.full(n, sref),
+                   dsize=np.full(n, d), jfac=np.full(n, _jfac(kind, inertia)),
+                   mat=np.full(n, material, dtype=np.int64), pair_i=pi, pair_j=pj,
+                   period=period, index={"col": k.copy(), "row": m.copy()})
+
+
+def block(kind: str, x0: float, x1: float, y0: float, y1: float, d: float, material: int = 0,
+          periodic=(False, False), inertia="polygon") -> Packing:
+    """Packing filling the rectangle x0..x1, y0..y1 (automata wholly inside it).
+
+    In a periodic direction the extent must be a whole number of lattice periods (relative
+    tolerance 1e-9); the period is then exactly that extent.
+    """
+    h = 0.5 * SQ3 * d
+    sx = d if kind in ("square", "hex_x") else h
+    sy = d if kind in ("square", "hex_y") else h
+    Lx, Ly = x1 - x0, y1 - y0
+
+    def count(L, s, per, first):
+        if per:
+            c = int(round(L / s))
+            if abs(c * s - L) > 1e-9 * L:
+                raise ValueError(f"periodic extent {L} is not a multiple of the spacing {s}")
+            return c
+        return int(math.floor((L - first) / s + 1e-9)) + 1
+
+    nx = count(Lx, sx, periodic[0], d if kind != "hex_y" else d)
+    ny = count(Ly, sy, periodic[1], d)
+    # shifted rows/columns of the hex packings may stick out by d/2: drop those automata
+    tol = 1e-9 * d
+
+    def inside(x, y):
+        ok = np.ones(x.shape, bool)
+        if not periodic[0]:
+            ok &= x <= x1 - 0.5 * d + tol
+        if not periodic[1]:
+            ok &= y <= y1 - 0.5 * d + tol
+        return ok
+
+    pk = make_packing(kind, nx, ny, d, (x0, y0), material, periodic, inertia, mask=inside)
+    return pk

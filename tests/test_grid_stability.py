@@ -1,0 +1,104 @@
+"""Where the explicit grid scheme fails, and that it stops with a clear message there."""
+import numpy as np
+import pytest
+
+from helpers import run_cli
+
+from hpc_mca.config import parse_job
+from hpc_mca.engine.progress import Progress
+from hpc_mca.engine.simulation import Simulation, SimulationError
+from hpc_mca.grid import layout as L
+from hpc_mca.parallel.comm import SerialWorld
+
+BOX = """
+[time]
+steps = {steps}
+courant = 0.5
+[domain]
+periodic_x = true
+[[materials]]
+name = "steel"
+density = 7800.0
+young = 210e9
+poisson = {nu}
+[[blocks]]
+kind = "grid"
+material = "steel"
+x = [0.0, 0.032]
+y = [0.0, 0.032]
+cell = 0.001
+"""
+
+
+def _noise_run(courant, nu=0.3, steps=3000, seed=1):
+    """Periodic-x box with free top/bottom, white-noise initial velocities (all modes)."""
+    job = parse_job(BOX.format(steps=steps, nu=nu))
+    sim = Simulation(job, SerialWorld())
+    sim.courant = courant                 # bypass validation: we probe beyond the limit
+    part = sim.grid.parts[0]
+    rng = np.random.default_rng(seed)
+    own = part.owned_node_slice()
+    part.nodes[own, :, L.N_VX] = 1e-3 * rng.standard_normal(part.nodes[own].shape[:2])
+    part.nodes[own, :, L.N_VY] = 1e-3 * rng.standard_normal(part.nodes[own].shape[:2])
+    sim.grid.exchange_halos()
+    return sim, sim.run(progress=Progress(1, enabled=False))
+
+
+@pytest.mark.parametrize("nu", [0.2, 0.3, 0.4])
+def test_courant_sweep_limit_is_h_over_cp(nu):
+    # Bloch analysis of the one-point quad with lumped mass: omega_max = 2 c_p / h, so the
+    # leapfrog limit is dt = h/c_p for every nu (PHYSICS.md 2.10). White noise excites the
+    # highest mode; 3000 steps let an unstable mode grow by >> 1e10 even 2 % past the limit.
+    for c in (0.5, 0.9, 0.98):
+        sim, stats = _noise_run(c, nu)
+        assert stats["steps"] == 3000
+    for c in (1.02, 1.1):
+        with pytest.raises(SimulationError, match="energy growth|inverted|non-finite"):
+            _noise_run(c, nu)
+
+
+def test_default_courant_has_margin():
+    # the default (0.5) and the validation limit (1.0): the job file cannot ask for more
+    from hpc_mca.config import COURANT_LIMIT_GRID, JobError
+    assert COURANT_LIMIT_GRID == 1.0
+    with pytest.raises(JobError, match="courant"):
+        parse_job(BOX.format(steps=10, nu=0.3).replace("courant = 0.5", "courant = 1.05"))
+
+
+TANGLE = """
+[time]
+steps = 400
+courant = 0.5
+[[materials]]
+name = "soft"
+density = 1000.0
+young = 1e9
+poisson = 0.3
+[[blocks]]
+kind = "grid"
+material = "soft"
+x = [0.0, 0.02]
+y = [0.0, 0.02]
+cell = 0.001
+[[boundaries]]
+side = "bottom"
+type = "fixed"
+[[boundaries]]
+side = "top"
+type = "velocity"
+range = [0.009, 0.011]
+vy = -2000.0
+"""
+
+
+def test_inverted_zone_stops_the_run_naming_zone_and_step(tmp_path):
+    # a punch at 2000 m/s (>> c_p = 1160 m/s) into a soft block tangles the zones under it
+    job = tmp_path / "tangle.toml"
+    job.write_text(TANGLE)
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "out")], cwd=tmp_path)
+    assert res.returncode == 3, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.stderr
+    msg = lines[0]
+    assert msg.startswith("error: simulation stopped:")
+    assert "inverted" in msg and "zone (i=" in msg and "at step" in msg
