@@ -67,6 +67,9 @@ class Simulation:
         self.w_max = 0.0
         self.energy = (0.0, 0.0, 0.0)     # (kinetic, internal, external work) global
         self.energy_history = []          # (step, t, kinetic, internal, work) at checks
+        # fault injection for the test-suite: raise on one rank at one step
+        fault = os.environ.get("HPC_MCA_FAULT", "")          # "RANK:STEP"
+        self._fault = tuple(int(v) for v in fault.split(":")) if fault else None
         self.probes = GridProbes(job.sensors, self.geoms)
         self.recorder = None
         if job.sensors:
@@ -102,6 +105,8 @@ class Simulation:
 
     def advance(self):
         """One time step of every solver on this rank (collective)."""
+        if self._fault and self._fault == (self.world.rank, self.step):
+            raise RuntimeError(f"injected fault on rank {self.world.rank} at step {self.step}")
         dt = self._next_dt()
         dt_v = dt if self.dt_prev is None else 0.5 * (self.dt_prev + dt)
         ke, work = self.grid.advance_nodes(self.t, dt_v, dt)
@@ -176,6 +181,7 @@ class Simulation:
         zones = self.zone_count()
         return {"steps": self.step, "time": self.t, "wall_s": wall,
                 "zones": zones, "ranks": self.world.size,
+                "columns_handed_over": int(self.world.sum_array([self.grid.columns_moved])[0]),
                 "zone_steps_per_s": zones * self.step / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
                 "external_work": self.energy[2]}

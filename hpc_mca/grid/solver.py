@@ -44,6 +44,7 @@ class GridSolver:
         self.world = world
         self.strip = strip
         self.err = np.zeros(3, dtype=np.int64)
+        self.columns_moved = 0     # columns this rank handed to a neighbour (diagnostic)
         self.ranges = []     # per part: list over ranks of (start, stop)
         self.parts = []
         self.bcs = []
@@ -223,6 +224,7 @@ class GridSolver:
             if lr_count:
                 recvs += [(right, base + 0, in_r[0]), (right, base + 1, in_r[1])]
             world.exchange(sends, recvs)
+            self.columns_moved += n_left + n_right
             keep = slice(1 + n_left, n + 1 - n_right)
             na, nb = new_ranges[me]
             new = GridPart(g, na, nb, self.mats)

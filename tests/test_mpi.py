@@ -1,0 +1,105 @@
+"""Decomposition independence: bitwise-identical states on 1, 2 and 3 ranks; failures abort."""
+import numpy as np
+import pytest
+
+from helpers import ROOT, run_cli
+
+pytestmark = pytest.mark.mpi
+
+SLIDE = """
+# a periodic block pushed along x at 60 m/s by its top and bottom rows: it slides by more
+# than one strip width of a 3-rank run, so columns must be handed to the neighbours
+[time]
+steps = {steps}
+courant = 0.5
+[domain]
+periodic_x = true
+[[materials]]
+name = "steel"
+density = 7800.0
+young = 210e9
+poisson = 0.3
+[[blocks]]
+kind = "grid"
+material = "steel"
+x = [0.0, 0.03]
+y = [0.0, 0.008]
+cell = 0.001
+[grid]
+viscosity_quadratic = 2.0
+viscosity_linear = 0.1
+hourglass = 0.05
+[[boundaries]]
+side = "bottom"
+type = "velocity"
+vx = {{ type = "ramp", value = 60.0, rise = 2e-5 }}
+vy = 0.0
+[[boundaries]]
+side = "top"
+type = "velocity"
+vx = {{ type = "ramp", value = 60.0, rise = 2e-5 }}
+vy = {{ type = "ricker", amplitude = 1.0, frequency = 2e5, delay = 1e-5 }}
+[[sensors]]
+name = "mid"
+x = 0.015
+y = 0.004
+"""
+
+
+def _run(tmp_path, job_path, ranks, steps=None, extra=()):
+    out = tmp_path / f"out{ranks}"
+    dump = tmp_path / f"state{ranks}.npz"
+    args = ["run", str(job_path), "--out", str(out), "--dump-state", str(dump)]
+    if steps:
+        args += ["--steps", str(steps)]
+    res = run_cli(args + list(extra), ranks=ranks, cwd=tmp_path)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return np.load(dump), out
+
+
+def _assert_same(a, b):
+    assert a.files == b.files
+    for k in a.files:
+        assert np.array_equal(a[k], b[k]), f"{k} differs (max {np.abs(a[k] - b[k]).max()})"
+
+
+def test_lamb_bitwise_identical_on_1_2_3_ranks(tmp_path):
+    job = f"{ROOT}/jobs/lamb_grid.toml"
+    ref, _ = _run(tmp_path, job, 1, steps=300)
+    for n in (2, 3):
+        st, _ = _run(tmp_path, job, n, steps=300)
+        _assert_same(ref, st)
+
+
+def test_sliding_periodic_block_bitwise_and_hands_over_columns(tmp_path):
+    import json
+    import xarray as xr
+
+    job = tmp_path / "slide.toml"
+    job.write_text(SLIDE.format(steps=3000))
+    ref, out1 = _run(tmp_path, job, 1)
+    # displacement of the block: > 1/3 of the period (one strip width on 3 ranks)
+    dx = ref["part0_nodes"][..., 0]
+    assert dx.mean() > 0.012, dx.mean()
+    for n in (2, 3):
+        st, out = _run(tmp_path, job, n)
+        _assert_same(ref, st)
+        stats = json.loads((out / "summary.json").read_text())
+        assert stats["columns_handed_over"] >= 10, stats
+        with xr.open_dataset(out / "sensors.nc") as a, xr.open_dataset(out1 / "sensors.nc") as b:
+            assert np.array_equal(a.vx.values, b.vx.values)
+            assert np.array_equal(a.stress_intensity.values, b.stress_intensity.values)
+
+
+def test_exception_on_one_rank_aborts_all(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from helpers import mpiexec
+
+    env = dict(os.environ, HPC_MCA_FAULT="1:5", PYTHONPATH=ROOT)
+    cmd = [mpiexec(), "-n", "2", sys.executable, "-m", "hpc_mca", "run",
+           f"{ROOT}/jobs/lamb_grid.toml", "--out", str(tmp_path / "o"), "--steps", "100000"]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0
+    assert "[rank 1/2]" in res.stderr and "injected fault on rank 1 at step 5" in res.stderr
