@@ -76,7 +76,7 @@ __all__ = [
 _GL_ORDER = 8
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(_GL_ORDER)
 _PANEL_DT_FACTOR = 6.0  # panel width in time, in units of source_dt
-_MAX_BLOCK = 4_000_000  # max entries of one (time x node) block of source evaluations
+_BLOCK = 64  # time samples per block of source evaluations
 
 
 # --------------------------------------------------------------------------------------------
@@ -308,6 +308,7 @@ def lamb_surface_response(
     force: float = 1.0,
     *,
     source_start: float = 0.0,
+    source_end: float | None = None,
     source_dt: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Surface response of the 2D Lamb problem at one receiver (Cagniard-de Hoop, see module doc).
@@ -335,6 +336,11 @@ def lamb_surface_response(
     source_start : float, keyword-only
         Time (s) before which the source is zero (default 0).  The slowness integral is
         truncated at ``(max(t) - source_start)/|x|``.
+    source_end : float, keyword-only, optional
+        Time (s) after which the source (or, for velocity, its derivative) is zero, e.g.
+        ``delay + 2/f0`` for a Ricker (below 1e-15 of its peak beyond).  Only speeds the
+        computation up (the source is then evaluated on a band of nodes); ``None`` (default)
+        means the source never ends (step, ramp).
     source_dt : float, keyword-only
         Time scale (s) on which the source is smooth (a sampling interval that resolves it);
         quadrature panels are ``6 * source_dt`` wide in time.  Default: the mean spacing of
@@ -379,15 +385,25 @@ def lamb_surface_response(
     xi_max = (float(t.max()) - source_start) / X
     xi, wz, wx = _lamb_nodes(X, a, b, xiR, xi_max, _PANEL_DT_FACTOR * source_dt)
     tau = xi * X
+    order = np.argsort(tau)
+    tau, wz, wx = tau[order], wz[order], wx[order]
+    t_end = math.inf if source_end is None else float(source_end)
 
-    uz = np.empty_like(t)
-    ux = np.empty_like(t)
-    block = max(1, _MAX_BLOCK // tau.size)
-    for i0 in range(0, t.size, block):
-        tb = t[i0:i0 + block]
-        fm = np.asarray(fun(tb[:, None] - tau[None, :]), dtype=float)
-        uz[i0:i0 + block] = fm @ wz
-        ux[i0:i0 + block] = fm @ wx
+    # f(t_i - tau_j) vanishes unless source_start <= t_i - tau_j <= source_end: evaluate the
+    # source only on the band of nodes that can contribute to each block of time samples.
+    uz = np.zeros_like(t)
+    ux = np.zeros_like(t)
+    idx = np.argsort(t, kind="stable")
+    ts = t[idx]
+    for i0 in range(0, ts.size, _BLOCK):
+        tb = ts[i0:i0 + _BLOCK]
+        j_lo = int(np.searchsorted(tau, tb[0] - t_end, "left"))
+        j_hi = int(np.searchsorted(tau, tb[-1] - source_start, "right"))
+        if j_hi > j_lo:
+            tj = tau[j_lo:j_hi]
+            fm = np.asarray(fun(tb[:, None] - tj[None, :]), dtype=float)
+            uz[idx[i0:i0 + _BLOCK]] = fm @ wz[j_lo:j_hi]
+            ux[idx[i0:i0 + _BLOCK]] = fm @ wx[j_lo:j_hi]
 
     mu = float(rho) * cs * cs
     uz *= force * b * b / (math.pi * mu)

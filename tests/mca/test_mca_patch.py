@@ -124,8 +124,9 @@ def test_uniaxial_strain_finite_square_exact():
     hold to round-off (tolerance 1e-10 as above; 200 accumulated increments add ~1e-14)."""
     mat, s = _lattice("square", 0.3)
     drv = _Affine(s)
+    dt = s.stable_dt(0.5)     # rotations are integrated: respect the rotational limit
     for k in range(1, 201):
-        drv.step(np.diag([1.0 + 0.01 * k / 200, 1.0]), dt=1.0)
+        drv.step(np.diag([1.0 + 0.01 * k / 200, 1.0]), dt)
     p = s.p
     horiz = np.abs(p["ny"]) < 0.5
     e_acc = p["eps_ij"][horiz]
@@ -146,8 +147,9 @@ def test_uniaxial_strain_finite_hex(kind):
     mat, s = _lattice(kind, 0.3)
     drv = _Affine(s)
     eps = 1e-4
+    dt = s.stable_dt(0.5)
     for k in range(1, 51):
-        drv.step(np.diag([1.0 + eps * k / 50, 1.0]), dt=1.0)
+        drv.step(np.diag([1.0 + eps * k / 50, 1.0]), dt)
     a = s.a
     assert np.max(np.abs(a["sxx"] / (mat.M * eps) - 1)) < 3 * eps
     assert np.max(np.abs(a["syy"] / (mat.lam * eps) - 1)) < 3 * eps
@@ -175,7 +177,8 @@ def test_rigid_rotation_no_stress(kind):
     r and q sums over 400 steps)."""
     mat, s = _lattice(kind, 0.3)
     drv = _Affine(s)
-    _rigid_rotation(s, drv, omega=np.pi / 2 / 400, nsteps=400, dt=1.0)
+    dt = s.stable_dt(0.5)
+    _rigid_rotation(s, drv, omega=np.pi / 2 / 400 / dt, nsteps=400, dt=dt)
     for k in ("sxx", "syy", "sxy", "szz"):
         assert np.max(np.abs(s.a[k])) < 1e-12 * mat.G
     assert np.allclose(s.a["theta"], np.pi / 2, rtol=1e-12)
@@ -188,10 +191,11 @@ def test_rigid_rotation_rotates_stress(kind):
     stresses live in the pair frame, so this holds to round-off (tolerance 1e-10 rel.)."""
     mat, s = _lattice(kind, 0.3)
     drv = _Affine(s)
+    dt = s.stable_dt(0.5)
     for k in range(1, 21):
-        drv.step(np.diag([1.0 + 1e-3 * k / 20, 1.0]), dt=1.0)
+        drv.step(np.diag([1.0 + 1e-3 * k / 20, 1.0]), dt)
     before = {k: s.a[k].copy() for k in ("sxx", "syy", "sxy", "szz")}
-    _rigid_rotation(s, drv, omega=np.pi / 2 / 300, nsteps=300, dt=1.0)
+    _rigid_rotation(s, drv, omega=np.pi / 2 / 300 / dt, nsteps=300, dt=dt)
     ref = np.max(np.abs(before["sxx"]))
     assert np.max(np.abs(s.a["syy"] - before["sxx"])) < 1e-10 * ref
     assert np.max(np.abs(s.a["sxx"] - before["syy"])) < 1e-10 * ref
@@ -204,8 +208,10 @@ def test_simple_shear_rotation_dynamic(kind):
     """Simple shear ramped smoothly to gamma = 1e-4 (translations prescribed, rotations free
     from the torques, omega(0) = 0): the automata must follow the material rotation
     theta = -gamma/2. The rotational mode is an undamped oscillator with period ~ 2.5
-    (d/c_s); a C1 ramp over 4000 steps (~1000 periods) leaves a residual oscillation
-    of relative size ~ (T_rot/T_ramp)^2 ~ 1e-6; tolerance 1e-4 relative."""
+    (d/c_s); a ramp with zero rate at both ends over 4000 steps (~300 periods) leaves a
+    residual oscillation of relative size <~ (T_rot/T_ramp)^2 ~ 1e-5 (measured 2e-9);
+    finite-strain terms are O(gamma) = 1e-4 relative for sigma_xy (measured 4e-9).
+    Tolerance 1e-5 relative for both."""
     mat, s = _lattice(kind, 0.3)
     drv = _Affine(s)
     dt = s.stable_dt(0.5)
@@ -215,5 +221,5 @@ def test_simple_shear_rotation_dynamic(kind):
         g = g0 * (t - np.sin(2 * np.pi * t) / (2 * np.pi))
         drv.step(np.array([[1.0, g], [0.0, 1.0]]), dt)
     a = s.a
-    assert np.max(np.abs(a["theta"] / (-0.5 * g0) - 1.0)) < 1e-4
-    assert np.max(np.abs(a["sxy"] / (mat.G * g0) - 1.0)) < 1e-4
+    assert np.max(np.abs(a["theta"] / (-0.5 * g0) - 1.0)) < 1e-5
+    assert np.max(np.abs(a["sxy"] / (mat.G * g0) - 1.0)) < 1e-5
