@@ -27,6 +27,9 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
                    vx/vy (velocity, m/s), tx/ty (traction, Pa): histories (see history.py)
     [[sensors]]    name*, x*, y* inside the domain
     [output]       dir (default "output"), sensor_interval int >= 1, progress_interval >= 0
+    [checkpoint]   every_steps int >= 0, every_time s >= 0, every_wall s >= 0 (0 = off),
+                   keep int >= 1 (default 3), method "auto"|"mpio"|"gather", dir (default
+                   "<output dir>/checkpoints")
 
 Modules: :mod:`.errors` (JobError), :mod:`.fields` (typed readers), :mod:`.history`
 (time functions), :mod:`.model` (dataclasses), :mod:`.sections` (per-section parsers),
@@ -36,13 +39,14 @@ from .errors import JobError
 from .history import HISTORY_KINDS, History
 from .loader import load_job, parse_job
 from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
-                    GridOptions, Job, Material, OutputSpec, Sensor, TimeSpec)
+                    CheckpointSpec, GridOptions, Job, Material, OutputSpec, Sensor, TimeSpec)
 from .sections import COURANT_LIMIT_GRID, COURANT_LIMIT_MCA
 
 SCHEMA_VERSION = 1
 """Version of the job-file schema this loader implements."""
 
 __all__ = ["load_job", "parse_job", "JobError", "Job", "Material", "Block", "Boundary",
-           "History", "Sensor", "TimeSpec", "GridOptions", "OutputSpec", "SCHEMA_VERSION",
+           "History", "Sensor", "TimeSpec", "GridOptions", "OutputSpec", "CheckpointSpec",
+           "SCHEMA_VERSION",
            "HISTORY_KINDS", "BLOCK_KINDS", "BOUNDARY_TYPES", "PACKINGS", "SIDES",
            "COURANT_LIMIT_GRID", "COURANT_LIMIT_MCA"]

@@ -29,9 +29,10 @@ def _build(data: dict, text: str, source: str) -> Job:
     boundaries = sections.parse_boundaries(root, bounds, periodic_x)
     sensors = sections.parse_sensors(root, bounds)
     output = sections.parse_output(root)
+    checkpoint = sections.parse_checkpoint(root)
     return Job(name=name, description=description, source=source, text=text, time=time,
                periodic_x=periodic_x, materials=materials, blocks=blocks, grid=grid,
-               boundaries=boundaries, sensors=sensors, output=output)
+               boundaries=boundaries, sensors=sensors, output=output, checkpoint=checkpoint)
 
 
 def parse_job(text: str, source: str = "job.toml") -> Job:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from .history import History
 
 __all__ = ["Material", "Block", "Boundary", "Sensor", "TimeSpec", "GridOptions",
-           "OutputSpec", "Job", "BLOCK_KINDS", "PACKINGS", "SIDES", "BOUNDARY_TYPES"]
+           "OutputSpec", "CheckpointSpec", "Job", "BLOCK_KINDS", "PACKINGS", "SIDES", "BOUNDARY_TYPES"]
 
 BLOCK_KINDS = ("grid", "mca")
 """``grid``: Wilkins finite-difference zones; ``mca``: movable cellular automata."""
@@ -213,6 +213,30 @@ class OutputSpec:
 
 
 @dataclass(frozen=True)
+class CheckpointSpec:
+    """When and where to write restart checkpoints (all cadences may be combined).
+
+    every_steps : steps between checkpoints, 0 = off
+    every_time : simulated seconds between checkpoints, 0 = off
+    every_wall : wall-clock seconds between checkpoints, 0 = off
+    keep : how many valid checkpoints to keep (the newest ones), >= 1
+    method : "auto" (MPI-IO when h5py has it and there are several ranks), "mpio", "gather"
+    dir : checkpoint directory; "" = ``<output dir>/checkpoints``
+    """
+
+    every_steps: int = 0
+    every_time: float = 0.0
+    every_wall: float = 0.0
+    keep: int = 3
+    method: str = "auto"
+    dir: str = ""
+
+    @property
+    def enabled(self) -> bool:
+        return self.every_steps > 0 or self.every_time > 0 or self.every_wall > 0
+
+
+@dataclass(frozen=True)
 class Job:
     """A complete, validated job.
 
@@ -236,6 +260,7 @@ class Job:
     boundaries: tuple[Boundary, ...]
     sensors: tuple[Sensor, ...]
     output: OutputSpec
+    checkpoint: CheckpointSpec = CheckpointSpec()
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:

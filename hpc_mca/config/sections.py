@@ -12,13 +12,14 @@ from .fields import Table, fmt_num, unknown_key_error
 from .geometry import AREA_RTOL, LATTICE_TOL
 from .history import parse_history
 from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
-                    GridOptions, Material, OutputSpec, Sensor, TimeSpec)
+                    CheckpointSpec, GridOptions, Material, OutputSpec, Sensor, TimeSpec)
 
 __all__ = ["ROOT_KEYS", "parse_header", "parse_domain", "parse_materials", "parse_blocks",
-           "parse_time", "parse_grid", "parse_boundaries", "parse_sensors", "parse_output"]
+           "parse_time", "parse_grid", "parse_boundaries", "parse_sensors", "parse_output",
+           "parse_checkpoint"]
 
 ROOT_KEYS = ("job", "time", "domain", "materials", "blocks", "grid", "boundaries",
-             "sensors", "output")
+             "sensors", "output", "checkpoint")
 JOB_KEYS = ("name", "description")
 TIME_KEYS = ("end", "steps", "courant")
 DOMAIN_KEYS = ("periodic_x",)
@@ -31,6 +32,8 @@ BOUNDARY_COMPONENTS = {"free": (), "fixed": (), "velocity": ("vx", "vy"),
 BOUNDARY_KEYS = BOUNDARY_BASE_KEYS + ("vx", "vy", "tx", "ty")
 SENSOR_KEYS = ("name", "x", "y")
 OUTPUT_KEYS = ("dir", "sensor_interval", "progress_interval")
+CHECKPOINT_KEYS = ("every_steps", "every_time", "every_wall", "keep", "method", "dir")
+CHECKPOINT_METHODS = ("auto", "mpio", "gather")
 
 COURANT_LIMIT_GRID = 1.0
 """Courant bound of the explicit Wilkins scheme (dt <= h / c_p)."""
@@ -253,3 +256,17 @@ def parse_output(root: Table) -> OutputSpec:
                       sensor_interval=t.integer("sensor_interval", 1, ge=1),
                       progress_interval=t.integer("progress_interval", 0, ge=0))
 
+
+
+def parse_checkpoint(root: Table) -> CheckpointSpec:
+    """``[checkpoint]`` (optional)."""
+    t = root.subtable("checkpoint")
+    if t is None:
+        return CheckpointSpec()
+    t.check_keys(CHECKPOINT_KEYS)
+    return CheckpointSpec(every_steps=t.integer("every_steps", 0, ge=0),
+                          every_time=t.number("every_time", 0.0, ge=0),
+                          every_wall=t.number("every_wall", 0.0, ge=0),
+                          keep=t.integer("keep", 3, ge=1),
+                          method=t.string("method", "auto", choices=CHECKPOINT_METHODS),
+                          dir=t.string("dir", "", nonempty=False))

@@ -3,7 +3,7 @@
 Bar along x, periodic in y (so the interior is in uniaxial *strain*: sigma_yy = sigma_zz =
 beta sigma_xx, beta = lambda/(lambda+2G)), end columns coupled and pulled apart at constant
 velocity after a smooth ramp, grips (4 automata deep, unbreakable) at both ends, a one
-automaton wide weak band in the middle, the rest of the bar 25 % stronger.
+automaton wide weak band in the middle, the rest of the bar twice as strong.
 
 Predicted breaking stress sigma_xx = s_b from the criterion on that stress state:
   Drucker-Prager: 0.5(a+1) s_int + 1.5(a-1) s_mean = sigma_c with s_int = (1-beta) s,
@@ -38,7 +38,7 @@ def _s_break(mat):
 def test_tension_bar_breaks_at_strength(kind, crit):
     st = 1e-3
     weak = _material(crit, st)
-    strong = _material(crit, 1.25 * st)
+    strong = _material(crit, 2.0 * st)
     grip = Material.from_G_nu(1.0, 0.3, 1.0)
     nx, ny = 25, 4
     pk = make_packing(kind, nx, ny, 1.0, periodic=(False, True))
@@ -81,8 +81,9 @@ def test_tension_bar_breaks_at_strength(kind, crit):
     # the grip perturbation of the mean-stress closure (surface automata, W != 2) has decayed
     # to < 0.2 % at 4 automata, one step adds s_b/2500: 1 % tolerance (measured 0.1-0.2 %).
     assert abs(s_at_break / sb - 1) < 0.01
-    # exactly the links touching the weak band broke, nothing else (the strong part has a
-    # 25 % margin against the release waves)
+    # exactly the links touching the weak band broke, nothing else: the strong part has a
+    # factor 2 margin against the release waves (the sudden cut makes the fragments ring
+    # between about +s_b and -s_b, with a ~20 % lattice (Gibbs-type) overshoot of the step)
     p = s.p
     linked_now = set(zip(p["gid_i"][p["state"] == 1], p["gid_j"][p["state"] == 1]))
     broken = links0 - linked_now
