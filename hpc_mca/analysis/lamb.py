@@ -48,9 +48,11 @@ only ever sampled (never differentiated or interpolated):
   of the catastrophic cancellation of ``(2 xi^2 - b^2)^2 - 4 xi^2 A B`` at large ``xi``.
 
 The panel width in time (``xi X``) is at most ``6 * source_dt`` with 8 Gauss points per panel,
-so the result is accurate (errors ~1e-8 relative) for any source that is smooth on the scale
-``source_dt`` (default: the mean sampling interval of ``t``).  Cost: one evaluation of the
-source per (time sample, node); about 0.05 s per receiver for 2000 samples.
+so the result is accurate for any source that is smooth on the scale ``source_dt`` (default:
+the mean sampling interval of ``t``): relative L2 error ~3e-7 with 5 samples per Ricker period
+and ~1e-10 with 10 or more, at |x| = 10 dominant S wavelengths.  Cost: one evaluation of the
+source per (time sample, node) in the band where the source is nonzero; about 0.01-0.02 s per
+receiver for 2000 samples (Ricker, one CPU core).
 
 All quantities are SI: m, s, kg/m^3, Pa, N/m.
 """
