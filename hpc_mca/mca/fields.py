@@ -72,6 +72,8 @@ AUTOMATON_FIELDS: dict[str, tuple] = {
     # --- per-step work arrays
     "dsm":       (np.float64, "Pa",     "work",  "d(sigma_mean) of this step, stage (b)"),
     "wsum":      (np.float64, "1",      "work",  "W_i = sum of active Love weights, stage (b)"),
+    "rsm":       (np.float64, "Pa",     "work",  "mean stress used by the plastic return, stage (d)"),
+    "rM":        (np.float64, "1",      "work",  "plastic return factor M (1: elastic), stage (d)"),
     "fx":        (np.float64, "N m-1",  "work",  "total force x at t^n, stage (f)"),
     "fy":        (np.float64, "N m-1",  "work",  "total force y at t^n, stage (f)"),
     "tq":        (np.float64, "N",      "work",  "total torque at t^n, stage (f)"),

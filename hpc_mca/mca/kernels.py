@@ -248,8 +248,8 @@ def max_disp2_kernel(x, y, xb, yb):
 # (a) pair kinematics
 @njit(cache=True)
 def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
-                           sig_ij, sig_ji, tau_ij, tau_ji, work,
-                           x, y, vx, vy, omega, mat, mat_G, mat_overlap,
+                           sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij,
+                           gam_ji, strength, x, y, vx, vy, omega, mat, mat_G, mat_overlap,
                            box, px, py, dt,
                            nx, ny, rcur, dh, dl, de0_ij, de0_ji):
     """Stage (a). Reads positions R^n, velocities V^{n-1/2}, omega^{n-1/2} of both members.
@@ -257,7 +257,9 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     Writes n, r, dh = r^n - r^{n-1}, dl (1.3 kinematics, rotation included), the elastic
     partition de0 (scheme E step 1); switches NEAR -> CONTACT on touch (h < 0; q set to q0 and
     r_prev to q0_ij + q0_ji so the first increment is the overlap) and CONTACT -> NEAR on
-    separation (sigma = tau = 0). Returns the index of the overlapping pair with the smallest
+    separation (sigma = tau = 0). A new contact starts without history (accumulated pair
+    strains and work zeroed, strength 1), so nothing depends on when a NEAR candidate was
+    created by a neighbour rebuild. Returns the index of the overlapping pair with the smallest
     (gid_i, gid_j), or -1.
     """
     npair = pi.shape[0]
@@ -295,6 +297,11 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
             tau_ij[p] = 0.0
             tau_ji[p] = 0.0
             work[p] = 0.0
+            eps_ij[p] = 0.0
+            eps_ji[p] = 0.0
+            gam_ij[p] = 0.0
+            gam_ji[p] = 0.0
+            strength[p] = 1.0
             q_ij[p] = q0_ij[p]
             q_ji[p] = q0_ji[p]
             r_prev[p] = r0
@@ -431,11 +438,13 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
 @njit(cache=True)
 def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
                             sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H,
-                            dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p):
+                            dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM):
     """Stage (d). Love stress (1.5) with reference weights from i's own half values,
     symmetrised; sigma_zz += D d(sigma_mean); von Mises radial return (1.11) on
     (sxx, syy, sxy, szz) mapped back to i's halves: sigma_ic <- s_m + M(sigma_ic - s_m),
-    tau_ic <- M tau_ic. Writes only i's own pair halves (no race between automata).
+    tau_ic <- M tau_ic. Writes only i's own pair halves (no race between automata), and the
+    return parameters rsm (s_m used) and rM (M, 1 if elastic) so that a rank holding i as a
+    ghost can apply the same correction to i's halves (``ghost_return_kernel``).
     """
     n = row_ptr.shape[0] - 1
     for a in range(n):
@@ -477,10 +486,13 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
         sm = (axx + ayy + zz) / 3.0
         si = von_mises(axx, ayy, zz, bxy)
         Y = mat_Y0[m] + mat_H[m] * eps_p[a]
+        rsm[a] = sm
+        rM[a] = 1.0
         if si > Y:
             Hm = mat_H[m]
             dep = (si - Y) / (3.0 * mat_G[m] + Hm)
             M = (Y + Hm * dep) / si
+            rM[a] = M
             for k in range(row_ptr[a], row_ptr[a + 1]):
                 p = col_pair[k]
                 if state[p] < 0:
@@ -507,6 +519,24 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
         sint[a] = si
 
 
+@njit(cache=True)
+def ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji):
+    """MPI helper for stage (d): apply the plastic return of ghost automata (local index >=
+    n_owned, rsm/rM received from their owners) to the ghosts' halves of local pairs, with
+    the same arithmetic as ``automaton_stress_kernel`` (bitwise identical to the owner's)."""
+    for p in range(pi.shape[0]):
+        if state[p] < 0:
+            continue
+        i = pi[p]
+        j = pj[p]
+        if i >= n_owned and rM[i] != 1.0:
+            sig_ij[p] = rsm[i] + rM[i] * (sig_ij[p] - rsm[i])
+            tau_ij[p] = rM[i] * tau_ij[p]
+        if j >= n_owned and rM[j] != 1.0:
+            sig_ji[p] = rsm[j] + rM[j] * (sig_ji[p] - rsm[j])
+            tau_ji[p] = rM[j] * tau_ji[p]
+
+
 # --------------------------------------------------------------------------------------------
 # (e) fracture and bonding
 @njit(cache=True)
@@ -526,12 +556,13 @@ def _breaks(c, f, sm, si, h, sc, st, scrit, hbreak):
 def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_ji,
                             tau_ij, tau_ji, strength, work, mat,
                             mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu,
-                            mat_bond, mat_sbond, mat_vbond, mat_weld,
+                            mat_bond, mat_sbond, mat_hbond, mat_vbond, mat_weld,
                             sxx, syy, sxy, szz, dt):
     """Stage (e). Linked pairs: criterion of either member's material on the symmetric pair
     stress 1/2(sigma^i + sigma^j) (Love stresses after (d)); a broken pair becomes a contact
     if h < 0 (tension dropped, Coulomb applied) else NEAR. Contacts present at entry of two
-    bondable materials link when -sigma_hat >= sigma_bond and |dl|/dt <= v_bond.
+    bondable materials link when (-sigma_hat >= sigma_bond or h <= -h_bond) and
+    |dl|/dt <= v_bond (thresholds: mean of the two materials).
     Returns (n_broken, n_bonded).
     """
     nb = 0
@@ -583,9 +614,10 @@ def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_j
         else:
             if mat_bond[mi] != 0 and mat_bond[mj] != 0:
                 sb = 0.5 * (mat_sbond[mi] + mat_sbond[mj])
+                hb = 0.5 * (mat_hbond[mi] + mat_hbond[mj])
                 vb = 0.5 * (mat_vbond[mi] + mat_vbond[mj])
                 shat = 0.5 * (sig_ij[p] + sig_ji[p])
-                if -shat >= sb and abs(dl[p]) <= vb * dt:
+                if (-shat >= sb or h <= -hb) and abs(dl[p]) <= vb * dt:
                     state[p] = 1
                     strength[p] = min(mat_weld[mi], mat_weld[mj])
                     nw += 1
@@ -698,12 +730,13 @@ def pair_energy_kernel(state, work):
 # The tuples are built in this order by MCASystem (names listed here, next to the unpacking).
 DRIVER_A = ("gid", "x", "y", "vx", "vy", "theta", "omega", "mass", "inertia", "mat",
             "coupled", "sxx", "syy", "sxy", "szz", "smean", "sint", "smean_acc", "eps_p",
-            "fx_ext", "fy_ext", "tq_ext", "dsm", "wsum", "fx", "fy", "tq", "xb", "yb")
+            "fx_ext", "fy_ext", "tq_ext", "dsm", "wsum", "rsm", "rM", "fx", "fy", "tq", "xb",
+            "yb")
 DRIVER_P = ("i", "j", "state", "q_ij", "q_ji", "q0_ij", "q0_ji", "r_prev", "sig_ij",
             "sig_ji", "tau_ij", "tau_ji", "S", "w_ij", "w_ji", "eps_ij", "eps_ji", "gam_ij",
             "gam_ji", "strength", "work", "nx", "ny", "rcur", "dh", "dl", "de0_ij", "de0_ji")
 DRIVER_M = ("G", "D", "Y0", "H", "fcrit", "sigma_c", "sigma_t", "sigma_crit", "h_break",
-            "mu", "bondable", "sigma_bond", "v_bond", "weld_factor", "overlap_frac")
+            "mu", "bondable", "sigma_bond", "h_bond", "v_bond", "weld_factor", "overlap_frac")
 
 
 @njit(cache=True)
@@ -714,28 +747,31 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
     without stepping. Returns (steps_done, status, bad_pair, n_broken, n_bonded);
     status 2 = overlap (the step was not completed). ``ke_trace``/``ee_trace`` (length >=
     nsteps, or 0 to skip) receive the kinetic energy at t^n and the pair work after each step.
+    The last element of the returned tuple is the kinetic energy at t^n of the last step.
     """
     (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
-     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, fx, fy, tq,
+     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
      xb, yb) = A
     (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
      w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
-    (mG, mD, mY0, mH, mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mvb, mweld, movl) = M
+    (mG, mD, mY0, mH, mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd, mvb, mweld,
+     movl) = M
     ntr = ke_trace.shape[0]
     nbt = 0
     nwt = 0
+    ke = np.nan
     for n in range(nsteps):
         if check_rebuild != 0:
             if max_disp2_kernel(x, y, xb, yb) > half_skin2:
-                return n, 1, -1, nbt, nwt
+                return n, 1, -1, nbt, nwt, ke
         bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
-                                     sig_ij, sig_ji, tau_ij, tau_ji, work,
-                                     x, y, vx, vy, omega, mat, mG, movl, box, px, py, dt,
+                                     sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
+                                     gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, mG, movl, box, px, py, dt,
                                      nx, ny, rcur, dh, dl, de0_ij, de0_ji)
         if bad >= 0:
-            return n, 2, bad, nbt, nwt
+            return n, 2, bad, nbt, nwt, ke
         mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
                            mat, mG, mD, dsm, wsum)
         pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
@@ -743,11 +779,12 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
                            work, S, mat, mG, mD, mmu, dsm)
         automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
                                 sig_ij, sig_ji, tau_ij, tau_ji, mat, mG, mD, mY0, mH,
-                                dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p)
+                                dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
+                                rsm, rM)
         nb, nw = fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij,
                                          sig_ji, tau_ij, tau_ji, strength, work, mat,
-                                         mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mvb,
-                                         mweld, sxx, syy, sxy, szz, dt)
+                                         mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd,
+                                         mvb, mweld, sxx, syy, sxy, szz, dt)
         nbt += nb
         nwt += nw
         force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
@@ -757,4 +794,4 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
         if n < ntr:
             ke_trace[n] = ke
             ee_trace[n] = pair_energy_kernel(state, work)
-    return nsteps, 0, -1, nbt, nwt
+    return nsteps, 0, -1, nbt, nwt, ke

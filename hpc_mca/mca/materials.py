@@ -26,9 +26,10 @@ class Material:
     fracture : "none", "drucker_prager" (sigma_c, sigma_t), "stress_intensity"
         (sigma_crit) or "pair_strain" (h_break, m).
     mu : Coulomb friction coefficient of unlinked contacts.
-    bondable, sigma_bond, v_bond, weld_factor : bonding of unlinked contacts (1.14): a contact
-        of two bondable materials links when -sigma >= sigma_bond and |dl|/dt <= v_bond; the
-        new link's strength is weld_factor x the material strength.
+    bondable, sigma_bond, h_bond, v_bond, weld_factor : bonding of unlinked contacts (1.14):
+        a contact of two bondable materials links when (-sigma_hat >= sigma_bond or
+        h <= -h_bond) and |dl|/dt <= v_bond; the new link keeps q, sigma, tau and its
+        strength is weld_factor x the material strength.
     overlap_frac : overlap guard; a pair with r < overlap_frac (q0_ij + q0_ji) stops the run.
     """
 
@@ -46,6 +47,7 @@ class Material:
     mu: float = 0.0
     bondable: bool = False
     sigma_bond: float = INF
+    h_bond: float = INF
     v_bond: float = INF
     weld_factor: float = 1.0
     overlap_frac: float = 0.5
@@ -104,7 +106,7 @@ MATERIAL_COLUMNS = {
     "G": np.float64, "K": np.float64, "D": np.float64, "rho": np.float64,
     "Y0": np.float64, "H": np.float64, "fcrit": np.int64, "sigma_c": np.float64,
     "sigma_t": np.float64, "sigma_crit": np.float64, "h_break": np.float64, "mu": np.float64,
-    "bondable": np.int64, "sigma_bond": np.float64, "v_bond": np.float64,
+    "bondable": np.int64, "sigma_bond": np.float64, "h_bond": np.float64, "v_bond": np.float64,
     "weld_factor": np.float64, "overlap_frac": np.float64,
 }
 
@@ -136,6 +138,7 @@ class MaterialTable:
             self.mu[k] = m.mu
             self.bondable[k] = 1 if m.bondable else 0
             self.sigma_bond[k] = m.sigma_bond
+            self.h_bond[k] = m.h_bond
             self.v_bond[k] = m.v_bond
             self.weld_factor[k] = m.weld_factor
             self.overlap_frac[k] = m.overlap_frac

@@ -142,7 +142,7 @@ def block(kind: str, x0: float, x1: float, y0: float, y1: float, d: float, mater
             return c
         return int(math.floor((L - first) / s + 1e-9)) + 1
 
-    nx = count(Lx, sx, periodic[0], d if kind != "hex_y" else d)
+    nx = count(Lx, sx, periodic[0], d)      # first and last centre d/2 inside the block
     ny = count(Ly, sy, periodic[1], d)
     # shifted rows/columns of the hex packings may stick out by d/2: drop those automata
     tol = 1e-9 * d

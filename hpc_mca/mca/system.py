@@ -1,13 +1,11 @@
 """Serial MCA system: owns the struct-of-arrays state and runs the stage kernels."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from . import kernels as K
 from .box import Box
-from .fields import (AUTOMATON_FIELDS, PAIR_FIELDS, LINKED, NEAR, STATUS_OK, STATUS_OVERLAP,
+from .fields import (AUTOMATON_FIELDS, PAIR_FIELDS, LINKED, NEAR, STATUS_OVERLAP,
                      STATUS_REBUILD, allocate, field_names)
 from .materials import Material, MaterialTable
 from .packing import Packing
@@ -247,51 +245,94 @@ class MCASystem:
         stresses, forces (a['fx'], a['fy'] at t^n) and rotation are computed.
         """
         self._maybe_rebuild()
+        self.stage_kinematics(dt)        # (a)
+        self.stage_mean_stress()         # (b)
+        self.stage_pair_update()         # (c)
+        self.stage_automaton_stress()    # (d)
+        self.stage_fracture_bonding(dt)  # (e)
+        self.stage_forces()              # (f)
+        self.stage_integrate(dt, advance_coupled)  # (g)
+        self.nstep += 1
+        self.time += dt
+
+    # Stage methods. ``n_owned`` (per-automaton stages): only automata 0..n_owned-1 are
+    # processed (an MPI layer stores owned automata first and ghosts after them).
+    def _rows(self, n_owned):
+        return self.row_ptr if n_owned is None else self.row_ptr[:n_owned + 1]
+
+    def stage_kinematics(self, dt):
+        """(a) per pair: r, n, dh, dl, contact switching, de0. Raises MCAError on overlap."""
         a, p, mt, b = self.a, self.p, self.mt, self.box
-        rp, cp, cs = self.row_ptr, self.col_pair, self.col_side
-        # (a) pair kinematics
         bad = K.pair_kinematics_kernel(
             p["i"], p["j"], a["gid"], p["state"], p["q_ij"], p["q_ji"], p["q0_ij"], p["q0_ji"],
             p["r_prev"], p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"], p["work"],
-            a["x"], a["y"], a["vx"], a["vy"], a["omega"], a["mat"], mt.G, mt.overlap_frac,
+            p["eps_ij"], p["eps_ji"], p["gam_ij"], p["gam_ji"], p["strength"], a["x"], a["y"],
+            a["vx"], a["vy"], a["omega"], a["mat"], mt.G, mt.overlap_frac,
             b.arr, b.px, b.py, dt,
             p["nx"], p["ny"], p["rcur"], p["dh"], p["dl"], p["de0_ij"], p["de0_ji"])
         if bad >= 0:
             raise self._overlap_error(bad)
-        # (b) mean-stress increment
-        K.mean_stress_kernel(rp, cp, cs, p["state"], p["w_ij"], p["w_ji"], p["de0_ij"],
-                             p["de0_ji"], a["mat"], mt.G, mt.D, a["dsm"], a["wsum"])
-        # (c) split, pair stresses, contact rules
+
+    def stage_mean_stress(self, n_owned=None):
+        """(b) per automaton: d(sigma_mean) (1.4) and W_i."""
+        a, p, mt = self.a, self.p, self.mt
+        K.mean_stress_kernel(self._rows(n_owned), self.col_pair, self.col_side, p["state"],
+                             p["w_ij"], p["w_ji"], p["de0_ij"], p["de0_ji"], a["mat"], mt.G,
+                             mt.D, a["dsm"], a["wsum"])
+
+    def stage_pair_update(self):
+        """(c) per pair: split (1.3), pair stresses, q, contact rules, work."""
+        a, p, mt = self.a, self.p, self.mt
         K.pair_update_kernel(
             p["i"], p["j"], p["state"], p["q_ij"], p["q_ji"], p["r_prev"], p["rcur"], p["dh"],
             p["dl"], p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"], p["eps_ij"],
             p["eps_ji"], p["gam_ij"], p["gam_ji"], p["work"], p["S"], a["mat"], mt.G, mt.D,
             mt.mu, a["dsm"])
-        # (d) averaged stress and plasticity
+
+    def stage_automaton_stress(self, n_owned=None):
+        """(d) per automaton: Love stress, sigma_zz, von Mises return on own pair halves."""
+        a, p, mt = self.a, self.p, self.mt
         K.automaton_stress_kernel(
-            rp, cp, cs, p["state"], p["nx"], p["ny"], p["w_ij"], p["w_ji"], p["sig_ij"],
-            p["sig_ji"], p["tau_ij"], p["tau_ji"], a["mat"], mt.G, mt.D, mt.Y0, mt.H,
-            a["dsm"], a["sxx"], a["syy"], a["sxy"], a["szz"], a["smean"], a["sint"],
-            a["smean_acc"], a["eps_p"])
-        # (e) fracture and bonding
+            self._rows(n_owned), self.col_pair, self.col_side, p["state"], p["nx"], p["ny"],
+            p["w_ij"], p["w_ji"], p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"], a["mat"],
+            mt.G, mt.D, mt.Y0, mt.H, a["dsm"], a["sxx"], a["syy"], a["sxy"], a["szz"],
+            a["smean"], a["sint"], a["smean_acc"], a["eps_p"], a["rsm"], a["rM"])
+
+    def stage_ghost_return(self, n_owned):
+        """MPI helper after (d): apply the received (rsm, rM) of ghosts to their pair halves."""
+        a, p = self.a, self.p
+        K.ghost_return_kernel(p["i"], p["j"], p["state"], n_owned, a["rsm"], a["rM"],
+                              p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"])
+
+    def stage_fracture_bonding(self, dt):
+        """(e) per pair: fracture of linked pairs, bonding of contacts."""
+        a, p, mt = self.a, self.p, self.mt
         nb, nw = K.fracture_bonding_kernel(
             p["i"], p["j"], p["state"], p["rcur"], p["q0_ij"], p["q0_ji"], p["dl"],
             p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"], p["strength"], p["work"],
             a["mat"], mt.fcrit, mt.sigma_c, mt.sigma_t, mt.sigma_crit, mt.h_break, mt.mu,
-            mt.bondable, mt.sigma_bond, mt.v_bond, mt.weld_factor,
+            mt.bondable, mt.sigma_bond, mt.h_bond, mt.v_bond, mt.weld_factor,
             a["sxx"], a["syy"], a["sxy"], a["szz"], dt)
         self.n_broken += nb
         self.n_bonded += nw
-        # (f) forces and torques
-        K.force_kernel(rp, cp, cs, p["state"], p["nx"], p["ny"], p["S"], p["q_ij"], p["q_ji"],
-                       p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"], a["fx_ext"],
-                       a["fy_ext"], a["tq_ext"], a["fx"], a["fy"], a["tq"])
-        # (g) leapfrog
-        self.ke_tn = K.integrate_kernel(a["coupled"], a["mass"], a["inertia"], a["fx"],
-                                        a["fy"], a["tq"], a["x"], a["y"], a["vx"], a["vy"],
-                                        a["theta"], a["omega"], dt, int(advance_coupled))
-        self.nstep += 1
-        self.time += dt
+        return nb, nw
+
+    def stage_forces(self, n_owned=None):
+        """(f) per automaton: forces and torques at t^n (+ external)."""
+        a, p = self.a, self.p
+        K.force_kernel(self._rows(n_owned), self.col_pair, self.col_side, p["state"], p["nx"],
+                       p["ny"], p["S"], p["q_ij"], p["q_ji"], p["sig_ij"], p["sig_ji"],
+                       p["tau_ij"], p["tau_ji"], a["fx_ext"], a["fy_ext"], a["tq_ext"],
+                       a["fx"], a["fy"], a["tq"])
+
+    def stage_integrate(self, dt, advance_coupled=False, n_owned=None):
+        """(g) leapfrog (translation of non-coupled automata, rotation of all)."""
+        a = self.a
+        s = slice(None) if n_owned is None else slice(0, n_owned)
+        self.ke_tn = K.integrate_kernel(a["coupled"][s], a["mass"][s], a["inertia"][s],
+                                        a["fx"][s], a["fy"][s], a["tq"][s], a["x"][s],
+                                        a["y"][s], a["vx"][s], a["vy"][s], a["theta"][s],
+                                        a["omega"][s], dt, int(advance_coupled))
 
     def run(self, nsteps: int, dt: float, advance_coupled: bool = False, trace: bool = False):
         """``nsteps`` steps with the numba driver (same kernels and order as :meth:`step`,
@@ -308,7 +349,7 @@ class MCASystem:
             A = tuple(self.a[k] for k in K.DRIVER_A)
             P = tuple(self.p[k] for k in K.DRIVER_P)
             C = (self.row_ptr, self.col_pair, self.col_side)
-            nd, status, bad, nb, nw = K.run_steps_kernel(
+            nd, status, bad, nb, nw, ke_last = K.run_steps_kernel(
                 nsteps - done, dt, int(advance_coupled), (0.5 * self.skin) ** 2,
                 int(self.contacts), self.box.arr, self.box.px, self.box.py, A, P, C, M,
                 ke[done:], ee[done:])
@@ -317,14 +358,12 @@ class MCASystem:
             self.time += nd * dt
             self.n_broken += nb
             self.n_bonded += nw
-            if nd > 0 and trace:
-                self.ke_tn = ke[done - 1]
+            if nd > 0:
+                self.ke_tn = ke_last
             if status == STATUS_OVERLAP:
                 raise self._overlap_error(bad)
             if status == STATUS_REBUILD:
                 self.rebuild_neighbours()
-        if not trace and nsteps > 0:
-            self.ke_tn = float("nan")     # not tracked by the driver without trace
         return (ke, ee) if trace else None
 
     # ------------------------------------------------------------------ diagnostics
@@ -405,5 +444,3 @@ def sorted_state(sysm: MCASystem):
     op = np.lexsort((p["gid_j"], p["gid_i"]))
     return ({k: v[oa] for k, v in a.items()}, {k: v[op] for k, v in p.items()})
 
-
-_ = (math, STATUS_OK)

@@ -223,3 +223,41 @@ def test_simple_shear_rotation_dynamic(kind):
     a = s.a
     assert np.max(np.abs(a["theta"] / (-0.5 * g0) - 1.0)) < 1e-5
     assert np.max(np.abs(a["sxy"] / (mat.G * g0) - 1.0)) < 1e-5
+
+
+@pytest.mark.parametrize("H", (0.0, 0.05))
+@pytest.mark.parametrize("kind", ("square", "hex_x"))
+def test_uniaxial_strain_plastic(kind, H):
+    """Elastic-plastic uniaxial strain (von Mises, radial return on the automaton, 1.11):
+    once yielding, sigma_int = Y0 + H eps_p, the mean stress keeps following K eps (plastic
+    flow is deviatoric), sigma_xx - sigma_yy = Y and eps_p = 2G (eps - eps_y)/(3G + H).
+    Square: exact in the accumulated pair strain (tolerance 1e-10 as above). Hex: the
+    inclined pairs rotate, so the fabric sum_c w n n of the current normals differs from I by
+    O(eps) = 3e-3; the stored stress is the Love sum of the corrected pair halves, which then
+    sits on the yield surface only to O(eps |A - I|) (measured 7e-5): tolerance 1e-3 on
+    sigma_int, 1e-2 on sigma_mean and eps_p (finite-strain terms also shift the onset)."""
+    Y0 = 2e-3
+    mat = Material.from_G_nu(1.0, 0.3, 1.0, Y0=Y0, H=H)
+    s = MCASystem(mat, periodic_lattice(kind, 6, 6), contacts=False)
+    s.a["coupled"][:] = 1
+    drv = _Affine(s)
+    dt = s.stable_dt(0.5)
+    eps_end = 3e-3
+    for k in range(1, 301):
+        drv.step(np.diag([1.0 + eps_end * k / 300, 1.0]), dt)
+    a = s.a
+    Y = Y0 + H * a["eps_p"]
+    assert np.all(a["eps_p"] > 0)
+    assert np.max(np.abs(a["sint"] / Y - 1)) < (TOL if kind == "square" else 1e-3)
+    if kind == "square":
+        assert np.max(np.abs((a["sxx"] - a["syy"]) / Y - 1)) < TOL
+        assert np.max(np.abs(a["syy"] - a["szz"])) < TOL * Y0
+        e = s.p["eps_ij"][np.abs(s.p["ny"]) < 0.5][0]       # accumulated strain, as above
+        assert np.max(np.abs(a["smean"] / (mat.K * e) - 1)) < TOL
+        eps_y = Y0 / (2 * mat.G)                            # sigma_xx - sigma_yy = 2G eps
+        assert np.max(np.abs(a["eps_p"] / (2 * mat.G * (e - eps_y) / (3 * mat.G + H)) - 1)) < 1e-6
+    else:
+        e = np.log(1 + eps_end)
+        assert np.max(np.abs(a["smean"] / (mat.K * e) - 1)) < 1e-2
+        eps_y = Y0 / (2 * mat.G)
+        assert np.max(np.abs(a["eps_p"] / (2 * mat.G * (e - eps_y) / (3 * mat.G + H)) - 1)) < 1e-2
