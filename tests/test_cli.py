@@ -50,6 +50,10 @@ def test_run_writes_cf_netcdf(tmp_path):
         assert ds.time.attrs["units"] == "s" and ds.attrs["Conventions"] == "CF-1.8"
         assert "courant = 0.5" in ds.attrs["job_text"]
     assert (tmp_path / "out" / "summary.json").exists()
+    from hpc_mca.analysis import open_run
+    run = open_run(tmp_path / "out")
+    assert run.sensors.vy.sel(sensor="a").sizes["time"] == 20
+    assert run.summary["steps"] == 20 and "courant" in run.job_text
 
 
 def test_existing_run_is_not_overwritten(tmp_path):

@@ -37,6 +37,13 @@ def _parser():
                    help="allow writing into an output directory that holds an earlier run")
     r.add_argument("--dump-state", metavar="FILE.npz",
                    help="write the final state in global index order (for comparisons)")
+    r.add_argument("--restart", metavar="PATH|latest",
+                   help="continue from a checkpoint file, or from the newest valid one")
+    r.add_argument("--allow-change", metavar="KEY", action="append", default=[],
+                   help="job key (or section) that may differ from the checkpointed job, "
+                        "e.g. time.end or output; repeatable")
+    r.add_argument("--walltime", metavar="HH:MM:SS",
+                   help="checkpoint and stop cleanly before this wall-clock limit")
     c = sub.add_parser("check", help="validate a job and print its size and cost")
     c.add_argument("job", nargs="?", help="job file (TOML); default: the embedded default job")
     c.add_argument("--ranks", type=int, default=1, help="ranks to estimate the wall time for")
@@ -90,32 +97,54 @@ def cmd_run(args):
         return _fail(world.rank, str(exc), EXIT_INPUT)
     if args.steps is not None and args.steps < 1:
         return _fail(world.rank, "run: --steps must be >= 1", EXIT_INPUT)
+    walltime = None
+    if args.walltime is not None:
+        walltime = _parse_hms(args.walltime)
+        if walltime is None:
+            return _fail(world.rank, f"run: --walltime '{args.walltime}': expected HH:MM:SS",
+                         EXIT_INPUT)
     out_dir = args.out or job.output.dir
     problem = None
     if world.rank == 0:
-        problem = _prepare_output(out_dir, args.overwrite)
+        problem = _prepare_output(out_dir, args.overwrite or args.restart is not None)
     problem = world.bcast(problem)
     if problem:
         return _fail(world.rank, problem, EXIT_INPUT)
 
+    from hpc_mca.engine.checkpointing import RestartError
     from hpc_mca.engine.simulation import Simulation, SimulationError
     from hpc_mca.grid.solver import GridError
+    from hpc_mca.io.checkpoint import CheckpointError
 
+    restart = None
+    if args.restart is not None:
+        restart = _resolve_restart(world, args.restart, job, out_dir)
+        if restart.startswith("error:"):
+            return _fail(world.rank, restart[len("error: "):], EXIT_INPUT)
     sim = None
     try:
-        sim = Simulation(job, world, out_dir=out_dir, max_steps=args.steps)
+        sim = Simulation(job, world, out_dir=out_dir, max_steps=args.steps, restart=restart,
+                         allow_change=tuple(args.allow_change))
+    except (RestartError, CheckpointError, OSError) as exc:
+        return _fail(world.rank, str(exc), EXIT_INPUT)
+    _install_stop_signals(sim)
+    guard = _WallGuard(walltime, job.checkpoint.every_wall)
+    try:
         if world.rank == 0:
             print(f"hpc_mca: job '{job.name}' on {world.size} rank(s): "
                   f"{sim.zone_count()} zones, dt = {sim.courant * sim.dt_stable:.4e} s, "
-                  f"~{sim.estimated_steps()} steps, output in {out_dir}")
+                  f"~{sim.estimated_steps()} steps, output in {out_dir}", flush=True)
             with open(os.path.join(out_dir, "job.toml"), "w") as f:
                 f.write(job.text)
-        stats = sim.run()
+        stats = sim.run(wall_guard=guard)
     except (SimulationError, GridError) as exc:
-        if sim is not None and sim.recorder is not None:
+        if sim.recorder is not None:
             sim.recorder.flush()
             sim.close()
-        return _fail(world.rank, f"simulation stopped: {exc}", EXIT_NUMERICS)
+        keep = f"; last good checkpoint: {sim.last_checkpoint[1]}" if sim.last_checkpoint else ""
+        return _fail(world.rank, f"simulation stopped: {exc}{keep}", EXIT_NUMERICS)
+    except CheckpointError as exc:
+        return _fail(world.rank, str(exc), EXIT_INPUT)
     state = sim.gather_state() if args.dump_state else None
     sim.close()
     if world.rank == 0:
@@ -124,7 +153,83 @@ def cmd_run(args):
         if state is not None:
             import numpy as np
             np.savez(args.dump_state, time=sim.t, step=sim.step, **state)
+        if stats["stopped"]:
+            job_arg = args.job or default_job_path()
+            print(f"stopped on {stats['stopped']} at step {stats['steps']} "
+                  f"(t = {stats['time']:.6e} s); checkpoint {stats['last_checkpoint']}\n"
+                  f"resume with: mpiexec -n {world.size} hpc-mca run {job_arg} --out {out_dir} "
+                  f"--restart latest", flush=True)
     return 0
+
+
+def _parse_hms(text):
+    parts = text.split(":")
+    if len(parts) != 3 or not all(p.isdigit() for p in parts):
+        return None
+    h, m, s = (int(p) for p in parts)
+    if m >= 60 or s >= 60:
+        return None
+    return 3600 * h + 60 * m + s
+
+
+def _resolve_restart(world, spec, job, out_dir):
+    """Checkpoint path for --restart, or 'error: ...' (decided on rank 0, broadcast)."""
+    result = None
+    if world.rank == 0:
+        from hpc_mca.io.checkpoint import CheckpointError, find_latest_valid, verify_checkpoint
+
+        ckpt_dir = job.checkpoint.dir or os.path.join(out_dir, "checkpoints")
+        if spec == "latest":
+            found = find_latest_valid(ckpt_dir) if os.path.isdir(ckpt_dir) else None
+            result = str(found) if found else f"error: --restart latest: no valid checkpoint in {ckpt_dir}"
+        elif not os.path.exists(spec):
+            result = f"error: --restart {spec}: no such file"
+        else:
+            try:
+                verify_checkpoint(spec)
+                result = spec
+            except CheckpointError as exc:
+                result = f"error: {exc}"
+    return world.bcast(result)
+
+
+def _install_stop_signals(sim):
+    """SIGTERM / SIGUSR1 (what batch systems send before a limit): stop at the next step
+    boundary, agreed by all ranks, after writing a checkpoint."""
+    import signal
+
+    def handler(signum, frame):
+        sim.stop_requested = signal.Signals(signum).name
+
+    for sig in (signal.SIGTERM, signal.SIGUSR1):
+        signal.signal(sig, handler)
+
+
+class _WallGuard:
+    """Polled on rank 0 before each step: wall-time limit and wall-clock checkpoints."""
+
+    def __init__(self, limit_s, every_wall_s):
+        self.limit = limit_s
+        self.every = every_wall_s
+        self.t0 = time.monotonic()
+        self.last = self.t0
+        self.step_s = 0.0
+        self.t_prev = None
+
+    def __call__(self, sim):
+        now = time.monotonic()
+        if self.t_prev is not None:
+            self.step_s = max(self.step_s * 0.9, now - self.t_prev)
+        self.t_prev = now
+        if self.limit is not None:
+            # margin: a few steps, twice the last checkpoint's duration, and 2 % of the limit
+            margin = 5 * self.step_s + 2 * getattr(sim, "checkpoint_seconds", 1.0) \
+                + 0.02 * self.limit
+            if now - self.t0 + margin >= self.limit:
+                sim.stop_requested = sim.stop_requested or "the wall-time limit"
+        if self.every > 0 and now - self.last >= self.every:
+            sim.wall_checkpoint_due = True
+            self.last = now
 
 
 def _prepare_output(out_dir, overwrite):

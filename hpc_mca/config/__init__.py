@@ -27,6 +27,11 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
                    vx/vy (velocity, m/s), tx/ty (traction, Pa): histories (see history.py)
     [[sensors]]    name*, x*, y* inside the domain
     [output]       dir (default "output"), sensor_interval int >= 1, progress_interval >= 0
+    [mca]          skin (fraction of d, default 0.1), inertia "polygon"|"disc", contacts bool
+    materials, MCA-only keys: fracture "none"|"drucker_prager"|"stress_intensity"|
+                   "pair_strain" (+ tensile_strength, compressive_strength,
+                   critical_stress_intensity, break_distance), friction, bondable,
+                   bond_stress, bond_overlap, bond_slip_velocity, weld_factor, overlap_limit
     [checkpoint]   every_steps int >= 0, every_time s >= 0, every_wall s >= 0 (0 = off),
                    keep int >= 1 (default 3), method "auto"|"mpio"|"gather", dir (default
                    "<output dir>/checkpoints")
@@ -39,14 +44,14 @@ from .errors import JobError
 from .history import HISTORY_KINDS, History
 from .loader import load_job, parse_job
 from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
-                    CheckpointSpec, GridOptions, Job, Material, OutputSpec, Sensor, TimeSpec)
+                    CheckpointSpec, GridOptions, Job, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
 from .sections import COURANT_LIMIT_GRID, COURANT_LIMIT_MCA
 
 SCHEMA_VERSION = 1
 """Version of the job-file schema this loader implements."""
 
 __all__ = ["load_job", "parse_job", "JobError", "Job", "Material", "Block", "Boundary",
-           "History", "Sensor", "TimeSpec", "GridOptions", "OutputSpec", "CheckpointSpec",
+           "History", "Sensor", "TimeSpec", "GridOptions", "OutputSpec", "CheckpointSpec", "MCAOptions",
            "SCHEMA_VERSION",
            "HISTORY_KINDS", "BLOCK_KINDS", "BOUNDARY_TYPES", "PACKINGS", "SIDES",
            "COURANT_LIMIT_GRID", "COURANT_LIMIT_MCA"]

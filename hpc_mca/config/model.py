@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from .history import History
 
 __all__ = ["Material", "Block", "Boundary", "Sensor", "TimeSpec", "GridOptions",
-           "OutputSpec", "CheckpointSpec", "Job", "BLOCK_KINDS", "PACKINGS", "SIDES", "BOUNDARY_TYPES"]
+           "OutputSpec", "CheckpointSpec", "MCAOptions", "Job", "BLOCK_KINDS", "PACKINGS", "SIDES", "BOUNDARY_TYPES"]
 
 BLOCK_KINDS = ("grid", "mca")
 """``grid``: Wilkins finite-difference zones; ``mca``: movable cellular automata."""
@@ -34,6 +34,18 @@ class Material:
     poisson : nu, in (-1, 0.5)
     yield_stress : sigma_y, Pa, > 0; ``inf`` = purely elastic (the default)
     hardening : linear hardening modulus H, Pa, >= 0 (default 0 = perfectly plastic)
+
+    Used by automata only (PHYSICS.md 1.12-1.14):
+    fracture : link-breaking criterion "none" | "drucker_prager" (tensile_strength and
+        compressive_strength) | "stress_intensity" (critical_stress_intensity) |
+        "pair_strain" (break_distance, m)
+    friction : Coulomb coefficient of unlinked contacts, >= 0
+    bondable : whether contacts of this material may bond (cold welding)
+    bond_stress : compressive normal stress that bonds a contact, Pa (inf = never)
+    bond_overlap : overlap that bonds a contact, m (inf = never)
+    bond_slip_velocity : bonding only below this tangential slip rate, m/s (inf = any)
+    weld_factor : strength of a new weld relative to the material, in (0, 1]
+    overlap_limit : automata closer than this fraction of their size stop the run
     """
 
     name: str
@@ -42,6 +54,18 @@ class Material:
     poisson: float
     yield_stress: float = math.inf
     hardening: float = 0.0
+    fracture: str = "none"
+    tensile_strength: float = math.inf
+    compressive_strength: float = math.inf
+    critical_stress_intensity: float = math.inf
+    break_distance: float = math.inf
+    friction: float = 0.3
+    bondable: bool = False
+    bond_stress: float = math.inf
+    bond_overlap: float = math.inf
+    bond_slip_velocity: float = math.inf
+    weld_factor: float = 1.0
+    overlap_limit: float = 0.5
 
     @property
     def shear_modulus(self) -> float:
@@ -213,6 +237,20 @@ class OutputSpec:
 
 
 @dataclass(frozen=True)
+class MCAOptions:
+    """Numerics of the automata.
+
+    skin : neighbour-list skin as a fraction of the automaton size, > 0
+    inertia : moment of inertia of an automaton, "polygon" (its cell) or "disc"
+    contacts : search for new contacts between unlinked automata
+    """
+
+    skin: float = 0.1
+    inertia: str = "polygon"
+    contacts: bool = True
+
+
+@dataclass(frozen=True)
 class CheckpointSpec:
     """When and where to write restart checkpoints (all cadences may be combined).
 
@@ -261,6 +299,7 @@ class Job:
     sensors: tuple[Sensor, ...]
     output: OutputSpec
     checkpoint: CheckpointSpec = CheckpointSpec()
+    mca: MCAOptions = MCAOptions()
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:

@@ -12,18 +12,24 @@ from .fields import Table, fmt_num, unknown_key_error
 from .geometry import AREA_RTOL, LATTICE_TOL
 from .history import parse_history
 from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
-                    CheckpointSpec, GridOptions, Material, OutputSpec, Sensor, TimeSpec)
+                    CheckpointSpec, GridOptions, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
 
 __all__ = ["ROOT_KEYS", "parse_header", "parse_domain", "parse_materials", "parse_blocks",
            "parse_time", "parse_grid", "parse_boundaries", "parse_sensors", "parse_output",
-           "parse_checkpoint"]
+           "parse_checkpoint", "parse_mca"]
 
 ROOT_KEYS = ("job", "time", "domain", "materials", "blocks", "grid", "boundaries",
-             "sensors", "output", "checkpoint")
+             "sensors", "output", "checkpoint", "mca")
 JOB_KEYS = ("name", "description")
 TIME_KEYS = ("end", "steps", "courant")
 DOMAIN_KEYS = ("periodic_x",)
-MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardening")
+MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardening",
+                 "fracture", "tensile_strength", "compressive_strength",
+                 "critical_stress_intensity", "break_distance", "friction", "bondable",
+                 "bond_stress", "bond_overlap", "bond_slip_velocity", "weld_factor",
+                 "overlap_limit")
+FRACTURE_KINDS = ("none", "drucker_prager", "stress_intensity", "pair_strain")
+MCA_KEYS = ("skin", "inertia", "contacts")
 BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing")
 GRID_KEYS = ("viscosity_quadratic", "viscosity_linear", "hourglass")
 BOUNDARY_BASE_KEYS = ("side", "type", "range")
@@ -81,8 +87,36 @@ def parse_materials(root: Table) -> tuple[Material, ...]:
             poisson=t.number("poisson", gt=-1, lt=0.5),
             yield_stress=t.number("yield_stress", math.inf, allow_inf=True, gt=0),
             hardening=t.number("hardening", 0.0, ge=0),
+            **_automaton_material(t),
         ))
     return tuple(out)
+
+
+def _automaton_material(t: Table) -> dict:
+    """The MCA-only keys of a material (fracture, contact friction, bonding)."""
+    inf = math.inf
+    kw = dict(
+        fracture=t.string("fracture", "none", choices=FRACTURE_KINDS),
+        tensile_strength=t.number("tensile_strength", inf, allow_inf=True, gt=0),
+        compressive_strength=t.number("compressive_strength", inf, allow_inf=True, gt=0),
+        critical_stress_intensity=t.number("critical_stress_intensity", inf, allow_inf=True,
+                                           gt=0),
+        break_distance=t.number("break_distance", inf, allow_inf=True, gt=0),
+        friction=t.number("friction", 0.3, ge=0),
+        bondable=t.boolean("bondable", False),
+        bond_stress=t.number("bond_stress", inf, allow_inf=True, gt=0),
+        bond_overlap=t.number("bond_overlap", inf, allow_inf=True, gt=0),
+        bond_slip_velocity=t.number("bond_slip_velocity", inf, allow_inf=True, gt=0),
+        weld_factor=t.number("weld_factor", 1.0, gt=0, le=1),
+        overlap_limit=t.number("overlap_limit", 0.5, gt=0, lt=1),
+    )
+    need = {"drucker_prager": ("tensile_strength", "compressive_strength"),
+            "stress_intensity": ("critical_stress_intensity",),
+            "pair_strain": ("break_distance",)}.get(kw["fracture"], ())
+    for key in need:
+        if key not in t.data:
+            raise JobError(f"required by fracture = '{kw['fracture']}'", key=t.key(key))
+    return kw
 
 
 def _whole_cells(t: Table, axis: str, lo: float, hi: float, cell: float) -> None:
@@ -144,6 +178,17 @@ def parse_time(root: Table, has_mca: bool) -> TimeSpec:
         limit, why = COURANT_LIMIT_GRID, "explicit grid scheme is unstable above dt = h/c_p"
     courant = t.number("courant", gt=0, le=limit, why=why)
     return TimeSpec(end=end, steps=steps, courant=courant)
+
+
+def parse_mca(root: Table) -> MCAOptions:
+    """``[mca]`` (optional): numerics of the automata."""
+    t = root.subtable("mca")
+    if t is None:
+        return MCAOptions()
+    t.check_keys(MCA_KEYS)
+    return MCAOptions(skin=t.number("skin", 0.1, gt=0, le=1),
+                      inertia=t.string("inertia", "polygon", choices=("polygon", "disc")),
+                      contacts=t.boolean("contacts", True))
 
 
 def parse_grid(root: Table) -> GridOptions:

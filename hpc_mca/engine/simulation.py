@@ -14,7 +14,26 @@ from hpc_mca.grid import layout as L
 from hpc_mca.grid.probe import GridProbes
 from hpc_mca.grid.solver import GridSolver
 from hpc_mca.parallel.decomposition import strip_bounds
-from hpc_mca.scenes.build import column_costs, grid_parts, material_table
+from hpc_mca.scenes.build import column_costs, grid_parts, material_table, mca_global_system
+
+# per-item cost estimates for the strip decomposition, s per step (measured kernel rates:
+# ~1.5e7 zone-steps/s and ~5e6 automaton-steps/s per core, tools/bench_*.py)
+ZONE_COST = 1.0 / 1.5e7
+AUTOMATON_COST = 1.0 / 5.0e6
+
+
+def _nearest_automata(sensors, geoms, mca_global):
+    """Sensor index -> gid of the automaton nearest to it, for sensors not in a grid part."""
+    from hpc_mca.grid.probe import locate
+
+    out = {}
+    a = mca_global.a
+    for s, sen in enumerate(sensors):
+        if locate(geoms, sen.x, sen.y) is not None or a["x"].size == 0:
+            continue
+        k = int(np.argmin((a["x"] - sen.x) ** 2 + (a["y"] - sen.y) ** 2))
+        out[s] = int(a["gid"][k])
+    return out
 
 
 class SimulationError(RuntimeError):
@@ -34,10 +53,13 @@ class Simulation:
     job : validated :class:`hpc_mca.config.Job`.
     world : communicator wrapper.
     out_dir : output directory (created by the caller) or None for no files.
-    max_steps : optional cap on the number of steps (overrides the job's end).
+    max_steps : stop when the step counter reaches this value (also after a restart).
+    restart : path of a checkpoint to continue from, or None.
+    allow_change : job keys (prefixes) that may differ from the checkpointed job.
     """
 
-    def __init__(self, job, world, out_dir=None, max_steps=None, log=print):
+    def __init__(self, job, world, out_dir=None, max_steps=None, log=print, restart=None,
+                 allow_change=()):
         self.job = job
         self.world = world
         self.out_dir = out_dir
@@ -45,12 +67,33 @@ class Simulation:
         self.mats = material_table(job)
         self.geoms = grid_parts(job)
         x_lo, x_hi, _, _ = job.bounds
-        cx, cost = column_costs(self.geoms)
+        mca_global = mca_global_system(job)
+        cx, cost = column_costs(self.geoms, zone_cost=ZONE_COST)
+        if mca_global is not None:
+            cx = np.concatenate([cx, mca_global.a["x"]])
+            cost = np.concatenate([cost, np.full(mca_global.n, AUTOMATON_COST)])
         self.strip = strip_bounds(x_lo, x_hi, cx, cost, world.size)
         self.grid = GridSolver(self.geoms, self.mats, job.grid, job.boundaries, job.bounds,
                                world, self.strip)
+        self.mca = None
+        self.mca_probe_gids = {}
+        self._mca_rebuild = False
+        if mca_global is not None:
+            from hpc_mca.mca.distributed import DistributedMCA
+            self.mca_probe_gids = _nearest_automata(job.sensors, self.geoms, mca_global)
+            period = (x_hi - x_lo) if job.periodic_x else None
+            from hpc_mca.mca.boundary import boundary_table
+            self.mca = DistributedMCA(mca_global, world, self.strip, period,
+                                      skin=mca_global.skin, contacts=job.mca.contacts,
+                                      boundaries=boundary_table(job, mca_global.a))
+            del mca_global
         self.courant = job.time.courant
         self.dt_stable = self.grid.initial_dt()
+        self.dt_mca = np.inf
+        if self.mca is not None:
+            # fixed for the run: C min(d/c_p, dt_rot) over all automata (PHYSICS.md 1.9)
+            self.dt_mca = float(world.min_array([self.mca.sys.stable_dt(1.0)
+                                                 if self.mca.sys.n else np.inf])[0])
         self.t = 0.0
         self.step = 0
         self.dt_prev = None
@@ -67,31 +110,62 @@ class Simulation:
         self.w_max = 0.0
         self.energy = (0.0, 0.0, 0.0)     # (kinetic, internal, external work) global
         self.energy_history = []          # (step, t, kinetic, internal, work) at checks
-        # fault injection for the test-suite: raise on one rank at one step
-        fault = os.environ.get("HPC_MCA_FAULT", "")          # "RANK:STEP"
-        self._fault = tuple(int(v) for v in fault.split(":")) if fault else None
+        # fault injection for the test-suite: "RANK:STEP" raises an exception on that rank
+        # at that step, "kill:RANK:STEP" kills the rank with SIGKILL (no clean-up at all)
+        fault = os.environ.get("HPC_MCA_FAULT", "")
+        self._fault = None
+        if fault:
+            parts = fault.split(":")
+            kind = parts[0] if parts[0] in ("kill",) else "raise"
+            nums = [int(v) for v in parts[-2:]]
+            self._fault = (kind, nums[0], nums[1])
+        self.ckpt = job.checkpoint
+        if self.mca is not None and self.ckpt.enabled:
+            raise SimulationError("checkpoint: checkpoints of jobs with mca blocks are not "
+                                  "supported yet; remove the [checkpoint] section")
+        self.ckpt_dir = self.ckpt.dir or (os.path.join(out_dir, "checkpoints") if out_dir
+                                          else None)
+        self.next_time_checkpoint = self.ckpt.every_time if self.ckpt.every_time > 0 else np.inf
+        self.stop_requested = None       # set by signal handlers / wall-time guard (rank-local)
+        self.stop_agreed = False
+        self.wall_checkpoint_agreed = False
+        self.wall_checkpoint_due = False  # set by the wall-clock cadence (rank 0)
+        self.last_checkpoint = None
         self.probes = GridProbes(job.sensors, self.geoms)
+        n_records = 0
+        if restart is not None:
+            n_records = self._restore(restart, allow_change)
         self.recorder = None
         if job.sensors:
             from hpc_mca.io.sensors import SensorRecorder, SensorWriter
             writer = None
             if world.rank == 0 and out_dir is not None:
-                writer = SensorWriter(os.path.join(out_dir, "sensors.nc"), job.sensors, job)
+                path = os.path.join(out_dir, "sensors.nc")
+                if restart is not None:
+                    writer = SensorWriter.resume(path, job.sensors, job, n_records)
+                else:
+                    writer = SensorWriter(path, job.sensors, job)
             self.recorder = SensorRecorder(world, writer, len(job.sensors))
 
     # -- sizes -----------------------------------------------------------------------------
     def estimated_steps(self):
         steps = np.inf if self.n_steps is None else self.n_steps
         if self.end_time is not None:
-            steps = min(steps, int(np.ceil(self.end_time / (self.courant * self.dt_stable))))
+            dt = self.courant * min(self.dt_stable, self.dt_mca)
+            steps = min(steps, self.step + int(np.ceil((self.end_time - self.t) / dt)))
         return int(steps)
+
+    def automaton_count(self):
+        if self.mca is None:
+            return 0
+        return int(self.world.sum_array([self.mca.n_owned])[0])
 
     def zone_count(self):
         return int(sum((g.zone_material >= 0).sum() for g in self.geoms))
 
     # -- the loop --------------------------------------------------------------------------
     def _next_dt(self):
-        dt = self.courant * self.dt_stable
+        dt = self.courant * min(self.dt_stable, self.dt_mca)
         if self.end_time is not None:
             remaining = self.end_time - self.t
             if remaining < dt * (1.0 + 1e-9):
@@ -105,27 +179,52 @@ class Simulation:
 
     def advance(self):
         """One time step of every solver on this rank (collective)."""
-        if self._fault and self._fault == (self.world.rank, self.step):
+        if self._fault and self._fault[1:] == (self.world.rank, self.step):
+            if self._fault[0] == "kill":
+                import signal
+                os.kill(os.getpid(), signal.SIGKILL)
             raise RuntimeError(f"injected fault on rank {self.world.rank} at step {self.step}")
         dt = self._next_dt()
         dt_v = dt if self.dt_prev is None else 0.5 * (self.dt_prev + dt)
         ke, work = self.grid.advance_nodes(self.t, dt_v, dt)
         self.ke_last = ke
         self.work += work
-        if self.step % self.energy_interval == 0:
-            self._check_energy(ke)
+        check = self.step % self.energy_interval == 0
+        ie_grid = self.grid.internal_energy() if check else 0.0
         self.grid.exchange_halos()
         dt_local, bad = self.grid.advance_zones(dt)
         code = 0.0 if bad is None else float(bad[1])
-        red = self.world.min_array([dt_local, -code])
+        mca_disp2 = 0.0
+        mca_err = 0.0
+        if self.mca is not None:
+            ke_m = self.mca.step(dt, self._mca_rebuild, self.t)
+            self.work += self.mca.work
+            mca_disp2 = self.mca.max_displacement2() / self.mca.rebuild_threshold2()
+            mca_err = float(self.mca.error is not None)
+            self.ke_last += ke_m
+            if check:
+                ke += ke_m
+                ie_grid += self.mca.elastic_energy()
+        if check:
+            self._check_energy(ke, ie_grid)
+        # one reduction per step: next stable step, failure codes, neighbour-list age,
+        # stop and checkpoint flags
+        red = self.world.min_array([dt_local, -code, -float(self.stop_requested is not None),
+                                    -float(self.wall_checkpoint_due), -mca_disp2, -mca_err])
+        self.stop_agreed = red[2] < 0
+        self.wall_checkpoint_agreed = red[3] < 0
+        self.wall_checkpoint_due = False
+        self._mca_rebuild = -red[4] > 1.0
         self.t += dt
         self.step += 1
         self.dt_prev = dt
         if red[1] < 0:
             self._fail_zone(bad)
+        if red[5] < 0:
+            self._fail_mca()
         self.dt_stable = float(red[0])
         if self.recorder is not None and self.step % self.job.output.sensor_interval == 0:
-            self.recorder.record(self.t, self.step, self.probes.sample(self.grid))
+            self.recorder.record(self.t, self.step, self._sample())
         if self.world.size > 1 and self.step % self.follow_interval == 0:
             self.grid.follow_positions()
 
@@ -140,9 +239,25 @@ class Simulation:
         raise SimulationError(msgs[0] + "; the time step or the deformation is beyond what "
                               "the grid can follow")
 
-    def _check_energy(self, ke_local):
+    def _sample(self):
+        """(n_sensors, 4) sensor values owned here (grid probes, then automata), NaN else."""
+        out = self.probes.sample(self.grid)
+        if self.mca is not None:
+            a = self.mca.sys.a
+            for s, gid in self.mca_probe_gids.items():
+                k = self.mca.local_index(gid)
+                if k is not None:
+                    out[s] = (a["vx"][k], a["vy"][k], a["sint"][k], -a["smean"][k])
+        return out
+
+    def _fail_mca(self):
+        msgs = [m for m in self.world.allgather(self.mca.error) if m]
+        raise SimulationError(f"{msgs[0]} (t = {self.t:.6g} s): automata overlap beyond the "
+                              "physical limit; the loading or the time step is too large")
+
+    def _check_energy(self, ke_local, ie_local=None):
         """Global energies at t^n and the energy-growth blow-up test (collective)."""
-        ie = self.grid.internal_energy()
+        ie = self.grid.internal_energy() if ie_local is None else ie_local
         ke, ie, w = self.world.sum_array([ke_local, ie, self.work])
         self.energy = (ke, ie, w)
         self.energy_history.append((self.step, self.t, ke, ie, w))
@@ -163,28 +278,124 @@ class Simulation:
                 f"{created / scale:.0%}; the explicit scheme is unstable (reduce "
                 "time.courant)")
 
-    def run(self, progress=None):
-        """Run to the end; returns a dict of run statistics (same on all ranks)."""
+    def checkpoint_due(self):
+        """Whether the cadence asks for a checkpoint after the step just taken."""
+        c = self.ckpt
+        due = self.wall_checkpoint_agreed
+        if c.every_steps > 0 and self.step % c.every_steps == 0:
+            due = True
+        if self.t >= self.next_time_checkpoint * (1 - 1e-12):
+            due = True
+            while self.next_time_checkpoint <= self.t * (1 + 1e-12):
+                self.next_time_checkpoint += c.every_time
+        return due
+
+    def run(self, progress=None, wall_guard=None):
+        """Run to the end or to an agreed stop; returns run statistics (same on all ranks).
+
+        wall_guard : optional callable(sim) -> reason or None, polled on rank 0 each step
+        (wall-time limit and wall-clock checkpoint cadence live in the CLI).
+        """
         total = self.estimated_steps()
         if progress is None:
             progress = Progress(total, self.job.output.progress_interval, self.world.rank == 0)
         t0 = _time.perf_counter()
         progress.start(self)
+        self.stop_agreed = False
+        self.wall_checkpoint_agreed = False
+        stopped = None
         while not self.finished():
+            if wall_guard is not None and self.world.rank == 0:
+                wall_guard(self)
             self.advance()
             progress.update(self)
-        self._check_energy(self.ke_last)
-        if self.recorder is not None:
+            if self.stop_agreed:
+                stopped = self.stop_requested or "a stop request on another rank"
+                break
+            if self.ckpt_dir is not None and self.ckpt.enabled and self.checkpoint_due():
+                self.save_checkpoint()
+        self._check_energy(self.ke_last, self.grid.internal_energy() +
+                           (self.mca.elastic_energy() if self.mca is not None else 0.0))
+        if self.ckpt_dir is not None and (self.ckpt.enabled or stopped):
+            if self.last_checkpoint is None or self.last_checkpoint[0] != self.step:
+                self.save_checkpoint()
+        elif self.recorder is not None:
             self.recorder.flush()
         wall = _time.perf_counter() - t0
         progress.finish(self, wall)
         zones = self.zone_count()
+        automata = self.automaton_count()
         return {"steps": self.step, "time": self.t, "wall_s": wall,
-                "zones": zones, "ranks": self.world.size,
+                "zones": zones, "automata": automata, "ranks": self.world.size,
+                "automaton_steps_per_s": automata * self.step / wall if wall > 0 else 0.0,
                 "columns_handed_over": int(self.world.sum_array([self.grid.columns_moved])[0]),
                 "zone_steps_per_s": zones * self.step / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
-                "external_work": self.energy[2]}
+                "external_work": self.energy[2], "stopped": stopped,
+                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None}
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def save_checkpoint(self):
+        """Write a checkpoint of the present state (collective); keep the newest K."""
+        from hpc_mca.engine.checkpointing import grid_datasets, state_attrs
+        from hpc_mca.io.checkpoint import checkpoint_name, prune_checkpoints, write_checkpoint
+
+        n_records = 0
+        if self.recorder is not None:
+            self.recorder.flush()
+            n_records = self.recorder.writer.n if self.recorder.writer is not None else 0
+        n_records = self.world.bcast(n_records)
+        if self.world.rank == 0:
+            os.makedirs(self.ckpt_dir, exist_ok=True)
+        self.world.barrier()
+        path = os.path.join(self.ckpt_dir, checkpoint_name(self.step))
+        t0 = _time.perf_counter()
+        write_checkpoint(path, getattr(self.world, "comm", None),
+                         state_attrs(self, n_records), grid_datasets(self.grid),
+                         method=self.ckpt.method)
+        self.checkpoint_seconds = _time.perf_counter() - t0
+        if self.world.rank == 0:
+            prune_checkpoints(self.ckpt_dir, self.ckpt.keep)
+            self.log(f"checkpoint {path} (step {self.step}, t = {self.t:.6e} s, "
+                     f"{self.checkpoint_seconds:.2f} s)")
+        self.last_checkpoint = (self.step, path)
+        return path
+
+    def _restore(self, path, allow_change):
+        """Continue from a checkpoint (collective); returns the sensor records to keep."""
+        from hpc_mca.engine.checkpointing import (FORMAT_VERSION, RestartError,
+                                                  check_compatible, restore_grid)
+        from hpc_mca.io.checkpoint import read_checkpoint
+
+        comm = getattr(self.world, "comm", None)
+        attrs, _ = read_checkpoint(path, comm, select={}, verify=True)
+        if int(attrs.get("format_version", -1)) != FORMAT_VERSION:
+            raise RestartError(f"{path}: checkpoint format version "
+                               f"{attrs.get('format_version')} is not {FORMAT_VERSION}")
+        changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change)
+        if changed:
+            self.log(f"restart: job keys changed since the checkpoint: {', '.join(changed)}")
+
+        def read(select):
+            return read_checkpoint(path, comm, select=select, verify=False)
+
+        restore_grid(self.grid, path, self.world, read)
+        self.step = int(attrs["step"])
+        self.t = float(attrs["time"])
+        self.dt_prev = None if float(attrs["dt_prev"]) < 0 else float(attrs["dt_prev"])
+        self.dt_stable = float(attrs["dt_stable"])
+        e0 = float(attrs["e0"])
+        self.e0 = None if np.isnan(e0) else e0
+        self.e_max = float(attrs["e_max"])
+        self.w_max = float(attrs["w_max"])
+        self.work = float(attrs["work_total"]) if self.world.rank == 0 else 0.0
+        self.next_time_checkpoint = float(attrs["next_time_checkpoint"])
+        if self.ckpt.every_time > 0 and not np.isfinite(self.next_time_checkpoint):
+            self.next_time_checkpoint = self.t + self.ckpt.every_time
+        self.last_checkpoint = (self.step, path)
+        self.log(f"restart from {path}: step {self.step}, t = {self.t:.6e} s "
+                 f"(written on {int(attrs['nprocs'])} rank(s), now {self.world.size})")
+        return int(attrs["sensor_records"])
 
     def close(self):
         if self.recorder is not None and self.recorder.writer is not None:
@@ -214,4 +425,16 @@ class Simulation:
                 zones[cols] = zn
             out[f"part{p}_nodes"] = nodes
             out[f"part{p}_zones"] = zones[:g.nxz]
+        if self.mca is not None:
+            pieces = self.world.gather(self.mca.owned_state(), root=0)
+            if self.world.rank == 0:
+                a = {k: np.concatenate([pc[0][k] for pc in pieces]) for k in pieces[0][0]}
+                pr = {k: np.concatenate([pc[1][k] for pc in pieces]) for k in pieces[0][1]}
+                oa = np.argsort(a["gid"], kind="stable")
+                op = np.lexsort((pr["gid_j"], pr["gid_i"]))
+                for k, v in a.items():
+                    if k not in ("xb", "yb"):          # neighbour-list bookkeeping only
+                        out[f"mca_a_{k}"] = v[oa]
+                for k, v in pr.items():
+                    out[f"mca_p_{k}"] = v[op]
         return out if self.world.rank == 0 else None

@@ -65,6 +65,39 @@ class SensorWriter:
                 v.standard_name = std
         self.n = 0
 
+    @classmethod
+    def resume(cls, path, sensors, job, n_records):
+        """Continue ``path`` after a restart: keep exactly its first ``n_records`` samples.
+
+        Samples written after the checkpoint by the interrupted run are dropped (the file
+        is rewritten through a temporary name and renamed), so the continued record has
+        no gap and no duplicate. A missing file is started afresh (n_records must be 0).
+        """
+        import os
+
+        import netCDF4
+
+        old = None
+        if os.path.exists(path):
+            with netCDF4.Dataset(path, "r") as ds:
+                have = ds.dimensions["time"].size
+                if have < n_records:
+                    raise OSError(f"{path} holds {have} samples, the checkpoint expects "
+                                  f"{n_records}")
+                old = (ds["time"][:n_records].data.copy(), ds["step"][:n_records].data.copy(),
+                       np.stack([ds[k][:n_records, :].data for k in VARIABLES], axis=-1))
+        elif n_records:
+            raise OSError(f"{path} is missing; the checkpoint expects {n_records} samples")
+        tmp = path + ".resume-tmp"
+        w = cls(tmp, sensors, job)
+        if old is not None:
+            w.append(*old)
+        w.close()
+        os.replace(tmp, path)
+        w.ds = netCDF4.Dataset(path, "a")
+        w.n = n_records
+        return w
+
     def append(self, times, steps, values):
         """times (m,), steps (m,), values (m, n_sensors, 4) in the order of VARIABLES."""
         m = len(times)

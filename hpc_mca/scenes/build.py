@@ -77,3 +77,52 @@ def column_costs(parts, zone_cost=1.0):
     if not xs:
         return np.zeros(0), np.zeros(0)
     return np.concatenate(xs), np.concatenate(cs).astype(float)
+
+
+def mca_materials(job):
+    """MCA material table, one row per job material (same indices as the grid's table)."""
+    from hpc_mca.mca.materials import Material, MaterialTable
+
+    rows = []
+    for m in job.materials:
+        rows.append(Material.from_E_nu(
+            m.young, m.poisson, m.density, Y0=m.yield_stress, H=m.hardening,
+            fracture=m.fracture, sigma_c=m.compressive_strength, sigma_t=m.tensile_strength,
+            sigma_crit=m.critical_stress_intensity, h_break=m.break_distance, mu=m.friction,
+            bondable=m.bondable, sigma_bond=m.bond_stress, h_bond=m.bond_overlap,
+            v_bond=m.bond_slip_velocity, weld_factor=m.weld_factor,
+            overlap_frac=m.overlap_limit))
+    return MaterialTable(rows)
+
+
+def mca_global_system(job):
+    """Every automaton of the job's ``mca`` blocks (gids in block order), or None.
+
+    Built identically on every rank with contacts off; each rank keeps its strip of it
+    (:class:`hpc_mca.mca.distributed.DistributedMCA`). Blocks are packed separately: two
+    blocks that touch meet as unlinked contacts.
+    """
+    from hpc_mca.mca.box import Box
+    from hpc_mca.mca.packing import block
+    from hpc_mca.mca.system import MCASystem
+
+    blocks = [b for b in job.blocks if b.kind == "mca"]
+    if not blocks:
+        return None
+    x_lo, x_hi, _, _ = job.bounds
+    packings = []
+    for b in blocks:
+        periodic = job.periodic_x and abs(b.x0 - x_lo) < 1e-12 and abs(b.x1 - x_hi) < 1e-12
+        if job.periodic_x and not periodic:
+            raise SceneError(f"blocks: with domain.periodic_x the mca block '{b.name}' must "
+                             "span the whole width")
+        try:
+            packings.append(block(b.packing, b.x0, b.x1, b.y0, b.y1, b.cell,
+                                  material=job.material_index(b.material),
+                                  periodic=(periodic, False), inertia=job.mca.inertia))
+        except ValueError as exc:
+            raise SceneError(f"blocks: mca block '{b.name}': {exc}") from None
+    box = Box.rectangular(x_hi - x_lo if job.periodic_x else None, None)
+    d_min = min(b.cell for b in blocks)
+    return MCASystem(mca_materials(job), packings, box=box, skin=job.mca.skin * d_min,
+                     contacts=False)

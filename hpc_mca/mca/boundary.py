@@ -1,0 +1,140 @@
+"""Boundary conditions of the automata: the job's sides acting on the outer automata.
+
+The automata on a domain side are its outermost row: those whose centre is no more than a
+quarter of their size farther from the side than the closest automaton (a square packing
+puts that row at d/2 from the side; a hex packing whose height is not a whole number of
+rows leaves a thin gap, and the outermost row still carries the condition).
+* ``traction`` t (Pa): external force t x (tributary length along the side, clipped to the
+  segment) on the automaton, updated every step from the history;
+* ``fixed`` / ``velocity``: the given velocity components are prescribed: after the
+  leapfrog update the velocity is set and the position moved with it.
+Tables are built once from the global system (by gid) and mapped to local indices after
+every redistribution.
+"""
+import numpy as np
+
+_TOL = 1e-6
+
+
+def _tributary(s, on, side_lo, side_hi):
+    """Segment [lo, hi] along the side that each automaton on it represents, m."""
+    lo = np.zeros_like(s)
+    hi = np.zeros_like(s)
+    idx = np.flatnonzero(on)
+    if len(idx) == 0:
+        return lo, hi
+    order = idx[np.argsort(s[idx], kind="stable")]
+    ss = s[order]
+    mid = 0.5 * (ss[1:] + ss[:-1])
+    lo[order] = np.concatenate([[side_lo], mid])
+    hi[order] = np.concatenate([mid, [side_hi]])
+    return lo, hi
+
+
+def boundary_table(job, a):
+    """(velocity entries, traction entries) by gid for the job's boundaries.
+
+    a : automaton arrays of the global system. An automaton on a side represents the part
+    of the side between the midpoints to its neighbours along it (the side's ends for the
+    outermost ones). Returns lists of (gid array, component, history) and (gid array,
+    component, history, length array).
+    """
+    x_lo, x_hi, y_lo, y_hi = job.bounds
+    vel, trac = [], []
+    for b in job.boundaries:
+        if b.type == "free":
+            continue
+        if b.side in ("bottom", "top"):
+            dist = np.abs(a["y"] - (y_lo if b.side == "bottom" else y_hi))
+            s = a["x"]
+            side_lo, side_hi = x_lo, x_hi
+        else:
+            dist = np.abs(a["x"] - (x_lo if b.side == "left" else x_hi))
+            s = a["y"]
+            side_lo, side_hi = y_lo, y_hi
+        # only automata next to the side (a hex row is at most 1.37 d from it)
+        near = dist <= 1.5 * a["d"]
+        on = near & (dist <= dist[near].min() + 0.25 * a["d"]) if near.any() else near
+        if b.type in ("fixed", "velocity"):
+            inside = on & (s >= b.a - _TOL * a["d"]) & (s <= b.b + _TOL * a["d"])
+            comps = [(0, b.vx), (1, b.vy)] if b.type == "velocity" else [(0, 0.0), (1, 0.0)]
+            for comp, hist in comps:
+                if hist is not None:
+                    vel.append((a["gid"][inside], comp, hist))
+        else:
+            t_lo, t_hi = _tributary(s, on, side_lo, side_hi)
+            lo = np.maximum(t_lo, b.a)
+            hi = np.minimum(t_hi, b.b)
+            length = np.where(on, np.clip(hi - lo, 0.0, None), 0.0)
+            sel = length > 0
+            for comp, hist in ((0, b.tx), (1, b.ty)):
+                if hist is not None:
+                    trac.append((a["gid"][sel], comp, hist, length[sel]))
+    return vel, trac
+
+
+def _value(hist, t):
+    return hist(t) if callable(hist) else float(hist)
+
+
+class MCABoundaries:
+    """The boundary table mapped to this rank's owned automata."""
+
+    def __init__(self, vel, trac):
+        self.vel_table = vel
+        self.trac_table = trac
+        self.vel = []
+        self.trac = []
+
+    def map_local(self, gids_owned):
+        """Local indices (owned automata are 0..n-1 in ``gids_owned`` order)."""
+        pos = {int(g): k for k, g in enumerate(gids_owned.tolist())}
+
+        def local(gids):
+            idx = [pos.get(int(g), -1) for g in gids.tolist()]
+            keep = np.array([i >= 0 for i in idx], dtype=bool)
+            return np.array([i for i in idx if i >= 0], dtype=np.int64), keep
+
+        self.vel = []
+        for gids, comp, hist in self.vel_table:
+            idx, _ = local(gids)
+            self.vel.append((idx, comp, hist))
+        self.trac = []
+        for gids, comp, hist, length in self.trac_table:
+            idx, keep = local(gids)
+            self.trac.append((idx, comp, hist, length[keep]))
+
+    def apply_forces(self, a, t):
+        """External forces at t^n (before the step); remembers v^{n-1/2} for the work."""
+        self._v_old = [(a["vx"][idx].copy(), a["vy"][idx].copy()) for idx, *_ in self.vel]
+        if not self.trac:
+            return
+        a["fx_ext"][:] = 0.0
+        a["fy_ext"][:] = 0.0
+        self._trac_v = []
+        for idx, comp, hist, length in self.trac:
+            key = "fx_ext" if comp == 0 else "fy_ext"
+            force = _value(hist, t) * length
+            a[key][idx] += force
+            self._trac_v.append((a["vx" if comp == 0 else "vy"][idx].copy(), force))
+
+    def apply_velocities(self, a, t_half, dt):
+        """Prescribed velocities at t^{n+1/2} (after the leapfrog update).
+
+        Returns the work of the tractions and of the boundary reactions over the step,
+        J/m (same bookkeeping as the grid nodes)."""
+        work = 0.0
+        if self.trac:
+            for (idx, comp, _, _), (v_old, force) in zip(self.trac, self._trac_v):
+                v_new = a["vx" if comp == 0 else "vy"][idx]
+                work += float(np.sum(force * 0.5 * (v_old + v_new))) * dt
+        for (idx, comp, hist), (vx_old, vy_old) in zip(self.vel, self._v_old):
+            if len(idx) == 0:
+                continue
+            v = _value(hist, t_half)
+            kv, kx = ("vx", "x") if comp == 0 else ("vy", "y")
+            v_old = vx_old if comp == 0 else vy_old
+            work += float(np.sum(a["mass"][idx] * (v - a[kv][idx]) * 0.5 * (v_old + v)))
+            a[kx][idx] += dt * (v - a[kv][idx])
+            a[kv][idx] = v
+        return work
