@@ -278,9 +278,9 @@ def test_gather_messages_are_bounded_and_file_identical(tmp_path, monkeypatch):
     sizes = []
     original = ck._Group.alltoallv
 
-    def spy(self, send, counts, displs):
+    def spy(self, send, counts, displs, key="data"):
         sizes.append(int(np.max(counts)))
-        return original(self, send, counts, displs)
+        return original(self, send, counts, displs, key)
 
     monkeypatch.setattr(ck._Group, "alltoallv", spy)
     chunk = 1000    # bytes; below one zone row (6 x 19 x 8 = 912 B) plus a bit

@@ -130,6 +130,8 @@ def test_corrupt_checkpoints_are_refused_and_latest_falls_back(tmp_path):
     ckpts = sorted((tmp_path / "run" / "checkpoints").glob("ckpt_*.h5"))
     assert len(ckpts) == 2                                 # keep = 2
     newest = ckpts[-1]
+    spare = tmp_path / "spare.h5"                          # for the truncation check below
+    spare.write_bytes(ckpts[0].read_bytes())
     data = bytearray(newest.read_bytes())
     data[len(data) // 2] ^= 0x10                           # one flipped bit
     newest.write_bytes(bytes(data))
@@ -137,10 +139,10 @@ def test_corrupt_checkpoints_are_refused_and_latest_falls_back(tmp_path):
     assert str(newest.name) in res.stderr and len(res.stderr.strip().splitlines()) == 1
     res = _run(tmp_path, job, "run", 1, "--restart", "latest", "--steps", "400")
     assert "restart from" in res.stdout and ckpts[0].name in res.stdout
-    ckpts[0].write_bytes(ckpts[0].read_bytes()[:1000])     # truncated
-    res = _run(tmp_path, job, "run", 1, "--restart", str(ckpts[0]), "--steps", "500",
+    spare.write_bytes(spare.read_bytes()[:1000])           # truncated
+    res = _run(tmp_path, job, "run", 1, "--restart", str(spare), "--steps", "500",
                expect=2)
-    assert ckpts[0].name in res.stderr
+    assert spare.name in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
 def test_sigterm_checkpoints_and_exits_cleanly(tmp_path, reference):

@@ -90,7 +90,7 @@ def state_attrs(sim, n_records):
     """File attributes that describe the run state (identical on all ranks)."""
     ke, ie, w = sim.energy
     return {
-        "format_version": FORMAT_VERSION,
+        "state_format_version": FORMAT_VERSION,
         "code_version": __version__,
         "step": int(sim.step),
         "time": float(sim.t),

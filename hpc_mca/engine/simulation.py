@@ -369,9 +369,9 @@ class Simulation:
 
         comm = getattr(self.world, "comm", None)
         attrs, _ = read_checkpoint(path, comm, select={}, verify=True)
-        if int(attrs.get("format_version", -1)) != FORMAT_VERSION:
+        if int(attrs.get("state_format_version", -1)) != FORMAT_VERSION:
             raise RestartError(f"{path}: checkpoint format version "
-                               f"{attrs.get('format_version')} is not {FORMAT_VERSION}")
+                               f"{attrs.get('state_format_version')} is not {FORMAT_VERSION}")
         changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change)
         if changed:
             self.log(f"restart: job keys changed since the checkpoint: {', '.join(changed)}")

@@ -115,6 +115,15 @@ class _Group:
         self.comm = _unwrap(comm)
         self.rank = 0 if self.comm is None else self.comm.Get_rank()
         self.size = 1 if self.comm is None else self.comm.Get_size()
+        self._buffers = {}
+
+    def _buffer(self, key, nbytes):
+        """A receive buffer of nbytes, reused between rounds (fresh memory would cost page
+        faults on every round); valid until the next call with the same key."""
+        buf = self._buffers.get(key)
+        if buf is None or buf.size < nbytes:
+            buf = self._buffers[key] = np.empty(nbytes, dtype=np.uint8)
+        return buf[:nbytes]
 
     @property
     def is_root(self):
@@ -126,7 +135,7 @@ class _Group:
     def bcast(self, obj):
         return obj if self.comm is None else self.comm.bcast(obj, root=0)
 
-    def alltoallv(self, send, counts, displs):
+    def alltoallv(self, send, counts, displs, key="data"):
         """Personalised all-to-all of bytes: ``send[displs[d]:displs[d] + counts[d]]`` (a 1-D
         uint8 buffer) goes to rank d. Returns the bytes received, in source-rank order.
         Every count and displacement is < 2**31 (C ints)."""
@@ -138,7 +147,7 @@ class _Group:
 
         recv_counts = np.empty_like(counts)
         self.comm.Alltoall(counts, recv_counts)
-        recv = np.empty(int(recv_counts.sum()), dtype=np.uint8)
+        recv = self._buffer(key, int(recv_counts.sum()))
         self.comm.Alltoallv([send, (counts, displs), MPI.BYTE],
                             [recv, (recv_counts, _displs(recv_counts)), MPI.BYTE])
         return recv
@@ -485,7 +494,7 @@ def _exchange(group, spec, loc, starts, stops):
     hi = np.searchsorted(loc.sorted_rows, stops)
     rows, data, first = _send_buffers(spec, loc, lo, hi)
     counts = hi - lo
-    rows_in = group.alltoallv(_as_bytes(rows, np.int64), counts * 8, first * 8)
+    rows_in = group.alltoallv(_as_bytes(rows, np.int64), counts * 8, first * 8, key="rows")
     data_in = group.alltoallv(_as_bytes(data, spec.dtype), counts * spec.row_bytes,
                               first * spec.row_bytes)
     rows_in = rows_in.view(np.int64)

@@ -247,6 +247,86 @@ def max_disp2_kernel(x, y, xb, yb):
 # --------------------------------------------------------------------------------------------
 # (a) pair kinematics
 @njit(cache=True)
+def _kin_pair(p, i, j, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji,
+              work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat,
+              mat_G, mat_overlap, box, px, py, dt, nx, ny, rcur, dh, dl, de0_ij, de0_ji):
+    """Stage (a) for one pair p = (i, j); returns True if the pair overlaps (r < limit)."""
+    ddx, ddy, k0, k1 = min_image(x[j] - x[i], y[j] - y[i], box, px, py)
+    r = np.sqrt(ddx * ddx + ddy * ddy)
+    if r > 0.0:
+        ex = ddx / r
+        ey = ddy / r
+    else:
+        ex = 1.0
+        ey = 0.0
+    nx[p] = ex
+    ny[p] = ey
+    rcur[p] = r
+    mi = mat[i]
+    mj = mat[j]
+    r0 = q0_ij[p] + q0_ji[p]
+    lim = 0.5 * (mat_overlap[mi] + mat_overlap[mj]) * r0
+    h = r - r0
+    st = state[p]
+    if st == -1 and h < 0.0:
+        st = 0
+        state[p] = 0
+        sig_ij[p] = 0.0
+        sig_ji[p] = 0.0
+        tau_ij[p] = 0.0
+        tau_ji[p] = 0.0
+        work[p] = 0.0
+        eps_ij[p] = 0.0
+        eps_ji[p] = 0.0
+        gam_ij[p] = 0.0
+        gam_ji[p] = 0.0
+        strength[p] = 1.0
+        q_ij[p] = q0_ij[p]
+        q_ji[p] = q0_ji[p]
+        r_prev[p] = r0
+    elif st == 0 and h >= 0.0:
+        st = -1
+        state[p] = -1
+        sig_ij[p] = 0.0
+        sig_ji[p] = 0.0
+        tau_ij[p] = 0.0
+        tau_ji[p] = 0.0
+        work[p] = 0.0
+    if st < 0:
+        dh[p] = 0.0
+        dl[p] = 0.0
+        de0_ij[p] = 0.0
+        de0_ji[p] = 0.0
+        return r < lim
+    dhp = r - r_prev[p]
+    dvx = vx[j] - vx[i] - (box[8] * k0 + box[9] * k1)
+    dvy = vy[j] - vy[i] - (box[10] * k0 + box[11] * k1)
+    qi = q_ij[p]
+    qj = q_ji[p]
+    # t = e_z x n = (-n_y, n_x)
+    dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * qi + omega[j] * qj)) * dt
+    dh[p] = dhp
+    dl[p] = dlp
+    gi = mat_G[mi]
+    gj = mat_G[mj]
+    e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
+    de0_ij[p] = e0
+    de0_ji[p] = (dhp - qi * e0) / qj
+    return r < lim
+
+
+@njit(cache=True)
+def _worse_overlap(bad, p, i, j, gid, pi, pj):
+    """Overlap bookkeeping of stage (a): the overlapping pair with the smallest (gid_i, gid_j)."""
+    if bad < 0:
+        return p
+    gb = gid[pi[bad]]
+    if gid[i] < gb or (gid[i] == gb and gid[j] < gid[pj[bad]]):
+        return p
+    return bad
+
+
+@njit(cache=True)
 def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
                            sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij,
                            gam_ji, strength, x, y, vx, vy, omega, mat, mat_G, mat_overlap,
@@ -267,72 +347,11 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     for p in range(npair):
         i = pi[p]
         j = pj[p]
-        ddx, ddy, k0, k1 = min_image(x[j] - x[i], y[j] - y[i], box, px, py)
-        r = np.sqrt(ddx * ddx + ddy * ddy)
-        if r > 0.0:
-            ex = ddx / r
-            ey = ddy / r
-        else:
-            ex = 1.0
-            ey = 0.0
-        nx[p] = ex
-        ny[p] = ey
-        rcur[p] = r
-        r0 = q0_ij[p] + q0_ji[p]
-        lim = 0.5 * (mat_overlap[mat[i]] + mat_overlap[mat[j]]) * r0
-        if r < lim:
-            if bad < 0:
-                bad = p
-            else:
-                gb = gid[pi[bad]]
-                if gid[i] < gb or (gid[i] == gb and gid[j] < gid[pj[bad]]):
-                    bad = p
-        h = r - r0
-        st = state[p]
-        if st == -1 and h < 0.0:
-            st = 0
-            state[p] = 0
-            sig_ij[p] = 0.0
-            sig_ji[p] = 0.0
-            tau_ij[p] = 0.0
-            tau_ji[p] = 0.0
-            work[p] = 0.0
-            eps_ij[p] = 0.0
-            eps_ji[p] = 0.0
-            gam_ij[p] = 0.0
-            gam_ji[p] = 0.0
-            strength[p] = 1.0
-            q_ij[p] = q0_ij[p]
-            q_ji[p] = q0_ji[p]
-            r_prev[p] = r0
-        elif st == 0 and h >= 0.0:
-            st = -1
-            state[p] = -1
-            sig_ij[p] = 0.0
-            sig_ji[p] = 0.0
-            tau_ij[p] = 0.0
-            tau_ji[p] = 0.0
-            work[p] = 0.0
-        if st < 0:
-            dh[p] = 0.0
-            dl[p] = 0.0
-            de0_ij[p] = 0.0
-            de0_ji[p] = 0.0
-            continue
-        dhp = r - r_prev[p]
-        dvx = vx[j] - vx[i] - (box[8] * k0 + box[9] * k1)
-        dvy = vy[j] - vy[i] - (box[10] * k0 + box[11] * k1)
-        # t = e_z x n = (-n_y, n_x)
-        dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * q_ij[p] + omega[j] * q_ji[p])) * dt
-        dh[p] = dhp
-        dl[p] = dlp
-        gi = mat_G[mat[i]]
-        gj = mat_G[mat[j]]
-        qi = q_ij[p]
-        qj = q_ji[p]
-        e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
-        de0_ij[p] = e0
-        de0_ji[p] = (dhp - qi * e0) / qj
+        if _kin_pair(p, i, j, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji,
+                     tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y,
+                     vx, vy, omega, mat, mat_G, mat_overlap, box, px, py, dt, nx, ny, rcur,
+                     dh, dl, de0_ij, de0_ji):
+            bad = _worse_overlap(bad, p, i, j, gid, pi, pj)
     return bad
 
 
