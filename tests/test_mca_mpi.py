@@ -127,3 +127,27 @@ def test_lamb_mca_arrivals_within_2_percent(tmp_path):
     assert abs(c / cp - 1) < 0.02, f"P on the ray: {c:.1f} vs {cp:.1f}"
     stats = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert stats["automata"] == 601 * 200
+
+
+@pytest.mark.parametrize("ranks_first,ranks_second", [(2, 2), (3, 1)])
+def test_mca_restart_bitwise(tmp_path, ranks_first, ranks_second):
+    # 300 steps, checkpoint, restart (on another rank count too), 300 more steps: the same
+    # automata, pairs (incl. broken links and contacts) and sensor record as 600 steps
+    job = tmp_path / "shear.toml"
+    job.write_text(SHEAR.format(steps=600, packing="square") +
+                   "[checkpoint]\nevery_steps = 150\nkeep = 2\n")
+    ref, out_ref = _run(tmp_path, job, 1, "ref")
+    out = tmp_path / "seg"
+    res = run_cli(["run", str(job), "--out", str(out), "--steps", "300"], ranks=ranks_first,
+                  cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    dump = tmp_path / "seg.npz"
+    res = run_cli(["run", str(job), "--out", str(out), "--restart", "latest",
+                   "--dump-state", str(dump)], ranks=ranks_second, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    st = np.load(dump)
+    for k in ref.files:
+        assert np.array_equal(st[k], ref[k]), k
+    a, b = read_sensors(out_ref), read_sensors(out)
+    assert np.array_equal(a.time.values, b.time.values)
+    assert np.array_equal(a.vx.values, b.vx.values)

@@ -151,3 +151,57 @@ def restore_grid(solver, path, world, read):
     solver.parts = parts
     solver.ranges = ranges_all
     solver._rebuild_boundaries()
+
+
+def mca_datasets(mca, world):
+    """Dict name -> Distributed of the automata (rows = gid) and the pairs this rank owns.
+
+    Pairs are stored in global (gid_i, gid_j) order: the row of a pair is the number of
+    pairs of all smaller gid_i (an all-reduce of per-automaton pair counts) plus its rank
+    among the pairs of its gid_i, so the file does not depend on the decomposition.
+    """
+    from hpc_mca.io.checkpoint import Distributed
+    from hpc_mca.mca.distributed import STATE_A, STATE_P
+
+    a, p = mca.owned_state()
+    n_total = int(world.sum_array([len(a["gid"])])[0])
+    out = {}
+    rows = a["gid"].astype(np.int64)
+    for k in STATE_A:
+        if k in ("xb", "yb"):
+            continue
+        out[f"mca/automata/{k}"] = Distributed((n_total,), rows, np.ascontiguousarray(a[k]))
+    counts = np.zeros(n_total)
+    np.add.at(counts, p["gid_i"], 1.0)
+    counts = world.sum_array(counts).astype(np.int64)
+    offset = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    order = np.lexsort((p["gid_j"], p["gid_i"]))
+    gi = p["gid_i"][order]
+    first = np.searchsorted(gi, gi, side="left")          # start of each gid_i group
+    prow = offset[gi] + (np.arange(len(gi)) - first)
+    n_pairs = int(counts.sum())
+    for k in STATE_P:
+        out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow.astype(np.int64),
+                                            np.ascontiguousarray(p[k][order]))
+    return out
+
+
+def restore_mca(mca, world, read):
+    """Replace the automata of ``mca`` (a DistributedMCA) by the checkpointed ones."""
+    from hpc_mca.mca.distributed import STATE_A, STATE_P
+
+    _, xs = read({"mca/automata/x": None})
+    x = xs["mca/automata/x"]
+    mine = np.flatnonzero(mca._owner(x) == world.rank).astype(np.int64)
+    names = [k for k in STATE_A if k not in ("xb", "yb")]
+    _, av = read({f"mca/automata/{k}": mine for k in names})
+    owned = {k: av[f"mca/automata/{k}"] for k in names}
+    owned["xb"] = owned["x"].copy()
+    owned["yb"] = owned["y"].copy()
+    _, keys = read({"mca/pairs/gid_i": None, "mca/pairs/gid_j": None})
+    gi, gj = keys["mca/pairs/gid_i"], keys["mca/pairs/gid_j"]
+    gids = owned["gid"]
+    rows = np.flatnonzero(np.isin(gi, gids) | np.isin(gj, gids)).astype(np.int64)
+    _, pv = read({f"mca/pairs/{k}": rows for k in STATE_P})
+    pairs = {k: pv[f"mca/pairs/{k}"] for k in STATE_P}
+    mca._rebuild_local(owned, pairs)

@@ -120,9 +120,6 @@ class Simulation:
             nums = [int(v) for v in parts[-2:]]
             self._fault = (kind, nums[0], nums[1])
         self.ckpt = job.checkpoint
-        if self.mca is not None and self.ckpt.enabled:
-            raise SimulationError("checkpoint: checkpoints of jobs with mca blocks are not "
-                                  "supported yet; remove the [checkpoint] section")
         self.ckpt_dir = self.ckpt.dir or (os.path.join(out_dir, "checkpoints") if out_dir
                                           else None)
         self.next_time_checkpoint = self.ckpt.every_time if self.ckpt.every_time > 0 else np.inf
@@ -337,7 +334,7 @@ class Simulation:
     # -- checkpoints ------------------------------------------------------------------------
     def save_checkpoint(self):
         """Write a checkpoint of the present state (collective); keep the newest K."""
-        from hpc_mca.engine.checkpointing import grid_datasets, state_attrs
+        from hpc_mca.engine.checkpointing import grid_datasets, mca_datasets, state_attrs
         from hpc_mca.io.checkpoint import checkpoint_name, prune_checkpoints, write_checkpoint
 
         n_records = 0
@@ -350,9 +347,11 @@ class Simulation:
         self.world.barrier()
         path = os.path.join(self.ckpt_dir, checkpoint_name(self.step))
         t0 = _time.perf_counter()
+        datasets = grid_datasets(self.grid)
+        if self.mca is not None:
+            datasets.update(mca_datasets(self.mca, self.world))
         write_checkpoint(path, getattr(self.world, "comm", None),
-                         state_attrs(self, n_records), grid_datasets(self.grid),
-                         method=self.ckpt.method)
+                         state_attrs(self, n_records), datasets, method=self.ckpt.method)
         self.checkpoint_seconds = _time.perf_counter() - t0
         if self.world.rank == 0:
             prune_checkpoints(self.ckpt_dir, self.ckpt.keep)
@@ -364,7 +363,7 @@ class Simulation:
     def _restore(self, path, allow_change):
         """Continue from a checkpoint (collective); returns the sensor records to keep."""
         from hpc_mca.engine.checkpointing import (FORMAT_VERSION, RestartError,
-                                                  check_compatible, restore_grid)
+                                                  check_compatible, restore_grid, restore_mca)
         from hpc_mca.io.checkpoint import read_checkpoint
 
         comm = getattr(self.world, "comm", None)
@@ -380,6 +379,10 @@ class Simulation:
             return read_checkpoint(path, comm, select=select, verify=False)
 
         restore_grid(self.grid, path, self.world, read)
+        if self.mca is not None:
+            self.mca.nstep = int(attrs["step"])
+            restore_mca(self.mca, self.world, read)
+            self._mca_rebuild = False
         self.step = int(attrs["step"])
         self.t = float(attrs["time"])
         self.dt_prev = None if float(attrs["dt_prev"]) < 0 else float(attrs["dt_prev"])
