@@ -82,3 +82,18 @@ def test_bad_command_line_is_one_line():
     res = run_cli(["run", "--steps", "zero"])
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1 and res.stderr.startswith("error:")
+
+
+def test_snapshots_open_in_xarray(tmp_path):
+    import xarray as xr
+
+    job = SMALL.replace('[output]\ndir = "out"', '[output]\ndir = "out"\nsnapshot_times = [0.0, 1e-6]')
+    (tmp_path / "job.toml").write_text(job)
+    res = run_cli(["run", "job.toml"], cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    snaps = sorted((tmp_path / "out" / "snapshots").glob("snap_*.nc"))
+    assert len(snaps) == 2
+    with xr.open_dataset(snaps[-1]) as ds:
+        assert ds.grid0_vx.shape == (11, 11) and ds.grid0_stress_intensity.shape == (10, 10)
+        assert ds.grid0_x.attrs["units"] == "m" and ds.attrs["step"] > 0
+        assert float(ds.grid0_vy[5, 10]) < 0          # the top is pushed down at 1 m/s

@@ -44,6 +44,12 @@ def _parser():
                         "e.g. time.end or output; repeatable")
     r.add_argument("--walltime", metavar="HH:MM:SS",
                    help="checkpoint and stop cleanly before this wall-clock limit")
+    pl = sub.add_parser("plot", help="wave-field maps of the snapshots and seismograms of "
+                                     "the sensors of a run directory (PNG)")
+    pl.add_argument("run_dir", help="output directory of a run")
+    pl.add_argument("--component", default="vmag", choices=("vmag", "vx", "vy"),
+                    help="colour by |v| (default) or a velocity component")
+    pl.add_argument("--out", help="where to write the PNGs (default RUN_DIR/plots)")
     c = sub.add_parser("check", help="validate a job and print its size and cost")
     c.add_argument("job", nargs="?", help="job file (TOML); default: the embedded default job")
     c.add_argument("--ranks", type=int, default=1, help="ranks to estimate the wall time for")
@@ -254,7 +260,24 @@ def main(argv=None):
     args = _parser().parse_args(argv)
     if args.command == "check":
         return cmd_check(args)
+    if args.command == "plot":
+        return cmd_plot(args)
     return cmd_run(args)
+
+
+def cmd_plot(args):
+    if not os.path.isdir(args.run_dir):
+        return _fail(0, f"plot: {args.run_dir}: no such run directory", EXIT_INPUT)
+    try:
+        from hpc_mca.analysis.plots import plot_run
+    except ImportError as exc:
+        return _fail(0, f"plot: needs matplotlib ({exc}); pip install 'hpc_mca[plot]'",
+                     EXIT_INPUT)
+    written = plot_run(args.run_dir, args.out or os.path.join(args.run_dir, "plots"),
+                       component=args.component)
+    for path in written:
+        print(path)
+    return 0
 
 
 if __name__ == "__main__":

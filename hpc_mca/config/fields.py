@@ -207,6 +207,23 @@ class Table:
             raise JobError(f"must be {what} with {b_name} > {a_name}", key=path, value=raw)
         return a, b
 
+    def number_list(self, name: str, default: Any = MISSING, *, ge: float | None = None):
+        """A list of finite numbers (possibly empty), each >= ``ge`` if given."""
+        if name not in self.data:
+            return self.raw(name, default)
+        raw = self.data[name]
+        path = self.key(name)
+        if not isinstance(raw, list):
+            raise JobError(f"expected an array of numbers, got {type_name(raw)}", key=path,
+                           value=raw)
+        out = []
+        for i, v in enumerate(raw):
+            x = expect_float(v, join(path, i))
+            if ge is not None and x < ge:
+                raise JobError(f"must be >= {ge:g}", key=join(path, i), value=v)
+            out.append(x)
+        return tuple(out)
+
     def subtable(self, name: str, required: bool = False) -> "Table | None":
         """A ``[name]`` sub-table; None when absent and not required."""
         if name not in self.data:

@@ -229,11 +229,15 @@ class OutputSpec:
     dir : output directory (relative paths are relative to the working directory)
     sensor_interval : steps between sensor samples, >= 1
     progress_interval : steps between progress lines, >= 0 (0 = automatic)
+    snapshot_interval : simulated seconds between field snapshots, 0 = none
+    snapshot_times : explicit simulated times of field snapshots, s
     """
 
     dir: str = "output"
     sensor_interval: int = 1
     progress_interval: int = 0
+    snapshot_interval: float = 0.0
+    snapshot_times: tuple = ()
 
 
 @dataclass(frozen=True)

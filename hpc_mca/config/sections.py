@@ -37,7 +37,8 @@ BOUNDARY_COMPONENTS = {"free": (), "fixed": (), "velocity": ("vx", "vy"),
                        "traction": ("tx", "ty")}
 BOUNDARY_KEYS = BOUNDARY_BASE_KEYS + ("vx", "vy", "tx", "ty")
 SENSOR_KEYS = ("name", "x", "y")
-OUTPUT_KEYS = ("dir", "sensor_interval", "progress_interval")
+OUTPUT_KEYS = ("dir", "sensor_interval", "progress_interval", "snapshot_interval",
+               "snapshot_times")
 CHECKPOINT_KEYS = ("every_steps", "every_time", "every_wall", "keep", "method", "dir")
 CHECKPOINT_METHODS = ("auto", "mpio", "gather")
 
@@ -299,7 +300,10 @@ def parse_output(root: Table) -> OutputSpec:
     t.check_keys(OUTPUT_KEYS)
     return OutputSpec(dir=t.string("dir", "output"),
                       sensor_interval=t.integer("sensor_interval", 1, ge=1),
-                      progress_interval=t.integer("progress_interval", 0, ge=0))
+                      progress_interval=t.integer("progress_interval", 0, ge=0),
+                      snapshot_interval=t.number("snapshot_interval", 0.0, ge=0),
+                      snapshot_times=tuple(sorted(t.number_list("snapshot_times", (),
+                                                                 ge=0.0))))
 
 
 

@@ -119,6 +119,8 @@ class Simulation:
             kind = parts[0] if parts[0] in ("kill",) else "raise"
             nums = [int(v) for v in parts[-2:]]
             self._fault = (kind, nums[0], nums[1])
+        self.snapshot_times = list(job.output.snapshot_times)
+        self.next_snapshot_interval = job.output.snapshot_interval or np.inf
         self.ckpt = job.checkpoint
         self.ckpt_dir = self.ckpt.dir or (os.path.join(out_dir, "checkpoints") if out_dir
                                           else None)
@@ -275,6 +277,26 @@ class Simulation:
                 f"{created / scale:.0%}; the explicit scheme is unstable (reduce "
                 "time.courant)")
 
+    def _snapshot_due(self):
+        """Whether t passed the next snapshot time (explicit list or interval)."""
+        due = False
+        while self.snapshot_times and self.t >= self.snapshot_times[0] * (1 - 1e-12):
+            self.snapshot_times.pop(0)
+            due = True
+        if self.t >= self.next_snapshot_interval * (1 - 1e-12):
+            due = True
+            while self.next_snapshot_interval <= self.t * (1 + 1e-12):
+                self.next_snapshot_interval += self.job.output.snapshot_interval
+        return due
+
+    def save_snapshot(self):
+        """Write a field snapshot of the whole domain (collective; rank 0 writes)."""
+        from hpc_mca.io.snapshots import snapshot_path, write_snapshot
+
+        state = self.gather_state()
+        if self.world.rank == 0:
+            write_snapshot(snapshot_path(self.out_dir, self.step), self, state)
+
     def checkpoint_due(self):
         """Whether the cadence asks for a checkpoint after the step just taken."""
         c = self.ckpt
@@ -309,6 +331,8 @@ class Simulation:
             if self.stop_agreed:
                 stopped = self.stop_requested or "a stop request on another rank"
                 break
+            if self.out_dir is not None and self._snapshot_due():
+                self.save_snapshot()
             if self.ckpt_dir is not None and self.ckpt.enabled and self.checkpoint_due():
                 self.save_checkpoint()
         self._check_energy(self.ke_last, self.grid.internal_energy() +
@@ -396,6 +420,10 @@ class Simulation:
         if self.ckpt.every_time > 0 and not np.isfinite(self.next_time_checkpoint):
             self.next_time_checkpoint = self.t + self.ckpt.every_time
         self.last_checkpoint = (self.step, path)
+        self.snapshot_times = [x for x in self.snapshot_times if x > self.t * (1 + 1e-12)]
+        si = self.job.output.snapshot_interval
+        if si > 0:
+            self.next_snapshot_interval = (np.floor(self.t / si * (1 + 1e-12)) + 1) * si
         self.log(f"restart from {path}: step {self.step}, t = {self.t:.6e} s "
                  f"(written on {int(attrs['nprocs'])} rank(s), now {self.world.size})")
         return int(attrs["sensor_records"])

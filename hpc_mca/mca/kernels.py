@@ -246,11 +246,15 @@ def max_disp2_kernel(x, y, xb, yb):
 
 # --------------------------------------------------------------------------------------------
 # (a) pair kinematics
-@njit(cache=True)
-def _kin_pair(p, i, j, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji,
-              work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat,
-              mat_G, mat_overlap, box, px, py, dt, nx, ny, rcur, dh, dl, de0_ij, de0_ji):
-    """Stage (a) for one pair p = (i, j); returns True if the pair overlaps (r < limit)."""
+@njit(cache=True, inline="always")
+def _kin_pair(p, i, j, PS, AK, MK, box, px, py, dt, PW):
+    """Stage (a) for one pair p = (i, j); returns True if the pair overlaps (r < limit).
+    (Inlined; arguments grouped in tuples: a call with >= 30 arguments cannot be inlined.)"""
+    (state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij,
+     eps_ji, gam_ij, gam_ji, strength) = PS
+    x, y, vx, vy, omega, mat = AK
+    mat_G, mat_overlap = MK
+    nx, ny, rcur, dh, dl, de0_ij, de0_ji = PW
     ddx, ddy, k0, k1 = min_image(x[j] - x[i], y[j] - y[i], box, px, py)
     r = np.sqrt(ddx * ddx + ddy * ddy)
     if r > 0.0:
@@ -342,15 +346,17 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     created by a neighbour rebuild. Returns the index of the overlapping pair with the smallest
     (gid_i, gid_j), or -1.
     """
+    PS = (state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, work,
+          eps_ij, eps_ji, gam_ij, gam_ji, strength)
+    AK = (x, y, vx, vy, omega, mat)
+    MK = (mat_G, mat_overlap)
+    PW = (nx, ny, rcur, dh, dl, de0_ij, de0_ji)
     npair = pi.shape[0]
     bad = -1
     for p in range(npair):
         i = pi[p]
         j = pj[p]
-        if _kin_pair(p, i, j, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji,
-                     tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y,
-                     vx, vy, omega, mat, mat_G, mat_overlap, box, px, py, dt, nx, ny, rcur,
-                     dh, dl, de0_ij, de0_ji):
+        if _kin_pair(p, i, j, PS, AK, MK, box, px, py, dt, PW):
             bad = _worse_overlap(bad, p, i, j, gid, pi, pj)
     return bad
 
