@@ -35,7 +35,7 @@ JOB_TEXT = "[time]\nsteps = 100\n# job text with unicode: \u03c3_xx\n"
 # ---------------------------------------------------------------------------------------
 def reference(seed=7):
     """Global arrays shaped like the solver's: a periodic grid part of 30 columns (ny = 6),
-    200 automata, 350 pairs, an empty dataset; float64 with NaN/-0.0/inf to prove the copy is
+    200 automata, 350 pairs, an empty dataset, one held by a single rank; float64 with NaN/-0.0/inf to prove the copy is
     bitwise, int64, float32 and bool."""
     rng = np.random.default_rng(seed)
     nodes = rng.standard_normal((30, 7, 5))
@@ -49,6 +49,7 @@ def reference(seed=7):
         "pairs/ij": np.sort(rng.integers(0, 200, (350, 2)), axis=1),
         "pairs/state": rng.standard_normal((350, 4)).astype(np.float32),
         "empty": np.zeros((0, 19)),
+        "solo/params": rng.standard_normal((5, 3)),
     }
 
 
@@ -66,6 +67,8 @@ def random_rows(n, nranks, rank, seed):
 
 
 def rows_for(name, n, nranks, rank, seed):
+    if name.startswith("solo/"):        # all rows on the last rank, none on the others
+        return np.arange(n)[::-1] if rank == nranks - 1 else np.arange(0)
     if name.startswith("grid/"):
         return column_rows(n, nranks, rank, shift=-2 - seed % 5)
     return random_rows(n, nranks, rank, seed)
@@ -121,11 +124,14 @@ def mpi_job(out_dir, methods):
     ref = reference()
     for method in methods:
         ds = distribute(ref, n, r, seed=11 + n)
-        write_checkpoint(os.path.join(out_dir, f"ck_{method}_{n}.h5"), comm, attrs_for(n),
-                         ds, method=method)
-        # 1000 B < one zone row (912 B) + more: forces many rounds and one row per message
+        stats = write_checkpoint(os.path.join(out_dir, f"ck_{method}_{n}.h5"), comm,
+                                 attrs_for(n), ds, method=method)
+        assert stats["method"] == method and stats["nprocs"] == n, stats
+        # 4 kB messages: every dataset but the smallest takes several rounds (a zone row is
+        # 912 B); not smaller, as each round costs a few collectives and 3 ranks on 2 cores
+        # make every collective wait for a scheduler time slice
         write_checkpoint(os.path.join(out_dir, f"ck_{method}_{n}_tiny.h5"), comm,
-                         attrs_for(n), ds, method=method, chunk_bytes=1000)
+                         attrs_for(n), ds, method=method, chunk_bytes=4096)
     comm.Barrier()
     for fname in sorted(os.listdir(out_dir)):
         want = {name: rows_for(name, len(a), n, r, seed=101 + n) for name, a in ref.items()}
@@ -278,9 +284,9 @@ def test_gather_messages_are_bounded_and_file_identical(tmp_path, monkeypatch):
     sizes = []
     original = ck._Group.alltoallv
 
-    def spy(self, send, counts, displs, key="data"):
+    def spy(self, send, counts, displs, recv_counts, key="data"):
         sizes.append(int(np.max(counts)))
-        return original(self, send, counts, displs, key)
+        return original(self, send, counts, displs, recv_counts, key)
 
     monkeypatch.setattr(ck._Group, "alltoallv", spy)
     chunk = 1000    # bytes; below one zone row (6 x 19 x 8 = 912 B) plus a bit

@@ -38,7 +38,7 @@ def grid_datasets(solver):
         nodes = part.nodes[1:n + 1]
         zones = part.zones[1:n + 1]
         exists = rows < g.nxz
-        centre = g.node_x(part.start + np.arange(n)) + 0.5 * g.h + \
+        centre = g.node_x(part.start + np.arange(n)) + \
             nodes[:, :, L.N_DX].mean(axis=1)
         out[f"grid/p{p}/nodes"] = Distributed((g.n_node_cols,) + nodes.shape[1:],
                                               rows.astype(np.int64), np.ascontiguousarray(nodes))

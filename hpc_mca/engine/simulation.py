@@ -67,7 +67,7 @@ class Simulation:
         self.mats = material_table(job)
         self.geoms = grid_parts(job)
         x_lo, x_hi, _, _ = job.bounds
-        mca_global = mca_global_system(job)
+        mca_global, cpl_table = mca_global_system(job, self.geoms)
         cx, cost = column_costs(self.geoms, zone_cost=ZONE_COST)
         if mca_global is not None:
             cx = np.concatenate([cx, mca_global.a["x"]])
@@ -76,6 +76,7 @@ class Simulation:
         self.grid = GridSolver(self.geoms, self.mats, job.grid, job.boundaries, job.bounds,
                                world, self.strip)
         self.mca = None
+        self.coupling = None
         self.mca_probe_gids = {}
         self._mca_rebuild = False
         if mca_global is not None:
@@ -83,9 +84,18 @@ class Simulation:
             self.mca_probe_gids = _nearest_automata(job.sensors, self.geoms, mca_global)
             period = (x_hi - x_lo) if job.periodic_x else None
             from hpc_mca.mca.boundary import boundary_table
+            h_max = max([g.h for g in self.geoms] + [0.0])
             self.mca = DistributedMCA(mca_global, world, self.strip, period,
                                       skin=mca_global.skin, contacts=job.mca.contacts,
-                                      boundaries=boundary_table(job, mca_global.a))
+                                      boundaries=boundary_table(job, mca_global.a),
+                                      min_ghost_width=h_max if cpl_table is not None else 0.0)
+            if cpl_table is not None and len(cpl_table["gid"]):
+                from hpc_mca.coupling.interface import Coupling
+                masses = mca_global.a["mass"][cpl_table["gid"]]
+                self.coupling = Coupling(cpl_table, self.geoms, masses)
+                self.coupling.add_masses(self.grid)
+                self.grid.coupled_nodes = lambda p: self.coupling.interface_nodes(
+                    self.grid, self.mca, p)
             del mca_global
         self.courant = job.time.courant
         self.dt_stable = self.grid.initial_dt()
@@ -185,25 +195,34 @@ class Simulation:
             raise RuntimeError(f"injected fault on rank {self.world.rank} at step {self.step}")
         dt = self._next_dt()
         dt_v = dt if self.dt_prev is None else 0.5 * (self.dt_prev + dt)
-        ke, work = self.grid.advance_nodes(self.t, dt_v, dt)
-        self.ke_last = ke
-        self.work += work
         check = self.step % self.energy_interval == 0
+        ke_m = 0.0
+        ie_m = 0.0
+        mca_disp2 = 0.0
+        mca_err = 0.0
+        if self.mca is not None:
+            # MCA first: the coupled automata take the old grid state (R^n, V^{n-1/2}) and
+            # their forces at t^n go into the interface nodes' update (PHYSICS.md 3.2)
+            ke_c = self.coupling.drive(self.grid, self.mca) if self.coupling else 0.0
+            ke_m = self.mca.step(dt, self._mca_rebuild, self.t) - ke_c
+            self.work += self.mca.work
+            if self.coupling is not None:
+                self.mca.exchange_forces()
+                self.coupling.forces_to_nodes(self.grid, self.mca)
+            mca_disp2 = self.mca.max_displacement2() / self.mca.rebuild_threshold2()
+            mca_err = float(self.mca.error is not None)
+            if check:
+                ie_m = self.mca.elastic_energy()
+        ke, work = self.grid.advance_nodes(self.t, dt_v, dt)
+        self.ke_last = ke + ke_m
+        self.work += work
         ie_grid = self.grid.internal_energy() if check else 0.0
         self.grid.exchange_halos()
         dt_local, bad = self.grid.advance_zones(dt)
         code = 0.0 if bad is None else float(bad[1])
-        mca_disp2 = 0.0
-        mca_err = 0.0
-        if self.mca is not None:
-            ke_m = self.mca.step(dt, self._mca_rebuild, self.t)
-            self.work += self.mca.work
-            mca_disp2 = self.mca.max_displacement2() / self.mca.rebuild_threshold2()
-            mca_err = float(self.mca.error is not None)
-            self.ke_last += ke_m
-            if check:
-                ke += ke_m
-                ie_grid += self.mca.elastic_energy()
+        if check:
+            ke += ke_m
+            ie_grid += ie_m
         if check:
             self._check_energy(ke, ie_grid)
         # one reduction per step: next stable step, failure codes, neighbour-list age,

@@ -96,6 +96,7 @@ class BoundarySet:
                      np.array(tr_c, dtype=np.int64), np.array(tr_h, dtype=np.int64),
                      np.array(tr_len, dtype=float))
         part.bc_flag[self.vel[0], self.vel[1], self.vel[2]] = 1
+        self.has_tractions = len(self.trac[0]) > 0
 
     def apply(self, t_force, t_velocity):
         """Set external forces at ``t_force`` (t^n) and velocities at ``t_velocity``."""

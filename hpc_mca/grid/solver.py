@@ -8,7 +8,7 @@ import numpy as np
 from hpc_mca.grid import layout as L
 from hpc_mca.grid.boundary import BoundarySet
 from hpc_mca.grid.kernels import (
-    node_mass_kernel, node_update_kernel, stable_dt_kernel, zone_energy_kernel, zone_update_kernel,
+    node_update_kernel, stable_dt_kernel, zone_energy_kernel, zone_update_kernel,
 )
 from hpc_mca.grid.part import GridPart
 from hpc_mca.parallel.decomposition import column_ranges, owner_of
@@ -45,6 +45,8 @@ class GridSolver:
         self.strip = strip
         self.err = np.zeros(3, dtype=np.int64)
         self.columns_moved = 0     # columns this rank handed to a neighbour (diagnostic)
+        self.version = 0           # bumped whenever the local parts are rebuilt
+        self.coupled_nodes = None  # callable(p) -> (cols, rows) of interface nodes, or None
         self.ranges = []     # per part: list over ranks of (start, stop)
         self.parts = []
         self.bcs = []
@@ -60,7 +62,7 @@ class GridSolver:
     # -- decomposition --------------------------------------------------------------------
     def _initial_ranges(self, g):
         cols = np.arange(g.n_node_cols)
-        centre = g.node_x(cols) + 0.5 * g.h
+        centre = g.node_x(cols)          # ownership by node position (see coupling)
         period = g.length_x if g.periodic else None
         owners = owner_of(centre, self.strip, period)
         ranges = column_ranges(owners, self.world.size, g.periodic)
@@ -91,6 +93,7 @@ class GridSolver:
         return out[0], out[1]
 
     def _rebuild_boundaries(self):
+        self.version += 1
         self.bcs = [BoundarySet(part, self.boundaries, self.bounds) for part in self.parts]
         self.neigh = [self._neighbours(p) for p in range(len(self.parts))]
 
@@ -127,12 +130,25 @@ class GridSolver:
         """Boundary values, node velocities and displacements; returns (KE_local, W_local)."""
         ke = 0.0
         work = 0.0
-        for part, bc in zip(self.parts, self.bcs):
+        for p, (part, bc) in enumerate(zip(self.parts, self.bcs)):
             if part.n_owned == 0:
                 continue
             bc.apply(t, t + 0.5 * dt_x)
+            cpl = self.coupled_nodes(p) if self.coupled_nodes is not None else None
+            if cpl is not None:
+                # the MCA force on interface nodes is internal to the body: add it to the
+                # node forces but keep its work out of the external work
+                li, row = cpl
+                if not bc.has_tractions:
+                    part.fext[li, row] = 0.0
+                part.fext[li, row] += part.fcpl[li, row]
+                v_old = part.nodes[li, row, 2:4].copy()
             k, w = node_update_kernel(part.nodes, part.zones, part.fext, part.bc_flag,
                                       part.bc_val, 1, 1 + part.n_owned, dt_v, dt_x)
+            if cpl is not None:
+                v_new = part.nodes[li, row, 2:4]
+                w -= dt_v * float(np.sum(part.fcpl[li, row] * 0.5 * (v_old + v_new)))
+                part.fext[li, row] -= part.fcpl[li, row]
             ke += k
             work += w
         return ke, work
@@ -183,7 +199,7 @@ class GridSolver:
             left, right = self.neigh[p]
             own = part.nodes[1:n + 1]
             cols = part.start + np.arange(n)
-            centre = g.node_x(cols) + 0.5 * g.h + own[:, :, L.N_DX].mean(axis=1)
+            centre = g.node_x(cols) + own[:, :, L.N_DX].mean(axis=1)
             target = owner_of(centre, self.strip, g.length_x)
             me = world.rank
             n_left = 0
@@ -233,8 +249,7 @@ class GridSolver:
             self.parts[p] = new
             self.ranges[p] = new_ranges
         if moved_any:
+            # node masses travel with their columns (they include coupled-automata mass)
             self._rebuild_boundaries()
             self.exchange_halos(with_zones=True)
-            for part in self.parts:
-                node_mass_kernel(part.nodes, part.zones)
         return moved_any

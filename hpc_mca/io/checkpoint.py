@@ -135,18 +135,26 @@ class _Group:
     def bcast(self, obj):
         return obj if self.comm is None else self.comm.bcast(obj, root=0)
 
-    def alltoallv(self, send, counts, displs, key="data"):
+    def alltoall(self, counts):
+        """counts[d] (int64) goes to rank d; returns what each rank sent here."""
+        counts = np.ascontiguousarray(counts, dtype=np.int64)
+        if self.comm is None:
+            return counts.copy()
+        out = np.empty_like(counts)
+        self.comm.Alltoall(counts, out)
+        return out
+
+    def alltoallv(self, send, counts, displs, recv_counts, key="data"):
         """Personalised all-to-all of bytes: ``send[displs[d]:displs[d] + counts[d]]`` (a 1-D
-        uint8 buffer) goes to rank d. Returns the bytes received, in source-rank order.
-        Every count and displacement is < 2**31 (C ints)."""
+        uint8 buffer) goes to rank d, ``recv_counts[s]`` bytes come from rank s. Returns the
+        bytes received, in source-rank order. Every count and displacement is < 2**31."""
         counts = np.asarray(counts, dtype=np.int64)
         displs = np.asarray(displs, dtype=np.int64)
         if self.comm is None:
             return send[displs[0]:displs[0] + counts[0]]
         from mpi4py import MPI
 
-        recv_counts = np.empty_like(counts)
-        self.comm.Alltoall(counts, recv_counts)
+        recv_counts = np.asarray(recv_counts, dtype=np.int64)
         recv = self._buffer(key, int(recv_counts.sum()))
         self.comm.Alltoallv([send, (counts, displs), MPI.BYTE],
                             [recv, (recv_counts, _displs(recv_counts)), MPI.BYTE])
@@ -314,15 +322,17 @@ def _global_error(metas):
 
 def _plan(group, path, attrs, datasets):
     """Collective validation. Returns (specs sorted by name, {name: _Local})."""
-    error = _local_error(attrs, datasets)
     local, meta = {}, {}
-    if not error:
-        for name, d in datasets.items():
+    try:                                             # any local failure must reach all ranks
+        error = _local_error(attrs, datasets)
+        for name, d in ({} if error else datasets).items():
             local[name], error = _prepare_local(name, d)
             if error:
                 break
             meta[name] = (tuple(int(n) for n in d.global_shape), local[name].data.dtype,
                           len(local[name].rows))
+    except Exception as exc:                         # noqa: BLE001
+        error = f"bad input: {type(exc).__name__}: {exc}"
     _agree(group, error and f"cannot write checkpoint {path}: {error}")
     metas = group.allgather(meta)
     error = _global_error(metas)
@@ -494,9 +504,12 @@ def _exchange(group, spec, loc, starts, stops):
     hi = np.searchsorted(loc.sorted_rows, stops)
     rows, data, first = _send_buffers(spec, loc, lo, hi)
     counts = hi - lo
-    rows_in = group.alltoallv(_as_bytes(rows, np.int64), counts * 8, first * 8, key="rows")
-    data_in = group.alltoallv(_as_bytes(data, spec.dtype), counts * spec.row_bytes,
-                              first * spec.row_bytes)
+    recv_counts = group.alltoall(counts)
+    rb = spec.row_bytes
+    rows_in = group.alltoallv(_as_bytes(rows, np.int64), counts * 8, first * 8,
+                              recv_counts * 8, key="rows")
+    data_in = group.alltoallv(_as_bytes(data, spec.dtype), counts * rb, first * rb,
+                              recv_counts * rb)
     rows_in = rows_in.view(np.int64)
     return rows_in, data_in.view(spec.dtype).reshape((len(rows_in),) + spec.shape[1:])
 
@@ -549,16 +562,16 @@ def _fill(group, path, f, specs, local, method, chunk_bytes):
             rows_in, data_in = _exchange(group, spec, local[spec.name], starts, stops)
             start, stop = int(starts[group.rank]), int(stops[group.rank])
             block, error = _assemble(spec, start, stop, rows_in, data_in)
-            _agree(group, error and f"cannot write checkpoint {path}: {error}")
-            error = None
+            if method == "mpio":                     # all ranks must enter the collective
+                _agree(group, error and f"cannot write checkpoint {path}: {error}")
             try:
                 if method == "mpio":
                     _write_block_collective(f[spec.name], start, block)
-                elif group.is_root:
+                elif group.is_root and not error:
                     f[spec.name][start:stop] = block
             except Exception as exc:                 # noqa: BLE001 - reported on all ranks
-                error = f"cannot write checkpoint {path}: {_cause(exc)}"
-            _agree(group, error)
+                error = _cause(exc)
+            _agree(group, error and f"cannot write checkpoint {path}: {error}")
 
 
 def _open_for_fill(group, tmp, method):

@@ -41,6 +41,8 @@ def boundary_table(job, a):
     """
     x_lo, x_hi, y_lo, y_hi = job.bounds
     vel, trac = [], []
+    free = a["coupled"] == 0            # coupled automata follow their grid nodes
+    a = {k: v[free] for k, v in a.items()}
     for b in job.boundaries:
         if b.type == "free":
             continue

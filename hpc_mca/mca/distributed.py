@@ -65,7 +65,7 @@ class DistributedMCA:
     """
 
     def __init__(self, global_system, world, strip, periodic_length, skin, contacts,
-                 boundaries=None):
+                 boundaries=None, min_ghost_width=0.0):
         self.world = world
         self.strip = np.asarray(strip, dtype=float)
         self.period = periodic_length
@@ -77,7 +77,9 @@ class DistributedMCA:
         self.d_max = float(a["d"].max()) if a["d"].size else 0.0
         # a linked pair may stretch a little beyond d before it breaks; the ghost layer
         # must hold every partner of every owned automaton, and every contact candidate
-        self.ghost_width = 1.5 * self.d_max + skin
+        # with a grid coupling, every automaton attached to an owned interface node (up
+        # to one grid cell away) must be here too
+        self.ghost_width = max(1.5 * self.d_max, min_ghost_width) + skin
         widths = np.diff(self.strip)
         if world.size > 1 and widths.min() < self.ghost_width:
             raise MCAError(f"strips of {widths.min():.4g} m are narrower than the MCA ghost "
@@ -90,6 +92,7 @@ class DistributedMCA:
         pmask = np.isin(p["gid_i"], aa["gid"]) | np.isin(p["gid_j"], aa["gid"])
         pp = {k: p[k][pmask] for k in p}
         self.nstep = 0
+        self.version = 0
         self.error = None
         self.work = 0.0            # boundary work of the last step, J/m
         from hpc_mca.mca.boundary import MCABoundaries
@@ -173,6 +176,7 @@ class DistributedMCA:
         sysm = MCASystem.from_state(self.mt, a, pairs, self.box, skin=self.skin,
                                     contacts=self.contacts, nstep=nstep)
         self.sys = sysm
+        self.version += 1
         self._drop_ghost_pairs()
         self._index = None
         self.bc.map_local(sysm.a["gid"][:n_own])
@@ -232,6 +236,10 @@ class DistributedMCA:
         s.nstep += 1
         self.nstep += 1
         return s.ke_tn
+
+    def exchange_forces(self):
+        """Ghost copies get their owners' forces at t^n (for the grid coupling)."""
+        self._exchange(("fx", "fy"), TAG_STAGE + 3)
 
     def max_displacement2(self):
         """Largest squared displacement of an owned automaton since the last build, m^2."""

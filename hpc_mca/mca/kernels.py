@@ -246,90 +246,6 @@ def max_disp2_kernel(x, y, xb, yb):
 
 # --------------------------------------------------------------------------------------------
 # (a) pair kinematics
-@njit(cache=True, inline="always")
-def _kin_pair(p, i, j, PS, AK, MK, box, px, py, dt, PW):
-    """Stage (a) for one pair p = (i, j); returns True if the pair overlaps (r < limit).
-    (Inlined; arguments grouped in tuples: a call with >= 30 arguments cannot be inlined.)"""
-    (state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij,
-     eps_ji, gam_ij, gam_ji, strength) = PS
-    x, y, vx, vy, omega, mat = AK
-    mat_G, mat_overlap = MK
-    nx, ny, rcur, dh, dl, de0_ij, de0_ji = PW
-    ddx, ddy, k0, k1 = min_image(x[j] - x[i], y[j] - y[i], box, px, py)
-    r = np.sqrt(ddx * ddx + ddy * ddy)
-    if r > 0.0:
-        ex = ddx / r
-        ey = ddy / r
-    else:
-        ex = 1.0
-        ey = 0.0
-    nx[p] = ex
-    ny[p] = ey
-    rcur[p] = r
-    mi = mat[i]
-    mj = mat[j]
-    r0 = q0_ij[p] + q0_ji[p]
-    lim = 0.5 * (mat_overlap[mi] + mat_overlap[mj]) * r0
-    h = r - r0
-    st = state[p]
-    if st == -1 and h < 0.0:
-        st = 0
-        state[p] = 0
-        sig_ij[p] = 0.0
-        sig_ji[p] = 0.0
-        tau_ij[p] = 0.0
-        tau_ji[p] = 0.0
-        work[p] = 0.0
-        eps_ij[p] = 0.0
-        eps_ji[p] = 0.0
-        gam_ij[p] = 0.0
-        gam_ji[p] = 0.0
-        strength[p] = 1.0
-        q_ij[p] = q0_ij[p]
-        q_ji[p] = q0_ji[p]
-        r_prev[p] = r0
-    elif st == 0 and h >= 0.0:
-        st = -1
-        state[p] = -1
-        sig_ij[p] = 0.0
-        sig_ji[p] = 0.0
-        tau_ij[p] = 0.0
-        tau_ji[p] = 0.0
-        work[p] = 0.0
-    if st < 0:
-        dh[p] = 0.0
-        dl[p] = 0.0
-        de0_ij[p] = 0.0
-        de0_ji[p] = 0.0
-        return r < lim
-    dhp = r - r_prev[p]
-    dvx = vx[j] - vx[i] - (box[8] * k0 + box[9] * k1)
-    dvy = vy[j] - vy[i] - (box[10] * k0 + box[11] * k1)
-    qi = q_ij[p]
-    qj = q_ji[p]
-    # t = e_z x n = (-n_y, n_x)
-    dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * qi + omega[j] * qj)) * dt
-    dh[p] = dhp
-    dl[p] = dlp
-    gi = mat_G[mi]
-    gj = mat_G[mj]
-    e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
-    de0_ij[p] = e0
-    de0_ji[p] = (dhp - qi * e0) / qj
-    return r < lim
-
-
-@njit(cache=True)
-def _worse_overlap(bad, p, i, j, gid, pi, pj):
-    """Overlap bookkeeping of stage (a): the overlapping pair with the smallest (gid_i, gid_j)."""
-    if bad < 0:
-        return p
-    gb = gid[pi[bad]]
-    if gid[i] < gb or (gid[i] == gb and gid[j] < gid[pj[bad]]):
-        return p
-    return bad
-
-
 @njit(cache=True)
 def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
                            sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij,
@@ -346,18 +262,77 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     created by a neighbour rebuild. Returns the index of the overlapping pair with the smallest
     (gid_i, gid_j), or -1.
     """
-    PS = (state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, work,
-          eps_ij, eps_ji, gam_ij, gam_ji, strength)
-    AK = (x, y, vx, vy, omega, mat)
-    MK = (mat_G, mat_overlap)
-    PW = (nx, ny, rcur, dh, dl, de0_ij, de0_ji)
     npair = pi.shape[0]
     bad = -1
     for p in range(npair):
         i = pi[p]
         j = pj[p]
-        if _kin_pair(p, i, j, PS, AK, MK, box, px, py, dt, PW):
-            bad = _worse_overlap(bad, p, i, j, gid, pi, pj)
+        ddx, ddy, k0, k1 = min_image(x[j] - x[i], y[j] - y[i], box, px, py)
+        r = np.sqrt(ddx * ddx + ddy * ddy)
+        if r > 0.0:
+            ex = ddx / r
+            ey = ddy / r
+        else:
+            ex = 1.0
+            ey = 0.0
+        nx[p] = ex
+        ny[p] = ey
+        rcur[p] = r
+        r0 = q0_ij[p] + q0_ji[p]
+        lim = 0.5 * (mat_overlap[mat[i]] + mat_overlap[mat[j]]) * r0
+        if r < lim:
+            if bad < 0:
+                bad = p
+            else:
+                gb = gid[pi[bad]]
+                if gid[i] < gb or (gid[i] == gb and gid[j] < gid[pj[bad]]):
+                    bad = p
+        h = r - r0
+        st = state[p]
+        if st == -1 and h < 0.0:
+            st = 0
+            state[p] = 0
+            sig_ij[p] = 0.0
+            sig_ji[p] = 0.0
+            tau_ij[p] = 0.0
+            tau_ji[p] = 0.0
+            work[p] = 0.0
+            eps_ij[p] = 0.0
+            eps_ji[p] = 0.0
+            gam_ij[p] = 0.0
+            gam_ji[p] = 0.0
+            strength[p] = 1.0
+            q_ij[p] = q0_ij[p]
+            q_ji[p] = q0_ji[p]
+            r_prev[p] = r0
+        elif st == 0 and h >= 0.0:
+            st = -1
+            state[p] = -1
+            sig_ij[p] = 0.0
+            sig_ji[p] = 0.0
+            tau_ij[p] = 0.0
+            tau_ji[p] = 0.0
+            work[p] = 0.0
+        if st < 0:
+            dh[p] = 0.0
+            dl[p] = 0.0
+            de0_ij[p] = 0.0
+            de0_ji[p] = 0.0
+            continue
+        dhp = r - r_prev[p]
+        dvx = vx[j] - vx[i] - (box[8] * k0 + box[9] * k1)
+        dvy = vy[j] - vy[i] - (box[10] * k0 + box[11] * k1)
+        # t = e_z x n = (-n_y, n_x)
+        dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * q_ij[p] + omega[j] * q_ji[p])) * dt
+        dh[p] = dhp
+        dl[p] = dlp
+        gi = mat_G[mat[i]]
+        gj = mat_G[mat[j]]
+        qi = q_ij[p]
+        qj = q_ji[p]
+        e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
+        de0_ij[p] = e0
+        de0_ji[p] = (dhp - qi * e0) / qj
     return bad
 
 
@@ -393,69 +368,6 @@ def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, d
 # --------------------------------------------------------------------------------------------
 # (c) split and pair update
 @njit(cache=True)
-def _upd_pair(p, i, j, state, q_ij, q_ji, r_prev, rcur, dh, dl, sig_ij, sig_ji, tau_ij,
-              tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mat_G, mat_D, mat_mu,
-              dsm):
-    """Stage (c) for one pair p = (i, j)."""
-    st = state[p]
-    if st >= 0:
-        mi = mat[i]
-        mj = mat[j]
-        gi = mat_G[mi]
-        gj = mat_G[mj]
-        di = mat_D[mi] * dsm[i]
-        dj = mat_D[mj] * dsm[j]
-        qi = q_ij[p]
-        qj = q_ji[p]
-        den = 2.0 * gi * qj + 2.0 * gj * qi
-        dhp = dh[p]
-        dlp = dl[p]
-        sij0 = sig_ij[p]
-        sji0 = sig_ji[p]
-        tij0 = tau_ij[p]
-        tji0 = tau_ji[p]
-        s_old = 0.5 * (sij0 + sji0)
-        t_old = 0.5 * (tij0 + tji0)
-        dei = (2.0 * gj * dhp + qj * (sji0 - sij0 + dj - di)) / den
-        dej = (dhp - qi * dei) / qj
-        dgi = (2.0 * gj * dlp + qj * (tji0 - tij0)) / den
-        dgj = (dlp - qi * dgi) / qj
-        sij = sij0 + 2.0 * gi * dei + di
-        sji = sji0 + 2.0 * gj * dej + dj
-        tij = tij0 + 2.0 * gi * dgi
-        tji = tji0 + 2.0 * gj * dgj
-        q_ij[p] = qi * (1.0 + dei)
-        q_ji[p] = qj * (1.0 + dej)
-        eps_ij[p] += dei
-        eps_ji[p] += dej
-        gam_ij[p] += dgi
-        gam_ji[p] += dgj
-        if st == 0:
-            mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
-            if sij > 0.0:
-                sij = 0.0
-            if sji > 0.0:
-                sji = 0.0
-            lim = -mu * sij
-            if tij > lim:
-                tij = lim
-            elif tij < -lim:
-                tij = -lim
-            lim = -mu * sji
-            if tji > lim:
-                tji = lim
-            elif tji < -lim:
-                tji = -lim
-        sig_ij[p] = sij
-        sig_ji[p] = sji
-        tau_ij[p] = tij
-        tau_ji[p] = tji
-        work[p] += S[p] * (0.5 * (s_old + 0.5 * (sij + sji)) * dhp
-                           + 0.5 * (t_old + 0.5 * (tij + tji)) * dlp)
-    r_prev[p] = rcur[p]
-
-
-@njit(cache=True)
 def pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
                        sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji,
                        work, S, mat, mat_G, mat_D, mat_mu, dsm):
@@ -463,10 +375,62 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
     incremental Hooke law (1.2), q update, contact rules for unlinked contacts (sigma <= 0,
     |tau| <= mu |sigma| on both halves), trapezoidal work of the pair force, r_prev <- r.
     """
-    for p in range(pi.shape[0]):
-        _upd_pair(p, pi[p], pj[p], state, q_ij, q_ji, r_prev, rcur, dh, dl, sig_ij, sig_ji,
-                  tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mat_G, mat_D,
-                  mat_mu, dsm)
+    npair = pi.shape[0]
+    for p in range(npair):
+        st = state[p]
+        if st >= 0:
+            i = pi[p]
+            j = pj[p]
+            mi = mat[i]
+            mj = mat[j]
+            gi = mat_G[mi]
+            gj = mat_G[mj]
+            di = mat_D[mi] * dsm[i]
+            dj = mat_D[mj] * dsm[j]
+            qi = q_ij[p]
+            qj = q_ji[p]
+            den = 2.0 * gi * qj + 2.0 * gj * qi
+            dhp = dh[p]
+            dlp = dl[p]
+            s_old = 0.5 * (sig_ij[p] + sig_ji[p])
+            t_old = 0.5 * (tau_ij[p] + tau_ji[p])
+            dei = (2.0 * gj * dhp + qj * (sig_ji[p] - sig_ij[p] + dj - di)) / den
+            dej = (dhp - qi * dei) / qj
+            dgi = (2.0 * gj * dlp + qj * (tau_ji[p] - tau_ij[p])) / den
+            dgj = (dlp - qi * dgi) / qj
+            sij = sig_ij[p] + 2.0 * gi * dei + di
+            sji = sig_ji[p] + 2.0 * gj * dej + dj
+            tij = tau_ij[p] + 2.0 * gi * dgi
+            tji = tau_ji[p] + 2.0 * gj * dgj
+            q_ij[p] = qi * (1.0 + dei)
+            q_ji[p] = qj * (1.0 + dej)
+            eps_ij[p] += dei
+            eps_ji[p] += dej
+            gam_ij[p] += dgi
+            gam_ji[p] += dgj
+            if st == 0:
+                mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
+                if sij > 0.0:
+                    sij = 0.0
+                if sji > 0.0:
+                    sji = 0.0
+                lim = -mu * sij
+                if tij > lim:
+                    tij = lim
+                elif tij < -lim:
+                    tij = -lim
+                lim = -mu * sji
+                if tji > lim:
+                    tji = lim
+                elif tji < -lim:
+                    tji = -lim
+            sig_ij[p] = sij
+            sig_ji[p] = sji
+            tau_ij[p] = tij
+            tau_ji[p] = tji
+            work[p] += S[p] * (0.5 * (s_old + 0.5 * (sij + sji)) * dhp
+                               + 0.5 * (t_old + 0.5 * (tij + tji)) * dlp)
+        r_prev[p] = rcur[p]
 
 
 # --------------------------------------------------------------------------------------------
@@ -589,65 +553,6 @@ def _breaks(c, f, sm, si, h, sc, st, scrit, hbreak):
 
 
 @njit(cache=True)
-def _frac_pair(p, i, j, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_ji, tau_ij, tau_ji,
-               strength, work, mat, mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu,
-               mat_bond, mat_sbond, mat_hbond, mat_vbond, mat_weld, sxx, syy, sxy, szz, dt):
-    """Stage (e) for one pair p = (i, j); returns 1 if it broke, 2 if it bonded, else 0."""
-    st = state[p]
-    if st < 0:
-        return 0
-    mi = mat[i]
-    mj = mat[j]
-    if st == 1:
-        h = rcur[p] - (q0_ij[p] + q0_ji[p])
-        axx = 0.5 * (sxx[i] + sxx[j])
-        ayy = 0.5 * (syy[i] + syy[j])
-        axy = 0.5 * (sxy[i] + sxy[j])
-        azz = 0.5 * (szz[i] + szz[j])
-        sm = (axx + ayy + azz) / 3.0
-        si = von_mises(axx, ayy, azz, axy)
-        f = strength[p]
-        brk = _breaks(mat_fcrit[mi], f, sm, si, h, mat_sc[mi], mat_st[mi],
-                      mat_scrit[mi], mat_hbreak[mi])
-        if not brk:
-            brk = _breaks(mat_fcrit[mj], f, sm, si, h, mat_sc[mj], mat_st[mj],
-                          mat_scrit[mj], mat_hbreak[mj])
-        if brk:
-            if h >= 0.0:
-                state[p] = -1
-                sig_ij[p] = 0.0
-                sig_ji[p] = 0.0
-                tau_ij[p] = 0.0
-                tau_ji[p] = 0.0
-                work[p] = 0.0
-            else:
-                state[p] = 0
-                mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
-                sij = min(sig_ij[p], 0.0)
-                sji = min(sig_ji[p], 0.0)
-                lim = -mu * sij
-                tij = min(max(tau_ij[p], -lim), lim)
-                lim = -mu * sji
-                tji = min(max(tau_ji[p], -lim), lim)
-                sig_ij[p] = sij
-                sig_ji[p] = sji
-                tau_ij[p] = tij
-                tau_ji[p] = tji
-            return 1
-    elif mat_bond[mi] != 0 and mat_bond[mj] != 0:
-        h = rcur[p] - (q0_ij[p] + q0_ji[p])
-        sb = 0.5 * (mat_sbond[mi] + mat_sbond[mj])
-        hb = 0.5 * (mat_hbond[mi] + mat_hbond[mj])
-        vb = 0.5 * (mat_vbond[mi] + mat_vbond[mj])
-        shat = 0.5 * (sig_ij[p] + sig_ji[p])
-        if (-shat >= sb or h <= -hb) and abs(dl[p]) <= vb * dt:
-            state[p] = 1
-            strength[p] = min(mat_weld[mi], mat_weld[mj])
-            return 2
-    return 0
-
-
-@njit(cache=True)
 def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_ji,
                             tau_ij, tau_ji, strength, work, mat,
                             mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu,
@@ -663,14 +568,59 @@ def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_j
     nb = 0
     nw = 0
     for p in range(pi.shape[0]):
-        c = _frac_pair(p, pi[p], pj[p], state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_ji,
-                       tau_ij, tau_ji, strength, work, mat, mat_fcrit, mat_sc, mat_st,
-                       mat_scrit, mat_hbreak, mat_mu, mat_bond, mat_sbond, mat_hbond,
-                       mat_vbond, mat_weld, sxx, syy, sxy, szz, dt)
-        if c == 1:
-            nb += 1
-        elif c == 2:
-            nw += 1
+        st = state[p]
+        if st < 0:
+            continue
+        i = pi[p]
+        j = pj[p]
+        mi = mat[i]
+        mj = mat[j]
+        h = rcur[p] - (q0_ij[p] + q0_ji[p])
+        if st == 1:
+            axx = 0.5 * (sxx[i] + sxx[j])
+            ayy = 0.5 * (syy[i] + syy[j])
+            axy = 0.5 * (sxy[i] + sxy[j])
+            azz = 0.5 * (szz[i] + szz[j])
+            sm = (axx + ayy + azz) / 3.0
+            si = von_mises(axx, ayy, azz, axy)
+            f = strength[p]
+            brk = _breaks(mat_fcrit[mi], f, sm, si, h, mat_sc[mi], mat_st[mi],
+                          mat_scrit[mi], mat_hbreak[mi])
+            if not brk:
+                brk = _breaks(mat_fcrit[mj], f, sm, si, h, mat_sc[mj], mat_st[mj],
+                              mat_scrit[mj], mat_hbreak[mj])
+            if brk:
+                nb += 1
+                if h >= 0.0:
+                    state[p] = -1
+                    sig_ij[p] = 0.0
+                    sig_ji[p] = 0.0
+                    tau_ij[p] = 0.0
+                    tau_ji[p] = 0.0
+                    work[p] = 0.0
+                else:
+                    state[p] = 0
+                    mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
+                    sij = min(sig_ij[p], 0.0)
+                    sji = min(sig_ji[p], 0.0)
+                    lim = -mu * sij
+                    tij = min(max(tau_ij[p], -lim), lim)
+                    lim = -mu * sji
+                    tji = min(max(tau_ji[p], -lim), lim)
+                    sig_ij[p] = sij
+                    sig_ji[p] = sji
+                    tau_ij[p] = tij
+                    tau_ji[p] = tji
+        else:
+            if mat_bond[mi] != 0 and mat_bond[mj] != 0:
+                sb = 0.5 * (mat_sbond[mi] + mat_sbond[mj])
+                hb = 0.5 * (mat_hbond[mi] + mat_hbond[mj])
+                vb = 0.5 * (mat_vbond[mi] + mat_vbond[mj])
+                shat = 0.5 * (sig_ij[p] + sig_ji[p])
+                if (-shat >= sb or h <= -hb) and abs(dl[p]) <= vb * dt:
+                    state[p] = 1
+                    strength[p] = min(mat_weld[mi], mat_weld[mj])
+                    nw += 1
     return nb, nw
 
 

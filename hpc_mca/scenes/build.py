@@ -72,7 +72,7 @@ def column_costs(parts, zone_cost=1.0):
     xs, cs = [], []
     for g in parts:
         cols = np.arange(g.nxz)
-        xs.append(g.node_x(cols) + 0.5 * g.h)
+        xs.append(g.node_x(cols))
         cs.append(zone_cost * (g.zone_material >= 0).sum(axis=1))
     if not xs:
         return np.zeros(0), np.zeros(0)
@@ -95,34 +95,85 @@ def mca_materials(job):
     return MaterialTable(rows)
 
 
-def mca_global_system(job):
+def mca_global_system(job, geoms=None):
     """Every automaton of the job's ``mca`` blocks (gids in block order), or None.
 
-    Built identically on every rank with contacts off; each rank keeps its strip of it
-    (:class:`hpc_mca.mca.distributed.DistributedMCA`). Blocks are packed separately: two
-    blocks that touch meet as unlinked contacts.
+    Returns ``(system, coupling_table)``: the MCASystem is built identically on every rank
+    with contacts off (each rank keeps its strip of it, see
+    :class:`hpc_mca.mca.distributed.DistributedMCA`); the table lists the automata coupled
+    to grid parts (:func:`hpc_mca.coupling.lattice.coupling_table`), empty without grid.
+    Blocks are packed separately: two mca blocks that touch meet as unlinked contacts. A
+    block that touches a grid part gets the node-centred lattice with half automata on its
+    faces (PHYSICS.md 3.1; square packing).
     """
+    from hpc_mca.coupling.lattice import (coupling_table, find_coupled_faces,
+                                          node_centred_packing, scale_half_automata)
     from hpc_mca.mca.box import Box
     from hpc_mca.mca.packing import block
     from hpc_mca.mca.system import MCASystem
 
+    geoms = grid_parts(job) if geoms is None else geoms
     blocks = [b for b in job.blocks if b.kind == "mca"]
     if not blocks:
-        return None
+        return None, None
     x_lo, x_hi, _, _ = job.bounds
-    packings = []
+    packings, node_centred, faces_of = [], [], []
     for b in blocks:
         periodic = job.periodic_x and abs(b.x0 - x_lo) < 1e-12 and abs(b.x1 - x_hi) < 1e-12
         if job.periodic_x and not periodic:
             raise SceneError(f"blocks: with domain.periodic_x the mca block '{b.name}' must "
                              "span the whole width")
+        faces = find_coupled_faces(b, geoms)
+        mat = job.material_index(b.material)
         try:
-            packings.append(block(b.packing, b.x0, b.x1, b.y0, b.y1, b.cell,
-                                  material=job.material_index(b.material),
-                                  periodic=(periodic, False), inertia=job.mca.inertia))
+            if faces:
+                if b.packing != "square":
+                    raise SceneError(f"blocks: mca block '{b.name}' touches a grid block: "
+                                     "only packing = 'square' can be coupled in this version")
+                h = geoms[faces[0].part].h
+                ratio = h / b.cell
+                if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                    raise SceneError(f"blocks: mca block '{b.name}': the grid cell ({h:g} m) "
+                                     f"must be a whole multiple of the automaton size "
+                                     f"({b.cell:g} m) for the coupling")
+                packings.append(node_centred_packing(b, mat, periodic, job.mca.inertia))
+            else:
+                packings.append(block(b.packing, b.x0, b.x1, b.y0, b.y1, b.cell,
+                                      material=mat, periodic=(periodic, False),
+                                      inertia=job.mca.inertia))
         except ValueError as exc:
             raise SceneError(f"blocks: mca block '{b.name}': {exc}") from None
+        node_centred.append(bool(faces))
+        faces_of.append(faces)
+    for i, b in enumerate(blocks):
+        for j, c in enumerate(blocks):
+            if i != j and node_centred[i] and _share_face(b, c):
+                raise SceneError(f"blocks: mca block '{b.name}' is coupled to a grid block and "
+                                 f"also touches mca block '{c.name}'; use one mca block "
+                                 "between grid blocks in this version")
     box = Box.rectangular(x_hi - x_lo if job.periodic_x else None, None)
     d_min = min(b.cell for b in blocks)
-    return MCASystem(mca_materials(job), packings, box=box, skin=job.mca.skin * d_min,
-                     contacts=False)
+    system = MCASystem(mca_materials(job), packings, box=box, skin=job.mca.skin * d_min,
+                       contacts=False)
+    info, faces_by_slice = [], []
+    off = 0
+    for pk, nc, faces, b in zip(packings, node_centred, faces_of, blocks):
+        sl = slice(off, off + pk.n)
+        if nc:
+            info.append((sl, b))
+            faces_by_slice.append((sl, faces))
+        off += pk.n
+    table = None
+    if info:
+        scale_half_automata(system.a, system.p, info, job.periodic_x)
+        table = coupling_table(system.a, faces_by_slice, geoms)
+    return system, table
+
+
+def _share_face(b, c, tol=1e-12):
+    """Whether two rectangles share a boundary segment of positive length."""
+    ox = min(b.x1, c.x1) - max(b.x0, c.x0)
+    oy = min(b.y1, c.y1) - max(b.y0, c.y0)
+    touch_x = abs(b.x1 - c.x0) < tol or abs(c.x1 - b.x0) < tol
+    touch_y = abs(b.y1 - c.y0) < tol or abs(c.y1 - b.y0) < tol
+    return (touch_x and oy > tol) or (touch_y and ox > tol)
