@@ -127,12 +127,16 @@ def cmd_run(args):
         restart = _resolve_restart(world, args.restart, job, out_dir)
         if restart.startswith("error:"):
             return _fail(world.rank, restart[len("error: "):], EXIT_INPUT)
+    from hpc_mca.coupling.interface import CouplingError
+    from hpc_mca.mca.system import MCAError
+
     sim = None
     try:
         sim = Simulation(job, world, out_dir=out_dir, max_steps=args.steps, restart=restart,
                          allow_change=tuple(args.allow_change))
-    except (RestartError, CheckpointError, OSError) as exc:
-        return _fail(world.rank, str(exc), EXIT_INPUT)
+    except (RestartError, CheckpointError, OSError, MCAError, CouplingError, GridError,
+            SimulationError) as exc:
+        return _fail(world.rank, f"{job.source}: {exc}", EXIT_INPUT)
     _install_stop_signals(sim)
     guard = _WallGuard(walltime, job.checkpoint.every_wall)
     try:

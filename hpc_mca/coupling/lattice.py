@@ -127,12 +127,13 @@ def coupling_table(a, faces_by_slice, geoms):
             left = np.floor(s + 1e-9).astype(np.int64)
             xi = s - left
             xi = np.where(np.abs(xi) < 1e-9, 0.0, xi)
+            nxt = np.where(xi > 0, left + 1, left)     # an automaton on a node needs no R
             if f.axis == "x":
-                lc, lr, rc, rr = left, np.full_like(left, f.node_line), left + 1, \
+                lc, lr, rc, rr = left, np.full_like(left, f.node_line), nxt, \
                     np.full_like(left, f.node_line)
             else:
                 lc, lr, rc, rr = np.full_like(left, f.node_line), left, \
-                    np.full_like(left, f.node_line), left + 1
+                    np.full_like(left, f.node_line), nxt
             rows["gid"].append(gids[on])
             rows["part"].append(np.full(on.sum(), f.part, dtype=np.int64))
             for k, v in (("lc", lc), ("lr", lr), ("rc", rc), ("rr", rr), ("xi", xi)):
