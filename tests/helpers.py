@@ -28,6 +28,10 @@ def run_inprocess(text, tmp_path, name="job.toml", max_steps=None, out="out"):
 
 
 def mpiexec():
+    """The launcher: $HPC_MCA_MPIEXEC (e.g. mpiexec.mpich in the parallel-HDF5 venv), else
+    the mpich wheel's mpiexec next to this Python, else mpiexec on PATH."""
+    if os.environ.get("HPC_MCA_MPIEXEC"):
+        return os.environ["HPC_MCA_MPIEXEC"]
     exe = os.path.join(os.path.dirname(sys.executable), "mpiexec")
     return exe if os.path.exists(exe) else "mpiexec"
 

@@ -172,3 +172,14 @@ def test_walltime_stops_before_the_limit(tmp_path):
     assert "stopped on the wall-time limit" in res.stdout
     stats = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert 0 < stats["steps"] < 10 ** 6 and os.path.exists(stats["last_checkpoint"])
+
+
+def test_checkpoint_method_follows_the_hdf5_build(tmp_path):
+    # 2 ranks write collectively through MPI-IO when h5py is built with MPI (the CI runs
+    # this file in such a venv too, see tools/ci-mpio.sh), else through the gather path
+    from hpc_mca.io.checkpoint import hdf5_has_mpi
+
+    job = _job(tmp_path, every=100)
+    res = _run(tmp_path, job, "run", 2, "--steps", "100")
+    expect = "mpio" if hdf5_has_mpi() else "gather"
+    assert f", {expect}, " in res.stdout, res.stdout

@@ -25,11 +25,12 @@ if ! bash "$ROOT/tools/install-parallel-hdf5.sh" "$VENV"; then
 fi
 T1=$(date +%s)
 
-echo "== ci-mpio: tests/test_checkpoint_io.py with $VENV/bin/python"
+echo "== ci-mpio: checkpoint I/O and restart tests with $VENV/bin/python"
 cd "$ROOT" || exit 1
 HPC_MCA_MPIEXEC="${HPC_MCA_MPIEXEC:-mpiexec.mpich}" HPC_MCA_REQUIRE_MPIO=1 \
     PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" \
-    "$VENV/bin/python" -m pytest -q -rs -p no:cacheprovider tests/test_checkpoint_io.py
+    "$VENV/bin/python" -m pytest -q -rs -p no:cacheprovider tests/test_checkpoint_io.py \
+    tests/test_restart.py
 rc=$?
 echo "== ci-mpio: venv $((T1 - T0)) s, tests $(( $(date +%s) - T1 )) s, exit $rc"
 if [ "$rc" -eq 5 ]; then

@@ -393,13 +393,14 @@ class Simulation:
         datasets = grid_datasets(self.grid)
         if self.mca is not None:
             datasets.update(mca_datasets(self.mca, self.world))
-        write_checkpoint(path, getattr(self.world, "comm", None),
-                         state_attrs(self, n_records), datasets, method=self.ckpt.method)
+        info = write_checkpoint(path, getattr(self.world, "comm", None),
+                                state_attrs(self, n_records), datasets, method=self.ckpt.method)
         self.checkpoint_seconds = _time.perf_counter() - t0
         if self.world.rank == 0:
             prune_checkpoints(self.ckpt_dir, self.ckpt.keep)
-            self.log(f"checkpoint {path} (step {self.step}, t = {self.t:.6e} s, "
-                     f"{self.checkpoint_seconds:.2f} s)")
+            method = info.get("method", "?") if isinstance(info, dict) else "?"
+            self.log(f"checkpoint {path} (step {self.step}, t = {self.t:.6e} s, {method}, "
+                     f"{self.checkpoint_seconds:.2f} s)", flush=True)
         self.last_checkpoint = (self.step, path)
         return path
 
