@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from .history import History
 
 __all__ = ["Material", "Block", "Boundary", "Sensor", "TimeSpec", "GridOptions",
-           "OutputSpec", "CheckpointSpec", "MCAOptions", "Job", "BLOCK_KINDS", "PACKINGS", "SIDES", "BOUNDARY_TYPES"]
+           "OutputSpec", "CheckpointSpec", "MCAOptions", "ContactSurface", "Job", "BLOCK_KINDS", "PACKINGS", "SIDES", "BOUNDARY_TYPES"]
 
 BLOCK_KINDS = ("grid", "mca")
 """``grid``: Wilkins finite-difference zones; ``mca``: movable cellular automata."""
@@ -104,6 +104,35 @@ class Material:
 
 
 @dataclass(frozen=True)
+class ContactSurface:
+    """A rough contact surface inside an mca block (the friction contact spot).
+
+    The surface is y_s(x) = y + amplitude sin(2 pi x / wavelength + phase); links between
+    automata on opposite sides of it are removed at start (the two bodies touch there as
+    unlinked contacts), and automata within ``layer`` of it get ``material`` (the surface
+    material, with its own breaking and bonding rules).
+
+    y : mean height of the surface, m; amplitude : roughness amplitude, m (>= 0);
+    wavelength : roughness wavelength lambda_r, m (> 0); phase : rad;
+    material : name of the surface material; layer : thickness of the surface layer on
+    each side, m (>= 0).
+    """
+
+    y: float
+    amplitude: float
+    wavelength: float
+    phase: float
+    material: str
+    layer: float
+
+    def height(self, x):
+        """y_s(x), m."""
+        import numpy as np
+        return self.y + self.amplitude * np.sin(2.0 * np.pi * np.asarray(x) / self.wavelength
+                                                + self.phase)
+
+
+@dataclass(frozen=True)
 class Block:
     """A rectangle of the domain filled with grid zones or automata of one material.
 
@@ -123,6 +152,7 @@ class Block:
     y1: float
     cell: float
     packing: str | None = None
+    contact: "ContactSurface | None" = None
 
     @property
     def nx(self) -> int:

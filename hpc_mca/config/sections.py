@@ -12,7 +12,7 @@ from .fields import Table, fmt_num, unknown_key_error
 from .geometry import AREA_RTOL, LATTICE_TOL
 from .history import parse_history
 from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
-                    CheckpointSpec, GridOptions, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
+                    CheckpointSpec, ContactSurface, GridOptions, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
 
 __all__ = ["ROOT_KEYS", "parse_header", "parse_domain", "parse_materials", "parse_blocks",
            "parse_time", "parse_grid", "parse_boundaries", "parse_sensors", "parse_output",
@@ -30,7 +30,8 @@ MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardeni
                  "overlap_limit")
 FRACTURE_KINDS = ("none", "drucker_prager", "stress_intensity", "pair_strain")
 MCA_KEYS = ("skin", "inertia", "contacts")
-BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing")
+BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing", "contact")
+CONTACT_KEYS = ("y", "amplitude", "wavelength", "phase", "material", "layer")
 GRID_KEYS = ("viscosity_quadratic", "viscosity_linear", "hourglass")
 BOUNDARY_BASE_KEYS = ("side", "type", "range")
 BOUNDARY_COMPONENTS = {"free": (), "fixed": (), "velocity": ("vx", "vy"),
@@ -157,8 +158,31 @@ def parse_blocks(root: Table, materials: tuple[Material, ...]) -> tuple[Block, .
             packing = None
         else:
             packing = t.string("packing", "square", choices=PACKINGS)
-        out.append(Block(name, kind, material, x0, x1, y0, y1, cell, packing))
+        contact = None
+        if t.has("contact"):
+            if kind != "mca":
+                raise JobError("only allowed for kind 'mca' (a contact surface between "
+                               "automata)", key=t.key("contact"))
+            contact = _parse_contact(t.subtable("contact"), names, y0, y1)
+        out.append(Block(name, kind, material, x0, x1, y0, y1, cell, packing, contact))
     return tuple(out)
+
+
+def _parse_contact(c: Table, names, y0: float, y1: float) -> ContactSurface:
+    """The ``contact`` table of an mca block (a rough contact surface)."""
+    c.check_keys(CONTACT_KEYS)
+    y = c.number("y")
+    amp = c.number("amplitude", 0.0, ge=0)
+    if not (y0 < y - amp and y + amp < y1):
+        raise JobError(f"the surface y +- amplitude must lie inside the block "
+                       f"(y in ({fmt_num(y0)}, {fmt_num(y1)}))", key=c.key("y"), value=y)
+    mat = c.string("material")
+    if mat not in names:
+        raise JobError("no such material; defined: " + ", ".join(names),
+                       key=c.key("material"), value=mat)
+    return ContactSurface(y=y, amplitude=amp, wavelength=c.number("wavelength", gt=0),
+                          phase=c.number("phase", 0.0), material=mat,
+                          layer=c.number("layer", 0.0, ge=0))
 
 
 def parse_time(root: Table, has_mca: bool) -> TimeSpec:

@@ -13,6 +13,9 @@ from hpc_mca.grid import layout as L
 ZONE_BYTES = 8 * L.ZONE_NF
 NODE_BYTES = 8 * L.NODE_NF + 8 * 2 + 8 * 2 + 2
 NOMINAL_ZONE_RATE = 1.0e7        # zone-steps/s per core, used with --no-calibrate
+NOMINAL_AUTOMATON_RATE = 5.0e6   # automaton-steps/s per core, used with --no-calibrate
+AUTOMATON_BYTES = 8 * 40 + 2 * 8 * 36   # automaton fields + ~2 pairs of ~36 fields
+STEP_OVERHEAD_S = 7e-4           # s per step of the python-level MCA/coupling stages
 
 
 def measure_zone_rate(n=128, steps=30):
@@ -26,7 +29,7 @@ def measure_zone_rate(n=128, steps=30):
     part.fill_reference_state()
     rng = np.random.default_rng(0)
     part.nodes[..., L.N_VX] = 1e-3 * rng.standard_normal(part.nodes.shape[:2])
-    err = np.zeros(3, dtype=np.int64)
+    err = np.zeros(5, dtype=np.int64)
     dt = 0.5e-3 / 6020.0
 
     def one():
@@ -40,6 +43,22 @@ def measure_zone_rate(n=128, steps=30):
         one()
     wall = time.perf_counter() - t0
     return n * n * steps / wall
+
+
+def measure_automaton_rate(n=100, steps=20):
+    """Automaton-steps per second of one core for the serial MCA step (square, contacts)."""
+    from hpc_mca.mca.materials import Material
+    from hpc_mca.mca.packing import make_packing
+    from hpc_mca.mca.system import MCASystem
+
+    m = Material.from_E_nu(210e9, 0.3, 7800.0)
+    s = MCASystem(m, make_packing("square", n, n, 1e-3, periodic=(True, True)))
+    s.a["vx"][:] = 1e-3 * np.random.default_rng(0).standard_normal(s.n)
+    dt = s.stable_dt(0.5)
+    s.run(2, dt)                          # compile / load from cache
+    t0 = time.perf_counter()
+    s.run(steps, dt)
+    return s.n * steps / (time.perf_counter() - t0)
 
 
 def _fmt_time(s):
@@ -72,22 +91,40 @@ def describe_job(job, ranks=1, calibrate=True):
         dt_stable = min(dt_stable, g.h / cp_max)
         lines.append(f"grid part {g.index}: {g.nxz} x {g.ny} zones of h = {g.h:g} m "
                      f"({nz} active){' periodic in x' if g.periodic else ''}")
+    automata = 0
+    if job.has_mca:
+        from hpc_mca.scenes.build import mca_global_system
+        system, table = mca_global_system(job, parts)
+        automata = system.n
+        dt_stable = min(dt_stable, system.stable_dt(1.0))
+        lines.append(f"automata: {automata} in {len(job.mca_blocks)} mca block(s)"
+                     + (f", {len(table['gid'])} coupled to the grid" if table is not None
+                        else ""))
     dt = job.time.courant * dt_stable
     if job.time.steps is not None:
         steps = job.time.steps
     else:
         steps = int(np.ceil(job.time.end / dt))
-    mem = zones * ZONE_BYTES + nodes * NODE_BYTES
-    lines.append(f"time step {dt:.4e} s (Courant {job.time.courant:g} x h/c_p), "
+    mem = zones * ZONE_BYTES + nodes * NODE_BYTES + automata * AUTOMATON_BYTES
+    lines.append(f"time step {dt:.4e} s (Courant {job.time.courant:g} x the stable step), "
                  f"{steps} steps, end t = {steps * dt:.4e} s")
     lines.append(f"memory ~{mem / 2**20:.1f} MiB of state ({ZONE_BYTES} B/zone, "
-                 f"{NODE_BYTES} B/node)")
+                 f"{NODE_BYTES} B/node, ~{AUTOMATON_BYTES} B/automaton with its pairs)")
     if calibrate:
         rate = measure_zone_rate()
+        arate = measure_automaton_rate() if automata else NOMINAL_AUTOMATON_RATE
         src = "measured on this machine"
     else:
         rate = NOMINAL_ZONE_RATE
+        arate = NOMINAL_AUTOMATON_RATE
         src = "nominal"
+    if automata:
+        # express the automata as equivalent zones at the two measured rates, plus the
+        # per-step overhead of the MCA stages (python calls, exchanges) of small jobs
+        zones_eq = zones + automata * rate / arate + STEP_OVERHEAD_S * rate
+        lines.append(f"automaton rate {arate:.3e} automaton-steps/s per core ({src}); "
+                     f"per-step overhead ~{STEP_OVERHEAD_S * 1e3:.1f} ms")
+        zones = zones_eq
     work = zones * steps
     lines.append(f"cost {work:.3e} zone-steps; kernel rate {rate:.3e} zone-steps/s per core "
                  f"({src}); wall ~{_fmt_time(work / rate)} on 1 core, "

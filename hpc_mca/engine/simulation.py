@@ -22,6 +22,22 @@ ZONE_COST = 1.0 / 1.5e7
 AUTOMATON_COST = 1.0 / 5.0e6
 
 
+def _friction_monitor(sim, job):
+    """FrictionMonitor for the mca block with a contact surface, coupled to a grid part
+    above it, or None."""
+    from hpc_mca.coupling.lattice import find_coupled_faces
+    from hpc_mca.engine.friction import FrictionMonitor
+
+    for b in job.blocks:
+        if b.kind != "mca" or b.contact is None:
+            continue
+        for f in find_coupled_faces(b, sim.geoms):
+            if f.axis == "x" and abs(f.line - b.y1) < 1e-9 * b.cell:
+                x_lo, x_hi, _, _ = job.bounds
+                return FrictionMonitor(sim, f.part, x_hi - x_lo)
+    return None
+
+
 def _nearest_automata(sensors, geoms, mca_global):
     """Sensor index -> gid of the automaton nearest to it, for sensors not in a grid part."""
     from hpc_mca.grid.probe import locate
@@ -39,6 +55,10 @@ def _nearest_automata(sensors, geoms, mca_global):
 class SimulationError(RuntimeError):
     """The run stopped because the numerical solution failed (message says where/why)."""
 
+
+# a grid whose stable step fell below this fraction of the initial one is too distorted for
+# a Lagrangian grid (zones sheared into needles): the run stops instead of crawling on
+DT_COLLAPSE_FRACTION = 0.1
 
 # relative energy created out of nothing above which a run is declared unstable: leapfrog
 # energy oscillates by O((omega dt)^2) << 1 % for resolved waves, a blow-up grows without bound
@@ -77,6 +97,7 @@ class Simulation:
                                world, self.strip)
         self.mca = None
         self.coupling = None
+        self.friction = None
         self.mca_probe_gids = {}
         self._mca_rebuild = False
         if mca_global is not None:
@@ -96,9 +117,11 @@ class Simulation:
                 self.coupling.add_masses(self.grid)
                 self.grid.coupled_nodes = lambda p: self.coupling.interface_nodes(
                     self.grid, self.mca, p)
+                self.friction = _friction_monitor(self, job)
             del mca_global
         self.courant = job.time.courant
         self.dt_stable = self.grid.initial_dt()
+        self.dt_grid0 = self.dt_stable
         self.dt_mca = np.inf
         if self.mca is not None:
             # fixed for the run: C min(d/c_p, dt_rot) over all automata (PHYSICS.md 1.9)
@@ -145,16 +168,18 @@ class Simulation:
         if restart is not None:
             n_records = self._restore(restart, allow_change)
         self.recorder = None
-        if job.sensors:
-            from hpc_mca.io.sensors import SensorRecorder, SensorWriter
+        if job.sensors or self.friction is not None:
+            from hpc_mca.io.sensors import FRICTION_EXTRAS, SensorRecorder, SensorWriter
+            extras = FRICTION_EXTRAS if self.friction is not None else ()
             writer = None
             if world.rank == 0 and out_dir is not None:
                 path = os.path.join(out_dir, "sensors.nc")
                 if restart is not None:
-                    writer = SensorWriter.resume(path, job.sensors, job, n_records)
+                    writer = SensorWriter.resume(path, job.sensors, job, n_records, extras)
                 else:
-                    writer = SensorWriter(path, job.sensors, job)
-            self.recorder = SensorRecorder(world, writer, len(job.sensors))
+                    writer = SensorWriter(path, job.sensors, job, extras)
+            self.recorder = SensorRecorder(world, writer, len(job.sensors),
+                                           n_extras=len(extras))
 
     # -- sizes -----------------------------------------------------------------------------
     def estimated_steps(self):
@@ -241,8 +266,11 @@ class Simulation:
         if red[5] < 0:
             self._fail_mca()
         self.dt_stable = float(red[0])
+        if self.dt_stable < DT_COLLAPSE_FRACTION * self.dt_grid0:
+            self._fail_distortion(dt_local)
         if self.recorder is not None and self.step % self.job.output.sensor_interval == 0:
-            self.recorder.record(self.t, self.step, self._sample())
+            extra = self.friction.sample() if self.friction is not None else None
+            self.recorder.record(self.t, self.step, self._sample(), extra)
         if self.world.size > 1 and self.step % self.follow_interval == 0:
             self.grid.follow_positions()
 
@@ -267,6 +295,22 @@ class Simulation:
                 if k is not None:
                     out[s] = (a["vx"][k], a["vy"][k], a["sint"][k], -a["smean"][k])
         return out
+
+    def _fail_distortion(self, dt_local):
+        """The grid's stable step collapsed: name the worst zone (collective)."""
+        mine = None
+        if dt_local <= self.dt_stable * (1 + 1e-12) and self.grid.dt_min_zone is not None:
+            p, k, j = self.grid.dt_min_zone
+            z = self.grid.parts[p].zones[k, j]
+            mine = (f"{self.grid.describe_zone(p, k, j)}, equivalent plastic strain "
+                    f"{z[L.Z_EPSP]:.3g}")
+        msgs = [m for m in self.world.allgather(mine) if m]
+        raise SimulationError(
+            f"grid too distorted at step {self.step} (t = {self.t:.6g} s): the stable time "
+            f"step fell to {self.dt_stable / self.dt_grid0:.1%} of the initial one at "
+            f"{msgs[0] if msgs else 'an unknown zone'}; the zones are sheared into needles "
+            "(a Lagrangian grid cannot follow this deformation: model the region with "
+            "automata)")
 
     def _fail_mca(self):
         msgs = [m for m in self.world.allgather(self.mca.error) if m]

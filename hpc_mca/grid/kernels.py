@@ -193,7 +193,8 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
     h : reference zone size, m.   dt : step t^n -> t^{n+1}, s.
     cq, cl : quadratic and linear artificial-viscosity coefficients (C_Q, C_L).
     kappa : hourglass viscosity coefficient.
-    err : int64 array of length 3, set to (code, k, j) for the first bad zone found.
+    err : int64 array of length 5, set to (code, k, j) for the first bad zone found;
+        err[3], err[4] receive (k, j) of the zone with the smallest stable step.
 
     Returns
     -------
@@ -331,6 +332,8 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
             dtz = lz / (math.sqrt(c * c + b * b) + b)
             if dtz < dt_min:
                 dt_min = dtz
+                err[3] = k
+                err[4] = j
     return dt_min
 
 

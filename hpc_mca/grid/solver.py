@@ -43,7 +43,8 @@ class GridSolver:
         self.bounds = bounds
         self.world = world
         self.strip = strip
-        self.err = np.zeros(3, dtype=np.int64)
+        self.err = np.zeros(5, dtype=np.int64)
+        self.dt_min_zone = None      # (part, local k, j) of the smallest stable step
         self.columns_moved = 0     # columns this rank handed to a neighbour (diagnostic)
         self.version = 0           # bumped whenever the local parts are rebuilt
         self.coupled_nodes = None  # callable(p) -> (cols, rows) of interface nodes, or None
@@ -163,10 +164,12 @@ class GridSolver:
                 continue
             d = zone_update_kernel(part.nodes, part.zones, self.mats, part.geom.h, dt,
                                    self.cq, self.cl, self.kappa, self.err)
+            if d < dt_min:
+                self.dt_min_zone = (p, int(self.err[3]), int(self.err[4]))
             dt_min = min(dt_min, d)
             if self.err[0] != L.ERR_NONE and bad is None:
                 bad = (p, int(self.err[0]), int(self.err[1]), int(self.err[2]))
-                self.err[:] = 0
+                self.err[:3] = 0
         return dt_min, bad
 
     def describe_zone(self, p, k_local, j):

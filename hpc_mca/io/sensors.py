@@ -24,10 +24,23 @@ VARIABLES = {
 }
 
 
-class SensorWriter:
-    """Appends samples to ``path``; call :meth:`append` with batches, then :meth:`close`."""
+FRICTION_EXTRAS = (
+    ("friction_force", "N m-1", "tangential force of the contact layer on the upper body"),
+    ("normal_force", "N m-1", "normal force of the contact layer on the upper body"),
+    ("friction_coefficient", "1", "friction_force / normal_force"),
+    ("qfl_thickness", "m", "thickness of the quasi-fluid layer (automata bonded to "
+                           "neither body), NaN where not evaluated"),
+)
 
-    def __init__(self, path, sensors, job):
+
+class SensorWriter:
+    """Appends samples to ``path``; call :meth:`append` with batches, then :meth:`close`.
+
+    extras : (name, units, long_name) of per-scene time series (dim ``time`` only), e.g.
+    :data:`FRICTION_EXTRAS`.
+    """
+
+    def __init__(self, path, sensors, job, extras=()):
         import netCDF4
 
         self.ds = netCDF4.Dataset(path, "w", format="NETCDF4")
@@ -63,10 +76,15 @@ class SensorWriter:
             v.coordinates = "x y sensor_name"
             if std:
                 v.standard_name = std
+        self.extras = tuple(extras)
+        for name, units, long_name in self.extras:
+            v = ds.createVariable(name, "f8", ("time",), fill_value=np.nan)
+            v.units = units
+            v.long_name = long_name
         self.n = 0
 
     @classmethod
-    def resume(cls, path, sensors, job, n_records):
+    def resume(cls, path, sensors, job, n_records, extras=()):
         """Continue ``path`` after a restart: keep exactly its first ``n_records`` samples.
 
         Samples written after the checkpoint by the interrupted run are dropped (the file
@@ -85,11 +103,13 @@ class SensorWriter:
                     raise OSError(f"{path} holds {have} samples, the checkpoint expects "
                                   f"{n_records}")
                 old = (ds["time"][:n_records].data.copy(), ds["step"][:n_records].data.copy(),
-                       np.stack([ds[k][:n_records, :].data for k in VARIABLES], axis=-1))
+                       np.stack([ds[k][:n_records, :].data for k in VARIABLES], axis=-1),
+                       np.stack([ds[e[0]][:n_records].data for e in extras], axis=-1)
+                       if extras else None)
         elif n_records:
             raise OSError(f"{path} is missing; the checkpoint expects {n_records} samples")
         tmp = path + ".resume-tmp"
-        w = cls(tmp, sensors, job)
+        w = cls(tmp, sensors, job, extras)
         if old is not None:
             w.append(*old)
         w.close()
@@ -98,8 +118,9 @@ class SensorWriter:
         w.n = n_records
         return w
 
-    def append(self, times, steps, values):
-        """times (m,), steps (m,), values (m, n_sensors, 4) in the order of VARIABLES."""
+    def append(self, times, steps, values, extra_values=None):
+        """times (m,), steps (m,), values (m, n_sensors, 4) in the order of VARIABLES,
+        extra_values (m, n_extras) in the order of ``extras``."""
         m = len(times)
         if m == 0:
             return
@@ -109,6 +130,9 @@ class SensorWriter:
         ds["step"][sl] = np.asarray(steps)
         for q, key in enumerate(VARIABLES):
             ds[key][sl, :] = values[:, :, q]
+        if self.extras and extra_values is not None:
+            for q, (name, _, _) in enumerate(self.extras):
+                ds[name][sl] = extra_values[:, q]
         self.n += m
         ds.sync()
 
@@ -119,30 +143,34 @@ class SensorWriter:
 class SensorRecorder:
     """Buffers samples on every rank and hands them to rank 0's writer in batches."""
 
-    def __init__(self, world, writer, n_sensors, flush_every=256):
+    def __init__(self, world, writer, n_sensors, flush_every=256, n_extras=0):
         self.world = world
         self.writer = writer            # None on ranks other than 0
         self.n_sensors = n_sensors
+        self.n_extras = n_extras
         self.flush_every = flush_every
-        self.times, self.steps, self.values = [], [], []
+        self.times, self.steps, self.values, self.extra = [], [], [], []
 
-    def record(self, t, step, values):
+    def record(self, t, step, values, extra=None):
+        """values (n_sensors, 4) and extra (n_extras,): NaN where this rank has nothing."""
         self.times.append(t)
         self.steps.append(step)
         self.values.append(values)
+        self.extra.append(np.full(self.n_extras, np.nan) if extra is None else extra)
         if len(self.times) >= self.flush_every:
             self.flush()
 
     def flush(self):
         """Collective: every rank must call it at the same point."""
-        if self.n_sensors == 0:
-            self.times, self.steps, self.values = [], [], []
-            return
-        local = np.array(self.values).reshape(len(self.times), self.n_sensors, 4)
+        m = len(self.times)
+        local = (np.array(self.values).reshape(m, self.n_sensors, 4),
+                 np.array(self.extra).reshape(m, self.n_extras))
         parts = self.world.gather(local, root=0)
-        if self.writer is not None:
-            merged = parts[0].copy()
-            for p in parts[1:]:
-                merged = np.where(np.isnan(merged), p, merged)
-            self.writer.append(self.times, self.steps, merged)
-        self.times, self.steps, self.values = [], [], []
+        if self.writer is not None and m:
+            merged = parts[0][0].copy()
+            extra = parts[0][1].copy()
+            for pv, pe in parts[1:]:
+                merged = np.where(np.isnan(merged), pv, merged)
+                extra = np.where(np.isnan(extra), pe, extra)
+            self.writer.append(self.times, self.steps, merged, extra)
+        self.times, self.steps, self.values, self.extra = [], [], [], []

@@ -18,6 +18,21 @@ accumulated in a fixed order that does not depend on storage order:
 (f) ``force_kernel``             per automaton: forces and torques (1.8)
 (g) ``integrate_kernel``         per automaton: leapfrog (translation of non-coupled only)
 
+Performance conventions (results are bitwise those of the plain formulation):
+
+* Indices loaded from arrays (pair members, CSR entries, material ids) are cast to uint64
+  before indexing: numba then emits no negative-index wraparound code (about 4 instructions
+  and two stack loads per access, which made the gather loops instruction bound). All such
+  indices are valid non-negative indices by construction.
+* Each loop iteration loads its inputs first and stores its results last (numba cannot tell
+  that arrays do not alias, so a store forces every later load to be repeated), and loop
+  invariants (box entries) are hoisted.
+* Work that cannot change a result is skipped (stage (e) without any fracture criterion or
+  bondable material, the pair stress for criteria that do not use it).
+* The floating-point operations, their operands and their order are exactly those of the
+  reference formulation (no fastmath, no FMA contraction), so every per-pair value and every
+  per-automaton sum is bitwise unchanged.
+
 Box: ``box`` is a float64[12] array: H (row-major 2x2, columns = periodic lattice vectors),
 H^-1, and dH/dt (affine box velocity, used for the relative velocity of periodic images).
 """
@@ -264,22 +279,54 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     """
     npair = pi.shape[0]
     bad = -1
+    H0 = box[0]
+    H1 = box[1]
+    H2 = box[2]
+    H3 = box[3]
+    I0 = box[4]
+    I1 = box[5]
+    I2 = box[6]
+    I3 = box[7]
+    D0 = box[8]
+    D1 = box[9]
+    D2 = box[10]
+    D3 = box[11]
+    per = px != 0 or py != 0
     for p in range(npair):
-        i = pi[p]
-        j = pj[p]
-        ddx, ddy, k0, k1 = min_image(x[j] - x[i], y[j] - y[i], box, px, py)
-        r = np.sqrt(ddx * ddx + ddy * ddy)
+        i = np.uint64(pi[p])
+        j = np.uint64(pj[p])
+        st = state[p]
+        q0i = q0_ij[p]
+        q0j = q0_ji[p]
+        mi = np.uint64(mat[i])
+        mj = np.uint64(mat[j])
+        dx = x[j] - x[i]
+        dy = y[j] - y[i]
+        # minimum image, the arithmetic of min_image()
+        k0 = 0.0
+        k1 = 0.0
+        if per:
+            s0 = I0 * dx + I1 * dy
+            s1 = I2 * dx + I3 * dy
+            if px != 0:
+                k0 = np.floor(s0 + 0.5)
+            if py != 0:
+                k1 = np.floor(s1 + 0.5)
+            dx = dx - (H0 * k0 + H1 * k1)
+            dy = dy - (H2 * k0 + H3 * k1)
+        r = np.sqrt(dx * dx + dy * dy)
         if r > 0.0:
-            ex = ddx / r
-            ey = ddy / r
+            ex = dx / r
+            ey = dy / r
         else:
             ex = 1.0
             ey = 0.0
+        r0 = q0i + q0j
+        lim = 0.5 * (mat_overlap[mi] + mat_overlap[mj]) * r0
+        h = r - r0
         nx[p] = ex
         ny[p] = ey
         rcur[p] = r
-        r0 = q0_ij[p] + q0_ji[p]
-        lim = 0.5 * (mat_overlap[mat[i]] + mat_overlap[mat[j]]) * r0
         if r < lim:
             if bad < 0:
                 bad = p
@@ -287,52 +334,57 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
                 gb = gid[pi[bad]]
                 if gid[i] < gb or (gid[i] == gb and gid[j] < gid[pj[bad]]):
                     bad = p
-        h = r - r0
-        st = state[p]
-        if st == -1 and h < 0.0:
-            st = 0
-            state[p] = 0
-            sig_ij[p] = 0.0
-            sig_ji[p] = 0.0
-            tau_ij[p] = 0.0
-            tau_ji[p] = 0.0
-            work[p] = 0.0
-            eps_ij[p] = 0.0
-            eps_ji[p] = 0.0
-            gam_ij[p] = 0.0
-            gam_ji[p] = 0.0
-            strength[p] = 1.0
-            q_ij[p] = q0_ij[p]
-            q_ji[p] = q0_ji[p]
-            r_prev[p] = r0
+        if st == -1:
+            if h < 0.0:
+                # NEAR -> CONTACT: the new contact starts without history
+                state[p] = 0
+                sig_ij[p] = 0.0
+                sig_ji[p] = 0.0
+                tau_ij[p] = 0.0
+                tau_ji[p] = 0.0
+                work[p] = 0.0
+                eps_ij[p] = 0.0
+                eps_ji[p] = 0.0
+                gam_ij[p] = 0.0
+                gam_ji[p] = 0.0
+                strength[p] = 1.0
+                q_ij[p] = q0i
+                q_ji[p] = q0j
+                r_prev[p] = r0
+            else:
+                dh[p] = 0.0
+                dl[p] = 0.0
+                de0_ij[p] = 0.0
+                de0_ji[p] = 0.0
+                continue
         elif st == 0 and h >= 0.0:
-            st = -1
+            # CONTACT -> NEAR
             state[p] = -1
             sig_ij[p] = 0.0
             sig_ji[p] = 0.0
             tau_ij[p] = 0.0
             tau_ji[p] = 0.0
             work[p] = 0.0
-        if st < 0:
             dh[p] = 0.0
             dl[p] = 0.0
             de0_ij[p] = 0.0
             de0_ji[p] = 0.0
             continue
-        dhp = r - r_prev[p]
-        dvx = vx[j] - vx[i] - (box[8] * k0 + box[9] * k1)
-        dvy = vy[j] - vy[i] - (box[10] * k0 + box[11] * k1)
-        # t = e_z x n = (-n_y, n_x)
-        dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * q_ij[p] + omega[j] * q_ji[p])) * dt
-        dh[p] = dhp
-        dl[p] = dlp
-        gi = mat_G[mat[i]]
-        gj = mat_G[mat[j]]
         qi = q_ij[p]
         qj = q_ji[p]
+        dhp = r - r_prev[p]
+        dvx = vx[j] - vx[i] - (D0 * k0 + D1 * k1)
+        dvy = vy[j] - vy[i] - (D2 * k0 + D3 * k1)
+        # t = e_z x n = (-n_y, n_x)
+        dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * qi + omega[j] * qj)) * dt
+        gi = mat_G[mi]
+        gj = mat_G[mj]
         e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
+        e1 = (dhp - qi * e0) / qj
+        dh[p] = dhp
+        dl[p] = dlp
         de0_ij[p] = e0
-        de0_ji[p] = (dhp - qi * e0) / qj
+        de0_ji[p] = e1
     return bad
 
 
@@ -349,8 +401,8 @@ def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, d
     for a in range(n):
         s = 0.0
         W = 0.0
-        for k in range(row_ptr[a], row_ptr[a + 1]):
-            p = col_pair[k]
+        for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+            p = np.uint64(col_pair[k])
             if state[p] < 0:
                 continue
             if col_side[k] == 0:
@@ -360,7 +412,7 @@ def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, d
                 w = w_ji[p]
                 s += w * de0_ji[p]
             W += w
-        m = mat[a]
+        m = np.uint64(mat[a])
         dsm[a] = 2.0 * mat_G[m] * s / (3.0 - mat_D[m] * (1.0 + W))
         wsum[a] = W
 
@@ -378,36 +430,41 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
     npair = pi.shape[0]
     for p in range(npair):
         st = state[p]
+        rc = rcur[p]
         if st >= 0:
-            i = pi[p]
-            j = pj[p]
-            mi = mat[i]
-            mj = mat[j]
+            i = np.uint64(pi[p])
+            j = np.uint64(pj[p])
+            mi = np.uint64(mat[i])
+            mj = np.uint64(mat[j])
             gi = mat_G[mi]
             gj = mat_G[mj]
             di = mat_D[mi] * dsm[i]
             dj = mat_D[mj] * dsm[j]
             qi = q_ij[p]
             qj = q_ji[p]
-            den = 2.0 * gi * qj + 2.0 * gj * qi
             dhp = dh[p]
             dlp = dl[p]
-            s_old = 0.5 * (sig_ij[p] + sig_ji[p])
-            t_old = 0.5 * (tau_ij[p] + tau_ji[p])
-            dei = (2.0 * gj * dhp + qj * (sig_ji[p] - sig_ij[p] + dj - di)) / den
+            sij0 = sig_ij[p]
+            sji0 = sig_ji[p]
+            tij0 = tau_ij[p]
+            tji0 = tau_ji[p]
+            ei = eps_ij[p]
+            ej = eps_ji[p]
+            ggi = gam_ij[p]
+            ggj = gam_ji[p]
+            wk = work[p]
+            sp = S[p]
+            den = 2.0 * gi * qj + 2.0 * gj * qi
+            s_old = 0.5 * (sij0 + sji0)
+            t_old = 0.5 * (tij0 + tji0)
+            dei = (2.0 * gj * dhp + qj * (sji0 - sij0 + dj - di)) / den
             dej = (dhp - qi * dei) / qj
-            dgi = (2.0 * gj * dlp + qj * (tau_ji[p] - tau_ij[p])) / den
+            dgi = (2.0 * gj * dlp + qj * (tji0 - tij0)) / den
             dgj = (dlp - qi * dgi) / qj
-            sij = sig_ij[p] + 2.0 * gi * dei + di
-            sji = sig_ji[p] + 2.0 * gj * dej + dj
-            tij = tau_ij[p] + 2.0 * gi * dgi
-            tji = tau_ji[p] + 2.0 * gj * dgj
-            q_ij[p] = qi * (1.0 + dei)
-            q_ji[p] = qj * (1.0 + dej)
-            eps_ij[p] += dei
-            eps_ji[p] += dej
-            gam_ij[p] += dgi
-            gam_ji[p] += dgj
+            sij = sij0 + 2.0 * gi * dei + di
+            sji = sji0 + 2.0 * gj * dej + dj
+            tij = tij0 + 2.0 * gi * dgi
+            tji = tji0 + 2.0 * gj * dgj
             if st == 0:
                 mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
                 if sij > 0.0:
@@ -424,13 +481,19 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
                     tji = lim
                 elif tji < -lim:
                     tji = -lim
+            q_ij[p] = qi * (1.0 + dei)
+            q_ji[p] = qj * (1.0 + dej)
+            eps_ij[p] = ei + dei
+            eps_ji[p] = ej + dej
+            gam_ij[p] = ggi + dgi
+            gam_ji[p] = ggj + dgj
             sig_ij[p] = sij
             sig_ji[p] = sji
             tau_ij[p] = tij
             tau_ji[p] = tji
-            work[p] += S[p] * (0.5 * (s_old + 0.5 * (sij + sji)) * dhp
-                               + 0.5 * (t_old + 0.5 * (tij + tji)) * dlp)
-        r_prev[p] = rcur[p]
+            work[p] = wk + sp * (0.5 * (s_old + 0.5 * (sij + sji)) * dhp
+                                 + 0.5 * (t_old + 0.5 * (tij + tji)) * dlp)
+        r_prev[p] = rc
 
 
 # --------------------------------------------------------------------------------------------
@@ -448,6 +511,8 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
     """
     n = row_ptr.shape[0] - 1
     for a in range(n):
+        lo = np.uint64(row_ptr[a])
+        hi = np.uint64(row_ptr[a + 1])
         axx = 0.0
         ayy = 0.0
         axy = 0.0
@@ -455,8 +520,8 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
         fxx = 0.0
         fyy = 0.0
         fxy = 0.0
-        for k in range(row_ptr[a], row_ptr[a + 1]):
-            p = col_pair[k]
+        for k in range(lo, hi):
+            p = np.uint64(col_pair[k])
             if state[p] < 0:
                 continue
             ex = nx[p]
@@ -479,10 +544,11 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
             fxx += w * ex * ex
             fyy += w * ey * ey
             fxy += w * ex * ey
-        m = mat[a]
+        m = np.uint64(mat[a])
+        da = dsm[a]
         bxy = 0.5 * (axy + ayx)
-        zz = szz[a] + mat_D[m] * dsm[a]
-        smean_acc[a] += dsm[a]
+        zz = szz[a] + mat_D[m] * da
+        smean_acc[a] += da
         sm = (axx + ayy + zz) / 3.0
         si = von_mises(axx, ayy, zz, bxy)
         Y = mat_Y0[m] + mat_H[m] * eps_p[a]
@@ -493,8 +559,8 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
             dep = (si - Y) / (3.0 * mat_G[m] + Hm)
             M = (Y + Hm * dep) / si
             rM[a] = M
-            for k in range(row_ptr[a], row_ptr[a + 1]):
-                p = col_pair[k]
+            for k in range(lo, hi):
+                p = np.uint64(col_pair[k])
                 if state[p] < 0:
                     continue
                 if col_side[k] == 0:
@@ -529,12 +595,20 @@ def ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij,
             continue
         i = pi[p]
         j = pj[p]
-        if i >= n_owned and rM[i] != 1.0:
-            sig_ij[p] = rsm[i] + rM[i] * (sig_ij[p] - rsm[i])
-            tau_ij[p] = rM[i] * tau_ij[p]
-        if j >= n_owned and rM[j] != 1.0:
-            sig_ji[p] = rsm[j] + rM[j] * (sig_ji[p] - rsm[j])
-            tau_ji[p] = rM[j] * tau_ji[p]
+        if i >= n_owned:
+            ui = np.uint64(i)
+            Mi = rM[ui]
+            if Mi != 1.0:
+                si = rsm[ui]
+                sig_ij[p] = si + Mi * (sig_ij[p] - si)
+                tau_ij[p] = Mi * tau_ij[p]
+        if j >= n_owned:
+            uj = np.uint64(j)
+            Mj = rM[uj]
+            if Mj != 1.0:
+                sj = rsm[uj]
+                sig_ji[p] = sj + Mj * (sig_ji[p] - sj)
+                tau_ji[p] = Mj * tau_ji[p]
 
 
 # --------------------------------------------------------------------------------------------
@@ -567,27 +641,42 @@ def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_j
     """
     nb = 0
     nw = 0
+    # nothing can break or bond without a criterion or a bondable material
+    active = False
+    for m in range(mat_fcrit.shape[0]):
+        if mat_fcrit[m] != 0 or mat_bond[m] != 0:
+            active = True
+    if not active:
+        return nb, nw
     for p in range(pi.shape[0]):
         st = state[p]
         if st < 0:
             continue
-        i = pi[p]
-        j = pj[p]
-        mi = mat[i]
-        mj = mat[j]
-        h = rcur[p] - (q0_ij[p] + q0_ji[p])
+        i = np.uint64(pi[p])
+        j = np.uint64(pj[p])
+        mi = np.uint64(mat[i])
+        mj = np.uint64(mat[j])
         if st == 1:
-            axx = 0.5 * (sxx[i] + sxx[j])
-            ayy = 0.5 * (syy[i] + syy[j])
-            axy = 0.5 * (sxy[i] + sxy[j])
-            azz = 0.5 * (szz[i] + szz[j])
-            sm = (axx + ayy + azz) / 3.0
-            si = von_mises(axx, ayy, azz, axy)
+            ci = mat_fcrit[mi]
+            cj = mat_fcrit[mj]
+            if ci == 0 and cj == 0:
+                continue            # no criterion: the pair cannot break
+            h = rcur[p] - (q0_ij[p] + q0_ji[p])
+            sm = 0.0
+            si = 0.0
+            if ci == 1 or ci == 2 or cj == 1 or cj == 2:
+                # the pair stress is used by the stress criteria only
+                axx = 0.5 * (sxx[i] + sxx[j])
+                ayy = 0.5 * (syy[i] + syy[j])
+                axy = 0.5 * (sxy[i] + sxy[j])
+                azz = 0.5 * (szz[i] + szz[j])
+                sm = (axx + ayy + azz) / 3.0
+                si = von_mises(axx, ayy, azz, axy)
             f = strength[p]
-            brk = _breaks(mat_fcrit[mi], f, sm, si, h, mat_sc[mi], mat_st[mi],
+            brk = _breaks(ci, f, sm, si, h, mat_sc[mi], mat_st[mi],
                           mat_scrit[mi], mat_hbreak[mi])
             if not brk:
-                brk = _breaks(mat_fcrit[mj], f, sm, si, h, mat_sc[mj], mat_st[mj],
+                brk = _breaks(cj, f, sm, si, h, mat_sc[mj], mat_st[mj],
                               mat_scrit[mj], mat_hbreak[mj])
             if brk:
                 nb += 1
@@ -611,16 +700,16 @@ def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_j
                     sig_ji[p] = sji
                     tau_ij[p] = tij
                     tau_ji[p] = tji
-        else:
-            if mat_bond[mi] != 0 and mat_bond[mj] != 0:
-                sb = 0.5 * (mat_sbond[mi] + mat_sbond[mj])
-                hb = 0.5 * (mat_hbond[mi] + mat_hbond[mj])
-                vb = 0.5 * (mat_vbond[mi] + mat_vbond[mj])
-                shat = 0.5 * (sig_ij[p] + sig_ji[p])
-                if (-shat >= sb or h <= -hb) and abs(dl[p]) <= vb * dt:
-                    state[p] = 1
-                    strength[p] = min(mat_weld[mi], mat_weld[mj])
-                    nw += 1
+        elif mat_bond[mi] != 0 and mat_bond[mj] != 0:
+            h = rcur[p] - (q0_ij[p] + q0_ji[p])
+            sb = 0.5 * (mat_sbond[mi] + mat_sbond[mj])
+            hb = 0.5 * (mat_hbond[mi] + mat_hbond[mj])
+            vb = 0.5 * (mat_vbond[mi] + mat_vbond[mj])
+            shat = 0.5 * (sig_ij[p] + sig_ji[p])
+            if (-shat >= sb or h <= -hb) and abs(dl[p]) <= vb * dt:
+                state[p] = 1
+                strength[p] = min(mat_weld[mi], mat_weld[mj])
+                nw += 1
     return nb, nw
 
 
@@ -637,8 +726,8 @@ def force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
         fxa = 0.0
         fya = 0.0
         ta = 0.0
-        for k in range(row_ptr[a], row_ptr[a + 1]):
-            p = col_pair[k]
+        for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+            p = np.uint64(col_pair[k])
             if state[p] < 0:
                 continue
             sh = 0.5 * (sig_ij[p] + sig_ji[p])
@@ -704,8 +793,8 @@ def rot_stiffness_kernel(row_ptr, col_pair, col_side, state, S, q_ij, q_ji, out)
     n = row_ptr.shape[0] - 1
     for a in range(n):
         s = 0.0
-        for k in range(row_ptr[a], row_ptr[a + 1]):
-            p = col_pair[k]
+        for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+            p = np.uint64(col_pair[k])
             if state[p] < 0:
                 continue
             if col_side[k] == 0:

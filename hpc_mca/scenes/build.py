@@ -167,7 +167,45 @@ def mca_global_system(job, geoms=None):
     if info:
         scale_half_automata(system.a, system.p, info, job.periodic_x)
         table = coupling_table(system.a, faces_by_slice, geoms)
+    off = 0
+    for pk, b in zip(packings, blocks):
+        if b.contact is not None:
+            apply_contact_surface(system, slice(off, off + pk.n), b.contact,
+                                  job.material_index(b.contact.material))
+        off += pk.n
     return system, table
+
+
+def apply_contact_surface(system, sl, contact, material):
+    """Cut the links across a rough contact surface and give its layer the surface material.
+
+    Automata above and below y_s(x) become two bodies that touch as unlinked neighbours
+    (state NEAR: the neighbour search turns them into contacts where they press); those
+    within ``contact.layer`` of the surface get ``material`` (density, so mass and inertia,
+    follow it).
+    """
+    from hpc_mca.mca.fields import NEAR
+
+    a, p = system.a, system.p
+    idx = np.arange(sl.start, sl.stop)
+    ys = contact.height(a["x"][idx])
+    above = np.zeros(len(a["gid"]), dtype=np.int8)
+    inside = np.zeros(len(a["gid"]), dtype=bool)
+    above[idx] = (a["y"][idx] > ys).astype(np.int8)
+    inside[idx] = True
+    layer = idx[np.abs(a["y"][idx] - ys) <= contact.layer]
+    rho_old = system.mt.rho[a["mat"][layer]]
+    rho_new = system.mt.rho[material]
+    for k in ("mass", "inertia"):
+        a[k][layer] = a[k][layer] * rho_new / rho_old
+    a["mat"][layer] = material
+    i, j = p["i"], p["j"]
+    cut = inside[i] & inside[j] & (above[i] != above[j]) & (p["state"] == 1)
+    p["state"][cut] = NEAR
+    for k in ("sig_ij", "sig_ji", "tau_ij", "tau_ji"):
+        p[k][cut] = 0.0
+    system.build_adjacency()
+    return int(cut.sum())
 
 
 def _share_face(b, c, tol=1e-12):

@@ -1,0 +1,330 @@
+"""Spectral and friction analysis of sensor records (hpc_mca.analysis.spectra/friction/report).
+
+Synthetic sensors.nc files in the layout of hpc_mca.io.sensors (written with SensorWriter,
+friction series added with netCDF4) with known content: tones at known GHz frequencies plus
+noise and a linear trend on a slightly uneven time step, a linear chirp, a friction
+coefficient with a known mean after the running-in.
+"""
+import math
+import os
+from collections import namedtuple
+
+import numpy as np
+import pytest
+
+pytest.importorskip("matplotlib")
+pytest.importorskip("pywt")
+netCDF4 = pytest.importorskip("netCDF4")
+
+from hpc_mca.analysis import open_run                                      # noqa: E402
+from hpc_mca.analysis.friction import friction_statistics, plot_friction   # noqa: E402
+from hpc_mca.analysis.report import analyze_run                            # noqa: E402
+from hpc_mca.analysis.spectra import (GHZ, cwt_scalogram, detrend_window,  # noqa: E402
+                                      expected_frequencies, find_peaks_labelled,
+                                      job_parameters, plot_scalogram, plot_spectra,
+                                      resample_uniform, scalogram_ridge, welch_psd)
+from hpc_mca.io.sensors import SensorWriter                                # noqa: E402
+
+FakeJob = namedtuple("FakeJob", "name text")
+Sensor = namedtuple("Sensor", "name x y")
+
+# A small contact-spot job: steel, lower body from y = -100 nm (grid below -20 nm, automata
+# above) to the contact at y = 0, upper body up to 80 nm; top layer slides at V = 5 m/s.
+FRICTION_JOB = """
+[job]
+name = "spot_test"
+
+[time]
+end = 2.0e-8
+
+[[materials]]
+name = "steel"
+density = 7800.0
+young = 210e9
+poisson = 0.3
+
+[[blocks]]
+name = "lower_bulk"
+kind = "grid"
+material = "steel"
+x = [0.0, 2.0e-7]
+y = [-1.0e-7, -2.0e-8]
+cell = 2.5e-9
+
+[[blocks]]
+name = "contact_zone"
+kind = "mca"
+material = "steel"
+x = [0.0, 2.0e-7]
+y = [-2.0e-8, 2.0e-8]
+cell = 2.5e-9
+contact = { y = 0.0, amplitude = 2.5e-9, wavelength = 2.5e-8, material = "steel", layer = 2 }
+
+[[blocks]]
+name = "upper_bulk"
+kind = "grid"
+material = "steel"
+x = [0.0, 2.0e-7]
+y = [2.0e-8, 8.0e-8]
+cell = 2.5e-9
+
+[[boundaries]]
+side = "top"
+type = "velocity"
+vx = { type = "ramp", value = 5.0, rise = 1.0e-9 }
+ty = -3.0e8
+"""
+
+# Hand-computed (plane strain, E = 210 GPa, nu = 0.3, rho = 7800 kg/m3):
+#   c_p = sqrt(E (1-nu) / (rho (1+nu) (1-2nu))) = sqrt(1.47e11 / 4056) = 6020.18 m/s
+#   c_s = sqrt(E / (2 rho (1+nu)))              = sqrt(210e9 / 20280) = 3217.92 m/s
+#   H = 0 - (-100 nm) = 100 nm: c_p/2H = 30.1009 GHz, c_s/2H = 16.0896 GHz (x 2 for /H)
+#   V / lambda_r = 5 m/s / 25 nm = 0.2 GHz
+EXPECTED_GHZ = {"c_p/2H": 30.1009, "c_p/H": 60.2018, "c_s/2H": 16.0896, "c_s/H": 32.1792,
+                "V/lambda_r": 0.2, "2V/lambda_r": 0.4}
+
+DT0 = 5.0e-13           # s: ~3 steps of a d = 2.5 nm steel lattice; fs ~ 2 THz
+N = 16384               # samples: 8.2 ns
+TONES = ((3.0e9, 1.0), (16.0896e9, 0.3), (30.1009e9, 0.5))   # (Hz, m/s) in v_x of "probe"
+
+
+def uneven_times(n=N, dt0=DT0):
+    """Sample times with a step drifting by 2 % over the record (as a Courant step does when
+    the lattice deforms): treating it as uniform would shift a 30 GHz line by ~0.3 GHz."""
+    k = np.arange(n)
+    dt = dt0 * (1.0 + 0.02 * k / n)
+    return np.concatenate([[dt0], dt0 + np.cumsum(dt[:-1])])
+
+
+def write_sensors(path, t, values, names, job_text, extra=None):
+    """sensors.nc with values (n, n_sensors, 4) and optional extra time series {name:
+    (array, units)} appended with netCDF4 the way a friction run adds them."""
+    sensors = [Sensor(nm, 1e-8 * i, -1e-8 * (i + 1)) for i, nm in enumerate(names)]
+    w = SensorWriter(path, sensors, FakeJob("spot_test", job_text))
+    w.append(t, np.arange(len(t)) * 3, values)
+    w.close()
+    if extra:
+        with netCDF4.Dataset(path, "a") as ds:
+            for key, (arr, units) in extra.items():
+                v = ds.createVariable(key, "f8", ("time",), fill_value=np.nan)
+                v.units = units
+                v[:] = arr
+
+
+def tone_record(t, rng, tones=TONES, trend=True):
+    x = sum(a * np.sin(2 * np.pi * f * t + 0.7 * i) for i, (f, a) in enumerate(tones))
+    if trend:
+        x = x + 0.4 + 2.0 * (t / t[-1])             # mean and linear trend (drift of V)
+    return x + 0.05 * rng.standard_normal(t.size)
+
+
+def friction_series(t, rng):
+    """mu = 0.6 falling to 0.3 over the running-in (first 25 % of the span), then 0.3 +
+    0.05 sin (whole periods over the kept 70 %) + noise: mean after discard=0.3 is 0.3."""
+    span = t[-1] - t[0]
+    mu = 0.3 + 0.3 * np.clip(1 - (t - t[0]) / (0.25 * span), 0, 1)
+    mu = mu + 0.05 * np.sin(2 * np.pi * 7 * (t - t[0] - 0.3 * span) / (0.7 * span))
+    mu = mu + 0.01 * rng.standard_normal(t.size)
+    fn = np.full(t.size, 6.0e1)                      # N/m: 0.3 GPa over 200 nm
+    qfl = np.full(t.size, np.nan)
+    qfl[::16] = 2.0e-9 + 0.2e-9 * np.sin(np.arange(qfl[::16].size) / 50.0)
+    return mu, fn, qfl
+
+
+@pytest.fixture(scope="module")
+def friction_run(tmp_path_factory):
+    rng = np.random.default_rng(1)
+    d = tmp_path_factory.mktemp("spot")
+    t = uneven_times()
+    names = ["probe", "deep"]
+    vals = np.empty((t.size, 2, 4))
+    vals[:, 0, 0] = tone_record(t, rng)
+    vals[:, 0, 1] = tone_record(t, rng, tones=((16.0896e9, 0.2),))
+    vals[:, 0, 2] = 1e8 * tone_record(t, rng, tones=((30.1009e9, 1.0), (60.2018e9, 0.3)))
+    vals[:, 0, 3] = 1e8 * tone_record(t, rng, tones=((30.1009e9, 1.0),))
+    vals[:, 1] = 0.3 * vals[:, 0] + 0.01 * rng.standard_normal((t.size, 4))
+    mu, fn, qfl = friction_series(t, rng)
+    write_sensors(str(d / "sensors.nc"), t, vals, names, FRICTION_JOB,
+                  extra={"friction_force": (mu * fn, "N m-1"), "normal_force": (fn, "N m-1"),
+                         "friction_coefficient": (mu, "1"), "qfl_thickness": (qfl, "m")})
+    return d
+
+
+def test_expected_frequencies_hand_computed():
+    exp = expected_frequencies(FRICTION_JOB)
+    assert set(exp) == set(EXPECTED_GHZ)
+    for k, v in EXPECTED_GHZ.items():
+        assert exp[k] / GHZ == pytest.approx(v, rel=2e-5), k
+    p = job_parameters(FRICTION_JOB)
+    assert p["H"] == pytest.approx(1.0e-7) and p["V"] == 5.0 and p["pressure"] == 3.0e8
+    # without a contact table: the lowest block (80 nm) is the body, no roughness line
+    plain = FRICTION_JOB.replace('contact = { y = 0.0, amplitude = 2.5e-9, wavelength = '
+                                 '2.5e-8, material = "steel", layer = 2 }\n', "")
+    exp2 = expected_frequencies(plain)
+    assert exp2["c_p/2H"] / GHZ == pytest.approx(6020.183 / 1.6e-7 / 1e9, rel=1e-5)
+    assert "V/lambda_r" not in exp2
+
+
+def test_welch_peaks_at_tone_frequencies(friction_run):
+    ds = open_run(str(friction_run)).sensors
+    vx = ds.vx.sel(sensor="probe")
+    psd = welch_psd(vx)
+    res = psd.attrs["resolution"]
+    # uniform step = median step; nperseg = a quarter of the record -> resolution =
+    # fs / nperseg ~ 1 / (4096 x 0.505 ps) ~ 0.48 GHz
+    assert psd.attrs["fs"] == pytest.approx(1 / np.median(np.diff(vx.time.values)))
+    assert psd.attrs["nperseg"] == pytest.approx(N / 4, rel=0.01)
+    assert res == pytest.approx(psd.attrs["fs"] / psd.attrs["nperseg"], rel=1e-12)
+    peaks = find_peaks_labelled(psd, n=3)
+    assert len(peaks) == 3
+    # Tolerance = one Welch bin: a Hann-windowed tone peaks in the bin nearest its
+    # frequency (error <= res/2) and the parabolic refinement only moves it within that
+    # bin; the noise and the uneven-step interpolation add much less than a bin.
+    found = sorted(f for f, _ in peaks)
+    for (f_true, _), f in zip(sorted(TONES), found):
+        assert abs(f - f_true) < res, (f / GHZ, f_true / GHZ)
+    # strongest first: the 1 m/s tone at 3 GHz
+    assert abs(peaks[0][0] - 3.0e9) < res
+    # the mean and trend are gone: no leakage peak at the lowest bins dominates
+    assert psd.sel(frequency=slice(0, 1.0e9)).max() < psd.sel(frequency=3e9, method="nearest")
+    # one PSD per sensor for a 2-D input
+    both = welch_psd(ds.vx)
+    assert both.dims == ("sensor", "frequency") and list(both.sensor.values) == ["probe", "deep"]
+
+
+def test_decimation_lowpass_prevents_aliasing():
+    t = np.arange(20000) * DT0                       # fs = 2 THz
+    x = np.sin(2 * np.pi * 20e9 * t) + 3.0 * np.sin(2 * np.pi * 330e9 * t)
+    import xarray as xr
+    da = xr.DataArray(x, dims="time", coords={"time": t})
+    # fmax = 100 GHz: decimated to fs = 400 GHz; 330 GHz would alias to 70 GHz
+    clean = welch_psd(da, fmax=100e9)
+    raw = welch_psd(da, fmax=100e9, lowpass=False)
+    assert clean.attrs["fs"] == pytest.approx(400e9)
+    f_clean = [f for f, _ in find_peaks_labelled(clean, n=2)]
+    f_raw = [f for f, _ in find_peaks_labelled(raw, n=2)]
+    res = clean.attrs["resolution"]
+    assert abs(f_clean[0] - 20e9) < res
+    assert not any(abs(f - 70e9) < 2 * res for f in f_clean)
+    assert any(abs(f - 70e9) < res for f in f_raw)
+    # uniform resampling / detrending helpers
+    u = resample_uniform(da, dt=4 * DT0)
+    assert u.sizes["time"] == 5000 and np.allclose(np.diff(u.time.values), 4 * DT0)
+    w = detrend_window(da + 5.0 + 1e12 * da.time)
+    assert abs(float(w[0])) < 1e-9 and abs(float(w[-1])) < 1e-9
+
+
+def test_scalogram_ridge_follows_chirp():
+    from scipy.signal import chirp
+    import xarray as xr
+
+    t = uneven_times(12000)
+    f0, f1 = 5e9, 60e9
+    x = chirp(t - t[0], f0=f0, t1=t[-1] - t[0], f1=f1, method="linear") + 1e-3 * t / t[-1]
+    da = xr.DataArray(x, dims="time", coords={"time": t}, name="vx",
+                      attrs={"units": "m s-1"})
+    scal = cwt_scalogram(da, fmin=2e9, fmax=120e9, n_frequencies=80)
+    assert scal.dims == ("frequency", "time") and scal.sizes["time"] <= 2000
+    ridge = scalogram_ridge(scal)
+    ok = np.isfinite(ridge.values)
+    assert ok.mean() > 0.8
+    tr = scal.time.values[ok]
+    f_inst = f0 + (f1 - f0) * (tr - t[0]) / (t[-1] - t[0])
+    # cmor1.5-1.0 has sigma_f / f = 1 / (pi sqrt(3)) = 18 %; the ridge of a linear chirp
+    # (outside the cone of influence) must follow f(t) to within 6 % (a third of that, and
+    # 2.7 frequency-grid steps of 2.2 %).
+    rel = np.abs(ridge.values[ok] / f_inst - 1)
+    assert rel.max() < 0.06, rel.max()
+    # amplitude-normalised: a unit-amplitude chirp has ridge amplitude ~1
+    amp = scal.max("frequency").values[ok]
+    assert np.median(amp) == pytest.approx(1.0, abs=0.05)
+    fig = plot_scalogram(scal, record=da, expected={"c_p/2H": 30e9})
+    assert fig.axes[1].get_yscale() == "log"
+
+
+def test_friction_statistics_known_mean(friction_run):
+    ds = open_run(str(friction_run)).sensors
+    st = friction_statistics(ds, discard=0.3)
+    n = st["n_samples"]
+    assert n == pytest.approx(0.7 * N, rel=0.01)
+    # the kept part is 0.3 + whole periods of a sinusoid + noise of std 0.01
+    assert st["mu_mean"] == pytest.approx(0.3, abs=4 * 0.01 / math.sqrt(n) + 2e-4)
+    assert st["mu_std"] == pytest.approx(math.hypot(0.05 / math.sqrt(2), 0.01), rel=0.05)
+    assert st["mu_max"] < 0.4 and st["mu_min"] > 0.2
+    assert st["normal_force_mean"] == pytest.approx(60.0)
+    assert st["friction_force_mean"] == pytest.approx(0.3 * 60.0, rel=2e-3)
+    assert st["qfl_thickness_mean"] == pytest.approx(2.0e-9, rel=0.1)
+    assert 0.05 < st["qfl_fraction"] < 0.08
+    # ramp to 5 m/s over 1 ns: distance = V (T - rise/2)
+    t_end = float(ds.time[-1])
+    assert st["sliding_distance"] == pytest.approx(5.0 * (t_end - 0.5e-9), rel=1e-4)
+    assert st["sliding_velocity"] == 5.0
+    assert len(plot_friction(ds).axes) == 2
+
+
+def _not_blank(path):
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(path)[..., :3]
+    non_white = (img < 0.95).any(axis=-1).mean()
+    return img.std() > 0.05 and non_white > 0.03
+
+
+def test_analyze_friction_run(friction_run, tmp_path):
+    out = tmp_path / "report"
+    paths = analyze_run(str(friction_run), str(out))
+    names = {os.path.basename(p) for p in paths}
+    assert {"psd_probe.png", "psd_deep.png", "scalogram_probe_vx.png", "friction.png",
+            "psd_friction.png", "summary.csv", "summary.md"} <= names
+    for p in paths:
+        assert os.path.getsize(p) > 0
+        if p.endswith(".png"):
+            assert _not_blank(p), p
+    import csv
+    with open(out / "summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    peak1 = [float(r["value"]) for r in rows if r["section"] == "peaks"
+             and r["sensor"] == "probe" and r["quantity"] == "vx"
+             and r["name"].endswith("_frequency")]
+    assert len(peak1) == 3 and abs(peak1[0] - 3.0) < 0.5
+    exp = {r["name"]: float(r["value"]) for r in rows if r["section"] == "expected"}
+    assert exp["c_p/2H"] == pytest.approx(30.1009, rel=1e-5)
+    fr = {r["name"]: float(r["value"]) for r in rows if r["section"] == "friction" and
+          r["value"]}
+    assert fr["mu_mean"] == pytest.approx(0.3, abs=1e-3)
+    md = (out / "summary.md").read_text()
+    assert "c_p/2H" in md and "mu_mean" in md and "| probe | vx |" in md
+
+
+def test_analyze_plain_run(tmp_path):
+    """A run without friction series nor contact table: spectra, scalogram, tables only."""
+    rng = np.random.default_rng(2)
+    t = np.arange(4096) * 2e-12
+    vals = np.zeros((t.size, 1, 4))
+    vals[:, 0, 0] = tone_record(t, rng, tones=((20e9, 1.0),))
+    vals[:, 0, 1] = tone_record(t, rng, tones=((40e9, 1.0),))
+    # stress_intensity stays 0 (constant record), pressure is all NaN (never sampled)
+    vals[:, 0, 3] = np.nan
+    job = FRICTION_JOB.split("[[boundaries]]")[0]
+    write_sensors(str(tmp_path / "sensors.nc"), t, vals, ["surface"], job)
+    paths = analyze_run(str(tmp_path))
+    names = {os.path.basename(p) for p in paths}
+    assert names == {"psd_surface.png", "scalogram_surface_vx.png", "summary.csv",
+                     "summary.md"}
+    assert all(os.path.dirname(p) == str(tmp_path / "analysis") for p in paths)
+    assert _not_blank(str(tmp_path / "analysis" / "psd_surface.png"))
+    md = (tmp_path / "analysis" / "summary.md").read_text()
+    assert "Friction" not in md and "pressure" in md      # the NaN record is noted
+
+
+def test_plot_spectra_axes():
+    import xarray as xr
+    t = np.arange(8192) * DT0
+    da = xr.DataArray(np.sin(2 * np.pi * 30e9 * t), dims="time", coords={"time": t},
+                      name="vx", attrs={"units": "m s-1"})
+    fig = plot_spectra({"v_x": welch_psd(da)}, expected={"c_p/2H": 30.1e9})
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log" and ax.get_xlabel() == "frequency (GHz)"
+    texts = [t.get_text() for t in ax.texts]
+    assert any(s.startswith("30") for s in texts)          # peak label in GHz
+    assert any("c_p/2H" in s for s in texts)               # expected line label

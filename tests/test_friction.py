@@ -1,0 +1,92 @@
+"""The sliding-friction contact spot: the scene runs and records what a tribologist needs,
+it is decomposition independent, and the same scene on the grid alone fails cleanly."""
+import os
+import re
+
+import numpy as np
+import pytest
+
+from helpers import ROOT, read_sensors, run_cli
+
+DEFAULT = os.path.join(ROOT, "hpc_mca", "jobs", "default.toml")
+
+
+def _text():
+    with open(DEFAULT) as f:
+        return f.read()
+
+
+def test_contact_surface_cuts_only_the_links_across_it():
+    from hpc_mca.config import parse_job
+    from hpc_mca.scenes.build import grid_parts, mca_global_system
+
+    job = parse_job(_text())
+    system, table = mca_global_system(job, grid_parts(job))
+    a, p = system.a, system.p
+    c = job.blocks[1].contact
+    above = a["y"] > c.height(a["x"])
+    cross = above[p["i"]] != above[p["j"]]
+    assert np.all(p["state"][cross] == -1)                 # cut: unlinked neighbours
+    assert np.all(p["state"][~cross] == 1)                 # everything else stays linked
+    assert cross.sum() >= 40                               # one per column at least
+    # the surface layer has the surface material, the rest keeps the body material
+    surf = job.material_index(c.material)
+    in_layer = np.abs(a["y"] - c.height(a["x"])) <= c.layer
+    assert np.all((a["mat"] == surf) == in_layer)
+    # both faces of the layer are coupled: 40 automata on each
+    assert len(table["gid"]) == 80
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fr")
+    res = run_cli(["run", "--out", str(tmp / "o"), "--steps", "6000"], ranks=2, cwd=tmp,
+                  timeout=600)
+    assert res.returncode == 0, res.stderr
+    return read_sensors(tmp / "o")
+
+
+def test_friction_records(short_run):
+    ds = short_run
+    t = ds.time.values
+    late = t > 0.4e-9                   # after the load ramp (0.2 ns) and its first echo
+    fn = ds.normal_force.values[late]
+    # normal force of the layer on the upper body = applied pressure x width (0.5 GPa x
+    # 100 nm = 50 N/m) on average; the dynamic load rings around it (+-50 % at 0.4-1 ns)
+    assert abs(fn.mean() / 50.0 - 1) < 0.25, fn.mean()
+    mu = ds.friction_coefficient.values[late]
+    assert np.all(np.isfinite(mu)) and 0.05 < mu.mean() < 1.0, mu.mean()
+    q = ds.qfl_thickness.values
+    assert np.isfinite(q).sum() > 10 and np.nanmin(q) >= 0.0
+    assert ds.friction_force.attrs["units"] == "N m-1"
+    assert set(ds.sensor_name.values) == {"probe", "probe_near_contact", "upper"}
+
+
+@pytest.mark.mpi
+def test_friction_bitwise_on_1_and_2_ranks(tmp_path):
+    states = []
+    for n in (1, 2):
+        dump = tmp_path / f"s{n}.npz"
+        res = run_cli(["run", "--out", str(tmp_path / f"o{n}"), "--steps", "1500",
+                       "--dump-state", str(dump)], ranks=n, cwd=tmp_path, timeout=600)
+        assert res.returncode == 0, res.stderr
+        states.append(np.load(dump))
+    for k in states[0].files:
+        assert np.array_equal(states[0][k], states[1][k]), k
+
+
+def test_all_grid_contact_fails_cleanly(tmp_path):
+    # the same contact spot with the contact layer on the grid: under the sliding the
+    # surface layer's zones shear into needles (plastic strain ~5); the stable step
+    # collapses and the run stops with a message naming the zone (exit code 3)
+    text = _text().replace('kind = "mca"\npacking = "square"\nmaterial = "steel"',
+                           'kind = "grid"\nmaterial = "steel_surface"')
+    text = re.sub(r"contact = \{[^\n]*\}\n", "", text)
+    text = text.replace("value = 10.0, rise = 2.0e-10", "value = 1000.0, rise = 2.0e-11")
+    job = tmp_path / "all_grid.toml"
+    job.write_text(text)
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "o")], cwd=tmp_path, timeout=600)
+    assert res.returncode == 3, res.stdout[-500:] + res.stderr
+    msg = res.stderr.strip()
+    assert msg.startswith("error: simulation stopped: grid too distorted")
+    assert "zone (i=" in msg and "plastic strain" in msg

@@ -1,0 +1,510 @@
+#!/usr/bin/env python
+"""Throughput of the serial MCA core, and the same bonded lattice in LAMMPS and ESyS-Particle.
+
+Exact commands (from the repository root; the comparison codes are Debian packages, the
+MPI alternatives are pinned first so that installing Open MPI does not take ``mpiexec`` away
+from MPICH, which the project's mpi4py uses):
+
+    # hpc_mca only: 1e5 and 1e6 automata, square and hex_x, 1 rank, median of 3
+    /work/venv/bin/python tools/bench_mca.py
+
+    # with the comparison codes
+    update-alternatives --set mpirun /usr/bin/mpirun.mpich
+    apt-get update && apt-get install -y --no-install-recommends lammps esys-particle
+    /work/venv/bin/python tools/bench_mca.py --lammps --esys [--json out.json]
+
+    # bitwise regression check of the kernels (dump with the old code, compare with the new)
+    /work/venv/bin/python tools/bench_mca.py --bitwise-dump /tmp/mca_ref.npz
+    /work/venv/bin/python tools/bench_mca.py --bitwise-compare /tmp/mca_ref.npz
+
+What is timed
+-------------
+hpc_mca: ``MCASystem.run(steps, dt)`` on a doubly periodic lattice of automata (d = 1, G = 1,
+nu = 0.3, rho = 1; elastic, or with ``--physics full`` von Mises plasticity, Drucker-Prager
+fracture, friction and bonding), random velocities and spins of rms ``--vel`` x c_p,
+dt = stable_dt(0.5), contacts on, default skin (0.1 d), neighbour rebuilds included (their
+count is printed). A warm-up run loads the numba cache first. Reported: automaton-steps per
+second per core, median of ``--repeat`` runs and the spread (min-max), and the memory per
+automaton from the array sizes (automaton fields, pair fields incl. NEAR candidates, CSR
+adjacency).
+
+LAMMPS (``lmp``, serial, 1 core): the same lattice (same positions, bonds = the MCA linked
+pairs), 2D, atom_style bond, bond_style harmonic, velocity-Verlet ``fix nve`` + enforce2d,
+neighbor skin 0.1 d with ``neigh_modify delay 0 every 1 check yes``, ``newton on``,
+velocities of the same rms displacement per step. Two runs: bonds only (``pair_style
+none``), and bonds + a short-range repulsive contact pair style (``pair_style soft`` with
+cutoff d, bonded pairs excluded by ``special_bonds lj 0 1 1``, which is what MCA does: linked
+pairs carry no extra contact). Time = LAMMPS' own "Loop time" (time-stepping loop only).
+
+ESyS-Particle (``esysparticle`` under Open MPI's ``mpirun``, 1 worker + the master process,
+which ESyS always needs): the same lattice of RotSphere particles in 2D, linked by
+rotational bonds (``RotBondPrms``) between the lattice neighbours, periodic in x and y,
+plus a frictional contact interaction group for unbonded neighbours when available. Time =
+wall time of ``sim.run()`` measured inside the script (time-stepping only). Particle and
+bond creation is done from Python lists and is not timed.
+
+If a comparison code is not installed or fails, the table says so (with the reason) instead
+of failing. ``--ranks``: only 1 rank for now; the MPI figure (2 ranks) is to be added by the
+author of the MPI layer (``hpc_mca/mca/distributed.py``).
+
+Timings on the shared 2-core machine are noisy: compare ratios from one invocation.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _import_mca(root):
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    import hpc_mca.mca as M
+    return M
+
+
+# ---------------------------------------------------------------------------------- lattice
+def lattice_dims(kind: str, n: float):
+    """nx, ny (ny even for hex_x periodic) giving about n automata in a near-square box."""
+    if kind == "square":
+        nx = int(round(math.sqrt(n)))
+        return nx, nx
+    # hex_x: row spacing sqrt(3)/2, choose ny even and nx ~ n / ny for a square-ish box
+    ny = int(round(math.sqrt(n / (math.sqrt(3) / 2)) * math.sqrt(3) / 2))
+    ny += ny % 2
+    nx = int(round(n / ny))
+    return nx, ny
+
+
+def make_system(M, kind, n, physics="elastic", vel=1e-3, seed=1):
+    if physics == "elastic":
+        mat = M.Material.from_G_nu(1.0, 0.3, 1.0)
+    else:
+        mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=2e-2, H=0.1, fracture="drucker_prager",
+                                   sigma_t=3e-2, sigma_c=1.2e-1, mu=0.3, bondable=True,
+                                   sigma_bond=1e-2, weld_factor=0.5)
+    nx, ny = lattice_dims(kind, n)
+    pk = M.make_packing(kind, nx, ny, 1.0, periodic=(True, True))
+    s = M.MCASystem(mat, pk)
+    rng = np.random.default_rng(seed)
+    for f in ("vx", "vy", "omega"):
+        s.a[f][:] = vel * mat.cp * rng.standard_normal(s.n)
+    return s, mat, pk
+
+
+def memory_per_automaton(s) -> float:
+    nb = sum(v.nbytes for v in s.a.values()) + sum(v.nbytes for v in s.p.values())
+    nb += s.row_ptr.nbytes + s.col_pair.nbytes + s.col_side.nbytes
+    nb += getattr(s, "_col_gid", np.zeros(0)).nbytes
+    return nb / s.n
+
+
+def bench_mca(M, kind, n, steps, repeat, physics, vel):
+    t0 = time.perf_counter()
+    s, mat, pk = make_system(M, kind, n, physics, vel)
+    dt = s.stable_dt(0.5)
+    setup = time.perf_counter() - t0
+    s.run(2, dt)                                   # warm-up: load the numba cache
+    times, rebuilds = [], []
+    for _ in range(repeat):
+        r0 = s.n_rebuilds
+        t = time.perf_counter()
+        s.run(steps, dt)
+        times.append(time.perf_counter() - t)
+        rebuilds.append(s.n_rebuilds - r0)
+    rates = [s.n * steps / t for t in times]
+    return {"code": "hpc_mca", "kind": kind, "n": s.n, "pairs": s.npairs, "steps": steps,
+            "times": times, "rates": rates, "median": float(np.median(rates)),
+            "min": float(min(rates)), "max": float(max(rates)), "rebuilds": rebuilds,
+            "bytes_per_automaton": memory_per_automaton(s), "dt": dt, "setup_s": setup,
+            "physics": physics, "pair_count": s.pair_count(),
+            "disp_per_step": float(vel * mat.cp * dt)}
+
+
+# ---------------------------------------------------------------------------------- LAMMPS
+LMP_IN = """# generated by tools/bench_mca.py: bonded {kind} lattice, {n} atoms, {variant}
+units lj
+dimension 2
+boundary p p p
+atom_style bond
+newton on
+read_data {data}
+mass 1 1.0
+bond_style harmonic
+bond_coeff 1 {kbond} 1.0
+{pair}
+neighbor {skin} bin
+neigh_modify delay 0 every 1 check yes
+velocity all create {temp} {seed} dist gaussian loop geom
+fix 1 all nve
+fix 2 all enforce2d
+timestep {dt}
+thermo_style custom step temp pe ke etotal
+thermo {steps}
+run 10
+run {steps}
+"""
+
+LMP_PAIR = {
+    "bonds": "pair_style none\ncomm_modify cutoff 2.0",
+    # repulsive contact between unbonded atoms closer than d; bonded pairs excluded
+    "bonds+contacts": "pair_style soft 1.0\npair_coeff * * 10.0 1.0\nspecial_bonds lj 0.0 1.0 1.0",
+}
+
+
+def find_lammps(explicit=None):
+    for c in ([explicit] if explicit else []) + ["lmp", "lmp_serial", "lmp_mpi", "lammps"]:
+        if c and shutil.which(c):
+            return shutil.which(c)
+    return None
+
+
+def write_lammps_data(path, pk, kind):
+    n = pk.n
+    Lx, Ly = pk.period
+    with open(path, "w") as f:
+        f.write(f"bonded {kind} lattice from hpc_mca.mca.make_packing\n\n")
+        f.write(f"{n} atoms\n{pk.pair_i.size} bonds\n1 atom types\n1 bond types\n\n")
+        f.write(f"0.0 {Lx:.17g} xlo xhi\n0.0 {Ly:.17g} ylo yhi\n-0.5 0.5 zlo zhi\n\n")
+        f.write("Atoms # bond\n\n")
+        ids = np.arange(1, n + 1)
+        np.savetxt(f, np.column_stack([ids, np.ones(n), np.ones(n), pk.x, pk.y, np.zeros(n)]),
+                   fmt=["%d", "%d", "%d", "%.17g", "%.17g", "%.1f"])
+        f.write("\nBonds\n\n")
+        m = pk.pair_i.size
+        np.savetxt(f, np.column_stack([np.arange(1, m + 1), np.ones(m), pk.pair_i + 1,
+                                       pk.pair_j + 1]), fmt="%d")
+
+
+def lammps_version(lmp):
+    try:
+        out = subprocess.run([lmp, "-h"], capture_output=True, text=True, timeout=60).stdout
+        m = re.search(r"Large-scale Atomic/Molecular Massively Parallel Simulator - (.+)", out)
+        return m.group(1).strip() if m else out.splitlines()[1].strip()
+    except Exception as e:  # noqa: BLE001
+        return f"unknown ({e})"
+
+
+def bench_lammps(lmp, pk, kind, steps, repeat, variant, disp_per_step, workdir):
+    data = os.path.join(workdir, f"lattice_{kind}_{pk.n}.data")
+    if not os.path.exists(data):
+        write_lammps_data(data, pk, kind)
+    # harmonic bond K (E = K (r - r0)^2), m = 1: omega_max ~ sqrt(8K) (2D lattice), dt = 0.1/omega
+    kbond = 50.0
+    dt = 0.1 / math.sqrt(8 * kbond)
+    # rms velocity per component so that the displacement per step matches the MCA run
+    v = disp_per_step / dt
+    temp = v * v                    # LJ units, m = 1, 2D: <v_x^2> = T
+    inp = os.path.join(workdir, f"in.{kind}_{pk.n}_{variant.replace('+', '_')}")
+    rates, times, nrebuild = [], [], []
+    for r in range(repeat):
+        with open(inp, "w") as f:
+            f.write(LMP_IN.format(kind=kind, n=pk.n, variant=variant, data=data, kbond=kbond,
+                                  pair=LMP_PAIR[variant], skin=0.1, temp=temp,
+                                  seed=12345 + r, dt=dt, steps=steps))
+        proc = subprocess.run([lmp, "-in", inp, "-log", "none", "-screen", "none",
+                               "-nocite"] if False else [lmp, "-in", inp, "-log", inp + ".log"],
+                              capture_output=True, text=True, timeout=3600, cwd=workdir)
+        log = open(inp + ".log").read() if os.path.exists(inp + ".log") else proc.stdout
+        loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with "
+                           r"(\d+) atoms", log)
+        if proc.returncode != 0 or len(loops) < 2:
+            tail = (proc.stdout + proc.stderr)[-600:]
+            raise RuntimeError(f"lmp failed (rc {proc.returncode}): {tail}")
+        t, procs, nst, nat = loops[-1]
+        t, nst, nat = float(t), int(nst), int(nat)
+        times.append(t)
+        rates.append(nat * nst / t)
+        m = re.findall(r"Neighbor list builds = (\d+)", log)
+        nrebuild.append(int(m[-1]) if m else -1)
+    return {"code": "lammps", "variant": variant, "kind": kind, "n": pk.n, "steps": steps,
+            "times": times, "rates": rates, "median": float(np.median(rates)),
+            "min": float(min(rates)), "max": float(max(rates)), "rebuilds": nrebuild,
+            "input": inp}
+
+
+# ---------------------------------------------------------------------------------- ESyS
+def find_esys():
+    exe = shutil.which("esysparticle")
+    mpirun = shutil.which("mpirun.openmpi") or shutil.which("mpirun")
+    return exe, mpirun
+
+
+def esys_version():
+    try:
+        out = subprocess.run(["dpkg-query", "-W", "-f=${Version}", "esys-particle"],
+                             capture_output=True, text=True, timeout=30).stdout
+        return out.strip() or "unknown"
+    except Exception:  # noqa: BLE001
+        return "unknown"
+
+
+def bench_esys(pk, kind, steps, repeat, disp_per_step, workdir):
+    exe, mpirun = find_esys()
+    script = os.path.join(HERE, "esys", "bonded_lattice.py")
+    npz = os.path.join(workdir, f"esys_{kind}_{pk.n}.npz")
+    np.savez(npz, x=pk.x, y=pk.y, pi=pk.pair_i, pj=pk.pair_j, Lx=pk.period[0],
+             Ly=pk.period[1])
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    env.pop("PYTHONPATH", None)
+    rates, times = [], []
+    for r in range(repeat):
+        out = os.path.join(workdir, f"esys_{kind}_{pk.n}_{r}.json")
+        cmd = [mpirun, "-np", "2", "--oversubscribe", exe, script, npz, str(steps),
+               str(disp_per_step), out]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=7200, cwd=workdir,
+                              env=env)
+        if proc.returncode != 0 or not os.path.exists(out):
+            raise RuntimeError(f"esysparticle failed (rc {proc.returncode}): "
+                               f"{(proc.stdout + proc.stderr)[-800:]}")
+        res = json.load(open(out))
+        times.append(res["time"])
+        rates.append(res["n"] * res["steps"] / res["time"])
+    return {"code": "esys", "kind": kind, "n": pk.n, "steps": steps, "times": times,
+            "rates": rates, "median": float(np.median(rates)), "min": float(min(rates)),
+            "max": float(max(rates)), "bonds": res.get("bonds"),
+            "interactions": res.get("interactions"), "cmd": " ".join(cmd)}
+
+
+# ---------------------------------------------------------------------------------- bitwise
+def bitwise_scenes(M, steps=200):
+    """States after ``steps`` steps of scenes with contacts, plasticity, fracture and bonding
+    (run() and step(), permuted storage orders), as a dict of arrays."""
+    SQ3 = math.sqrt(3.0)
+
+    def thrown(kind):
+        mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=4e-3, H=0.05, fracture="drucker_prager",
+                                   sigma_t=3e-3, sigma_c=1.2e-2, mu=0.3, bondable=True,
+                                   sigma_bond=6e-3, weld_factor=0.5)
+        nx, ny = 12, 6
+        h = 0.5 * SQ3 if kind == "hex_x" else 1.0
+        low = M.make_packing(kind, nx, ny, 1.0, (0.0, 0.0), periodic=(True, False))
+        up = M.make_packing(kind, nx, ny, 1.0, (0.0, ny * h + 0.02), periodic=(True, False))
+        s = M.MCASystem(mat, [low, up])
+        rng = np.random.default_rng(3)
+        a = s.a
+        a["vx"][:] = 2e-3 * rng.standard_normal(s.n)
+        a["vy"][:] = 2e-3 * rng.standard_normal(s.n)
+        a["omega"][:] = 4e-3 * rng.standard_normal(s.n)
+        a["vy"][low.n:] -= 0.03 * mat.cp
+        bottom = np.isclose(a["y"], 0.5)
+        a["coupled"][bottom] = 1
+        a["vx"][bottom] = 0.0
+        a["vy"][bottom] = 0.0
+        return s
+
+    def lattice(kind, fracture="pair_strain"):
+        kw = dict(h_break=0.03) if fracture == "pair_strain" else dict(
+            sigma_crit=1.2e-2) if fracture == "stress_intensity" else {}
+        mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=2e-2, H=0.1, fracture=fracture, mu=0.3,
+                                   bondable=True, sigma_bond=1e-2, weld_factor=0.5, **kw)
+        s = M.MCASystem(mat, M.make_packing(kind, 40, 40, 1.0, periodic=(True, True)))
+        rng = np.random.default_rng(7)
+        for f in ("vx", "vy", "omega"):
+            s.a[f][:] = 0.04 * mat.cp * rng.standard_normal(s.n)
+        return s
+
+    def perm(s, seed):
+        rng = np.random.default_rng(seed)
+        pa, pp = rng.permutation(s.n), rng.permutation(s.npairs)
+        a = {k: v.copy()[pa] for k, v in s.a.items()}
+        p = {k: v.copy()[pp] for k, v in s.p.items()}
+        return M.MCASystem.from_state(s.mt, a, p, M.Box.from_state_dict(s.box.state_dict()),
+                                      s.skin, s.contacts)
+
+    out = {}
+    cases = (("thrown_hex_run", lambda: thrown("hex_x"), "run"),
+             ("thrown_hex_step", lambda: thrown("hex_x"), "step"),
+             ("thrown_hex_perm_run", lambda: perm(thrown("hex_x"), 5), "run"),
+             ("thrown_square_run", lambda: thrown("square"), "run"),
+             ("lattice_hex_run", lambda: lattice("hex_x"), "run"),
+             ("lattice_square_run", lambda: lattice("square"), "run"),
+             ("lattice_hex_perm_run", lambda: perm(lattice("hex_x"), 9), "run"),
+             ("lattice_square_step", lambda: lattice("square"), "step"),
+             ("lattice_hex_sint_run", lambda: lattice("hex_x", "stress_intensity"), "run"))
+    for name, mk, mode in cases:
+        s = mk()
+        dt = s.stable_dt(0.5)
+        if mode == "run":
+            ke, ee = s.run(steps, dt, trace=True)
+            out[name + "/ke_trace"] = ke
+            out[name + "/ee_trace"] = ee
+        else:
+            for _ in range(steps):
+                s.step(dt)
+        for k, v in s.a.items():
+            out[f"{name}/a/{k}"] = v
+        for k, v in s.p.items():
+            out[f"{name}/p/{k}"] = v
+        out[f"{name}/csr"] = np.concatenate([s.row_ptr, s.col_pair,
+                                             s.col_side.astype(np.int64)])
+        out[f"{name}/counters"] = np.array([s.nstep, s.n_broken, s.n_bonded, s.n_rebuilds,
+                                            s.ke_tn, s.time, s.elastic_energy()])
+        print(f"  {name:22s} n={s.n:5d} pairs={s.npairs:5d} broken={s.n_broken:5d} "
+              f"bonded={s.n_bonded:4d} rebuilds={s.n_rebuilds:3d} {s.pair_count()} "
+              f"plastic={int(np.sum(s.a['eps_p'] > 0))}")
+    return out
+
+
+# ---------------------------------------------------------------------------------- main
+def fmt_rate(r):
+    return f"{r['median']:.3g} ({r['min']:.3g}-{r['max']:.3g})"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", nargs="+", type=float, default=[1e5, 1e6])
+    ap.add_argument("--kinds", nargs="+", default=["square", "hex_x"])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=0,
+                    help="steps per timed run (default: 2e7 / n, at least 20)")
+    ap.add_argument("--vel", type=float, default=1e-3, help="rms velocity / c_p")
+    ap.add_argument("--physics", choices=("elastic", "full"), default="elastic")
+    ap.add_argument("--ranks", type=int, nargs="+", default=[1],
+                    help="MPI ranks; only 1 is supported for now (the 2-rank figure is to be "
+                         "added with the MPI layer)")
+    ap.add_argument("--lammps", nargs="?", const="auto", default=None,
+                    help="also run LAMMPS (optionally the path of lmp)")
+    ap.add_argument("--esys", action="store_true", help="also run ESyS-Particle")
+    ap.add_argument("--esys-max", type=float, default=1e6,
+                    help="largest lattice given to ESyS-Particle")
+    ap.add_argument("--root", default=ROOT, help="repository root to import hpc_mca from")
+    ap.add_argument("--json", help="write all results to this file")
+    ap.add_argument("--workdir", help="directory for LAMMPS/ESyS inputs (default: temp)")
+    ap.add_argument("--bitwise-dump", metavar="NPZ")
+    ap.add_argument("--bitwise-compare", metavar="NPZ")
+    args = ap.parse_args(argv)
+
+    M = _import_mca(args.root)
+    if args.bitwise_dump or args.bitwise_compare:
+        print(f"bitwise scenes, hpc_mca from {os.path.dirname(M.__file__)}")
+        out = bitwise_scenes(M)
+        if args.bitwise_dump:
+            np.savez(args.bitwise_dump, **out)
+            print(f"wrote {len(out)} arrays to {args.bitwise_dump}")
+            return 0
+        ref = np.load(args.bitwise_compare)
+        bad = [k for k in ref.files if k not in out or out[k].dtype != ref[k].dtype
+               or out[k].tobytes() != ref[k].tobytes()]
+        bad += [k for k in out if k not in ref.files]
+        if bad:
+            print(f"DIFFERENT: {len(bad)} of {len(ref.files)} arrays: {', '.join(bad[:20])}")
+            return 1
+        print(f"BITWISE IDENTICAL: {len(ref.files)} arrays (every automaton and pair field, "
+              f"CSR, counters, energy traces)")
+        return 0
+
+    unsupported = [r for r in args.ranks if r != 1]
+    if unsupported:
+        print(f"--ranks {unsupported}: not supported yet; only 1 rank is benchmarked for now "
+              f"(the MPI figure is to be added with hpc_mca/mca/distributed.py)")
+    workdir = args.workdir or tempfile.mkdtemp(prefix="bench_mca_")
+    os.makedirs(workdir, exist_ok=True)
+
+    lmp = None
+    lmp_note = None
+    if args.lammps:
+        lmp = find_lammps(None if args.lammps == "auto" else args.lammps)
+        if lmp is None:
+            lmp_note = ("LAMMPS not available: no lmp executable on PATH (install: apt-get "
+                        "install -y lammps, see the header of this script)")
+            print(lmp_note)
+        else:
+            print(f"LAMMPS: {lmp}, version {lammps_version(lmp)}")
+    esys_note = None
+    if args.esys:
+        exe, mpirun = find_esys()
+        if not exe or not mpirun:
+            esys_note = ("ESyS-Particle not available: " + ("no esysparticle executable"
+                         if not exe else "no mpirun") + " (install: apt-get install -y "
+                         "esys-particle, see the header of this script)")
+            print(esys_note)
+            args.esys = False
+        else:
+            print(f"ESyS-Particle: {exe} (package {esys_version()}), mpirun {mpirun}")
+
+    results = []
+    print(f"hpc_mca from {os.path.dirname(M.__file__)}; physics {args.physics}, rms velocity "
+          f"{args.vel:g} c_p, {args.repeat} repeats; 1 rank")
+    for n in args.sizes:
+        for kind in args.kinds:
+            steps = args.steps or max(20, int(2e7 / n))
+            r = bench_mca(M, kind, n, steps, args.repeat, args.physics, args.vel)
+            results.append(r)
+            print(f"  hpc_mca  {kind:6s} n={r['n']:8d} steps={steps:5d}: {fmt_rate(r)} "
+                  f"automaton-steps/s, {r['bytes_per_automaton']:.0f} B/automaton, rebuilds "
+                  f"{r['rebuilds']}, pairs {r['pair_count']}", flush=True)
+            pk = None
+            if lmp or args.esys:
+                _, _, pk = make_system(M, kind, n, args.physics, args.vel)
+            if lmp:
+                for variant in ("bonds", "bonds+contacts"):
+                    try:
+                        rl = bench_lammps(lmp, pk, kind, steps, args.repeat, variant,
+                                          r["disp_per_step"], workdir)
+                        rl["ratio"] = r["median"] / rl["median"]
+                        print(f"  LAMMPS   {kind:6s} n={rl['n']:8d} {variant:15s}: "
+                              f"{fmt_rate(rl)} atom-steps/s, neighbor builds "
+                              f"{rl['rebuilds']}; hpc_mca/LAMMPS = {rl['ratio']:.2f}",
+                              flush=True)
+                    except Exception as e:  # noqa: BLE001
+                        rl = {"code": "lammps", "variant": variant, "kind": kind, "n": pk.n,
+                              "error": str(e)}
+                        print(f"  LAMMPS   {kind:6s} {variant}: FAILED: {e}")
+                    results.append(rl)
+            if args.esys and n <= args.esys_max:
+                try:
+                    re_ = bench_esys(pk, kind, max(10, steps // 4), args.repeat,
+                                     r["disp_per_step"], workdir)
+                    re_["ratio"] = r["median"] / re_["median"]
+                    print(f"  ESyS     {kind:6s} n={re_['n']:8d} steps={re_['steps']}: "
+                          f"{fmt_rate(re_)} particle-steps/s; hpc_mca/ESyS = "
+                          f"{re_['ratio']:.2f}", flush=True)
+                except Exception as e:  # noqa: BLE001
+                    re_ = {"code": "esys", "kind": kind, "n": pk.n, "error": str(e)}
+                    print(f"  ESyS     {kind:6s}: FAILED: {e}")
+                results.append(re_)
+
+    # ------------------------------------------------------------------ table
+    print("\n| packing | automata | hpc_mca automaton-steps/s/core (median, min-max) | B/automaton "
+          "| LAMMPS bonds | ratio | LAMMPS bonds+contacts | ratio | ESyS-Particle | ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in [x for x in results if x["code"] == "hpc_mca"]:
+        row = [r["kind"], f"{r['n']:.2g}", fmt_rate(r), f"{r['bytes_per_automaton']:.0f}"]
+        for code, var in (("lammps", "bonds"), ("lammps", "bonds+contacts"), ("esys", None)):
+            m = [x for x in results if x["code"] == code and x["kind"] == r["kind"]
+                 and x["n"] == r["n"] and (var is None or x.get("variant") == var)]
+            if m and "median" in m[0]:
+                row += [fmt_rate(m[0]), f"{m[0]['ratio']:.2f}"]
+            elif m:
+                row += ["failed", "-"]
+            else:
+                note = {"lammps": lmp_note, "esys": esys_note}[code]
+                row += ["not available" if note else "not run", "-"]
+        print("| " + " | ".join(row) + " |")
+    for note in (lmp_note, esys_note):
+        if note:
+            print(note)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"results": results, "lammps_note": lmp_note, "esys_note": esys_note,
+                       "lammps_version": lammps_version(lmp) if lmp else None,
+                       "esys_version": esys_version() if args.esys else None}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

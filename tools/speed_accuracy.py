@@ -1,0 +1,343 @@
+#!/usr/bin/env python
+"""Speed versus accuracy on Lamb's problem: Wilkins grid, MCA (square, hex_x), the coupled
+grid/MCA hybrid, and devito's staggered-grid velocity-stress solver.
+
+    python tools/speed_accuracy.py                 # >= 4 resolutions per method (~15 min)
+    python tools/speed_accuracy.py --quick         # 3 resolutions, grid + hybrid (~2 min)
+    python tools/speed_accuracy.py --methods grid,hybrid --levels 13,26,52 --out DIR
+
+The problem (PHYSICS.md 4.3): a vertical Ricker line load (f0 = 125 kHz, delay 1.5/f0,
+-1e8 Pa over [-h, h], the 1/4-1/2-1/4 split over three surface points) on a steel
+half-plane (E = 210 GPa, nu = 0.3, rho = 7800 kg/m^3; lambda_S = c_s/f0 = 25.7 mm), surface
+receivers at x = +-5 cm and +-10 cm (1.94 and 3.89 lambda_S). The domain is sized per
+resolution so that no echo of the domain's sides or bottom reaches a receiver before the end
+of its record (:func:`record_end`); every method gets the same domain and records.
+
+Error measures, against the analytic Cagniard-de Hoop solution of
+:mod:`hpc_mca.analysis.lamb` for the same three-point load (superposition):
+
+* ``l2``: whole-record relative L2 misfit of the surface vertical velocity v_y, summed over
+  the receivers, each record from t = 0 to :func:`record_end` (Rayleigh arrival + 1.6/f0):
+  ``sqrt(sum (v - v_a)^2 / sum v_a^2)``;
+* ``l2_pre``: the same before the Rayleigh pulse, window [0, t_R - 0.75/f0] (cosine taper
+  over its last 0.25/f0): P, the head (conical) wave and the S arrival region, not the
+  dispersive Rayleigh pulse that dominates ``l2`` (PHYSICS.md 4.3);
+* ``dt_rayleigh``: Rayleigh arrival-time error at the far receiver (10 cm), the lag of the
+  cross-correlation peak of v_y with the analytic v_y in a tapered window +-1/f0 around the
+  theoretical arrival, relative to the travel time x/c_R (negative = early);
+* ``dt_p``: the same for the P arrival (window +-0.8/f0).
+
+Costs: wall time of the run (2 MPI ranks for hpc_mca, 2 OpenMP threads for devito; this
+machine's 2 cores are shared, timings are noisy), and the work ``zones x steps`` +
+``automata x steps`` (devito: grid points x steps).
+
+Every method's job is built by :func:`lamb_job`; tests/test_lamb_hybrid.py uses it too.
+Output: ``OUT/speed_accuracy.csv`` and ``OUT/speed_accuracy.png`` (error vs cost, log axes).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+E, NU, RHO = 210e9, 0.3, 7800.0
+G = E / (2 * (1 + NU))
+K = E / (3 * (1 - 2 * NU))
+CP = math.sqrt((K + 4 * G / 3) / RHO)
+CS = math.sqrt(G / RHO)
+F0 = 1.25e5                      # Hz, Ricker peak frequency
+DELAY = 1.5 / F0                 # s (1.2e-5 as jobs/lamb_grid.toml)
+LOAD = 1.0e8                     # Pa over [-h, h] (pushing into the medium)
+LAMBDA_S = CS / F0               # m, dominant S wavelength (25.74 mm)
+RECEIVERS = (0.05, 0.10)         # m, surface receivers, both sides of the source
+COURANT = 0.5
+
+
+def rayleigh_speed():
+    from hpc_mca.analysis.lamb import rayleigh_speed as cr
+    return cr(CP, CS)
+
+
+CR = rayleigh_speed()
+
+
+# ------------------------------------------------------------------------------------------
+# geometry
+# ------------------------------------------------------------------------------------------
+def record_end(x):
+    """End (s) of the record used at offset |x| from the source: Rayleigh arrival + 1.6/f0."""
+    return DELAY + abs(x) / CR + 1.6 / F0
+
+
+def domain_size(receivers=RECEIVERS, h=1e-3):
+    """(half width, depth) in m, multiples of 2h, such that no P echo of a side or of the
+    bottom reaches a receiver before :func:`record_end` (the source starts at t ~ 0):
+    (2 X - x) / c_p > t_end and sqrt(x^2 + 4 Y^2) / c_p > t_end for every receiver x."""
+    X = Y = 0.0
+    for x in receivers:
+        L = CP * record_end(x)
+        X = max(X, 0.5 * (L + x))
+        Y = max(Y, 0.5 * math.sqrt(max(L * L - x * x, 0.0)))
+    q = 2 * h
+    return q * math.ceil(X * 1.01 / q), q * math.ceil(Y * 1.01 / q)
+
+
+def mca_courant_ratio():
+    """dt_MCA / dt_grid for square automata of size d = h (J = m d^2/6): the rotational
+    limit d/(sqrt(6) c_s) against the grid's h/c_p (PHYSICS.md 1.9, 2.10)."""
+    return min(1.0, CP / (math.sqrt(6.0) * CS))
+
+
+def _fmt(v):
+    return repr(float(v))
+
+
+def _ricker(amp):
+    return (f'{{ type = "ricker", amplitude = {_fmt(amp)}, frequency = {_fmt(F0)}, '
+            f'delay = {_fmt(DELAY)} }}')
+
+
+def _top_traction(a, b, amp):
+    return (f'[[boundaries]]\nside = "top"\ntype = "traction"\nrange = [{_fmt(a)}, {_fmt(b)}]\n'
+            f'ty = {_ricker(amp)}\n\n')
+
+
+_BUG_CACHE = {}
+
+
+def traction_bug_present():
+    """Whether a top traction next to a coupled mca block is mis-distributed (see
+    tests/test_lamb_hybrid.py::test_top_traction_split_across_interface): with grid x < 0
+    and coupled MCA x > 0, the first free automaton of the top row (x = d) gets the
+    tributary length [x_lo, 1.5 d] (the *domain's* left end instead of 0.5 d), and the
+    interface node only its grid-side half [-h/2, 0]. Probed on a tiny scene (no run)."""
+    if "bug" in _BUG_CACHE:
+        return _BUG_CACHE["bug"]
+    lengths = load_lengths(lamb_job("hybrid", 1e-3, half_width=0.01, depth=0.004,
+                                    receivers=(), compensate=False, end=1e-6))
+    _BUG_CACHE["bug"] = not np.isclose(lengths.get(0.001, 0.0), 0.0005, rtol=1e-6)
+    return _BUG_CACHE["bug"]
+
+
+def load_lengths(text):
+    """{x: traction length (m) x amplitude factor} of the top ty tractions, summed over the
+    grid nodes and free automata at x, as the solver distributes them (no run)."""
+    from hpc_mca.config import parse_job
+    from hpc_mca.grid.boundary import BoundarySet
+    from hpc_mca.grid.part import GridPart
+    from hpc_mca.mca.boundary import boundary_table
+    from hpc_mca.scenes.build import grid_parts, mca_global_system
+
+    job = parse_job(text, source="probe.toml")
+    out = {}
+
+    def add(x, v):
+        k = round(float(x), 9)
+        out[k] = out.get(k, 0.0) + v
+
+    amp = {}
+    for b in job.boundaries:
+        if b.type == "traction" and b.ty is not None:
+            amp[id(b.ty)] = b.ty
+    geoms = grid_parts(job)
+    for g in geoms:
+        for b in job.boundaries:
+            if b.type != "traction" or b.ty is None:
+                continue
+            from hpc_mca.grid.boundary import _side_nodes
+            found = _side_nodes(g, b.side, job.bounds)
+            if found is None:
+                continue
+            cols, rows, s = found
+            h = g.h
+            lo = np.maximum(np.maximum(s - 0.5 * h, b.a), s.min())
+            hi = np.minimum(np.minimum(s + 0.5 * h, b.b), s.max())
+            ln = np.clip(hi - lo, 0.0, None)
+            f = _amp_factor(b.ty)
+            for x, l_ in zip(s, ln):
+                if l_ > 0:
+                    add(x, l_ * f)
+    sysm, _ = mca_global_system(job, geoms)
+    if sysm is not None:
+        vel, trac = boundary_table(job, sysm.a)
+        gx = {int(g): float(x) for g, x in zip(sysm.a["gid"], sysm.a["x"])}
+        for gids, comp, hist, length in trac:
+            if comp != 1:
+                continue
+            f = _amp_factor(hist)
+            for g, l_ in zip(gids, length):
+                add(gx[int(g)], l_ * f)
+    return out
+
+
+def _amp_factor(hist):
+    """Amplitude of a Ricker history relative to -LOAD (1 for the nominal load)."""
+    v = hist(DELAY) if callable(hist) else float(hist)
+    return v / -LOAD
+
+
+def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name=None,
+             half_width=None, depth=None, end=None, ray_sensors=False, snapshot_times=(),
+             compensate="auto", courant=None, reference_lattice=False):
+    """TOML text of the Lamb job for one method at zone / automaton size ``h`` (m).
+
+    method : "grid" | "mca" (square) | "mca_hex" (hex_x) | "hybrid" (grid for
+        x < interface_x, coupled square MCA with d = h for x > interface_x).
+    src_x : load centre (m); the load covers [src_x - h, src_x + h] (1/4-1/2-1/4 over
+        three surface points). The domain is centred on the source.
+    receivers : offsets from the source (m); a surface sensor at src_x - x and src_x + x
+        each (names "L<mm>", "R<mm>"), on the top row of automata for the pure MCA
+        (their centres lie d/2 (square) below the free surface).
+    half_width, depth : domain half width about the source and depth (default
+        :func:`domain_size`); end : record end (default :func:`record_end` of the
+        farthest receiver).
+    ray_sensors : also sensors on the 45-degree rays below the source at 8 and 16 cm
+        (names "rayL80", ...), for the S and P arrivals.
+    compensate : for the hybrid, add the traction segments that undo the
+        mis-distribution found by :func:`traction_bug_present` ("auto": only if present;
+        False: the plain load). Nothing is added where the load cannot reach the
+        mis-distributed automaton.
+    courant : time.courant (default 0.5; for "grid" 0.5 * dt_MCA/dt_grid when
+        ``reference_lattice`` so that its step equals the hybrid's).
+    reference_lattice : for "mca": the hybrid's node-centred lattice (automata on the
+        node lines, half automata on the faces, surface on their centres) by coupling a
+        2-zone grid strip at the far right edge; for "grid": the hybrid's time step.
+    """
+    if half_width is None or depth is None:
+        X, Y = domain_size(receivers or RECEIVERS, h)
+        half_width = X if half_width is None else half_width
+        depth = Y if depth is None else depth
+    if end is None:
+        end = record_end(max(receivers)) if receivers else 1e-6
+    xl, xr = src_x - half_width, src_x + half_width
+    name = name or f"lamb_{method}_h{h * 1e3:g}mm"
+    if courant is None:
+        courant = COURANT
+        if method == "grid" and reference_lattice:
+            courant = COURANT * mca_courant_ratio()
+    head = (f'[job]\nname = "{name}"\ndescription = "Lamb problem, {method}, h = {h:g} m, '
+            f'source at x = {src_x:g} m"\n\n[time]\nend = {_fmt(end)}\ncourant = '
+            f'{_fmt(courant)}\n\n[[materials]]\nname = "steel"\ndensity = {_fmt(RHO)}\n'
+            f'young = {_fmt(E)}\npoisson = {_fmt(NU)}\n\n')
+    blocks = ""
+    sensor_y = 0.0
+
+    def blk(bname, kind, x0, x1, y0, packing=None):
+        s = (f'[[blocks]]\nname = "{bname}"\nkind = "{kind}"\nmaterial = "steel"\n'
+             f'x = [{_fmt(x0)}, {_fmt(x1)}]\ny = [{_fmt(y0)}, 0.0]\ncell = {_fmt(h)}\n')
+        if packing:
+            s += f'packing = "{packing}"\n'
+        return s + "\n"
+
+    if method == "grid":
+        blocks += blk("half_space", "grid", xl, xr, -depth)
+    elif method == "hybrid":
+        if not xl < interface_x < xr:
+            raise ValueError("the interface must lie inside the domain")
+        blocks += blk("grid_left", "grid", xl, interface_x, -depth)
+        blocks += blk("mca_right", "mca", interface_x, xr, -depth, "square")
+    elif method == "mca" and reference_lattice:
+        blocks += blk("mca", "mca", xl, xr, -depth, "square")
+        blocks += blk("grid_strip", "grid", xr, xr + 2 * h, -depth)
+    elif method == "mca":
+        # centres on x = src_x + k d, top row d/2 below the surface
+        blocks += blk("half_space", "mca", xl - 0.5 * h, xr + 0.5 * h, -depth, "square")
+        sensor_y = -0.5 * h
+    elif method == "mca_hex":
+        # hex_x: rows at y0 + d/2 + m sqrt(3)/2 d; top row M at -d/2, one centre on src_x
+        # (the block height must be whole cells: pick the row count M whose top row lies
+        # closest to, and not above, y = -d/2; the gap is < 0.01 d)
+        M, n = _hex_rows(depth / h)
+        y0 = -n * h
+        c = 0.5 + 0.5 * (M % 2)
+        kx = int(round(half_width / h))
+        x0 = src_x - (kx + c) * h
+        blocks += (f'[[blocks]]\nname = "half_space"\nkind = "mca"\nmaterial = "steel"\n'
+                   f'packing = "hex_x"\nx = [{_fmt(x0)}, {_fmt(2 * src_x - x0)}]\n'
+                   f'y = [{_fmt(y0)}, 0.0]\ncell = {_fmt(h)}\n\n')
+        sensor_y = -0.5 * h
+    else:
+        raise ValueError(f"unknown method {method!r}")
+    num = ""
+    if method == "grid":
+        num = "[grid]\nhourglass = 0.1\n\n"
+    elif method == "hybrid":
+        num = "[grid]\nhourglass = 0.1\n\n[mca]\ncontacts = false\n\n"
+    if method.startswith("mca"):
+        num = "[mca]\ncontacts = false\n\n" + ("[grid]\nhourglass = 0.1\n\n"
+                                              if reference_lattice else "")
+    bcs = _top_traction(src_x - h, src_x + h, -LOAD)
+    if method == "hybrid" and compensate and (compensate != "auto" or traction_bug_present()):
+        bcs = _compensated_load(src_x, interface_x, h)
+    sens = ""
+    for x in receivers:
+        for side, sx in (("L", src_x - x), ("R", src_x + x)):
+            sens += (f'[[sensors]]\nname = "{side}{x * 1e3:.0f}"\nx = {_fmt(sx)}\n'
+                     f'y = {_fmt(sensor_y)}\n\n')
+    if ray_sensors:
+        for r in (0.08, 0.16):
+            q = r / math.sqrt(2.0)
+            for side, sx in (("L", src_x - q), ("R", src_x + q)):
+                sens += (f'[[sensors]]\nname = "ray{side}{r * 1e3:.0f}"\nx = {_fmt(sx)}\n'
+                         f'y = {_fmt(-q)}\n\n')
+    out = "[output]\nsensor_interval = 1\n"
+    if snapshot_times:
+        out += "snapshot_times = [" + ", ".join(_fmt(s) for s in snapshot_times) + "]\n"
+    return head + blocks + num + bcs + sens + out
+
+
+def _hex_rows(depth_cells):
+    """(M, n): hex_x top row index M and block height n cells, n - 1 - M sqrt(3)/2 in
+    [0, 0.01) as small as possible, n >= depth_cells."""
+    r = 0.5 * math.sqrt(3.0)
+    m0 = int(math.ceil((depth_cells - 1.0) / r))
+    best = None
+    for M in range(m0, m0 + 240):
+        n = math.ceil(1.0 + M * r - 1e-9)
+        gap = n - 1.0 - M * r
+        if best is None or gap < best[0] - 1e-12:
+            best = (gap, M, n)
+        if gap < 0.01:
+            break
+    return best[1], best[2]
+
+
+def _compensated_load(src_x, xi, h):
+    """Top traction segments that give the intended load split with the current (buggy)
+    distribution next to a coupled block whose left face is at xi (grid on the left).
+
+    The code gives a grid node s the length |[s - h/2, s + h/2] ∩ [x_lo, xi] ∩ seg|, and
+    the first free automaton (x = xi + h) |[x_lo, xi + 1.5 h] ∩ seg|; the coupled
+    automaton on the interface gets nothing. Target: T x |[s - h/2, s + h/2] ∩ [c-h, c+h]|
+    on every surface point s. Segments (non-overlapping, amplitude factor a):
+      source in the grid (c + h <= xi): the load, and [xi, xi + h] x (-2) cancelling its
+        copy on the automaton at xi + h;
+      source centred on the interface (c = xi): [xi - h, xi - h/2] x 1,
+        [xi - h/2, xi] x 2 (the interface node gets its full 1/2 share), [xi, xi + h] x (-1)
+        (automaton at xi + h: h/2 + h - h = h/2, its 1/4 share);
+      source in the MCA (c - h >= xi + h/2): the plain load (no grid node touched; the
+        first free automaton is reached only if c - h < xi + 1.5 h, not allowed).
+    """
+    c = src_x
+    if abs(c - xi) < 1e-12:
+        return (_top_traction(xi - h, xi - 0.5 * h, -LOAD)
+                + _top_traction(xi - 0.5 * h, xi, -2.0 * LOAD)
+                + _top_traction(xi, xi + h, 1.0 * LOAD))
+    if c + h <= xi + 1e-12:
+        return _top_traction(c - h, c + h, -LOAD) + _top_traction(xi, xi + h, 2.0 * LOAD)
+    if c - h >= xi + 1.5 * h - 1e-12:
+        return _top_traction(c - h, c + h, -LOAD)
+    raise ValueError("source segment overlaps the interface region; use src_x = interface_x "
+                     "or keep it >= 1.5 h away")
