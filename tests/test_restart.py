@@ -183,3 +183,30 @@ def test_checkpoint_method_follows_the_hdf5_build(tmp_path):
     res = _run(tmp_path, job, "run", 2, "--steps", "100")
     expect = "mpio" if hdf5_has_mpi() else "gather"
     assert f", {expect}, " in res.stdout, res.stdout
+
+
+@pytest.mark.parametrize("rank", [0, 1])
+def test_sigkill_during_checkpoint_write(tmp_path, reference, rank):
+    # a rank dies after the data went into the temporary file of the step-400 checkpoint
+    # and before rank 0 sealed and renamed it. Rank 0 dying: no ckpt_400 may appear (the
+    # temporary file is ignored) and the restart takes ckpt_200. Rank 1 dying: rank 0 may
+    # still finish the publish before the launcher kills it; then ckpt_400 must be valid.
+    # Either way the restart reproduces the uninterrupted run exactly.
+    from hpc_mca.io.checkpoint import verify_checkpoint
+
+    job = _job(tmp_path)
+    res = _run_env(tmp_path, job, "run", 2, {"HPC_MCA_FAULT": f"killckpt:{rank}:400"},
+                   "--steps", str(2 * N))
+    assert res.returncode != 0
+    ck = tmp_path / "run" / "checkpoints"
+    assert (ck / "ckpt_000000200.h5").exists()
+    if rank == 0:
+        assert not (ck / "ckpt_000000400.h5").exists()
+        assert list(ck.glob("ckpt_000000400.h5.tmp-*"))        # the half-written one
+    elif (ck / "ckpt_000000400.h5").exists():
+        verify_checkpoint(ck / "ckpt_000000400.h5")
+    res = _run(tmp_path, job, "run", 2, "--steps", str(2 * N), "--restart", "latest",
+               "--dump-state", str(tmp_path / "st.npz"))
+    assert "restart from" in res.stdout
+    _same_state(_state(reference / "ref.npz"), _state(tmp_path / "st.npz"))
+    _same_sensors(reference / "ref", tmp_path / "run")

@@ -341,3 +341,132 @@ def _compensated_load(src_x, xi, h):
         return _top_traction(c - h, c + h, -LOAD)
     raise ValueError("source segment overlaps the interface region; use src_x = interface_x "
                      "or keep it >= 1.5 h away")
+
+
+# ------------------------------------------------------------------------------------------
+# analytic solution and error measures
+# ------------------------------------------------------------------------------------------
+def analytic_surface(t, x, h):
+    """Analytic surface velocity (vx, vy; y up) at offset x (m) from the load centre for the
+    three-point load of zone size h (force 2 h LOAD, 1/4-1/2-1/4 over x = -h, 0, h)."""
+    from hpc_mca.analysis.lamb import lamb_surface_response_spread, ricker, ricker_derivative
+    ux, uz = lamb_surface_response_spread(
+        x, np.asarray(t, float), CP, CS, RHO, lambda s: ricker(s, F0, DELAY),
+        source_derivative=lambda s: ricker_derivative(s, F0, DELAY), quantity="velocity",
+        force=2 * h * LOAD, offsets=[-h, 0.0, h], weights=[0.25, 0.5, 0.25],
+        source_end=DELAY + 2.0 / F0)
+    return ux, -uz
+
+
+def _taper_window(t, t_end, ramp):
+    w = np.where(t <= t_end, 1.0, 0.0)
+    r = (t > t_end - ramp) & (t <= t_end)
+    w[r] = 0.5 * (1 + np.cos(np.pi * (t[r] - (t_end - ramp)) / ramp))
+    return w
+
+
+def xcorr_lag(a, b, dt):
+    """Delay of b relative to a (s): cross-correlation peak, parabolic refinement."""
+    a = np.asarray(a) - np.mean(a)
+    b = np.asarray(b) - np.mean(b)
+    c = np.correlate(b, a, mode="full")
+    k = int(np.argmax(c))
+    frac = 0.0
+    if 0 < k < len(c) - 1:
+        y0, y1, y2 = c[k - 1], c[k], c[k + 1]
+        frac = 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
+    return (k - (len(a) - 1) + frac) * dt
+
+
+def arrival_error(t, num, ana, x, c, half):
+    """Relative arrival-time error (lag / (|x|/c)) of ``num`` vs ``ana`` in a Tukey window
+    +-half (s) around the theoretical arrival DELAY + |x|/c."""
+    dt = 0.25 * (t[1] - t[0])
+    tc = DELAY + abs(x) / c
+    tu = np.arange(tc - half, tc + half, dt)
+    taper = np.ones(len(tu))
+    m = len(tu) // 5
+    ramp = 0.5 * (1 - np.cos(np.pi * np.arange(m) / m))
+    taper[:m] = ramp
+    taper[-m:] = ramp[::-1]
+    wa = np.interp(tu, t, ana) * taper
+    wn = np.interp(tu, t, num) * taper
+    return xcorr_lag(wa, wn, dt) / (abs(x) / c)
+
+
+def misfits(t, records, h):
+    """Error measures of surface v_y records.
+
+    records : {offset x from the source (m, signed): v_y array on t}. Returns a dict with
+    l2, l2_pre (all records), dt_rayleigh, dt_p (mean over the records at the largest
+    |x|) and per-record l2 ("l2_<x mm>")."""
+    num2 = den2 = pnum2 = pden2 = 0.0
+    out = {}
+    far = max(abs(x) for x in records)
+    dr, dp = [], []
+    for x, v in records.items():
+        _, va = analytic_surface(t, x, h)
+        w = (t <= record_end(x)).astype(float)
+        wp = _taper_window(t, DELAY + abs(x) / CR - 0.75 / F0, 0.25 / F0)
+        e2, a2 = np.sum(w * (v - va) ** 2), np.sum(w * va ** 2)
+        num2 += e2
+        den2 += a2
+        pnum2 += np.sum(wp * (v - va) ** 2)
+        pden2 += np.sum(wp * va ** 2)
+        out[f"l2_{x * 1e3:+.0f}"] = math.sqrt(e2 / a2)
+        if abs(abs(x) - far) < 1e-9:
+            dr.append(arrival_error(t, v, va, x, CR, 1.0 / F0))
+            dp.append(arrival_error(t, v, va, x, CP, 0.8 / F0))
+    out["l2"] = math.sqrt(num2 / den2)
+    out["l2_pre"] = math.sqrt(pnum2 / pden2)
+    out["dt_rayleigh"] = float(np.mean(dr))
+    out["dt_p"] = float(np.mean(dp))
+    return out
+
+
+def surface_records(ds, src_x=0.0, names=None):
+    """{signed offset from the source: v_y} of the surface sensors named L<mm>/R<mm>."""
+    out = {}
+    for k, nm in enumerate(ds.sensor_name.values):
+        nm = str(nm)
+        if names is not None and nm not in names:
+            continue
+        if nm[:1] in "LR" and nm[1:].isdigit():
+            out[float(ds.x.values[k]) - src_x] = ds.vy.values[:, k]
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# running
+# ------------------------------------------------------------------------------------------
+def python_exe():
+    return sys.executable
+
+
+def run_hpc_mca(text, out_dir, ranks=2, timeout=3600):
+    """Run a job with the CLI (under mpiexec with ``ranks`` > 1); returns summary.json."""
+    os.makedirs(out_dir, exist_ok=True)
+    job = os.path.join(out_dir, "job_in.toml")
+    with open(job, "w") as f:
+        f.write(text)
+    cmd = [python_exe(), "-m", "hpc_mca", "run", job, "--out", out_dir, "--overwrite"]
+    if ranks and ranks > 1:
+        mpi = os.path.join(os.path.dirname(python_exe()), "mpiexec")
+        cmd = [mpi if os.path.exists(mpi) else "mpiexec", "-n", str(ranks)] + cmd
+    env = dict(os.environ)
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    wall = time.perf_counter() - t0
+    if res.returncode != 0:
+        raise RuntimeError(f"run failed ({res.returncode}): {res.stderr[-2000:]}")
+    with open(os.path.join(out_dir, "summary.json")) as f:
+        summ = json.load(f)
+    summ["process_wall_s"] = wall
+    return summ
+
+
+def read_sensors(out_dir):
+    import xarray as xr
+    with xr.open_dataset(os.path.join(out_dir, "sensors.nc")) as ds:
+        return ds.load()

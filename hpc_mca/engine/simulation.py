@@ -144,12 +144,13 @@ class Simulation:
         self.energy = (0.0, 0.0, 0.0)     # (kinetic, internal, external work) global
         self.energy_history = []          # (step, t, kinetic, internal, work) at checks
         # fault injection for the test-suite: "RANK:STEP" raises an exception on that rank
-        # at that step, "kill:RANK:STEP" kills the rank with SIGKILL (no clean-up at all)
+        # at that step, "kill:RANK:STEP" kills the rank with SIGKILL (no clean-up at all),
+        # "killckpt:RANK:STEP" kills it in the middle of that step's checkpoint write
         fault = os.environ.get("HPC_MCA_FAULT", "")
         self._fault = None
         if fault:
             parts = fault.split(":")
-            kind = parts[0] if parts[0] in ("kill",) else "raise"
+            kind = parts[0] if parts[0] in ("kill", "killckpt") else "raise"
             nums = [int(v) for v in parts[-2:]]
             self._fault = (kind, nums[0], nums[1])
         self.snapshot_times = list(job.output.snapshot_times)
@@ -213,7 +214,8 @@ class Simulation:
 
     def advance(self):
         """One time step of every solver on this rank (collective)."""
-        if self._fault and self._fault[1:] == (self.world.rank, self.step):
+        if self._fault and self._fault[0] != "killckpt" and \
+                self._fault[1:] == (self.world.rank, self.step):
             if self._fault[0] == "kill":
                 import signal
                 os.kill(os.getpid(), signal.SIGKILL)
@@ -437,8 +439,14 @@ class Simulation:
         datasets = grid_datasets(self.grid)
         if self.mca is not None:
             datasets.update(mca_datasets(self.mca, self.world))
+        hook = None
+        if self._fault and self._fault[0] == "killckpt" and \
+                self._fault[1:] == (self.world.rank, self.step):
+            import signal
+            hook = lambda: os.kill(os.getpid(), signal.SIGKILL)      # noqa: E731
         info = write_checkpoint(path, getattr(self.world, "comm", None),
-                                state_attrs(self, n_records), datasets, method=self.ckpt.method)
+                                state_attrs(self, n_records), datasets, method=self.ckpt.method,
+                                fault_hook=hook)
         self.checkpoint_seconds = _time.perf_counter() - t0
         if self.world.rank == 0:
             prune_checkpoints(self.ckpt_dir, self.ckpt.keep)

@@ -595,7 +595,7 @@ def _fill_file(group, path, tmp, specs, local, method, chunk_bytes):
 
 
 def write_checkpoint(path, comm, attrs: dict, datasets: dict, method: str = "auto", *,
-                     chunk_bytes: int | None = None) -> dict:
+                     chunk_bytes: int | None = None, fault_hook=None) -> dict:
     """Write a checkpoint of distributed datasets to ``path`` (COLLECTIVE over ``comm``).
 
     path        : final file name (str or Path); the directory must exist
@@ -608,6 +608,8 @@ def write_checkpoint(path, comm, attrs: dict, datasets: dict, method: str = "aut
                   it in messages of <= chunk_bytes) or "auto" (mpio when h5py has parallel
                   HDF5 and there is more than one rank, else gather); same file either way
     chunk_bytes : largest message / I/O block in bytes (default CHUNK_BYTES = 64 MiB)
+    fault_hook  : callable run on this rank after the data is in the temporary file and
+                  before it is sealed and renamed (fault-injection tests only)
 
     Returns {"path", "method", "nprocs", "bytes" (dataset bytes), "file_bytes", "seconds",
     "seconds_data", "seconds_seal"} on every rank. Raises CheckpointError on every rank
@@ -629,6 +631,8 @@ def write_checkpoint(path, comm, attrs: dict, datasets: dict, method: str = "aut
         _on_root(group, what, lambda: _create_layout(tmp, specs, attrs))
         t1 = time.perf_counter()
         _fill_file(group, path, tmp, specs, local, method, chunk)
+        if fault_hook is not None:             # test-suite: die with the data half-published
+            fault_hook()
         t2 = time.perf_counter()
         file_bytes = _on_root(group, what, lambda: _seal(tmp, path, specs, chunk))
     except BaseException:
