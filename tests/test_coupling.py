@@ -122,3 +122,25 @@ def test_coupled_run_bitwise_identical_on_1_2_3_ranks(tmp_path):
     for st in states[1:]:
         for k in states[0].files:
             assert np.array_equal(st[k], states[0][k]), k
+
+
+@pytest.mark.parametrize("n_sub", [2, 3])
+def test_subcycling(tmp_path, n_sub):
+    # N MCA sub-steps per grid step with d = h/N: the grid takes N x fewer steps. The coupled
+    # automata move kinematically between grid steps and return the time-averaged force, a
+    # staggered drive instead of the symplectic joint (PHYSICS.md 3.3): measured R 1.4 / 1.9 %
+    # (vs 0.44 / 0.48 % without) and an energy error 0.3 / 0.5 %. Bars: R < 2.5 %, energy
+    # balance within 1 %, and the step count really divided by N.
+    text = plane_wave_job(wave="P", n_sub=n_sub, kinds=("grid", "mca"), courant=0.5)
+    plain = run_inprocess(text, tmp_path, out="plain")
+    sub = run_inprocess(text.replace("contacts = false",
+                                     f"contacts = false\nsubsteps = {n_sub}"), tmp_path,
+                        out="sub")
+    assert abs(plain.step / sub.step - n_sub) < 0.01 * n_sub
+    r = reflection(read_sensors(sub.out_dir), "P", "vy", 20)
+    assert r < 0.025, r
+    c, f, delay = pulse("P", 20, H)
+    hist = np.array(sub.energy_history)
+    late = hist[hist[:, 1] > 3 * delay]
+    err = np.abs(late[:, 2] + late[:, 3] - late[:, 4]).max() / late[:, 4].max()
+    assert err < 0.01, err

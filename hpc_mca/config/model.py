@@ -277,11 +277,15 @@ class MCAOptions:
     skin : neighbour-list skin as a fraction of the automaton size, > 0
     inertia : moment of inertia of an automaton, "polygon" (its cell) or "disc"
     contacts : search for new contacts between unlinked automata
+    substeps : MCA sub-steps per grid step (sub-cycling, PHYSICS.md 3.2), 1..16: the grid
+        steps at up to ``substeps`` x the automata's stable step; coupled automata move
+        kinematically in between and return their time-averaged force
     """
 
     skin: float = 0.1
     inertia: str = "polygon"
     contacts: bool = True
+    substeps: int = 1
 
 
 @dataclass(frozen=True)

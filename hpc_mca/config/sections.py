@@ -29,7 +29,7 @@ MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardeni
                  "bond_stress", "bond_overlap", "bond_slip_velocity", "weld_factor",
                  "overlap_limit")
 FRACTURE_KINDS = ("none", "drucker_prager", "stress_intensity", "pair_strain")
-MCA_KEYS = ("skin", "inertia", "contacts")
+MCA_KEYS = ("skin", "inertia", "contacts", "substeps")
 BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing", "contact")
 CONTACT_KEYS = ("y", "amplitude", "wavelength", "phase", "material", "layer")
 GRID_KEYS = ("viscosity_quadratic", "viscosity_linear", "hourglass")
@@ -213,7 +213,8 @@ def parse_mca(root: Table) -> MCAOptions:
     t.check_keys(MCA_KEYS)
     return MCAOptions(skin=t.number("skin", 0.1, gt=0, le=1),
                       inertia=t.string("inertia", "polygon", choices=("polygon", "disc")),
-                      contacts=t.boolean("contacts", True))
+                      contacts=t.boolean("contacts", True),
+                      substeps=t.integer("substeps", 1, ge=1, le=16))
 
 
 def parse_grid(root: Table) -> GridOptions:

@@ -186,7 +186,7 @@ class Simulation:
     def estimated_steps(self):
         steps = np.inf if self.n_steps is None else self.n_steps
         if self.end_time is not None:
-            dt = self.courant * min(self.dt_stable, self.dt_mca)
+            dt = self.courant * min(self.dt_stable, self.job.mca.substeps * self.dt_mca)
             steps = min(steps, self.step + int(np.ceil((self.end_time - self.t) / dt)))
         return int(steps)
 
@@ -200,7 +200,7 @@ class Simulation:
 
     # -- the loop --------------------------------------------------------------------------
     def _next_dt(self):
-        dt = self.courant * min(self.dt_stable, self.dt_mca)
+        dt = self.courant * min(self.dt_stable, self.job.mca.substeps * self.dt_mca)
         if self.end_time is not None:
             remaining = self.end_time - self.t
             if remaining < dt * (1.0 + 1e-9):
@@ -231,8 +231,12 @@ class Simulation:
             # MCA first: the coupled automata take the old grid state (R^n, V^{n-1/2}) and
             # their forces at t^n go into the interface nodes' update (PHYSICS.md 3.2)
             ke_c = self.coupling.drive(self.grid, self.mca) if self.coupling else 0.0
-            ke_m = self.mca.step(dt, self._mca_rebuild, self.t) - ke_c
-            self.work += self.mca.work
+            n_sub = self.job.mca.substeps
+            if n_sub == 1:
+                ke_m = self.mca.step(dt, self._mca_rebuild, self.t) - ke_c
+                self.work += self.mca.work
+            else:
+                ke_m = self._mca_substeps(dt, n_sub) - ke_c
             if self.coupling is not None:
                 self.mca.exchange_forces()
                 self.coupling.forces_to_nodes(self.grid, self.mca)
@@ -286,6 +290,40 @@ class Simulation:
         msgs = [m for m in self.world.allgather(mine) if m]
         raise SimulationError(msgs[0] + "; the time step or the deformation is beyond what "
                               "the grid can follow")
+
+    def _mca_substeps(self, dt, n_sub):
+        """``n_sub`` MCA steps of dt/n_sub (collective). Coupled automata start at the
+        interface nodes' R^n, V^{n-1/2} and move kinematically, R += dt_sub V; their force
+        returned to the grid is the time average over the sub-steps (PHYSICS.md 3.2).
+        Returns the kinetic energy at t^n of the first sub-step."""
+        mca = self.mca
+        a = mca.sys.a
+        dts = dt / n_sub
+        fx = fy = None
+        ke0 = 0.0
+        rebuild = self._mca_rebuild
+        for s in range(n_sub):
+            ke = mca.step(dts, rebuild, self.t + s * dts, advance_coupled=True)
+            self.work += mca.work
+            if s == 0:
+                ke0 = ke
+            if fx is None:
+                fx, fy = a["fx"].copy(), a["fy"].copy()
+            else:
+                a_now = mca.sys.a
+                if a_now is not a:             # redistributed: restart the average there
+                    a = a_now
+                    fx, fy = a["fx"] * (s + 1), a["fy"] * (s + 1)
+                else:
+                    fx += a["fx"]
+                    fy += a["fy"]
+            if s < n_sub - 1:
+                d2 = mca.max_displacement2() / mca.rebuild_threshold2()
+                rebuild = -self.world.min_array([-d2])[0] > 1.0
+        a["fx"][:] = fx / n_sub
+        a["fy"][:] = fy / n_sub
+        self._mca_rebuild = False
+        return ke0
 
     def _sample(self):
         """(n_sensors, 4) sensor values owned here (grid probes, then automata), NaN else."""

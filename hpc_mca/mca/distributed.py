@@ -206,7 +206,7 @@ class DistributedMCA:
                 a[k][sl] = buf[:, c]
 
     # -- one step ---------------------------------------------------------------------------
-    def step(self, dt, rebuild, t=0.0):
+    def step(self, dt, rebuild, t=0.0, advance_coupled=False):
         """One MCA step t^n -> t^{n+1} (collective). ``rebuild``: global decision that the
         neighbour lists are stale (from :meth:`max_displacement2` of the previous step);
         ``t`` = t^n for the boundary histories."""
@@ -231,7 +231,7 @@ class DistributedMCA:
         s.stage_ghost_return(n)
         nb, nw = s.stage_fracture_bonding(dt)
         s.stage_forces(n)
-        s.stage_integrate(dt, n_owned=n)
+        s.stage_integrate(dt, advance_coupled, n_owned=n)
         self.work = self.bc.apply_velocities(s.a, t + 0.5 * dt, dt)
         s.nstep += 1
         self.nstep += 1
