@@ -27,7 +27,8 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
                    vx/vy (velocity, m/s), tx/ty (traction, Pa): histories (see history.py)
     [[sensors]]    name*, x*, y* inside the domain
     [output]       dir (default "output"), sensor_interval int >= 1, progress_interval >= 0
-    [mca]          skin (fraction of d, default 0.1), inertia "polygon"|"disc", contacts bool
+    [mca]          skin (fraction of d, default 0.1), inertia "polygon"|"disc", contacts bool,
+                   substeps int 1..16 (MCA sub-cycling)
     materials, MCA-only keys: fracture "none"|"drucker_prager"|"stress_intensity"|
                    "pair_strain" (+ tensile_strength, compressive_strength,
                    critical_stress_intensity, break_distance), friction, bondable,
