@@ -195,18 +195,22 @@ def test_welch_peaks_at_tone_frequencies(friction_run):
 def test_decimation_lowpass_prevents_aliasing():
     t = np.arange(20000) * DT0                       # fs = 2 THz
     x = np.sin(2 * np.pi * 20e9 * t) + 3.0 * np.sin(2 * np.pi * 330e9 * t)
+    x = x + 1e-3 * np.random.default_rng(3).standard_normal(t.size)
     import xarray as xr
     da = xr.DataArray(x, dims="time", coords={"time": t})
     # fmax = 100 GHz: decimated to fs = 400 GHz; 330 GHz would alias to 70 GHz
     clean = welch_psd(da, fmax=100e9)
     raw = welch_psd(da, fmax=100e9, lowpass=False)
     assert clean.attrs["fs"] == pytest.approx(400e9)
+    res = clean.attrs["resolution"]
     f_clean = [f for f, _ in find_peaks_labelled(clean, n=2)]
     f_raw = [f for f, _ in find_peaks_labelled(raw, n=2)]
-    res = clean.attrs["resolution"]
-    assert abs(f_clean[0] - 20e9) < res
-    assert not any(abs(f - 70e9) < 2 * res for f in f_clean)
+    assert abs(f_clean[0] - 20e9) < res and len(f_clean) == 1
     assert any(abs(f - 70e9) < res for f in f_raw)
+    # 8th-order Butterworth at 160 GHz, run forwards and backwards: 330 GHz is down by
+    # (330/160)^32 ~ 1e10 in power
+    at70 = dict(frequency=70e9, method="nearest")
+    assert float(clean.sel(**at70)) < 1e-6 * float(raw.sel(**at70))
     # uniform resampling / detrending helpers
     u = resample_uniform(da, dt=4 * DT0)
     assert u.sizes["time"] == 5000 and np.allclose(np.diff(u.time.values), 4 * DT0)
@@ -226,15 +230,22 @@ def test_scalogram_ridge_follows_chirp():
     scal = cwt_scalogram(da, fmin=2e9, fmax=120e9, n_frequencies=80)
     assert scal.dims == ("frequency", "time") and scal.sizes["time"] <= 2000
     ridge = scalogram_ridge(scal)
-    ok = np.isfinite(ridge.values)
-    assert ok.mean() > 0.8
-    tr = scal.time.values[ok]
+    ok = np.isfinite(ridge.values)                   # outside the cone of influence
+    assert ok.mean() > 0.9
+    tr = scal.time.values
     f_inst = f0 + (f1 - f0) * (tr - t[0]) / (t[-1] - t[0])
-    # cmor1.5-1.0 has sigma_f / f = 1 / (pi sqrt(3)) = 18 %; the ridge of a linear chirp
-    # (outside the cone of influence) must follow f(t) to within 6 % (a third of that, and
-    # 2.7 frequency-grid steps of 2.2 %).
-    rel = np.abs(ridge.values[ok] / f_inst - 1)
-    assert rel.max() < 0.06, rel.max()
+    rel = np.abs(ridge.values / f_inst - 1)
+    # cmor1.5-1.0 has sigma_f / f = 1 / (pi sqrt(3)) = 18 %; the (parabola-refined) ridge of
+    # a linear chirp follows f(t) to 3 % (1/6 of sigma_f) farther than twice the cone of
+    # influence (1.22 periods) from the ends, and to 8 % right outside the cone, where the
+    # record edge still pulls it.
+    coi = scal.attrs["coi_factor"] / f_inst
+    far = (tr - tr[0] > 2 * coi) & (tr[-1] - tr > 2 * coi)
+    assert far.mean() > 0.9
+    assert rel[far].max() < 0.03, rel[far].max()
+    assert rel[ok].max() < 0.08, rel[ok].max()
+    assert np.median(rel[far]) < 0.005
+    ok = far
     # amplitude-normalised: a unit-amplitude chirp has ridge amplitude ~1
     amp = scal.max("frequency").values[ok]
     assert np.median(amp) == pytest.approx(1.0, abs=0.05)

@@ -144,3 +144,34 @@ def test_subcycling(tmp_path, n_sub):
     late = hist[hist[:, 1] > 3 * delay]
     err = np.abs(late[:, 2] + late[:, 3] - late[:, 4]).max() / late[:, 4].max()
     assert err < 0.01, err
+
+
+def test_oblique_incidence_converts_little_p_to_s(tmp_path):
+    # a P pulse train at 30 degrees (periodic along x, one velocity boundary per bottom node)
+    # onto the horizontal joint, hybrid minus pure grid with the same step at 3 sensors in
+    # the grid 50 zones below the joint: all the interface sends back (reflected P and
+    # converted S, which arrives later: window 105..205 zones of travel after the incident)
+    # must stay below 1 % of the incident, the S-polarised part in the S window too.
+    # Measured 0.3-0.5 %.
+    import math
+    from interface_jobs import oblique_job
+
+    hyb = run_inprocess(oblique_job(), tmp_path, out="hyb")
+    ref = run_inprocess(oblique_job(kinds=("grid", "grid"), courant=0.4 * 0.76376), tmp_path,
+                        out="ref")
+    a, b = read_sensors(hyb.out_dir), read_sensors(ref.out_dir)
+    c, f, delay = pulse("P", 20, H)
+    th = math.radians(30.0)
+    th_s = math.asin(math.sqrt(hyb.job.materials[0].shear_modulus / 7800.0) / c * math.sin(th))
+    s_pol = np.array([math.cos(th_s), math.sin(th_s)])        # down-going converted S
+    for s, sx in enumerate((100, 200, 300)):
+        base = delay + sx * H * math.sin(th) / c
+        tt = np.linspace(base, base + 260 * H / c, 3000)
+        va = np.stack([CubicSpline(a.time.values, a[k].values[:, s])(tt) for k in ("vx", "vy")])
+        vb = np.stack([CubicSpline(b.time.values, b[k].values[:, s])(tt) for k in ("vx", "vy")])
+        zones = (tt - base) * c / H
+        incident = np.abs(vb[:, np.abs(zones - 43.3) < 30]).max()
+        d = va - vb
+        total = np.abs(d[:, (zones > 105) & (zones < 205)]).max() / incident
+        conv = np.abs(s_pol @ d[:, (zones > 165) & (zones < 205)]).max() / incident
+        assert total < 0.01 and conv < 0.01, (sx, total, conv)

@@ -168,13 +168,14 @@ def plot_friction(ds, discard=0.3, job=None, smooth=None):
         ax.hlines(st["mu_mean"], t_run, tn[-1], color="tab:red", lw=1.2,
                   label=fr"mean $\mu$ = {st['mu_mean']:.3f} ± {st['mu_std']:.3f}")
     ax.set_ylabel(r"friction coefficient $\mu$")
-    ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, fontsize=7,
+              frameon=False, borderaxespad=0.2)
     title = "friction"
     if np.isfinite(st["sliding_velocity"]):
         title += f": V = {st['sliding_velocity']:g} m/s"
     if np.isfinite(st["sliding_distance"]):
         title += f", sliding distance {st['sliding_distance'] / 1e-9:.3g} nm"
-    ax.set_title(title, fontsize=10)
+    fig.suptitle(title, fontsize=10)
     if has_q:
         q = np.asarray(ds["qfl_thickness"].values, dtype=float)
         ok = np.isfinite(q)
@@ -183,7 +184,8 @@ def plot_friction(ds, discard=0.3, job=None, smooth=None):
         if np.isfinite(st["qfl_thickness_mean"]):
             axq.hlines(st["qfl_thickness_mean"] / 1e-9, t_run, tn[-1], color="tab:red",
                        lw=1.2, label=f"mean {st['qfl_thickness_mean'] / 1e-9:.3g} nm")
-            axq.legend(loc="lower right", fontsize=7, framealpha=0.8)
+            axq.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=7,
+                       frameon=False, borderaxespad=0.2)
         axq.set_ylabel("QFL thickness (nm)")
     axes[-1].set_xlabel("time (ns)")
     axes[-1].set_xlim(tn[0], tn[-1])

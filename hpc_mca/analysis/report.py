@@ -31,7 +31,7 @@ from hpc_mca.analysis.friction import friction_statistics, has_friction, plot_fr
 from hpc_mca.analysis.run import open_run
 from hpc_mca.analysis.spectra import (GHZ, cwt_scalogram, expected_frequencies,
                                       find_peaks_labelled, job_parameters, plot_scalogram,
-                                      plot_spectra, welch_psd)
+                                      plot_spectra, pretty_unit, welch_psd)
 
 QUANTITIES = ("vx", "vy", "stress_intensity", "pressure")
 TITLES = {"vx": "$v_x$", "vy": "$v_y$", "stress_intensity": r"$\sigma_{int}$",
@@ -55,12 +55,12 @@ def main_sensor(ds):
     return names[0]
 
 
-def _num(v):
+def _num(v, digits=6):
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return ""
     if isinstance(v, (int, np.integer)):
         return str(int(v))
-    return f"{float(v):.6g}"
+    return f"{float(v):.{digits}g}"
 
 
 def _psd_row(psd, n):
@@ -110,7 +110,7 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
             except ValueError as err:
                 notes.append(f"{sensor}/{q}: {err}")
                 continue
-            units = ds[q].attrs.get("units", "")
+            units = pretty_unit(ds[q].attrs.get("units", ""))
             psds[f"{sensor}: {TITLES.get(q, q)}" + (f" ({units})" if units else "")] = psd
             peaks = _psd_row(psd, n_peaks)
             peak_table.append((sensor, q, peaks, psd.attrs["resolution"]))
@@ -149,8 +149,8 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
             except ValueError as err:
                 notes.append(f"friction/{q}: {err}")
                 continue
-            units = ds[q].attrs.get("units", "")
-            fpsds[TITLES[q] + (f" ({units})" if units and units != "1" else "")] = psd
+            units = pretty_unit(ds[q].attrs.get("units", ""))
+            fpsds[TITLES[q] + (f" ({units})" if units else "")] = psd
             peaks = _psd_row(psd, n_peaks)
             peak_table.append(("contact", q, peaks, psd.attrs["resolution"]))
             for i, (f, v) in enumerate(peaks, 1):
@@ -195,14 +195,14 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
             fh.write(f"| sensor | quantity | {head} | Δf |\n")
             fh.write("|---|---|" + "---:|" * (n_peaks + 1) + "\n")
             for sensor, q, peaks, res in peak_table:
-                cells = " | ".join(_num(f / GHZ) if math.isfinite(f) else "–"
+                cells = " | ".join(_num(f / GHZ, 4) if math.isfinite(f) else "–"
                                    for f, _ in peaks)
-                fh.write(f"| {sensor} | {q} | {cells} | {_num(res / GHZ)} |\n")
+                fh.write(f"| {sensor} | {q} | {cells} | {_num(res / GHZ, 3)} |\n")
             fh.write("\n")
         if expected:
             fh.write("## Expected frequencies\n\n| line | f (GHz) |\n|---|---:|\n")
             for name, f in expected.items():
-                fh.write(f"| {name} | {_num(f / GHZ)} |\n")
+                fh.write(f"| {name} | {_num(f / GHZ, 4)} |\n")
             p = params
             fh.write(f"\nfrom c_p = {_num(p.get('c_p'))} m/s, c_s = {_num(p.get('c_s'))} m/s "
                      f"(plane strain), H = {_num(p.get('H'))} m, V = {_num(p.get('V'))} m/s, "
@@ -212,7 +212,7 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
                      "| quantity | value |\n|---|---:|\n")
             for key, v in stats.items():
                 unit = next((u for k, u in stat_units.items() if k in key), "")
-                fh.write(f"| {key} | {_num(v)} {'' if unit == '1' else unit} |\n")
+                fh.write(f"| {key} | {_num(v, 4)} {'' if unit == '1' else unit} |\n")
             fh.write("\n")
         if notes:
             fh.write("## Notes\n\n" + "".join(f"* {n}\n" for n in notes) + "\n")

@@ -40,6 +40,7 @@ __all__ = [
     "resample_uniform", "detrend_window", "welch_psd", "find_peaks_labelled",
     "cwt_scalogram", "scalogram_ridge", "cone_of_influence", "expected_frequencies",
     "job_parameters", "plane_strain_speeds", "plot_spectra", "plot_scalogram",
+    "pretty_unit", "frequency_unit",
 ]
 
 
@@ -233,17 +234,21 @@ def welch_psd(da, nperseg=None, fmax=None, dt=None, lowpass=True):
                "window": "hann"})
 
 
-def find_peaks_labelled(psd, n=5, prominence=0.5, fmin=None, fmax=None, min_separation=4):
+def find_peaks_labelled(psd, n=5, prominence=1.0, fmin=None, fmax=None, min_separation=4):
     """The ``n`` strongest spectral peaks as ``[(frequency Hz, value), ...]``, strongest first.
 
-    Peaks are local maxima of ``log10(psd)`` with a topographic ``prominence`` of at least
-    that many decades (0.5 = a factor 3.2 above the surrounding valleys), skipping the zero
-    bin, and at least ``min_separation`` bins from a stronger one (4 bins = the full main
-    lobe of the Hann window; side lobes of a clean tone can still count as peaks when
-    nothing stronger is present). The frequency of each peak is refined by a parabola
-    through the log-PSD of the three bins around it (Gaussian interpolation), which is
-    accurate to a small fraction of the resolution for a Hann-windowed tone; the value is
-    the PSD of the peak bin. ``fmin``/``fmax`` (Hz) restrict the search.
+    A peak is a local maximum of ``log10(psd)`` that stands at least ``prominence`` decades
+    (default 1: a factor 10 in power) both above its surrounding valleys (topographic
+    prominence) and above the local noise floor, the median of log10(psd) within +-30 % of
+    its frequency (at least +-8 bins). The floor test rejects the spikes of a Welch noise
+    floor (7 segments: ~0.5 decade above the median at the extremes of 10^4 bins). The
+    zero and first bins are skipped (what is left of the trend lives there), and a peak
+    closer than ``min_separation`` bins to a stronger one is dropped (4 bins = the full main
+    lobe of the Hann window). The frequency is refined by a parabola through the log-PSD of
+    the three bins around the maximum (Gaussian interpolation; a small fraction of the
+    resolution for a Hann-windowed tone); the value is that of the peak bin. ``fmin`` /
+    ``fmax`` (Hz) restrict the search. Side lobes of a noiseless tone may still count when
+    nothing stronger is present: there is always a noise floor in simulation records.
     """
     from scipy.signal import find_peaks
 
@@ -254,13 +259,21 @@ def find_peaks_labelled(psd, n=5, prominence=0.5, fmin=None, fmax=None, min_sepa
         return []
     floor = p[good].min() * 1e-3
     logp = np.log10(np.where(good, p, floor))
-    idx, props = find_peaks(logp, prominence=prominence)
-    sel = (f[idx] > 0) & good[idx]
+    idx, _ = find_peaks(logp, prominence=prominence)
+    df = f[1] - f[0] if f.size > 1 else 0.0
+    sel = (idx >= 2) & good[idx]
     if fmin is not None:
         sel &= f[idx] >= fmin
     if fmax is not None:
         sel &= f[idx] <= fmax
-    idx = idx[sel]
+    keep = []
+    for i in idx[sel]:
+        half = max(0.3 * f[i], 8 * df)
+        j0 = np.searchsorted(f, f[i] - half)
+        j1 = np.searchsorted(f, f[i] + half, side="right")
+        if logp[i] - np.median(logp[j0:j1]) >= prominence:
+            keep.append(i)
+    idx = np.array(keep, dtype=int)
     idx = idx[np.argsort(p[idx])[::-1]]
     chosen = []
     for i in idx:
@@ -269,7 +282,6 @@ def find_peaks_labelled(psd, n=5, prominence=0.5, fmin=None, fmax=None, min_sepa
         if len(chosen) == n:
             break
     out = []
-    df = f[1] - f[0] if f.size > 1 else 0.0
     for i in chosen:
         fi = f[i]
         if 0 < i < f.size - 1 and good[i - 1] and good[i + 1]:
@@ -382,11 +394,26 @@ def cwt_scalogram(da, frequencies=None, wavelet=DEFAULT_WAVELET, dt=None, lowpas
 
 
 def scalogram_ridge(scal, exclude_coi=True):
-    """Frequency (Hz) of the maximum amplitude at each time, NaN inside the cone of influence
-    of the highest frequency when ``exclude_coi``: an xarray.DataArray on ``time``."""
-    f = scal["frequency"].values
-    a = np.asarray(scal.values)
-    ridge = f[np.argmax(a, axis=0)].astype(float)
+    """Frequency (Hz) of the maximum amplitude at each time (refined by a parabola through the
+    three grid points around it, in log frequency); NaN inside the cone of influence of that
+    frequency when ``exclude_coi``. An xarray.DataArray on ``time``."""
+    f = np.asarray(scal["frequency"].values, dtype=float)
+    a = np.asarray(scal.values, dtype=float)
+    i = np.argmax(a, axis=0)
+    logf = np.log(f)
+    ridge = f[i].copy()
+    # parabolic refinement of the maximum in log-frequency (grids are log-spaced)
+    inner = (i > 0) & (i < f.size - 1)
+    j = i[inner]
+    cols = np.nonzero(inner)[0]
+    y0, y1, y2 = a[j - 1, cols], a[j, cols], a[j + 1, cols]
+    den = y0 - 2 * y1 + y2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.where(den < 0, 0.5 * (y0 - y2) / den, 0.0)
+    d = np.clip(d, -0.5, 0.5)
+    step = np.where(d >= 0, logf[np.minimum(j + 1, f.size - 1)] - logf[j],
+                    logf[j] - logf[j - 1])
+    ridge[cols] = np.exp(logf[j] + d * step)
     if exclude_coi:
         t = scal["time"].values
         coi = scal.attrs.get("coi_factor", 1.0) / ridge
@@ -583,29 +610,64 @@ def _expected_color(label):
     return "0.4"
 
 
+def pretty_unit(units):
+    """Display form of a CF unit string: 'm s-1' -> 'm/s', 'N m-1' -> 'N/m', '1' -> ''."""
+    u = str(units or "").strip()
+    return {"1": "", "m s-1": "m/s", "N m-1": "N/m", "m s-2": "m/s²"}.get(u, u)
+
+
+def _squared_unit(units):
+    u = pretty_unit(units)
+    if not u:
+        return ""
+    return f"{u}²" if re.fullmatch(r"[A-Za-zµ]+", u) else f"({u})²"
+
+
+def _axis_fraction(ax, v, vertical):
+    lo, hi = ax.get_xlim() if vertical else ax.get_ylim()
+    log = (ax.get_xscale() if vertical else ax.get_yscale()) == "log"
+    if log:
+        return (math.log10(v) - math.log10(lo)) / (math.log10(hi) - math.log10(lo))
+    return (v - lo) / (hi - lo)
+
+
 def _draw_expected(ax, expected, fac, lo, hi, vertical=True):
-    """Labelled dashed lines at the expected frequencies inside [lo, hi] (Hz)."""
+    """Labelled lines at the expected frequencies inside [lo, hi] (Hz): vertical dashed lines
+    labelled along their top (spectra) or horizontal ones labelled at the right (maps).
+    Labels of lines closer than ~3 % of the axis are staggered so that they do not overlap;
+    fundamentals are dashed, second harmonics dotted."""
     from matplotlib.transforms import blended_transform_factory
 
-    for label, f in (expected or {}).items():
-        if not (np.isfinite(f) and lo <= f <= hi):
-            continue
+    items = [(label, f) for label, f in (expected or {}).items()
+             if np.isfinite(f) and lo <= f <= hi]
+    items.sort(key=lambda it: it[1])
+    last, slot = -1.0, 0
+    for label, f in items:
         col = _expected_color(label)
-        ls = "--" if not (label.endswith("/H") or label.startswith("2V")) else ":"
+        ls = ":" if (label.endswith("/H") or label.startswith("2V")) else "--"
         text = f"{_EXPECTED_LABELS.get(label, label)} {_fmt_f(f, fac)}"
+        frac = _axis_fraction(ax, f / fac, vertical)
+        slot = slot + 1 if frac - last < 0.03 else 0
+        last = frac
         if vertical:
             ax.axvline(f / fac, color=col, lw=0.9, ls=ls, alpha=0.8, zorder=1)
             tr = blended_transform_factory(ax.transData, ax.transAxes)
-            ax.text(f / fac, 0.985, text, transform=tr, rotation=90, va="top", ha="right",
-                    fontsize=6.5, color=col, alpha=0.95, clip_on=True)
+            ha = ("right", "left")[slot % 2]
+            y = 0.985 - 0.22 * (slot // 2)
+            ax.text(f / fac, y, text, transform=tr, rotation=90, va="top", ha=ha,
+                    fontsize=6.5, color=col, clip_on=True, zorder=5,
+                    bbox=dict(boxstyle="square,pad=0.05", fc="w", ec="none", alpha=0.7))
         else:
             ax.axhline(f / fac, color="w", lw=0.9, ls=ls, alpha=0.85)
             tr = blended_transform_factory(ax.transAxes, ax.transData)
-            ax.text(0.995, f / fac, text, transform=tr, va="bottom", ha="right",
-                    fontsize=7, color="w", clip_on=True)
+            x = 0.995 - 0.16 * slot
+            ax.text(x, f / fac, text, transform=tr, va="center", ha="right",
+                    fontsize=7, color="w", clip_on=True, zorder=5,
+                    bbox=dict(boxstyle="round,pad=0.15", fc="k", ec="none", alpha=0.45))
 
 
 def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence):
+
     f = psd["frequency"].values
     p = np.asarray(psd.values, dtype=float)
     hi = float(f[-1]) if f.size else 1.0
@@ -616,8 +678,8 @@ def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence)
     qlabel = _QUANTITY_LABELS.get(rec, rec)
     ax.set_title(title if title is not None else qlabel, fontsize=10)
     ax.set_xlabel(f"frequency ({name})")
-    ru = psd.attrs.get("record_units", "")
-    ax.set_ylabel(f"PSD ({ru})$^2$/Hz" if ru else "PSD")
+    ru = _squared_unit(psd.attrs.get("record_units", ""))
+    ax.set_ylabel(f"PSD ({ru}/Hz)" if ru else "PSD (1/Hz)")
     if not good.any():
         ax.text(0.5, 0.5, "no signal (constant record)", transform=ax.transAxes,
                 ha="center", va="center", color="0.4")
@@ -629,18 +691,27 @@ def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence)
     ax.set_xlim(lo / fac if xscale == "log" else 0.0, hi / fac)
     pv = p[good & (f >= lo)]
     if pv.size:
+        # headroom: the highest peak label sits at ~70 % of the height, the labels of the
+        # expected lines above it
         ymax, ymin = pv.max(), max(pv.min(), pv.max() * 1e-12)
-        ax.set_ylim(ymin / 3, ymax * 30)
+        bottom = math.log10(ymin / 3)
+        top = bottom + (math.log10(ymax * 4) - bottom) / 0.7
+        ax.set_ylim(10 ** bottom, 10 ** top)
     ax.grid(True, which="major", lw=0.4, alpha=0.5)
     ax.grid(True, which="minor", axis="x", lw=0.2, alpha=0.3)
     _draw_expected(ax, expected, fac, lo, hi)
     peaks = find_peaks_labelled(psd, n=n_peaks, fmin=lo, prominence=prominence) \
         if n_peaks else []
+    placed = []                                  # (axis fraction, height) of labels
     for i, (fp, vp) in enumerate(peaks):
         ax.plot([fp / fac], [vp * 1.6], marker="v", color="tab:orange", ms=5, zorder=4)
-        ax.annotate(f"{_fmt_f(fp, fac)}", (fp / fac, vp * 1.6), xytext=(0, 4),
+        frac = _axis_fraction(ax, fp / fac, True)
+        lift = 4 + 9 * sum(1 for fr, v in placed if abs(fr - frac) < 0.04 and v >= vp / 30)
+        placed.append((frac, vp))
+        ax.annotate(f"{_fmt_f(fp, fac)}", (fp / fac, vp * 1.6), xytext=(0, lift),
                     textcoords="offset points", ha="center", va="bottom", fontsize=7,
-                    color="tab:orange", fontweight="bold" if i == 0 else "normal")
+                    color="tab:orange", fontweight="bold" if i == 0 else "normal",
+                    zorder=6)
     res = psd.attrs.get("resolution")
     if res:
         ax.text(0.01, 0.015, f"Δf = {_fmt_f(res, fac)} {name}, "
@@ -650,7 +721,7 @@ def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence)
 
 
 def plot_spectra(psds, expected=None, n_peaks=3, unit="GHz", xscale="log", fmin=None,
-                 title=None, ncols=2, prominence=0.5):
+                 title=None, ncols=2, prominence=1.0):
     """Welch spectra on log axes (PSD vs frequency in GHz), one panel per spectrum.
 
     ``psds``: a PSD DataArray (from :func:`welch_psd`), a list of them, or a dict
@@ -703,7 +774,7 @@ def plot_scalogram(scal, record=None, expected=None, unit="GHz", time_unit="ns",
         rt, rx = _record(record)
         ax0.plot(rt / tfac, rx, color="k", lw=0.5)
         rec = record.name or ""
-        ru = record.attrs.get("units", "")
+        ru = pretty_unit(record.attrs.get("units", ""))
         ax0.set_ylabel(f"{_QUANTITY_LABELS.get(rec, rec)} ({ru})" if ru else
                        _QUANTITY_LABELS.get(rec, rec))
         ax0.grid(True, lw=0.3, alpha=0.5)
@@ -730,7 +801,8 @@ def plot_scalogram(scal, record=None, expected=None, unit="GHz", time_unit="ns",
     ax.set_xlabel(f"time ({tl})")
     ax.set_ylabel(f"frequency ({name})")
     cb = fig.colorbar(mesh, ax=[ax0, ax] if ax0 is not None else ax, pad=0.01, aspect=30)
-    cb.set_label(f"wavelet amplitude ({scal.attrs.get('units', '')})")
+    cu = pretty_unit(scal.attrs.get("units", ""))
+    cb.set_label(f"wavelet amplitude ({cu})" if cu else "wavelet amplitude")
     ttl = title if title is not None else \
         f"{scal.attrs.get('record_name', '')}: {scal.attrs.get('wavelet', '')} scalogram"
     (ax0 if ax0 is not None else ax).set_title(ttl, fontsize=10)

@@ -15,6 +15,7 @@ the unit of the component (m/s for velocities, Pa for tractions).
 Formulas (``tau = t - delay``):
 
 * ricker:   ``A (1 - 2 pi^2 f^2 tau^2) exp(-pi^2 f^2 tau^2)``; peak ``A`` at ``t = delay``;
+            optional ``period`` > 0: a train of such pulses at delay + m period, m >= 0;
   ``delay`` defaults to ``1.5 / f``.
 * gaussian: ``A exp(-tau^2 / (2 width^2))``; ``delay`` defaults to ``4 width``.
 * ramp:     ``0`` for ``t <= 0``, ``value * t / rise`` for ``0 < t < rise``, ``value`` after.
@@ -46,7 +47,8 @@ class _Param:
 _SPECS: dict[str, tuple[_Param, ...]] = {
     "constant": (_Param("value"),),
     "ricker": (_Param("amplitude"), _Param("frequency", "Hz", gt=0),
-               _Param("delay", "s", default=lambda p: 1.5 / p["frequency"])),
+               _Param("delay", "s", default=lambda p: 1.5 / p["frequency"]),
+               _Param("period", "s", default=lambda p: 0.0)),
     "gaussian": (_Param("amplitude"), _Param("width", "s", gt=0),
                  _Param("delay", "s", default=lambda p: 4.0 * p["width"])),
     "ramp": (_Param("value"), _Param("rise", "s", gt=0)),
@@ -86,6 +88,9 @@ def _validate(kind: str, raw: Mapping[str, Any], path: str) -> tuple[tuple[str, 
             values[p.name] = expect_float(raw[p.name], key)
             if p.gt is not None:
                 check_range(values[p.name], key, gt=p.gt, shown=raw[p.name])
+    if kind == "ricker" and values["period"] < 0:
+        raise JobError("must be >= 0 (0: a single pulse)", key=join(path, "period"),
+                       value=values["period"])
     if kind == "table":
         t, v = values["t"], values["value"]
         if len(t) < 2:
@@ -108,13 +113,23 @@ def _make_eval(kind: str, p: dict[str, Any]) -> Callable[[float], float]:
         value = p["value"]
         return lambda t: value
     if kind == "ricker":
-        amp, delay = p["amplitude"], p["delay"]
+        amp, delay, period = p["amplitude"], p["delay"], p["period"]
         a = (math.pi * p["frequency"]) ** 2
+        reach = 5.0 / p["frequency"]          # the pulse is < 1e-20 of its peak beyond
 
         def ricker(t: float) -> float:
             x = a * (t - delay) ** 2
             return amp * (1.0 - 2.0 * x) * exp(-x)
-        return ricker
+
+        if period <= 0.0:                     # 0 (the default): a single pulse
+            return ricker
+
+        def ricker_train(t: float) -> float:
+            # pulses at delay + m period, m = 0, 1, ...; only those within reach of t
+            m_lo = max(0, math.ceil((t - delay - reach) / period))
+            m_hi = math.floor((t - delay + reach) / period)
+            return sum(ricker(t - m * period) for m in range(m_lo, m_hi + 1))
+        return ricker_train
     if kind == "gaussian":
         amp, delay = p["amplitude"], p["delay"]
         c = 1.0 / (2.0 * p["width"] ** 2)
