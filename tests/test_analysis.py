@@ -153,6 +153,7 @@ def friction_run(tmp_path_factory):
 def test_expected_frequencies_hand_computed():
     exp = expected_frequencies(FRICTION_JOB)
     assert set(exp) == set(EXPECTED_GHZ)
+    assert expected_frequencies(FakeJob("spot_test", FRICTION_JOB)) == exp
     for k, v in EXPECTED_GHZ.items():
         assert exp[k] / GHZ == pytest.approx(v, rel=2e-5), k
     p = job_parameters(FRICTION_JOB)
@@ -283,7 +284,7 @@ def _not_blank(path):
 
 def test_analyze_friction_run(friction_run, tmp_path):
     out = tmp_path / "report"
-    paths = analyze_run(str(friction_run), str(out))
+    paths = analyze_run(str(friction_run), str(out), dpi=72)
     names = {os.path.basename(p) for p in paths}
     assert {"psd_probe.png", "psd_deep.png", "scalogram_probe_vx.png", "friction.png",
             "psd_friction.png", "summary.csv", "summary.md"} <= names
@@ -318,7 +319,7 @@ def test_analyze_plain_run(tmp_path):
     vals[:, 0, 3] = np.nan
     job = FRICTION_JOB.split("[[boundaries]]")[0]
     write_sensors(str(tmp_path / "sensors.nc"), t, vals, ["surface"], job)
-    paths = analyze_run(str(tmp_path))
+    paths = analyze_run(str(tmp_path), dpi=72)
     names = {os.path.basename(p) for p in paths}
     assert names == {"psd_surface.png", "scalogram_surface_vx.png", "summary.csv",
                      "summary.md"}

@@ -43,11 +43,11 @@ def short_run(tmp_path_factory):
     res = run_cli(["run", "--out", str(tmp / "o"), "--steps", "6000"], ranks=2, cwd=tmp,
                   timeout=600)
     assert res.returncode == 0, res.stderr
-    return read_sensors(tmp / "o")
+    return read_sensors(tmp / "o"), tmp / "o"
 
 
 def test_friction_records(short_run):
-    ds = short_run
+    ds, _ = short_run
     t = ds.time.values
     late = t > 0.4e-9                   # after the load ramp (0.2 ns) and its first echo
     fn = ds.normal_force.values[late]
@@ -90,3 +90,16 @@ def test_all_grid_contact_fails_cleanly(tmp_path):
     msg = res.stderr.strip()
     assert msg.startswith("error: simulation stopped: grid too distorted")
     assert "zone (i=" in msg and "plastic strain" in msg
+
+
+def test_analyze_writes_spectra_scalogram_and_summary(short_run):
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("pywt")
+    _, out = short_run
+    res = run_cli(["analyze", str(out)], timeout=600)
+    assert res.returncode == 0, res.stderr
+    written = res.stdout.split()
+    for name in ("psd_probe.png", "scalogram_probe_vx.png", "friction.png", "summary.md"):
+        assert any(w.endswith(name) for w in written), (name, written)
+    md = (out / "analysis" / "summary.md").read_text()
+    assert "c_p/2H" in md and "V/lambda_r" in md and "friction" in md.lower()

@@ -209,11 +209,14 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
         mis-distribution found by :func:`traction_bug_present` ("auto": only if present;
         False: the plain load). Nothing is added where the load cannot reach the
         mis-distributed automaton.
-    courant : time.courant (default 0.5; for "grid" 0.5 * dt_MCA/dt_grid when
-        ``reference_lattice`` so that its step equals the hybrid's).
-    reference_lattice : for "mca": the hybrid's node-centred lattice (automata on the
-        node lines, half automata on the faces, surface on their centres) by coupling a
-        2-zone grid strip at the far right edge; for "grid": the hybrid's time step.
+    courant : time.courant (default 0.5).
+    reference_lattice : the pure-method references of the hybrid. "mca": the hybrid's
+        node-centred lattice (automata on the node lines, half automata on the faces, the
+        free surface on their centres) by coupling a 2-zone grid strip at the far right
+        edge; "grid": a 2-automata coupled MCA strip at the far right edge, so that the
+        step is the hybrid's (MCA-limited, fixed; a pure grid's step follows the
+        deformation) and the grid part computes bitwise what the hybrid's does until a
+        signal from the interface arrives.
     """
     if half_width is None or depth is None:
         X, Y = domain_size(receivers or RECEIVERS, h)
@@ -225,8 +228,6 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
     name = name or f"lamb_{method}_h{h * 1e3:g}mm"
     if courant is None:
         courant = COURANT
-        if method == "grid" and reference_lattice:
-            courant = COURANT * mca_courant_ratio()
     head = (f'[job]\nname = "{name}"\ndescription = "Lamb problem, {method}, h = {h:g} m, '
             f'source at x = {src_x:g} m"\n\n[time]\nend = {_fmt(end)}\ncourant = '
             f'{_fmt(courant)}\n\n[[materials]]\nname = "steel"\ndensity = {_fmt(RHO)}\n'
@@ -241,7 +242,7 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
             s += f'packing = "{packing}"\n'
         return s + "\n"
 
-    if method == "grid":
+    if method == "grid" and not reference_lattice:
         blocks += blk("half_space", "grid", xl, xr, -depth)
     elif method == "hybrid":
         if not xl < interface_x < xr:
@@ -251,6 +252,9 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
     elif method == "mca" and reference_lattice:
         blocks += blk("mca", "mca", xl, xr, -depth, "square")
         blocks += blk("grid_strip", "grid", xr, xr + 2 * h, -depth)
+    elif method == "grid" and reference_lattice:
+        blocks += blk("grid", "grid", xl, xr, -depth)
+        blocks += blk("mca_strip", "mca", xr, xr + 2 * h, -depth, "square")
     elif method == "mca":
         # centres on x = src_x + k d, top row d/2 below the surface
         blocks += blk("half_space", "mca", xl - 0.5 * h, xr + 0.5 * h, -depth, "square")
@@ -271,16 +275,18 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
     else:
         raise ValueError(f"unknown method {method!r}")
     num = ""
-    if method == "grid":
+    if method == "grid" and not reference_lattice:
         num = "[grid]\nhourglass = 0.1\n\n"
-    elif method == "hybrid":
+    elif method == "hybrid" or method == "grid":
         num = "[grid]\nhourglass = 0.1\n\n[mca]\ncontacts = false\n\n"
     if method.startswith("mca"):
         num = "[mca]\ncontacts = false\n\n" + ("[grid]\nhourglass = 0.1\n\n"
                                               if reference_lattice else "")
     bcs = _top_traction(src_x - h, src_x + h, -LOAD)
-    if method == "hybrid" and compensate and (compensate != "auto" or traction_bug_present()):
-        bcs = _compensated_load(src_x, interface_x, h)
+    # grid-left / coupled-MCA-right faces on the surface, where the load is mis-distributed
+    faces = {"hybrid": [interface_x], "grid": [xr] if reference_lattice else []}.get(method, [])
+    if faces and compensate and (compensate != "auto" or traction_bug_present()):
+        bcs = _compensated_load(src_x, faces[0], h)
     sens = ""
     for x in receivers:
         for side, sx in (("L", src_x - x), ("R", src_x + x)):

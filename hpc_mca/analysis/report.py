@@ -69,12 +69,14 @@ def _psd_row(psd, n):
 
 
 def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
-                n_peaks=N_PEAKS, dpi=110, scalogram_fmax=None):
+                n_peaks=N_PEAKS, dpi=110, scalogram_fmax=None, unit="GHz"):
     """Analyse ``run_dir`` (spectra, scalogram, friction) and return the written paths.
 
     ``nperseg``/``fmax`` go to :func:`~hpc_mca.analysis.spectra.welch_psd`, ``discard`` (the
     running-in fraction) to :func:`~hpc_mca.analysis.friction.friction_statistics`,
-    ``scalogram_fmax`` (Hz) caps the scalogram (default: an eighth of the sampling rate).
+    ``scalogram_fmax`` (Hz) caps the scalogram (default: an eighth of the sampling rate),
+    ``unit`` is the frequency unit of the figures ("GHz"; "auto" picks kHz/MHz for
+    laboratory-scale runs such as Lamb's problem); the tables are always in GHz.
     """
     run = open_run(run_dir)
     ds = run.sensors
@@ -120,7 +122,7 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
             rows.append(("peaks", sensor, q, "resolution", psd.attrs["resolution"] / GHZ,
                          "GHz"))
         if psds:
-            fig = plot_spectra(psds, expected=expected, n_peaks=n_peaks,
+            fig = plot_spectra(psds, expected=expected, n_peaks=n_peaks, unit=unit,
                                title=f"Welch spectra at sensor {sensor!r}")
             save(fig, f"psd_{_safe(sensor)}.png")
 
@@ -129,7 +131,8 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
         rec = ds["vx"].sel(sensor=main)
         try:
             scal = cwt_scalogram(rec, fmax=scalogram_fmax)
-            fig = plot_scalogram(scal, record=rec, expected=expected,
+            fig = plot_scalogram(scal, record=rec, expected=expected, unit=unit,
+                                 time_unit="ns" if unit == "GHz" else "auto",
                                  title=f"{main}: $v_x$, complex Morlet "
                                        f"({scal.attrs['wavelet']}) scalogram")
             save(fig, f"scalogram_{_safe(main)}_vx.png")
@@ -159,7 +162,7 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
             rows.append(("peaks", "contact", q, "resolution",
                          psd.attrs["resolution"] / GHZ, "GHz"))
         if fpsds:
-            save(plot_spectra(fpsds, expected=expected, n_peaks=n_peaks, ncols=3,
+            save(plot_spectra(fpsds, expected=expected, n_peaks=n_peaks, ncols=3, unit=unit,
                               title="Welch spectra of the contact forces"),
                  "psd_friction.png")
 
@@ -204,9 +207,12 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
             for name, f in expected.items():
                 fh.write(f"| {name} | {_num(f / GHZ, 4)} |\n")
             p = params
-            fh.write(f"\nfrom c_p = {_num(p.get('c_p'))} m/s, c_s = {_num(p.get('c_s'))} m/s "
-                     f"(plane strain), H = {_num(p.get('H'))} m, V = {_num(p.get('V'))} m/s, "
-                     f"λ_r = {_num(p.get('wavelength'))} m\n\n")
+            parts = [f"{lab} = {_num(p.get(key), 6)} {unit}" for key, lab, unit in
+                     (("c_p", "c_p", "m/s"), ("c_s", "c_s", "m/s"), ("H", "H", "m"),
+                      ("V", "V", "m/s"), ("wavelength", "λ_r", "m"))
+                     if isinstance(p.get(key), (int, float)) and math.isfinite(p.get(key))]
+            fh.write("\nfrom " + ", ".join(parts) + " (plane-strain speeds of the lower "
+                     "body's material, H = its height)\n\n")
         if stats:
             fh.write(f"## Friction (first {discard:.0%} of the record discarded)\n\n"
                      "| quantity | value |\n|---|---:|\n")

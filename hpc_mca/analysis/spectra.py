@@ -440,7 +440,9 @@ def _job_dict(job):
         if not isinstance(text, str) and hasattr(text, attr):
             text = getattr(text, attr)
     if hasattr(job, "attrs") and "job_text" in getattr(job, "attrs", {}):
-        text = job.attrs["job_text"]
+        text = job.attrs["job_text"]          # an xarray Dataset (sensors.nc)
+    if not text and getattr(job, "sensors", None) is not None:
+        text = job.sensors.attrs.get("job_text", "")   # a Run without job.toml
     if not isinstance(text, str):
         raise TypeError("job must be TOML text, a parsed dict, or have .text/.job_text")
     return tomllib.loads(text)
@@ -543,7 +545,7 @@ def expected_frequencies(job):
       sliding velocity V over the roughness wavelength lambda_r, and its first overtone.
 
     ``job`` is the TOML text (e.g. ``Run.job_text`` or the ``job_text`` attribute of
-    sensors.nc), a parsed dict, or an object with ``.text``/``.job_text``. Entries whose
+    sensors.nc), a parsed dict, a Run, the sensors Dataset, or an object with ``.text``. Entries whose
     inputs are missing from the job (no sliding, no contact table) are left out.
     """
     p = job_parameters(job)
@@ -683,6 +685,8 @@ def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence)
     if not good.any():
         ax.text(0.5, 0.5, "no signal (constant record)", transform=ax.transAxes,
                 ha="center", va="center", color="0.4")
+        ax.set_xticks([])
+        ax.set_yticks([])
         return []
     lo = float(fmin) if fmin is not None else float(f[pos][0])
     ax.plot(f[good] / fac, p[good], color="k", lw=0.9, zorder=3)
@@ -754,7 +758,8 @@ def plot_spectra(psds, expected=None, n_peaks=3, unit="GHz", xscale="log", fmin=
 
 def plot_scalogram(scal, record=None, expected=None, unit="GHz", time_unit="ns",
                    dynamic_range=1e3, title=None, cmap="jet"):
-    """Time-frequency map of a :func:`cwt_scalogram` result: time in ns, frequency in GHz on
+    """Time-frequency map of a :func:`cwt_scalogram` result: time in ns (``time_unit``: "ps",
+    "ns", "us", "ms", "s" or "auto"), frequency in GHz (``unit``, see :func:`plot_spectra`) on
     a log axis, wavelet amplitude in a log colour scale spanning ``dynamic_range`` below the
     maximum; the cone of influence is hatched and the ``expected`` frequencies are drawn as
     labelled horizontal lines. With ``record`` (the DataArray transformed) the signal is shown
@@ -766,7 +771,11 @@ def plot_scalogram(scal, record=None, expected=None, unit="GHz", time_unit="ns",
     t = scal["time"].values
     a = np.asarray(scal.values, dtype=float)
     name, fac = frequency_unit(unit, float(f[-1]))
-    tfac = {"ns": NS, "ps": 1e-12, "us": 1e-6, "s": 1.0}[time_unit]
+    scales = {"ps": 1e-12, "ns": NS, "us": 1e-6, "ms": 1e-3, "s": 1.0}
+    if time_unit == "auto":
+        span = float(t[-1] - t[0]) or 1.0
+        time_unit = next((k for k, v in scales.items() if span / v < 2000), "s")
+    tfac = scales[time_unit]
     tl = time_unit.replace("us", "µs")
     if record is not None:
         fig = _new_figure((8.0, 6.0))

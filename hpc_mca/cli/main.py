@@ -50,6 +50,13 @@ def _parser():
     pl.add_argument("--component", default="vmag", choices=("vmag", "vx", "vy"),
                     help="colour by |v| (default) or a velocity component")
     pl.add_argument("--out", help="where to write the PNGs (default RUN_DIR/plots)")
+    an = sub.add_parser("analyze", help="spectra, wavelet scalograms, friction statistics and "
+                                        "a summary table of a run directory (PNG, CSV, MD)")
+    an.add_argument("run_dir", help="output directory of a run")
+    an.add_argument("--out", help="where to write (default RUN_DIR/analysis)")
+    an.add_argument("--discard", type=float, default=0.3,
+                    help="running-in fraction left out of the friction statistics")
+    an.add_argument("--unit", default="GHz", help="frequency unit of the plots (or 'auto')")
     c = sub.add_parser("check", help="validate a job and print its size and cost")
     c.add_argument("job", nargs="?", help="job file (TOML); default: the embedded default job")
     c.add_argument("--ranks", type=int, default=1, help="ranks to estimate the wall time for")
@@ -266,7 +273,25 @@ def main(argv=None):
         return cmd_check(args)
     if args.command == "plot":
         return cmd_plot(args)
+    if args.command == "analyze":
+        return cmd_analyze(args)
     return cmd_run(args)
+
+
+def cmd_analyze(args):
+    if not os.path.isdir(args.run_dir):
+        return _fail(0, f"analyze: {args.run_dir}: no such run directory", EXIT_INPUT)
+    if not 0.0 <= args.discard < 1.0:
+        return _fail(0, "analyze: --discard must be in [0, 1)", EXIT_INPUT)
+    try:
+        from hpc_mca.analysis.report import analyze_run
+    except ImportError as exc:
+        return _fail(0, f"analyze: needs matplotlib and PyWavelets ({exc}); "
+                        "pip install 'hpc_mca[plot]'", EXIT_INPUT)
+    written = analyze_run(args.run_dir, args.out, discard=args.discard, unit=args.unit)
+    for path in written:
+        print(path)
+    return 0
 
 
 def cmd_plot(args):

@@ -54,11 +54,11 @@ class SensorWriter:
         ds.history = f"created {datetime.datetime.now(datetime.timezone.utc).isoformat()}"
         ds.createDimension("time", None)
         ds.createDimension("sensor", len(sensors))
-        t = ds.createVariable("time", "f8", ("time",))
+        t = ds.createVariable("time", "f8", ("time",), chunksizes=(4096,))
         t.units = "s"
         t.standard_name = "time"
         t.long_name = "simulated time"
-        st = ds.createVariable("step", "i8", ("time",))
+        st = ds.createVariable("step", "i8", ("time",), chunksizes=(4096,))
         st.long_name = "time step index"
         name = ds.createVariable("sensor_name", str, ("sensor",))
         name.long_name = "sensor name"
@@ -70,7 +70,8 @@ class SensorWriter:
             v.long_name = f"reference {coord} position of the sensor"
             v[:] = np.array(vals, dtype=float)
         for key, (units, long_name, std) in VARIABLES.items():
-            v = ds.createVariable(key, "f8", ("time", "sensor"), fill_value=np.nan)
+            v = ds.createVariable(key, "f8", ("time", "sensor"), fill_value=np.nan,
+                                  chunksizes=(4096, max(len(sensors), 1)))
             v.units = units
             v.long_name = long_name
             v.coordinates = "x y sensor_name"
@@ -78,7 +79,8 @@ class SensorWriter:
                 v.standard_name = std
         self.extras = tuple(extras)
         for name, units, long_name in self.extras:
-            v = ds.createVariable(name, "f8", ("time",), fill_value=np.nan)
+            v = ds.createVariable(name, "f8", ("time",), fill_value=np.nan,
+                                  chunksizes=(4096,))
             v.units = units
             v.long_name = long_name
         self.n = 0
