@@ -1,0 +1,147 @@
+#!/usr/bin/env python
+"""Where each method becomes unstable: Courant factor x automaton/grid size ratio.
+
+    python tools/stability_map.py                 # full sweep, writes stability_map.{csv,png}
+    python tools/stability_map.py --quick         # a coarse sweep (about a minute)
+
+For each method (grid, MCA, hybrid grid/MCA with automata d = h/N) and each Courant factor C,
+a small periodic box starts from white-noise velocities (which excite the highest mode) and
+runs a fixed number of steps through the normal engine; "unstable" means the run stopped on
+the energy-growth (or non-finite / inverted / overlap) check, "stable" that it finished with
+the energy bounded. C multiplies the stable step of each method: h/c_p for the grid,
+min(d/c_p, dt_rot) for the automata (PHYSICS.md 1.9, 2.10), so C = 1 is the theoretical
+limit of both; jobs may ask for at most 1.0 (grid only) or 0.8 (with automata).
+"""
+import argparse
+import csv
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+H = 1e-3
+STEEL = """
+[[materials]]
+name = "steel"
+density = 7800.0
+young = 210e9
+poisson = {nu}
+"""
+
+
+def box_job(method, n_sub, steps, nu=0.3, nx=16, ny=16):
+    """Job text: periodic-x box of nx x ny cells; top and bottom free."""
+    if method == "grid":
+        blocks = [("grid", 0.0, ny * H, H)]
+    elif method == "mca":
+        blocks = [("mca", 0.0, ny * H, H / n_sub)]
+    else:
+        blocks = [("grid", 0.0, ny / 2 * H, H), ("mca", ny / 2 * H, ny * H, H / n_sub)]
+    text = f"[time]\nsteps = {steps}\ncourant = 0.5\n[domain]\nperiodic_x = true\n"
+    text += STEEL.format(nu=nu)
+    for kind, y0, y1, cell in blocks:
+        text += (f'[[blocks]]\nkind = "{kind}"\nmaterial = "steel"\nx = [0.0, {nx * H!r}]\n'
+                 f"y = [{y0!r}, {y1!r}]\ncell = {cell!r}\n")
+    return text + "[mca]\ncontacts = false\n"
+
+
+def probe(method, courant, n_sub=1, steps=2000, seed=1, nu=0.3):
+    """(stable?, reason) of one run from white-noise velocities at Courant factor C."""
+    from hpc_mca.config import parse_job
+    from hpc_mca.engine.progress import Progress
+    from hpc_mca.engine.simulation import Simulation, SimulationError
+    from hpc_mca.grid import layout as L
+    from hpc_mca.parallel.comm import SerialWorld
+
+    job = parse_job(box_job(method, n_sub, steps, nu))
+    sim = Simulation(job, SerialWorld())
+    sim.courant = courant                 # bypass validation: we probe beyond the limit
+    rng = np.random.default_rng(seed)
+    for part in sim.grid.parts:
+        own = part.owned_node_slice()
+        shape = part.nodes[own].shape[:2]
+        part.nodes[own, :, L.N_VX] = 1e-3 * rng.standard_normal(shape)
+        part.nodes[own, :, L.N_VY] = 1e-3 * rng.standard_normal(shape)
+    sim.grid.exchange_halos()
+    if sim.mca is not None:
+        a = sim.mca.sys.a
+        free = a["coupled"][:sim.mca.n_owned] == 0
+        n = int(free.sum())
+        a["vx"][:sim.mca.n_owned][free] = 1e-3 * rng.standard_normal(n)
+        a["vy"][:sim.mca.n_owned][free] = 1e-3 * rng.standard_normal(n)
+    try:
+        sim.run(progress=Progress(1, enabled=False))
+    except SimulationError as exc:
+        return False, str(exc).split(":")[0]
+    return True, ""
+
+
+def critical_courant(method, n_sub=1, lo=0.5, hi=1.6, tol=0.01, steps=2000):
+    """Bisection for the largest stable C (lo must be stable)."""
+    if not probe(method, lo, n_sub, steps)[0]:
+        return lo
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if probe(method, mid, n_sub, steps)[0]:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="stability_map")
+    args = ap.parse_args()
+    cs = [0.5, 0.8, 0.95, 1.05, 1.2] if args.quick else list(np.round(np.arange(0.5, 1.41, 0.05), 3))
+    ratios = [1, 2] if args.quick else [1, 2, 3]
+    rows = []
+    for method in ("grid", "mca", "hybrid"):
+        for n_sub in ([1] if method == "grid" else ratios):
+            crit = critical_courant(method, n_sub, tol=0.05 if args.quick else 0.01)
+            for c in cs:
+                ok, why = probe(method, c, n_sub)
+                rows.append({"method": method, "h_over_d": n_sub, "courant": c,
+                             "stable": int(ok), "stopped_on": why, "critical": crit})
+                print(f"{method:6s} N={n_sub} C={c:.2f} {'stable' if ok else 'UNSTABLE'} "
+                      f"{why}", flush=True)
+            print(f"{method:6s} N={n_sub}: critical C = {crit:.3f}", flush=True)
+    with open(args.out + ".csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        print("matplotlib missing: no chart")
+        return
+    fig = Figure(figsize=(7, 4))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(111)
+    labels = []
+    for i, (method, n_sub) in enumerate(sorted({(r["method"], r["h_over_d"]) for r in rows})):
+        sel = [r for r in rows if r["method"] == method and r["h_over_d"] == n_sub]
+        y = i
+        labels.append(f"{method}, h/d = {n_sub}" if method != "grid" else "grid")
+        for r in sel:
+            ax.plot(r["courant"], y, "o" if r["stable"] else "x",
+                    color="tab:green" if r["stable"] else "tab:red", ms=7)
+        ax.plot([sel[0]["critical"]] * 2, [y - 0.3, y + 0.3], "k-", lw=2)
+    ax.axvline(0.5, color="tab:blue", ls="--", lw=1, label="default C = 0.5")
+    ax.axvline(0.8, color="tab:orange", ls=":", lw=1, label="job limit with automata (0.8)")
+    ax.set_yticks(range(len(labels)), labels)
+    ax.set_xlabel("Courant factor C (x the method's stable step)")
+    ax.set_title("stable (o) / unstable (x) from white noise; bar: bisected limit")
+    ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.out + ".png", dpi=110)
+    print(f"wrote {args.out}.csv, {args.out}.png")
+
+
+if __name__ == "__main__":
+    main()
