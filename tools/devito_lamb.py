@@ -69,7 +69,7 @@ def main():
     s.data[:] = (1 - 2 * arg) * np.exp(-arg)
     recs = []
     for k, rx in enumerate(p["receivers"]):
-        r = Function(name=f"r{k}", dimensions=(tt,), shape=(nt + 2,), dtype=np.float64)
+        r = Function(name=f"recv{k}", dimensions=(tt,), shape=(nt + 2,), dtype=np.float64)
         recs.append((int(round((rx - xl) / h)), r))
     b = dt / (rho * h)
     eqs = [

@@ -476,3 +476,215 @@ def read_sensors(out_dir):
     import xarray as xr
     with xr.open_dataset(os.path.join(out_dir, "sensors.nc")) as ds:
         return ds.load()
+
+
+def devito_python():
+    """The devito venv's python ($DEVITO_PYTHON, else /work/venv-devito, else ROOT/../venv-devito)."""
+    for p in (os.environ.get("DEVITO_PYTHON"), "/work/venv-devito/bin/python",
+              os.path.join(os.path.dirname(ROOT), "venv-devito", "bin", "python")):
+        if p and os.path.exists(p):
+            return p
+    return None
+
+
+def run_devito(h, out_dir, threads=2, timeout=3600):
+    """tools/devito_lamb.py on the same problem; returns (t, {offset: v_y}, summary)."""
+    py = devito_python()
+    if py is None:
+        raise FileNotFoundError("no devito venv")
+    X, Y = domain_size(RECEIVERS, h)
+    rec = sorted([-x for x in RECEIVERS] + list(RECEIVERS))
+    par = dict(h=h, rho=RHO, cp=CP, cs=CS, f0=F0, delay=DELAY, load=LOAD, xl=-X, xr=X,
+               depth=Y, src_x=0.0, end=record_end(max(RECEIVERS)), receivers=rec,
+               threads=threads, courant=COURANT)
+    os.makedirs(out_dir, exist_ok=True)
+    out = os.path.join(out_dir, "devito.npz")
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", str(threads))
+    t0 = time.perf_counter()
+    res = subprocess.run([py, os.path.join(ROOT, "tools", "devito_lamb.py"), json.dumps(par),
+                          out], capture_output=True, text=True, timeout=timeout, env=env)
+    if res.returncode != 0:
+        raise RuntimeError(f"devito failed: {res.stderr[-2000:]}")
+    d = np.load(out)
+    summ = dict(wall_s=float(d["wall"]), compile_s=float(d["compile"]),
+                process_wall_s=time.perf_counter() - t0, steps=int(d["steps"]),
+                zones=int(d["points"]), automata=0)
+    return d["t"], {float(x): v for x, v in zip(d["receivers"], d["vy"])}, summ
+
+
+# ------------------------------------------------------------------------------------------
+# the study
+# ------------------------------------------------------------------------------------------
+METHODS = {
+    "grid": ("Wilkins grid", dict(method="grid")),
+    "mca": ("MCA square", dict(method="mca")),
+    "mca_hex": ("MCA hex_x", dict(method="mca_hex")),
+    "mca_nc": ("MCA square, node-centred (hybrid's lattice)",
+               dict(method="mca", reference_lattice=True)),
+    "hybrid": ("hybrid grid|MCA, load on the interface", dict(method="hybrid")),
+    "devito": ("devito O(2,2) staggered, image surface", None),
+}
+DEFAULT_METHODS = ("grid", "mca", "mca_hex", "hybrid", "devito")
+DEFAULT_LEVELS = (4.0, 2.0, 1.0, 0.5)          # h in mm: 6.4, 12.9, 25.7, 51.5 zones/lambda_S
+QUICK_LEVELS = (4.0, 2.0, 1.0)
+EXTRA_LEVELS = {"devito": (0.25,)}             # cheap: one more doubling by default
+
+
+def hybrid_asymmetry(ds):
+    """max over the surface receiver pairs of max_t |v(x) - M v(-x)| / peak (v_x odd, v_y
+    even), in percent of the pair's peak |v|."""
+    names = [str(n) for n in ds.sensor_name.values]
+    worst = 0.0
+    for x in RECEIVERS:
+        nm = f"{x * 1e3:.0f}"
+        if f"L{nm}" not in names:
+            continue
+        L, R = names.index(f"L{nm}"), names.index(f"R{nm}")
+        t = ds.time.values
+        w = t <= record_end(x)
+        for comp, sgn in (("vx", -1.0), ("vy", 1.0)):
+            vl, vr = ds[comp].values[w, L], ds[comp].values[w, R]
+            peak = max(np.abs(vl).max(), np.abs(vr).max(), 1e-300)
+            worst = max(worst, np.abs(vr - sgn * vl).max() / peak)
+    return worst
+
+
+def run_case(key, h_mm, work_dir, ranks=2):
+    """One run; returns the CSV row (dict)."""
+    h = h_mm * 1e-3
+    out = os.path.join(work_dir, f"{key}_h{h_mm:g}mm")
+    row = dict(method=key, h_mm=h_mm, zones_per_lambda_s=LAMBDA_S / h)
+    if key == "devito":
+        t, recs, summ = run_devito(h, out, threads=ranks)
+        row["ranks_or_threads"] = ranks
+    else:
+        kw = dict(METHODS[key][1])
+        text = lamb_job(kw.pop("method"), h, **kw)
+        summ = run_hpc_mca(text, out, ranks=ranks)
+        ds = read_sensors(out)
+        t, recs = ds.time.values, surface_records(ds)
+        row["ranks_or_threads"] = ranks
+        if key == "hybrid":
+            row["mirror_asym"] = hybrid_asymmetry(ds)
+    m = misfits(t, recs, h)
+    steps = int(summ["steps"])
+    row.update(steps=steps, zones=int(summ.get("zones", 0)),
+               automata=int(summ.get("automata", 0)),
+               work=steps * (int(summ.get("zones", 0)) + int(summ.get("automata", 0))),
+               wall_s=float(summ["wall_s"]))
+    row.update(m)
+    return row
+
+
+CSV_FIELDS = ["method", "h_mm", "zones_per_lambda_s", "ranks_or_threads", "steps", "zones",
+              "automata", "work", "wall_s", "l2", "l2_pre", "dt_rayleigh", "dt_p",
+              "l2_-50", "l2_+50", "l2_-100", "l2_+100", "mirror_asym"]
+
+
+def write_csv(rows, path):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def plot(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2))
+    panels = (("l2", "whole-record L2 misfit of v_y"),
+              ("l2_pre", "L2 misfit before the Rayleigh pulse"),
+              ("dt_rayleigh", "|Rayleigh arrival-time error| at 10 cm"))
+    keys = [k for k in METHODS if any(r["method"] == k for r in rows)]
+    for ax, (col, title) in zip(axes, panels):
+        for k in keys:
+            rr = sorted((r for r in rows if r["method"] == k), key=lambda r: r["wall_s"])
+            xs = [r["wall_s"] for r in rr]
+            ys = [max(abs(r[col]), 1e-5) for r in rr]
+            ax.loglog(xs, ys, "o-", label=METHODS[k][0])
+            for r, xv, yv in zip(rr, xs, ys):
+                ax.annotate(f"{r['zones_per_lambda_s']:.0f}", (xv, yv), fontsize=7,
+                            textcoords="offset points", xytext=(3, 3))
+        ax.set_xlabel("wall time (s), 2 cores")
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].axhline(0.05, color="k", lw=0.8, ls=":")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Lamb problem, steel, Ricker 125 kHz, receivers at 1.9 and 3.9 lambda_S "
+                 "(labels: zones per lambda_S)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def print_table(rows, out=sys.stdout, header=True):
+    hdr = (f"{'method':8s} {'h/mm':>5s} {'z/lamS':>6s} {'steps':>6s} {'items':>8s} "
+           f"{'work':>9s} {'wall/s':>7s} {'L2':>7s} {'p':>5s} {'L2pre':>7s} {'p':>5s} "
+           f"{'dtR':>7s} {'dtP':>7s} {'L2(-10)':>8s} {'L2(+10)':>8s} {'asym':>6s}")
+    if header:
+        print(hdr, file=out)
+    prev = {}
+    for r in rows:
+        pk = prev.get(r["method"])
+        p1 = p2 = ""
+        if pk is not None and pk["h_mm"] == 2 * r["h_mm"]:
+            p1 = f"{math.log2(pk['l2'] / r['l2']):5.2f}"
+            p2 = f"{math.log2(pk['l2_pre'] / r['l2_pre']):5.2f}"
+        prev[r["method"]] = r
+        asym = f"{r['mirror_asym']:6.1%}" if "mirror_asym" in r else ""
+        print(f"{r['method']:8s} {r['h_mm']:5.2f} {r['zones_per_lambda_s']:6.1f} "
+              f"{r['steps']:6d} {r['zones'] + r['automata']:8d} {r['work']:9.2e} "
+              f"{r['wall_s']:7.1f} {r['l2']:7.2%} {p1:>5s} {r['l2_pre']:7.2%} {p2:>5s} "
+              f"{r['dt_rayleigh']:+7.2%} {r['dt_p']:+7.2%} {r['l2_-100']:8.2%} "
+              f"{r['l2_+100']:8.2%} {asym}", file=out, flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true",
+                    help="3 resolutions (h = 4, 2, 1 mm), grid and hybrid only")
+    ap.add_argument("--methods", help="comma list of " + ", ".join(METHODS))
+    ap.add_argument("--levels", help="comma list of h in mm (default 4,2,1,0.5)")
+    ap.add_argument("--out", default=os.path.join(ROOT, "output", "speed_accuracy"))
+    ap.add_argument("--ranks", type=int, default=2, help="MPI ranks / devito threads")
+    args = ap.parse_args(argv)
+    methods = (args.methods.split(",") if args.methods else
+               (["grid", "hybrid"] if args.quick else list(DEFAULT_METHODS)))
+    for m in methods:
+        if m not in METHODS:
+            ap.error(f"unknown method {m!r}")
+    levels = ([float(v) for v in args.levels.split(",")] if args.levels else
+              list(QUICK_LEVELS if args.quick else DEFAULT_LEVELS))
+    if "devito" in methods and devito_python() is None:
+        print("devito venv not found (set DEVITO_PYTHON or create /work/venv-devito with "
+              "'pip install devito'): skipping the devito curve", flush=True)
+        methods = [m for m in methods if m != "devito"]
+    os.makedirs(args.out, exist_ok=True)
+    work = os.path.join(args.out, "runs")
+    rows = []
+    t_start = time.perf_counter()
+    print(f"Lamb problem: lambda_S = {LAMBDA_S * 1e3:.2f} mm, receivers +-{RECEIVERS} m; "
+          f"methods {methods}; h = {levels} mm", flush=True)
+    for m in methods:
+        lv = list(levels)
+        if not args.levels and not args.quick:
+            lv += [v for v in EXTRA_LEVELS.get(m, ()) if v not in lv]
+        for h_mm in sorted(lv, reverse=True):
+            rows.append(run_case(m, h_mm, work, ranks=args.ranks))
+            print_table([rows[-1]], header=len(rows) == 1)
+            write_csv(rows, os.path.join(args.out, "speed_accuracy.csv"))
+    print(f"\nall runs: {time.perf_counter() - t_start:.0f} s\n")
+    print_table(rows)
+    write_csv(rows, os.path.join(args.out, "speed_accuracy.csv"))
+    plot(rows, os.path.join(args.out, "speed_accuracy.png"))
+    print(f"wrote {os.path.join(args.out, 'speed_accuracy.csv')} and speed_accuracy.png")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,9 +1,11 @@
 """Diagnostics of the friction contact-spot scene: friction force and coefficient, and the
 thickness of the quasi-fluid layer (QFL).
 
-* The friction and normal forces are the forces of the contact layer (the automata) on the
-  upper grid body, summed over its interface nodes: F_t = -sum F_x (the layer resists the
-  sliding), F_n = sum F_y (it pushes the body up under the normal load); mu = F_t / F_n.
+* The friction and normal forces are the forces that the body below the contact surface
+  exerts on the body above it, summed over the pairs (linked or in contact) whose members
+  started on opposite sides of the surface: F_t = -sum F_x (it resists the sliding),
+  F_n = sum F_y (it carries the normal load); mu = F_t / F_n. Measured at the contact
+  itself, so the same measure serves a hybrid and an all-automata scene.
 * The QFL is the set of automata bonded to neither body: the connected components of the
   linked-pair graph that contain no coupled automaton (those belong to the grid bodies).
   Its thickness is their area over the width of the domain. Evaluated every
@@ -15,23 +17,38 @@ import numpy as np
 class FrictionMonitor:
     """Friction diagnostics of one contact block (collective calls)."""
 
-    def __init__(self, sim, upper_part, width, qfl_every=10):
+    def __init__(self, sim, side, width, qfl_every=10):
+        """side : (n_automata,) int8 by gid: 1 above the contact surface at start, 0 below,
+        -1 not in the contact block; width : domain width, m."""
         self.sim = sim
-        self.upper = upper_part
+        self.side = side
         self.width = width
         self.qfl_every = qfl_every
         self.n = 0
 
+    def contact_force(self):
+        """Force of the lower body on the upper one across the contact, (F_x, F_y) N/m
+        (local: pairs owned here)."""
+        mca = self.sim.mca
+        a, p = mca.sys.a, mca.sys.p
+        gid = a["gid"]
+        si = self.side[gid[p["i"]]]
+        sj = self.side[gid[p["j"]]]
+        cross = (p["i"] < mca.n_owned) & (p["state"] >= 0) & (si >= 0) & (sj >= 0) & (si != sj)
+        if not cross.any():
+            return 0.0, 0.0
+        sh = 0.5 * (p["sig_ij"][cross] + p["sig_ji"][cross])
+        th = 0.5 * (p["tau_ij"][cross] + p["tau_ji"][cross])
+        nx, ny, S = p["nx"][cross], p["ny"][cross], p["S"][cross]
+        sign = np.where(si[cross] == 1, 1.0, -1.0)       # +F on i if i is the upper one
+        fx = float(np.sum(sign * S * (sh * nx - th * ny)))
+        fy = float(np.sum(sign * S * (sh * ny + th * nx)))
+        return fx, fy
+
     def sample(self):
         """(friction force, normal force, coefficient, QFL thickness or NaN) — collective."""
         sim = self.sim
-        fx = fy = 0.0
-        nodes = sim.coupling.interface_nodes(sim.grid, sim.mca, self.upper)
-        if nodes is not None:
-            li, row = nodes
-            f = sim.grid.parts[self.upper].fcpl[li, row]
-            fx, fy = float(f[:, 0].sum()), float(f[:, 1].sum())
-        fx, fy = sim.world.sum_array([fx, fy])
+        fx, fy = sim.world.sum_array(list(self.contact_force()))
         ft, fn = -fx, fy
         mu = ft / fn if fn > 0 else np.nan
         qfl = np.nan

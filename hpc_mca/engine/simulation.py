@@ -22,20 +22,15 @@ ZONE_COST = 1.0 / 1.5e7
 AUTOMATON_COST = 1.0 / 5.0e6
 
 
-def _friction_monitor(sim, job):
-    """FrictionMonitor for the mca block with a contact surface, coupled to a grid part
-    above it, or None."""
-    from hpc_mca.coupling.lattice import find_coupled_faces
+def _friction_monitor(sim, job, mca_global):
+    """FrictionMonitor of the mca block with a contact surface, or None."""
     from hpc_mca.engine.friction import FrictionMonitor
 
-    for b in job.blocks:
-        if b.kind != "mca" or b.contact is None:
-            continue
-        for f in find_coupled_faces(b, sim.geoms):
-            if f.axis == "x" and abs(f.line - b.y1) < 1e-9 * b.cell:
-                x_lo, x_hi, _, _ = job.bounds
-                return FrictionMonitor(sim, f.part, x_hi - x_lo)
-    return None
+    side = getattr(mca_global, "contact_side", None)
+    if side is None:
+        return None
+    x_lo, x_hi, _, _ = job.bounds
+    return FrictionMonitor(sim, side, x_hi - x_lo)
 
 
 def _nearest_automata(sensors, geoms, mca_global):
@@ -117,7 +112,7 @@ class Simulation:
                 self.coupling.add_masses(self.grid)
                 self.grid.coupled_nodes = lambda p: self.coupling.interface_nodes(
                     self.grid, self.mca, p)
-                self.friction = _friction_monitor(self, job)
+            self.friction = _friction_monitor(self, job, mca_global)
             del mca_global
         self.courant = job.time.courant
         self.dt_stable = self.grid.initial_dt()

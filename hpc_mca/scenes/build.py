@@ -193,6 +193,10 @@ def apply_contact_surface(system, sl, contact, material):
     inside = np.zeros(len(a["gid"]), dtype=bool)
     above[idx] = (a["y"][idx] > ys).astype(np.int8)
     inside[idx] = True
+    # body membership by gid (1 above, 0 below, -1 elsewhere) for the friction diagnostics
+    side = np.full(int(a["gid"].max()) + 1, -1, dtype=np.int8)
+    side[a["gid"][idx]] = above[idx]
+    system.contact_side = side
     layer = idx[np.abs(a["y"][idx] - ys) <= contact.layer]
     rho_old = system.mt.rho[a["mat"][layer]]
     rho_new = system.mt.rho[material]

@@ -84,16 +84,14 @@ def main():
     info["mode"] = mode
     times = []
     if mode == "run":
-        # sim.run(): the time-stepping loop of the master in C++ (no Python per step); the
-        # first call includes the first neighbour search, so time REPEAT later calls
-        sim.setNumTimeSteps(10)
-        sim.run()
+        # one sim.run() of STEPS steps per process: the master's time-stepping loop in C++
+        # (a second run() call does not return in this ESyS version, so REPEAT is ignored;
+        # the benchmark repeats by launching the script again)
+        sim.setNumTimeSteps(steps)
         info["setup_s"] = time.time() - t_setup
-        for r in range(repeat):
-            sim.setNumTimeSteps(10 + (r + 1) * steps)
-            t0 = time.time()
-            sim.run()
-            times.append(time.time() - t0)
+        t0 = time.time()
+        sim.run()
+        times.append(time.time() - t0)
     else:
         for _ in range(10):             # warm-up (first neighbour search)
             sim.runTimeStep()
@@ -108,7 +106,8 @@ def main():
     info["version"] = sim.getLsmVersion() if hasattr(sim, "getLsmVersion") else "?"
     with open(out, "w") as f:
         json.dump(info, f)
-    sim.exit()
+    if mode != "run":
+        sim.exit()                      # run() has already shut the workers down
 
 
 if __name__ == "__main__":
