@@ -352,8 +352,11 @@ class Simulation:
         raise SimulationError(f"{msgs[0]} (t = {self.t:.6g} s): automata overlap beyond the "
                               "physical limit; the loading or the time step is too large")
 
-    def _check_energy(self, ke_local, ie_local=None):
-        """Global energies at t^n and the energy-growth blow-up test (collective)."""
+    def _check_energy(self, ke_local, ie_local=None, test=True):
+        """Global energies at t^n and the energy-growth blow-up test (collective).
+
+        ``test=False`` only records them (at the end of a run the kinetic and internal
+        energies are half a step apart, so they are no test of the scheme there)."""
         ie = self.grid.internal_energy() if ie_local is None else ie_local
         ke, ie, w = self.world.sum_array([ke_local, ie, self.work])
         self.energy = (ke, ie, w)
@@ -368,7 +371,7 @@ class Simulation:
             self.e0 = total - w            # energy present at the start (initial fields)
         created = total - w - self.e0
         scale = max(self.e_max, self.w_max)
-        if self.step > 0 and scale > 0 and created > ENERGY_GROWTH_LIMIT * scale:
+        if test and self.step > 0 and scale > 0 and created > ENERGY_GROWTH_LIMIT * scale:
             raise SimulationError(
                 f"energy growth at step {self.step} (t = {self.t:.6g} s): total energy "
                 f"{total:.4g} J/m exceeds the work done on the body {w:.4g} J/m by "
@@ -434,7 +437,8 @@ class Simulation:
             if self.ckpt_dir is not None and self.ckpt.enabled and self.checkpoint_due():
                 self.save_checkpoint()
         self._check_energy(self.ke_last, self.grid.internal_energy() +
-                           (self.mca.elastic_energy() if self.mca is not None else 0.0))
+                           (self.mca.elastic_energy() if self.mca is not None else 0.0),
+                           test=False)
         if self.ckpt_dir is not None and (self.ckpt.enabled or stopped):
             if self.last_checkpoint is None or self.last_checkpoint[0] != self.step:
                 self.save_checkpoint()
