@@ -9,7 +9,7 @@ thickness of the quasi-fluid layer (QFL).
 * The QFL is the set of automata bonded to neither body: the connected components of the
   linked-pair graph that contain no coupled automaton (those belong to the grid bodies).
   Its thickness is their area over the width of the domain. Evaluated every
-  ``qfl_every`` samples (it gathers the linked pairs on rank 0).
+  ``qfl_every`` samples (default 50; it gathers the linked pairs on rank 0).
 """
 import numpy as np
 
@@ -17,7 +17,7 @@ import numpy as np
 class FrictionMonitor:
     """Friction diagnostics of one contact block (collective calls)."""
 
-    def __init__(self, sim, side, width, qfl_every=10):
+    def __init__(self, sim, side, width, qfl_every=50):
         """side : (n_automata,) int8 by gid: 1 above the contact surface at start, 0 below,
         -1 not in the contact block; width : domain width, m."""
         self.sim = sim
