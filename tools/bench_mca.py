@@ -36,12 +36,21 @@ none``), and bonds + a short-range repulsive contact pair style (``pair_style so
 cutoff d, bonded pairs excluded by ``special_bonds lj 0 1 1``, which is what MCA does: linked
 pairs carry no extra contact). Time = LAMMPS' own "Loop time" (time-stepping loop only).
 
-ESyS-Particle (``esysparticle`` under Open MPI's ``mpirun``, 1 worker + the master process,
-which ESyS always needs): the same lattice of RotSphere particles in 2D, linked by
-rotational bonds (``RotBondPrms``) between the lattice neighbours, periodic in x and y,
-plus a frictional contact interaction group for unbonded neighbours when available. Time =
-wall time of ``sim.run()`` measured inside the script (time-stepping only). Particle and
-bond creation is done from Python lists and is not timed.
+ESyS-Particle (``esysparticle`` under Open MPI's ``mpirun.openmpi -np 2``: 1 worker + the
+master process, which ESyS always needs and which polls on the second core): the same
+lattice of RotSphere particles (r = d/2) in 2D, linked by rotational bonds (``RotBondPrms``:
+normal, shear, torsion, bending springs) between the lattice neighbours, plus a
+``RotFrictionPrms`` contact group for unbonded touching pairs (excluded for bonded ones),
+verletDist 0.1 d. Periodic in x; periodic in y only when Ly is a whole number of ESyS grid
+cells (square: yes; hex_x: no, y is open and the bonds across y are dropped). Time = wall
+time of one ``sim.run()`` after two warm-up steps, measured inside tools/esys/
+bonded_lattice.py (time-stepping only; particle, bond and velocity set-up not timed). One
+launch per repeat (``--esys-repeat-large`` launches for >= 5e5 particles, default 1).
+
+Notes: a square lattice with central harmonic bonds only is a mechanism (no shear
+stiffness), so LAMMPS' square runs drift slowly and rebuild their neighbour lists now and
+then; MCA pairs have shear stiffness. LAMMPS needs no neighbour list for "bonds" (pair_style
+none); "bonds+contacts" builds the full list (cut-off d + skin) every rebuild.
 
 If a comparison code is not installed or fails, the table says so (with the reason) instead
 of failing. ``--ranks``: only 1 rank for now; the MPI figure (2 ranks) is to be added by the
@@ -214,9 +223,8 @@ def bench_lammps(lmp, pk, kind, steps, repeat, variant, disp_per_step, workdir):
             f.write(LMP_IN.format(kind=kind, n=pk.n, variant=variant, data=data, kbond=kbond,
                                   pair=LMP_PAIR[variant], skin=0.1, temp=temp,
                                   seed=12345 + r, dt=dt, steps=steps))
-        proc = subprocess.run([lmp, "-in", inp, "-log", "none", "-screen", "none",
-                               "-nocite"] if False else [lmp, "-in", inp, "-log", inp + ".log"],
-                              capture_output=True, text=True, timeout=3600, cwd=workdir)
+        proc = subprocess.run([lmp, "-in", inp, "-log", inp + ".log"], capture_output=True,
+                              text=True, timeout=3600, cwd=workdir)
         log = open(inp + ".log").read() if os.path.exists(inp + ".log") else proc.stdout
         loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with "
                            r"(\d+) atoms", log)
@@ -251,32 +259,45 @@ def esys_version():
         return "unknown"
 
 
-def bench_esys(pk, kind, steps, repeat, disp_per_step, workdir):
+def write_esys_lattice(path, pk):
+    """Plain-text lattice for tools/esys/bonded_lattice.py (esysparticle has no numpy)."""
+    with open(path, "w") as f:
+        f.write(f"{pk.n} {pk.pair_i.size} {pk.period[0]!r} {pk.period[1]!r}\n")
+        np.savetxt(f, np.column_stack([pk.x, pk.y]), fmt="%.17g")
+        np.savetxt(f, np.column_stack([pk.pair_i, pk.pair_j]), fmt="%d")
+
+
+def bench_esys(pk, kind, steps, repeat, disp_per_step, workdir, variant="bonds+friction"):
     exe, mpirun = find_esys()
     script = os.path.join(HERE, "esys", "bonded_lattice.py")
-    npz = os.path.join(workdir, f"esys_{kind}_{pk.n}.npz")
-    np.savez(npz, x=pk.x, y=pk.y, pi=pk.pair_i, pj=pk.pair_j, Lx=pk.period[0],
-             Ly=pk.period[1])
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1")
+    lat = os.path.join(workdir, f"esys_{kind}_{pk.n}.txt")
+    write_esys_lattice(lat, pk)
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     env.pop("PYTHONPATH", None)
-    rates, times = [], []
+    rates, times, res = [], [], {}
+    timeout = 600 + 1e-4 * pk.n + 5e-5 * pk.n * steps
     for r in range(repeat):
-        out = os.path.join(workdir, f"esys_{kind}_{pk.n}_{r}.json")
-        cmd = [mpirun, "-np", "2", "--oversubscribe", exe, script, npz, str(steps),
-               str(disp_per_step), out]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=7200, cwd=workdir,
-                              env=env)
-        if proc.returncode != 0 or not os.path.exists(out):
-            raise RuntimeError(f"esysparticle failed (rc {proc.returncode}): "
-                               f"{(proc.stdout + proc.stderr)[-800:]}")
+        out = os.path.join(workdir, f"esys_{kind}_{pk.n}_{variant}_{r}.json")
+        if os.path.exists(out):
+            os.remove(out)
+        cmd = [mpirun, "-np", "2", "--oversubscribe", exe, script, lat, str(steps),
+               repr(disp_per_step), out, "1", "run", variant]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                                  cwd=workdir, env=env)
+            rc, log = proc.returncode, proc.stdout + proc.stderr
+        except subprocess.TimeoutExpired as e:
+            rc, log = "timeout", str(e)
+        if not os.path.exists(out):
+            raise RuntimeError(f"esysparticle failed (rc {rc}): {log[-800:]}")
         res = json.load(open(out))
         times.append(res["time"])
         rates.append(res["n"] * res["steps"] / res["time"])
-    return {"code": "esys", "kind": kind, "n": pk.n, "steps": steps, "times": times,
-            "rates": rates, "median": float(np.median(rates)), "min": float(min(rates)),
-            "max": float(max(rates)), "bonds": res.get("bonds"),
-            "interactions": res.get("interactions"), "cmd": " ".join(cmd)}
+    return {"code": "esys", "variant": variant, "kind": kind, "n": pk.n, "steps": steps,
+            "times": times, "rates": rates, "median": float(np.median(rates)),
+            "min": float(min(rates)), "max": float(max(rates)), "bonds": res.get("bonds"),
+            "periodic": res.get("periodic"), "interactions": res.get("interactions"),
+            "setup_s": res.get("setup_s"), "cmd": " ".join(cmd)}
 
 
 # ---------------------------------------------------------------------------------- bitwise
@@ -373,14 +394,19 @@ def main(argv=None):
                     help="steps per timed run (default: 2e7 / n, at least 20)")
     ap.add_argument("--vel", type=float, default=1e-3, help="rms velocity / c_p")
     ap.add_argument("--physics", choices=("elastic", "full"), default="elastic")
+    # --ranks: PLACEHOLDER for the MPI author (hpc_mca/mca/distributed.py). Only 1 rank is
+    # benchmarked for now; other values are reported as unsupported and skipped.
     ap.add_argument("--ranks", type=int, nargs="+", default=[1],
-                    help="MPI ranks; only 1 is supported for now (the 2-rank figure is to be "
-                         "added with the MPI layer)")
+                    help="MPI ranks. ONLY 1 IS SUPPORTED FOR NOW; the 2-rank figure is to be "
+                         "added with the MPI layer (other values are skipped with a note)")
     ap.add_argument("--lammps", nargs="?", const="auto", default=None,
                     help="also run LAMMPS (optionally the path of lmp)")
     ap.add_argument("--esys", action="store_true", help="also run ESyS-Particle")
     ap.add_argument("--esys-max", type=float, default=1e6,
                     help="largest lattice given to ESyS-Particle")
+    ap.add_argument("--esys-repeat-large", type=int, default=1,
+                    help="ESyS launches for lattices of >= 5e5 particles (default 1: its "
+                         "setup alone takes minutes there)")
     ap.add_argument("--root", default=ROOT, help="repository root to import hpc_mca from")
     ap.add_argument("--json", help="write all results to this file")
     ap.add_argument("--workdir", help="directory for LAMMPS/ESyS inputs (default: temp)")
@@ -409,8 +435,8 @@ def main(argv=None):
 
     unsupported = [r for r in args.ranks if r != 1]
     if unsupported:
-        print(f"--ranks {unsupported}: not supported yet; only 1 rank is benchmarked for now "
-              f"(the MPI figure is to be added with hpc_mca/mca/distributed.py)")
+        print(f"--ranks {unsupported}: NOT SUPPORTED YET, skipped; only 1 rank is benchmarked "
+              f"for now (the MPI figure is to be added with hpc_mca/mca/distributed.py)")
     workdir = args.workdir or tempfile.mkdtemp(prefix="bench_mca_")
     os.makedirs(workdir, exist_ok=True)
 
@@ -467,8 +493,10 @@ def main(argv=None):
                     results.append(rl)
             if args.esys and n <= args.esys_max:
                 try:
-                    re_ = bench_esys(pk, kind, max(10, steps // 4), args.repeat,
-                                     r["disp_per_step"], workdir)
+                    # ESyS is ~10x slower: fewer steps, and one launch per repeat
+                    e_steps = max(20, steps // 10)
+                    e_rep = args.repeat if n < 5e5 else args.esys_repeat_large
+                    re_ = bench_esys(pk, kind, e_steps, e_rep, r["disp_per_step"], workdir)
                     re_["ratio"] = r["median"] / re_["median"]
                     print(f"  ESyS     {kind:6s} n={re_['n']:8d} steps={re_['steps']}: "
                           f"{fmt_rate(re_)} particle-steps/s; hpc_mca/ESyS = "

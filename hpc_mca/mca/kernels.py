@@ -814,6 +814,89 @@ def pair_energy_kernel(state, work):
 
 
 # --------------------------------------------------------------------------------------------
+# driver-only fusion of (f), (g) and the displacement check
+@njit(cache=True)
+def _force_integrate_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
+                            sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq,
+                            coupled, mass, inertia, x, y, vx, vy, theta, omega, xb, yb, dt,
+                            advance_coupled, md2):
+    """force_kernel + integrate_kernel + max_disp2_kernel in one pass over the automata
+    (serial driver only: every automaton has a row). The per-automaton arithmetic and the
+    order of the kinetic-energy sum are those of the three kernels, so the results are
+    bitwise identical. Returns the kinetic energy; md2[0] <- max |R - R_b|^2 after the step.
+    """
+    n = row_ptr.shape[0] - 1
+    ke = 0.0
+    m2 = 0.0
+    for a in range(n):
+        # (f)
+        fxa = 0.0
+        fya = 0.0
+        ta = 0.0
+        for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+            p = np.uint64(col_pair[k])
+            if state[p] < 0:
+                continue
+            sh = 0.5 * (sig_ij[p] + sig_ji[p])
+            th = 0.5 * (tau_ij[p] + tau_ji[p])
+            if col_side[k] == 0:
+                ex = nx[p]
+                ey = ny[p]
+                q = q_ij[p]
+            else:
+                ex = -nx[p]
+                ey = -ny[p]
+                q = q_ji[p]
+            sp = S[p]
+            fxa += sp * (sh * ex - th * ey)
+            fya += sp * (sh * ey + th * ex)
+            ta += q * sp * th
+        fxt = fxa + fx_ext[a]
+        fyt = fya + fy_ext[a]
+        tqt = ta + tq_ext[a]
+        fx[a] = fxt
+        fy[a] = fyt
+        tq[a] = tqt
+        # (g)
+        w0 = omega[a]
+        w1 = w0 + dt * tqt / inertia[a]
+        omega[a] = w1
+        theta[a] += dt * w1
+        ke += 0.5 * inertia[a] * w0 * w1
+        xa = x[a]
+        ya = y[a]
+        if coupled[a] == 0:
+            ux0 = vx[a]
+            uy0 = vy[a]
+            ux1 = ux0 + dt * fxt / mass[a]
+            uy1 = uy0 + dt * fyt / mass[a]
+            vx[a] = ux1
+            vy[a] = uy1
+            xa += dt * ux1
+            ya += dt * uy1
+            x[a] = xa
+            y[a] = ya
+            ke += 0.5 * mass[a] * (ux0 * ux1 + uy0 * uy1)
+        else:
+            ux = vx[a]
+            uy = vy[a]
+            ke += 0.5 * mass[a] * (ux * ux + uy * uy)
+            if advance_coupled != 0:
+                xa += dt * ux
+                ya += dt * uy
+                x[a] = xa
+                y[a] = ya
+        # displacement since the last neighbour rebuild (max_disp2_kernel)
+        ddx = xa - xb[a]
+        ddy = ya - yb[a]
+        d2 = ddx * ddx + ddy * ddy
+        if d2 > m2:
+            m2 = d2
+    md2[0] = m2
+    return ke
+
+
+# --------------------------------------------------------------------------------------------
 # serial multi-step driver: the same stage kernels, called in the same order as
 # MCASystem.step(); used to avoid Python call overhead in long serial runs.
 # The tuples are built in this order by MCASystem (names listed here, next to the unpacking).
@@ -851,9 +934,16 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
     nbt = 0
     nwt = 0
     ke = np.nan
+    # (f) + (g) + the displacement check run as one pass when every automaton has a row
+    fused = row_ptr.shape[0] == x.shape[0] + 1
+    md2 = np.zeros(1)
+    if check_rebuild != 0:
+        md2[0] = max_disp2_kernel(x, y, xb, yb)
     for n in range(nsteps):
         if check_rebuild != 0:
-            if max_disp2_kernel(x, y, xb, yb) > half_skin2:
+            if not fused:
+                md2[0] = max_disp2_kernel(x, y, xb, yb)
+            if md2[0] > half_skin2:
                 return n, 1, -1, nbt, nwt, ke
         bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
                                      sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
@@ -876,10 +966,16 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
                                          mvb, mweld, sxx, syy, sxy, szz, dt)
         nbt += nb
         nwt += nw
-        force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
-                     sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
-        ke = integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta,
-                              omega, dt, advance_coupled)
+        if fused:
+            ke = _force_integrate_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij,
+                                         q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext,
+                                         tq_ext, fx, fy, tq, coupled, mass, inertia, x, y, vx,
+                                         vy, theta, omega, xb, yb, dt, advance_coupled, md2)
+        else:
+            force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
+                         sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+            ke = integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta,
+                                  omega, dt, advance_coupled)
         if n < ntr:
             ke_trace[n] = ke
             ee_trace[n] = pair_energy_kernel(state, work)

@@ -5,7 +5,7 @@ its Debian package is built against Open MPI):
 
     OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 \
     mpirun.openmpi -np 2 --oversubscribe esysparticle tools/esys/bonded_lattice.py \
-        LATTICE.txt STEPS DISP_PER_STEP OUT.json [REPEAT [run|step]]
+        LATTICE.txt STEPS DISP_PER_STEP OUT.json [REPEAT [run|step [bonds|bonds+friction]]]
 
 LATTICE.txt (written by bench_mca.py from hpc_mca.mca.make_packing; plain text because
 the Python embedded in esysparticle has no numpy): line 1 "n m Lx Ly", then n lines
@@ -69,11 +69,15 @@ def main():
                                            normalBrkForce=1e30, shearBrkForce=1e30,
                                            torsionBrkForce=1e30, bendingBrkForce=1e30,
                                            tag=1, scaling=False))
-    sim.createInteractionGroup(RotFrictionPrms(name="friction", normalK=kbond,
-                                               dynamicMu=0.6, staticMu=0.6, shearK=kbond,
-                                               scaling=False))
-    sim.createExclusion("bonds", "friction")
-    info["interactions"] = ["RotBondPrms", "RotFrictionPrms (excluded for bonded pairs)"]
+    variant = sys.argv[7] if len(sys.argv) > 7 else "bonds+friction"
+    info["variant"] = variant
+    info["interactions"] = ["RotBondPrms"]
+    if variant == "bonds+friction":
+        sim.createInteractionGroup(RotFrictionPrms(name="friction", normalK=kbond,
+                                                   dynamicMu=0.6, staticMu=0.6, shearK=kbond,
+                                                   scaling=False))
+        sim.createExclusion("bonds", "friction")
+        info["interactions"].append("RotFrictionPrms (excluded for bonded pairs)")
     v = disp / dt
     rng = random.Random(1)
     t_vel = time.time()
@@ -84,10 +88,13 @@ def main():
     info["mode"] = mode
     times = []
     if mode == "run":
-        # one sim.run() of STEPS steps per process: the master's time-stepping loop in C++
-        # (a second run() call does not return in this ESyS version, so REPEAT is ignored;
-        # the benchmark repeats by launching the script again)
-        sim.setNumTimeSteps(steps)
+        # two warm-up steps (first neighbour search and interaction set-up), then one
+        # sim.run() of STEPS steps, the master's time-stepping loop in C++ (a second run()
+        # call does not return in this ESyS version, so REPEAT is ignored here; the benchmark
+        # repeats by launching the script again)
+        sim.setNumTimeSteps(steps + 2)
+        sim.runTimeStep()
+        sim.runTimeStep()
         info["setup_s"] = time.time() - t_setup
         t0 = time.time()
         sim.run()
