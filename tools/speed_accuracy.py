@@ -2,7 +2,7 @@
 """Speed versus accuracy on Lamb's problem: Wilkins grid, MCA (square, hex_x), the coupled
 grid/MCA hybrid, and devito's staggered-grid velocity-stress solver.
 
-    python tools/speed_accuracy.py                 # >= 4 resolutions per method (~15 min)
+    python tools/speed_accuracy.py                 # >= 4 resolutions per method (~10-15 min)
     python tools/speed_accuracy.py --quick         # 3 resolutions, grid + hybrid (~2 min)
     python tools/speed_accuracy.py --methods grid,hybrid --levels 13,26,52 --out DIR
 
@@ -27,6 +27,9 @@ Error measures, against the analytic Cagniard-de Hoop solution of
   theoretical arrival, relative to the travel time x/c_R (negative = early);
 * ``dt_p``: the same for the P arrival (window +-0.8/f0).
 
+hpc_mca's sensor velocities are leapfrog half-step values stamped with the end of the step;
+they are compared at their own time, (t^n + t^{n+1})/2 (:func:`velocity_times`).
+
 Costs: wall time of the run (2 MPI ranks for hpc_mca, 2 OpenMP threads for devito; this
 machine's 2 cores are shared, timings are noisy), and the work ``zones x steps`` +
 ``automata x steps`` (devito: grid points x steps).
@@ -41,7 +44,6 @@ import csv
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -110,8 +112,8 @@ def _ricker(amp):
 
 
 def _top_traction(a, b, amp):
-    return (f'[[boundaries]]\nside = "top"\ntype = "traction"\nrange = [{_fmt(a)}, {_fmt(b)}]\n'
-            f'ty = {_ricker(amp)}\n\n')
+    return (f'[[boundaries]]\nside = "top"\ntype = "traction"\n'
+            f'range = [{_fmt(a)}, {_fmt(b)}]\nty = {_ricker(amp)}\n\n')
 
 
 _BUG_CACHE = {}
@@ -132,53 +134,42 @@ def traction_bug_present():
 
 
 def load_lengths(text):
-    """{x: traction length (m) x amplitude factor} of the top ty tractions, summed over the
-    grid nodes and free automata at x, as the solver distributes them (no run)."""
+    """{x: traction length (m) x amplitude factor} of the top ty tractions as the solver
+    set up for ``text`` distributes them (summed over the grid nodes and free automata at
+    x; the factor is the history's amplitude over -LOAD). Builds the scene, no step."""
     from hpc_mca.config import parse_job
-    from hpc_mca.grid.boundary import BoundarySet
-    from hpc_mca.grid.part import GridPart
-    from hpc_mca.mca.boundary import boundary_table
-    from hpc_mca.scenes.build import grid_parts, mca_global_system
+    from hpc_mca.engine.simulation import Simulation
+    from hpc_mca.parallel.comm import SerialWorld
 
     job = parse_job(text, source="probe.toml")
+    sim = Simulation(job, SerialWorld(), out_dir=None, log=lambda *a: None)
     out = {}
 
     def add(x, v):
         k = round(float(x), 9)
         out[k] = out.get(k, 0.0) + v
 
-    amp = {}
-    for b in job.boundaries:
-        if b.type == "traction" and b.ty is not None:
-            amp[id(b.ty)] = b.ty
-    geoms = grid_parts(job)
-    for g in geoms:
-        for b in job.boundaries:
-            if b.type != "traction" or b.ty is None:
-                continue
-            from hpc_mca.grid.boundary import _side_nodes
-            found = _side_nodes(g, b.side, job.bounds)
-            if found is None:
-                continue
-            cols, rows, s = found
-            h = g.h
-            lo = np.maximum(np.maximum(s - 0.5 * h, b.a), s.min())
-            hi = np.minimum(np.minimum(s + 0.5 * h, b.b), s.max())
-            ln = np.clip(hi - lo, 0.0, None)
-            f = _amp_factor(b.ty)
-            for x, l_ in zip(s, ln):
-                if l_ > 0:
-                    add(x, l_ * f)
-    sysm, _ = mca_global_system(job, geoms)
-    if sysm is not None:
-        vel, trac = boundary_table(job, sysm.a)
-        gx = {int(g): float(x) for g, x in zip(sysm.a["gid"], sysm.a["x"])}
-        for gids, comp, hist, length in trac:
+    for bc in sim.grid.bcs:
+        part, g = bc.part, bc.part.geom
+        local = {}
+        for c in range(g.n_node_cols):
+            li = part.global_to_local_col(c)
+            if li is not None:
+                local[li] = c
+        i, j, comp, hid, length = bc.trac
+        for li, cc, hh, ln in zip(i, comp, hid, length):
+            if cc == 1:
+                add(g.x0 + local[int(li)] * g.h, ln * _amp_factor(bc.histories[hh]))
+    if sim.mca is not None:
+        a = sim.mca.sys.a
+        for gids, comp, hist, length in sim.mca.bc.trac_table:
             if comp != 1:
                 continue
-            f = _amp_factor(hist)
-            for g, l_ in zip(gids, length):
-                add(gx[int(g)], l_ * f)
+            for gid, ln in zip(gids, length):
+                k = sim.mca.local_index(int(gid))
+                add(a["x"][k], ln * _amp_factor(hist))
+    if hasattr(sim, "close"):
+        sim.close()
     return out
 
 
@@ -189,8 +180,9 @@ def _amp_factor(hist):
 
 
 def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name=None,
-             half_width=None, depth=None, end=None, ray_sensors=False, snapshot_times=(),
-             compensate="auto", courant=None, reference_lattice=False):
+             half_width=None, depth=None, end=None, ray_radii=(), snapshot_times=(),
+             compensate="auto", courant=None, reference_lattice=False, header="",
+             description=None, out_dir=None, head_sensors=()):
     """TOML text of the Lamb job for one method at zone / automaton size ``h`` (m).
 
     method : "grid" | "mca" (square) | "mca_hex" (hex_x) | "hybrid" (grid for
@@ -203,8 +195,13 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
     half_width, depth : domain half width about the source and depth (default
         :func:`domain_size`); end : record end (default :func:`record_end` of the
         farthest receiver).
-    ray_sensors : also sensors on the 45-degree rays below the source at 8 and 16 cm
-        (names "rayL80", ...), for the S and P arrivals.
+    ray_radii : distances (m) of sensors on the two 45-degree rays below the source
+        (names "rayL80", "rayR80", ... in mm), for the P and S arrivals at depth.
+    head_sensors : (x, depth) pairs (m): sensors at src_x -+ x, y = -depth (names
+        "headL120", ... in mm of x) where the head (conical) wave is separated from P and
+        S (x beyond the critical distance depth tan(theta_c) and well beyond depth).
+    header : comment lines put before the job; description, out_dir : job.description,
+        output.dir.
     compensate : for the hybrid, add the traction segments that undo the
         mis-distribution found by :func:`traction_bug_present` ("auto": only if present;
         False: the plain load). Nothing is added where the load cannot reach the
@@ -228,10 +225,12 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
     name = name or f"lamb_{method}_h{h * 1e3:g}mm"
     if courant is None:
         courant = COURANT
-    head = (f'[job]\nname = "{name}"\ndescription = "Lamb problem, {method}, h = {h:g} m, '
-            f'source at x = {src_x:g} m"\n\n[time]\nend = {_fmt(end)}\ncourant = '
-            f'{_fmt(courant)}\n\n[[materials]]\nname = "steel"\ndensity = {_fmt(RHO)}\n'
-            f'young = {_fmt(E)}\npoisson = {_fmt(NU)}\n\n')
+    description = description or (f"Lamb problem, {method}, h = {h:g} m, source at "
+                                  f"x = {src_x:g} m")
+    head = (header + f'[job]\nname = "{name}"\ndescription = "{description}"\n\n[time]\n'
+            f'end = {_fmt(end)}\ncourant = {_fmt(courant)}\n\n[[materials]]\n'
+            f'name = "steel"\ndensity = {_fmt(RHO)}\nyoung = {_fmt(E)}\n'
+            f'poisson = {_fmt(NU)}\n\n')
     blocks = ""
     sensor_y = 0.0
 
@@ -284,7 +283,8 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
                                               if reference_lattice else "")
     bcs = _top_traction(src_x - h, src_x + h, -LOAD)
     # grid-left / coupled-MCA-right faces on the surface, where the load is mis-distributed
-    faces = {"hybrid": [interface_x], "grid": [xr] if reference_lattice else []}.get(method, [])
+    faces = {"hybrid": [interface_x],
+             "grid": [xr] if reference_lattice else []}.get(method, [])
     if faces and compensate and (compensate != "auto" or traction_bug_present()):
         bcs = _compensated_load(src_x, faces[0], h)
     sens = ""
@@ -292,13 +292,17 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
         for side, sx in (("L", src_x - x), ("R", src_x + x)):
             sens += (f'[[sensors]]\nname = "{side}{x * 1e3:.0f}"\nx = {_fmt(sx)}\n'
                      f'y = {_fmt(sensor_y)}\n\n')
-    if ray_sensors:
-        for r in (0.08, 0.16):
+    if ray_radii:
+        for r in ray_radii:
             q = r / math.sqrt(2.0)
             for side, sx in (("L", src_x - q), ("R", src_x + q)):
                 sens += (f'[[sensors]]\nname = "ray{side}{r * 1e3:.0f}"\nx = {_fmt(sx)}\n'
                          f'y = {_fmt(-q)}\n\n')
-    out = "[output]\nsensor_interval = 1\n"
+    for x, zd in head_sensors:
+        for side, sx in (("L", src_x - x), ("R", src_x + x)):
+            sens += (f'[[sensors]]\nname = "head{side}{x * 1e3:.0f}"\nx = {_fmt(sx)}\n'
+                     f'y = {_fmt(-zd)}\n\n')
+    out = "[output]\n" + (f'dir = "{out_dir}"\n' if out_dir else "") + "sensor_interval = 1\n"
     if snapshot_times:
         out += "snapshot_times = [" + ", ".join(_fmt(s) for s in snapshot_times) + "]\n"
     return head + blocks + num + bcs + sens + out
@@ -347,6 +351,69 @@ def _compensated_load(src_x, xi, h):
         return _top_traction(c - h, c + h, -LOAD)
     raise ValueError("source segment overlaps the interface region; use src_x = interface_x "
                      "or keep it >= 1.5 h away")
+
+
+JOB_RAYS = (0.08, 0.10)                 # m, ray sensors of the committed hybrid jobs
+JOB_HEAD = ((0.12, 0.03), (0.14, 0.03))  # m, (x, depth) of the head-wave sensors
+JOB_SNAPSHOTS = (2.0e-5, 3.0e-5, 4.0e-5)
+SRC_SHIFT = 0.02                         # m, source offset of the _src_grid / _src_mca jobs
+
+_JOB_HEADER = """\
+# Lamb's problem across a vertical grid/MCA interface (PHYSICS.md 3, 4.3):
+# {what}.
+# Vertical Ricker line load (f0 = 125 kHz, delay 1.2e-5 s, -1e8 Pa over [c - h, c + h], the
+# 1/4-1/2-1/4 split over three surface points) on a steel half-plane; Wilkins grid for
+# x < 0, coupled square MCA (d = h = 1 mm, N = 1: 26 zones / automata per dominant S
+# wavelength) for x > 0; the MCA free surface lies on the automata centres (half automata),
+# so all surface sensors sit at y = 0. Sensors (names: offset from the source in mm, L/R
+# = towards -x/+x): surface at c -+ 5 and 10 cm, 45-degree rays below the source at 8 and
+# 10 cm, 3 cm deep at c -+ 12 and 14 cm for the head (conical) wave. The domain is
+# centred on the source and sized so that no echo of its sides or bottom reaches a sensor
+# before t_end; the step is the MCA's (0.5 x d/(sqrt 6 c_s) = 6.3e-8 s). Generated by
+# `python tools/speed_accuracy.py --write-jobs`; checked by tests/test_lamb_hybrid.py.
+#   mpiexec -n 2 hpc-mca run {path}
+#   (4e4 zones + 4e4 automata, 920 steps)
+{load}
+"""
+_LOAD_NOTE = {
+    True: """\
+# NOTE on the load: the several [[boundaries]] segments below work around a bug in the
+# distribution of top tractions next to a coupled mca block (hpc_mca/mca/boundary.py,
+# boundary_table: the first free automaton of the top row at x = d gets the tributary
+# length [x_lo, 1.5 d] from the domain's left end, and the coupled automaton on the
+# interface none, so the interface node only gets its grid-side half). With the plain
+# segment [c - h, c + h] the code would load (x = -h, 0, +h) with (1/4, 1/4, 1) of the
+# intended 2 h x 1e8 N/m on a centred source, and a source anywhere on the grid side
+# would also load the automaton at x = +h with its full force. The segments give exactly
+# the intended split (see tests/test_lamb_hybrid.py); once the bug is fixed regenerate
+# this file: it will then have the single segment.""",
+    False: "# The load is the single segment [c - h, c + h].",
+}
+
+
+def committed_jobs():
+    """{path relative to ROOT: job text} of jobs/lamb_hybrid*.toml."""
+    out = {}
+    bug = traction_bug_present()
+    for suffix, src, what, snaps in (
+            ("", 0.0, "load centred on the interface, c = 0", JOB_SNAPSHOTS),
+            ("_src_grid", -SRC_SHIFT, "load in the grid, c = -2 cm", ()),
+            ("_src_mca", SRC_SHIFT, "load in the MCA, c = +2 cm", ())):
+        path = f"jobs/lamb_hybrid{suffix}.toml"
+        header = _JOB_HEADER.format(what=what, path=path, load=_LOAD_NOTE[bug])
+        out[path] = lamb_job(
+            "hybrid", 1e-3, src_x=src, ray_radii=JOB_RAYS, head_sensors=JOB_HEAD,
+            snapshot_times=snaps,
+            name=f"lamb_hybrid{suffix}", header=header, out_dir=f"output/lamb_hybrid{suffix}",
+            description=f"Lamb problem across a vertical interface, {what}")
+    return out
+
+
+def write_jobs():
+    for path, text in committed_jobs().items():
+        with open(os.path.join(ROOT, path), "w") as f:
+            f.write(text)
+        print("wrote", path)
 
 
 # ------------------------------------------------------------------------------------------
@@ -430,6 +497,16 @@ def misfits(t, records, h):
     return out
 
 
+def velocity_times(t):
+    """Times at which the recorded velocities live. hpc_mca samples the sensors after the
+    step n -> n+1 and stamps them t^{n+1}, but a leapfrog velocity is v^{n+1/2}: it
+    belongs to (t^n + t^{n+1})/2, half a step earlier (a first-order time shift, 0.25
+    h/c_p for the grid; it made the pre-Rayleigh error look first order). Returns the
+    midpoints (t[k-1] + t[k])/2 with t[-1] = 0."""
+    t = np.asarray(t, float)
+    return 0.5 * (t + np.concatenate([[0.0], t[:-1]]))
+
+
 def surface_records(ds, src_x=0.0, names=None):
     """{signed offset from the source: v_y} of the surface sensors named L<mm>/R<mm>."""
     out = {}
@@ -479,7 +556,7 @@ def read_sensors(out_dir):
 
 
 def devito_python():
-    """The devito venv's python ($DEVITO_PYTHON, else /work/venv-devito, else ROOT/../venv-devito)."""
+    """The devito venv's python: $DEVITO_PYTHON, /work/venv-devito or ROOT/../venv-devito."""
     for p in (os.environ.get("DEVITO_PYTHON"), "/work/venv-devito/bin/python",
               os.path.join(os.path.dirname(ROOT), "venv-devito", "bin", "python")):
         if p and os.path.exists(p):
@@ -525,7 +602,7 @@ METHODS = {
     "hybrid": ("hybrid grid|MCA, load on the interface", dict(method="hybrid")),
     "devito": ("devito O(2,2) staggered, image surface", None),
 }
-DEFAULT_METHODS = ("grid", "mca", "mca_hex", "hybrid", "devito")
+DEFAULT_METHODS = ("grid", "mca", "mca_hex", "mca_nc", "hybrid", "devito")
 DEFAULT_LEVELS = (4.0, 2.0, 1.0, 0.5)          # h in mm: 6.4, 12.9, 25.7, 51.5 zones/lambda_S
 QUICK_LEVELS = (4.0, 2.0, 1.0)
 EXTRA_LEVELS = {"devito": (0.25,)}             # cheap: one more doubling by default
@@ -563,7 +640,7 @@ def run_case(key, h_mm, work_dir, ranks=2):
         text = lamb_job(kw.pop("method"), h, **kw)
         summ = run_hpc_mca(text, out, ranks=ranks)
         ds = read_sensors(out)
-        t, recs = ds.time.values, surface_records(ds)
+        t, recs = velocity_times(ds.time.values), surface_records(ds)
         row["ranks_or_threads"] = ranks
         if key == "hybrid":
             row["mirror_asym"] = hybrid_asymmetry(ds)
@@ -590,6 +667,24 @@ def write_csv(rows, path):
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
+def read_csv(path):
+    rows = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            row = {}
+            for k, v in r.items():
+                if v in ("", None):
+                    continue
+                if k == "method":
+                    row[k] = v
+                elif k in ("ranks_or_threads", "steps", "zones", "automata"):
+                    row[k] = int(float(v))
+                else:
+                    row[k] = float(v)
+            rows.append(row)
+    return rows
+
+
 def plot(rows, path):
     import matplotlib
     matplotlib.use("Agg")
@@ -602,7 +697,7 @@ def plot(rows, path):
     keys = [k for k in METHODS if any(r["method"] == k for r in rows)]
     for ax, (col, title) in zip(axes, panels):
         for k in keys:
-            rr = sorted((r for r in rows if r["method"] == k), key=lambda r: r["wall_s"])
+            rr = sorted((r for r in rows if r["method"] == k), key=lambda r: -r["h_mm"])
             xs = [r["wall_s"] for r in rr]
             ys = [max(abs(r[col]), 1e-5) for r in rr]
             ax.loglog(xs, ys, "o-", label=METHODS[k][0])
@@ -652,7 +747,19 @@ def main(argv=None):
     ap.add_argument("--levels", help="comma list of h in mm (default 4,2,1,0.5)")
     ap.add_argument("--out", default=os.path.join(ROOT, "output", "speed_accuracy"))
     ap.add_argument("--ranks", type=int, default=2, help="MPI ranks / devito threads")
+    ap.add_argument("--write-jobs", action="store_true",
+                    help="(re)write jobs/lamb_hybrid*.toml and exit")
+    ap.add_argument("--replot", action="store_true",
+                    help="redraw OUT/speed_accuracy.png (and the table) from OUT's CSV")
     args = ap.parse_args(argv)
+    if args.write_jobs:
+        write_jobs()
+        return []
+    if args.replot:
+        rows = read_csv(os.path.join(args.out, "speed_accuracy.csv"))
+        print_table(rows)
+        plot(rows, os.path.join(args.out, "speed_accuracy.png"))
+        return rows
     methods = (args.methods.split(",") if args.methods else
                (["grid", "hybrid"] if args.quick else list(DEFAULT_METHODS)))
     for m in methods:
