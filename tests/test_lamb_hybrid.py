@@ -16,10 +16,11 @@ expensive resolution study (h down to 0.5 mm, all methods, devito) is
 tools/speed_accuracy.py. Velocities are compared at their own (half-step) times, see
 speed_accuracy.velocity_times.
 
-Found while writing these tests (marked xfail(strict=True), see the reasons): a top
-traction next to a coupled mca block is mis-distributed (hpc_mca/mca/boundary.py). The
-committed jobs and the runs below carry extra traction segments that undo it
-(:func:`speed_accuracy._compensated_load`), so that the coupling itself is tested.
+Found while writing these tests and fixed since: a top traction next to a coupled mca
+block was mis-distributed (hpc_mca/mca/boundary.py took the domain's ends for the first
+free automaton). test_top_traction_split_across_interface and
+test_plain_load_hybrid_matches_pure_methods guard it; speed_accuracy.traction_bug_present()
+now reports False and the jobs carry the plain load.
 """
 import math
 import os
@@ -141,7 +142,6 @@ def test_committed_jobs(suffix, c):
         assert np.isclose(pos[twin][0] - c, -(x - c)) and pos[twin][1] == y
 
 
-@pytest.mark.xfail(strict=True, reason=BUG)
 @pytest.mark.parametrize("c", [0.0, -S0], ids=["centred", "src_grid"])
 def test_top_traction_split_across_interface(c):
     # the plain load segment [c - h, c + h] must be distributed 1/4-1/2-1/4 by tributary
@@ -158,7 +158,6 @@ def test_top_traction_split_across_interface(c):
         assert np.isclose(got[k], want[k], rtol=1e-9), (k, got[k], want[k])
 
 
-@pytest.mark.xfail(strict=True, reason=BUG)
 def test_plain_load_hybrid_matches_pure_methods(runs):
     # the job as a user writes it (one load segment centred on the interface), 2 mm:
     # its left half must match the pure grid and its right half the pure MCA within the

@@ -166,11 +166,16 @@ class Coupling:
         for p, entry in enumerate(gather):
             part = solver.parts[p]
             part.fcpl[...] = 0.0
+            part.fcpl_ext[...] = 0.0
             if entry is None:
                 continue
             li, row, ai, w, _, _ = entry
-            np.add.at(part.fcpl, (li, row, 0), w * a["fx"][ai])
-            np.add.at(part.fcpl, (li, row, 1), w * a["fy"][ai])
+            # internal part (pair forces) and external part (tractions on the coupled
+            # automata), so the grid counts the work of the second as external work
+            np.add.at(part.fcpl, (li, row, 0), w * (a["fx"][ai] - a["fx_ext"][ai]))
+            np.add.at(part.fcpl, (li, row, 1), w * (a["fy"][ai] - a["fy_ext"][ai]))
+            np.add.at(part.fcpl_ext, (li, row, 0), w * a["fx_ext"][ai])
+            np.add.at(part.fcpl_ext, (li, row, 1), w * a["fy_ext"][ai])
 
     def interface_nodes(self, solver, mca, p):
         """(local column, row) arrays of part p's owned interface nodes, or None."""

@@ -80,6 +80,7 @@ class GridPart:
         self.bc_flag = np.zeros((n + 2, ny + 1, 2), dtype=np.int8)
         self.bc_val = np.zeros((n + 2, ny + 1, 2))
         self.fcpl = np.zeros((n + 2, ny + 1, 2))    # force of coupled automata, N/m
+        self.fcpl_ext = np.zeros((n + 2, ny + 1, 2))  # tractions acting on them, N/m
 
     # -- index helpers --------------------------------------------------------------------
     @property

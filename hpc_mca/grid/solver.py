@@ -142,14 +142,14 @@ class GridSolver:
                 li, row = cpl
                 if not bc.has_tractions:
                     part.fext[li, row] = 0.0
-                part.fext[li, row] += part.fcpl[li, row]
+                part.fext[li, row] += part.fcpl[li, row] + part.fcpl_ext[li, row]
                 v_old = part.nodes[li, row, 2:4].copy()
             k, w = node_update_kernel(part.nodes, part.zones, part.fext, part.bc_flag,
                                       part.bc_val, 1, 1 + part.n_owned, dt_v, dt_x)
             if cpl is not None:
                 v_new = part.nodes[li, row, 2:4]
                 w -= dt_v * float(np.sum(part.fcpl[li, row] * 0.5 * (v_old + v_new)))
-                part.fext[li, row] -= part.fcpl[li, row]
+                part.fext[li, row] -= part.fcpl[li, row] + part.fcpl_ext[li, row]
             ke += k
             work += w
         return ke, work

@@ -16,55 +16,76 @@ import numpy as np
 _TOL = 1e-6
 
 
-def _tributary(s, on, side_lo, side_hi):
-    """Segment [lo, hi] along the side that each automaton on it represents, m."""
+def _tributary(s, on, owner, extents):
+    """Segment [lo, hi] along the side that each automaton on it represents, m.
+
+    Between neighbours of the same block the midpoint; at a block's ends the block's own
+    extent (a half automaton sitting on a block face represents only the half inside).
+    owner : (n,) block index per automaton; extents : per block (lo, hi) along the side.
+    """
     lo = np.zeros_like(s)
     hi = np.zeros_like(s)
-    idx = np.flatnonzero(on)
-    if len(idx) == 0:
-        return lo, hi
-    order = idx[np.argsort(s[idx], kind="stable")]
-    ss = s[order]
-    mid = 0.5 * (ss[1:] + ss[:-1])
-    lo[order] = np.concatenate([[side_lo], mid])
-    hi[order] = np.concatenate([mid, [side_hi]])
+    for blk, (b_lo, b_hi) in enumerate(extents):
+        idx = np.flatnonzero(on & (owner == blk))
+        if len(idx) == 0:
+            continue
+        order = idx[np.argsort(s[idx], kind="stable")]
+        ss = s[order]
+        mid = 0.5 * (ss[1:] + ss[:-1])
+        lo[order] = np.concatenate([[b_lo], mid])
+        hi[order] = np.concatenate([mid, [b_hi]])
     return lo, hi
+
+
+def _block_of(job, a):
+    """(n,) index into the job's mca blocks of the block holding each automaton centre."""
+    blocks = [b for b in job.blocks if b.kind == "mca"]
+    owner = np.full(len(a["x"]), -1, dtype=np.int64)
+    for k, b in enumerate(blocks):
+        tol = 1e-9 * b.cell
+        inside = (a["x"] >= b.x0 - tol) & (a["x"] <= b.x1 + tol) & \
+            (a["y"] >= b.y0 - tol) & (a["y"] <= b.y1 + tol) & (owner < 0)
+        owner[inside] = k
+    return owner, blocks
 
 
 def boundary_table(job, a):
     """(velocity entries, traction entries) by gid for the job's boundaries.
 
     a : automaton arrays of the global system. An automaton on a side represents the part
-    of the side between the midpoints to its neighbours along it (the side's ends for the
-    outermost ones). Returns lists of (gid array, component, history) and (gid array,
-    component, history, length array).
+    of the side between the midpoints to its neighbours of the same block along it (the
+    block's ends for the outermost ones). Tractions act on coupled automata too: their
+    external force is part of the force they return to the interface nodes, whose own
+    tributary stops at the grid part's edge. Prescribed velocities skip coupled automata
+    (their grid nodes carry the condition). Returns lists of (gid array, component,
+    history) and (gid array, component, history, length array).
     """
     x_lo, x_hi, y_lo, y_hi = job.bounds
     vel, trac = [], []
-    free = a["coupled"] == 0            # coupled automata follow their grid nodes
-    a = {k: v[free] for k, v in a.items()}
+    owner, blocks = _block_of(job, a)
+    coupled = a["coupled"] != 0
     for b in job.boundaries:
         if b.type == "free":
             continue
         if b.side in ("bottom", "top"):
             dist = np.abs(a["y"] - (y_lo if b.side == "bottom" else y_hi))
             s = a["x"]
-            side_lo, side_hi = x_lo, x_hi
+            extents = [(blk.x0, blk.x1) for blk in blocks]
         else:
             dist = np.abs(a["x"] - (x_lo if b.side == "left" else x_hi))
             s = a["y"]
-            side_lo, side_hi = y_lo, y_hi
+            extents = [(blk.y0, blk.y1) for blk in blocks]
         # only automata next to the side (a hex row is at most 1.37 d from it)
         near = dist <= 1.5 * a["d"]
         on = near & (dist <= dist[near].min() + 0.25 * a["d"]) if near.any() else near
         if b.type in ("fixed", "velocity"):
-            inside = on & (s >= b.a - _TOL * a["d"]) & (s <= b.b + _TOL * a["d"])
+            inside = on & ~coupled & (s >= b.a - _TOL * a["d"]) & (s <= b.b + _TOL * a["d"])
             comps = [(0, b.vx), (1, b.vy)] if b.type == "velocity" else [(0, 0.0), (1, 0.0)]
             for comp, hist in comps:
                 if hist is not None:
                     vel.append((a["gid"][inside], comp, hist))
         else:
-            t_lo, t_hi = _tributary(s, on, side_lo, side_hi)
+            t_lo, t_hi = _tributary(s, on, owner, extents)
             lo = np.maximum(t_lo, b.a)
             hi = np.minimum(t_hi, b.b)
             length = np.where(on, np.clip(hi - lo, 0.0, None), 0.0)
@@ -118,7 +139,9 @@ class MCABoundaries:
             key = "fx_ext" if comp == 0 else "fy_ext"
             force = _value(hist, t) * length
             a[key][idx] += force
-            self._trac_v.append((a["vx" if comp == 0 else "vy"][idx].copy(), force))
+            # the work on coupled automata is counted by their grid nodes
+            free = (a["coupled"][idx] == 0).astype(float)
+            self._trac_v.append((a["vx" if comp == 0 else "vy"][idx].copy(), force * free))
 
     def apply_velocities(self, a, t_half, dt):
         """Prescribed velocities at t^{n+1/2} (after the leapfrog update).
