@@ -66,7 +66,7 @@ def _rotate_zone(n_steps, total_angle=np.pi / 2, s0=1e8):
     ref = np.array([[0, 0], [h, 0], [0, h], [h, h]], dtype=float) - 0.5 * h
     idx = [(1, 0), (2, 0), (1, 1), (2, 1)]
     dth = total_angle / n_steps
-    err = np.zeros(3, dtype=np.int64)
+    err = np.zeros(5, dtype=np.int64)        # (code, k, j, k_min_dt, j_min_dt)
     dt = 1e-9
     for n in range(n_steps):
         c0, s0_ = np.cos(n * dth), np.sin(n * dth)

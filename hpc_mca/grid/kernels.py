@@ -332,8 +332,9 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
             dtz = lz / (math.sqrt(c * c + b * b) + b)
             if dtz < dt_min:
                 dt_min = dtz
-                err[3] = k
-                err[4] = j
+                if err.shape[0] >= 5:          # callers may pass the short (3) form
+                    err[3] = k
+                    err[4] = j
     return dt_min
 
 
