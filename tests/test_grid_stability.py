@@ -53,7 +53,8 @@ def test_courant_sweep_limit_is_h_over_cp(nu):
         sim, stats = _noise_run(c, nu)
         assert stats["steps"] == 3000
     for c in (1.02, 1.1):
-        with pytest.raises(SimulationError, match="energy growth|inverted|non-finite"):
+        with pytest.raises(SimulationError,
+                           match="energy growth|inverted|non-finite|too distorted"):
             _noise_run(c, nu)
 
 

@@ -54,6 +54,7 @@ class SimulationError(RuntimeError):
 # a grid whose stable step fell below this fraction of the initial one is too distorted for
 # a Lagrangian grid (zones sheared into needles): the run stops instead of crawling on
 DT_COLLAPSE_FRACTION = 0.1
+DT_COLLAPSE_STEPS = 50
 
 # relative energy created out of nothing above which a run is declared unstable: leapfrog
 # energy oscillates by O((omega dt)^2) << 1 % for resolved waves, a blow-up grows without bound
@@ -117,6 +118,7 @@ class Simulation:
         self.courant = job.time.courant
         self.dt_stable = self.grid.initial_dt()
         self.dt_grid0 = self.dt_stable
+        self._collapsed_steps = 0
         self.dt_mca = np.inf
         if self.mca is not None:
             # fixed for the run: C min(d/c_p, dt_rot) over all automata (PHYSICS.md 1.9)
@@ -268,7 +270,13 @@ class Simulation:
             self._fail_mca()
         self.dt_stable = float(red[0])
         if self.dt_stable < DT_COLLAPSE_FRACTION * self.dt_grid0:
-            self._fail_distortion(dt_local)
+            # a collapse that lasts: zones sheared into needles (a zone about to turn
+            # inside out is reported as inverted within these steps instead)
+            self._collapsed_steps += 1
+            if self._collapsed_steps >= DT_COLLAPSE_STEPS:
+                self._fail_distortion(dt_local)
+        else:
+            self._collapsed_steps = 0
         if self.recorder is not None and self.step % self.job.output.sensor_interval == 0:
             extra = self.friction.sample() if self.friction is not None else None
             self.recorder.record(self.t, self.step, self._sample(), extra)

@@ -35,6 +35,10 @@ def init():
             sys.stderr.write(f"[rank {_WORLD.rank}/{_WORLD.size}] uncaught exception, "
                              f"aborting all ranks:\n{msg}")
             sys.stderr.flush()
+            # give the launcher's output forwarding time to pass the message on before
+            # MPI_Abort tears every process down (on a loaded node it otherwise loses it)
+            import time
+            time.sleep(1.0)
             try:
                 MPI.COMM_WORLD.Abort(1)
             finally:
