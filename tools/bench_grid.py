@@ -15,11 +15,11 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchlib import print_table, run_case, time_steps  # noqa: E402
 
 JOB = """
 [time]
@@ -63,29 +63,10 @@ def worker(zones, steps, repeat):
         cols = part.start + np.arange(part.n_owned)
         part.nodes[own, :, L.N_VX] = 1e-2 * np.sin(2 * np.pi * cols / n)[:, None]
     sim.grid.exchange_halos()
-    sim.energy_interval = 10 ** 9       # diagnostics off: time the step itself
-    sim.advance()                       # warm-up: compile / load the numba cache
-    times = []
-    for _ in range(repeat):
-        world.barrier()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            sim.advance()
-        world.barrier()
-        times.append(time.perf_counter() - t0)
+    times = time_steps(sim, world, steps, repeat)
     if world.rank == 0:
         print(json.dumps({"zones": n * n, "steps": steps, "ranks": world.size,
                           "times": times}))
-
-
-def run_case(zones, ranks, repeat):
-    steps = max(5, int(2e7 / zones))
-    mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
-    cmd = [mpiexec if os.path.exists(mpiexec) else "mpiexec", "-n", str(ranks),
-           sys.executable, os.path.abspath(__file__), "--worker", "--zones", str(zones),
-           "--steps", str(steps), "--repeat", str(repeat)]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=1800)
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main():
@@ -99,20 +80,9 @@ def main():
     if args.worker:
         worker(int(args.zones[0]), args.steps, args.repeat)
         return
-    import numpy as np
-
-    print(f"{'zones':>9} {'ranks':>5} {'zone-steps/s/core (median)':>27} {'spread':>21} "
-          f"{'efficiency':>10}")
-    for zones in args.zones:
-        base = None
-        for ranks in args.ranks:
-            r = run_case(int(zones), ranks, args.repeat)
-            rates = np.array([r["zones"] * r["steps"] / t / ranks for t in r["times"]])
-            med = float(np.median(rates))
-            base = med if base is None else base
-            print(f"{r['zones']:>9d} {ranks:>5d} {med:>27.3e} "
-                  f"{rates.min():>10.3e}-{rates.max():.3e} {med / base:>10.0%}", flush=True)
-
+    print_table("zones", args.zones, args.ranks, args.repeat,
+                lambda n: max(5, int(2e7 / n)),
+                lambda n, r, rep, st: run_case(__file__, n, r, rep, st, ()))
 
 if __name__ == "__main__":
     main()

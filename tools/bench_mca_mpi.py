@@ -16,11 +16,11 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchlib import print_table, run_case, time_steps  # noqa: E402
 
 JOB = """
 [time]
@@ -60,29 +60,11 @@ def worker(zones, steps, repeat, packing="square"):
     rng = np.random.default_rng(world.rank)
     a["vx"][:k] = 1e-3 * rng.standard_normal(k)
     a["vy"][:k] = 1e-3 * rng.standard_normal(k)
-    sim.energy_interval = 10 ** 9       # diagnostics off: time the step itself
-    sim.advance()                       # warm-up: compile / load the numba cache
-    times = []
-    for _ in range(repeat):
-        world.barrier()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            sim.advance()
-        world.barrier()
-        times.append(time.perf_counter() - t0)
+    times = time_steps(sim, world, steps, repeat)
+    count = sim.automaton_count()       # collective: every rank
     if world.rank == 0:
-        print(json.dumps({"zones": sim.automaton_count(), "steps": steps,
+        print(json.dumps({"zones": count, "steps": steps,
                           "ranks": world.size, "times": times}))
-
-
-def run_case(zones, ranks, repeat, packing):
-    steps = max(5, int(1e7 / zones))
-    mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
-    cmd = [mpiexec if os.path.exists(mpiexec) else "mpiexec", "-n", str(ranks),
-           sys.executable, os.path.abspath(__file__), "--worker", "--zones", str(zones),
-           "--steps", str(steps), "--repeat", str(repeat), "--packing", packing]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=1800)
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main():
@@ -97,20 +79,9 @@ def main():
     if args.worker:
         worker(int(args.zones[0]), args.steps, args.repeat, args.packing)
         return
-    import numpy as np
-
-    print(f"{'automata':>9} {'ranks':>5} {'autom.-steps/s/core (median)':>27} {'spread':>21} "
-          f"{'efficiency':>10}")
-    for zones in args.zones:
-        base = None
-        for ranks in args.ranks:
-            r = run_case(int(zones), ranks, args.repeat, args.packing)
-            rates = np.array([r["zones"] * r["steps"] / t / ranks for t in r["times"]])
-            med = float(np.median(rates))
-            base = med if base is None else base
-            print(f"{r['zones']:>9d} {ranks:>5d} {med:>27.3e} "
-                  f"{rates.min():>10.3e}-{rates.max():.3e} {med / base:>10.0%}", flush=True)
-
+    print_table("automata", args.zones, args.ranks, args.repeat,
+                lambda n: max(5, int(1e7 / n)),
+                lambda n, r, rep, st: run_case(__file__, n, r, rep, st, ("--packing", args.packing)))
 
 if __name__ == "__main__":
     main()
