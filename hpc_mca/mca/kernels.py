@@ -824,6 +824,11 @@ def _force_integrate_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij,
     (serial driver only: every automaton has a row). The per-automaton arithmetic and the
     order of the kinetic-energy sum are those of the three kernels, so the results are
     bitwise identical. Returns the kinetic energy; md2[0] <- max |R - R_b|^2 after the step.
+
+    The force loop repeats force_kernel's on purpose: factoring it into an @njit helper
+    taking the arrays made the step ~30x slower (array reference counting on every call),
+    so the two copies are kept in step by tests/mca/test_mca_determinism.py (step() vs
+    run() bitwise).
     """
     n = row_ptr.shape[0] - 1
     ke = 0.0
