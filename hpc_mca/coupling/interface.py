@@ -13,6 +13,7 @@ the automata are redistributed or grid columns change hands.
 """
 import numpy as np
 
+from hpc_mca.coupling.kernels import drive_kernel, gather_forces_kernel
 from hpc_mca.grid import layout as L
 
 
@@ -94,8 +95,10 @@ class Coupling:
             xi = t["xi"][sel]
             rli = np.array([_local_col_or_fail(gpart, g.wrap(int(c))) if x > 0 else -1
                             for c, x in zip(t["rc"][sel], xi)])
-            drive.append((ai, lli, t["lr"][sel], t["lc"][sel], rli, t["rr"][sel],
-                          t["rc"][sel], xi))
+            drive.append(tuple(np.ascontiguousarray(v, dtype=dt) for v, dt in (
+                (ai, np.int64), (lli, np.int64), (t["lr"][sel], np.int64),
+                (t["lc"][sel], np.int64), (rli, np.int64), (t["rr"][sel], np.int64),
+                (t["rc"][sel], np.int64), (xi, np.float64))))
         # force gather: owned interface nodes, contributions in (node, gid) order
         part, cols, rows, w, who = self._node_entries()
         gather = []
@@ -118,8 +121,10 @@ class Coupling:
                 arr = np.array(ent, dtype=float)
                 li_, row_ = arr[:, 0].astype(np.int64), arr[:, 1].astype(np.int64)
                 nodes_u = np.unique(np.stack([li_, row_], axis=1), axis=0)
-                gather.append((li_, row_, arr[:, 3].astype(np.int64), arr[:, 4],
-                               nodes_u[:, 0], nodes_u[:, 1]))
+                gather.append((li_, row_, arr[:, 3].astype(np.int64),
+                               np.ascontiguousarray(arr[:, 4]),
+                               np.ascontiguousarray(nodes_u[:, 0]),
+                               np.ascontiguousarray(nodes_u[:, 1])))
             else:
                 gather.append(None)
         self._m = (drive, gather)
@@ -138,25 +143,9 @@ class Coupling:
         for p, entry in enumerate(drive):
             if entry is None:
                 continue
-            ai, lli, lr, lc, rli, rr, rc, xi = entry
             g = solver.parts[p].geom
-            nodes = solver.parts[p].nodes
-            xl = g.x0 + lc * g.h + nodes[lli, lr, L.N_DX]
-            yl = g.y0 + lr * g.h + nodes[lli, lr, L.N_DY]
-            vxl = nodes[lli, lr, L.N_VX]
-            vyl = nodes[lli, lr, L.N_VY]
-            has_r = rli >= 0
-            rl = np.where(has_r, rli, lli)
-            xr = g.x0 + rc * g.h + nodes[rl, rr, L.N_DX]
-            yr = g.y0 + rr * g.h + nodes[rl, rr, L.N_DY]
-            vxr = nodes[rl, rr, L.N_VX]
-            vyr = nodes[rl, rr, L.N_VY]
-            w = 1.0 - xi
-            a["x"][ai] = np.where(has_r, w * xl + xi * xr, xl)
-            a["y"][ai] = np.where(has_r, w * yl + xi * yr, yl)
-            a["vx"][ai] = np.where(has_r, w * vxl + xi * vxr, vxl)
-            a["vy"][ai] = np.where(has_r, w * vyl + xi * vyr, vyl)
-            ke += 0.5 * float(np.sum(a["mass"][ai] * (a["vx"][ai] ** 2 + a["vy"][ai] ** 2)))
+            ke += drive_kernel(solver.parts[p].nodes, g.x0, g.y0, g.h, *entry, a["x"], a["y"],
+                               a["vx"], a["vy"], a["mass"])
         return ke
 
     def forces_to_nodes(self, solver, mca):
@@ -165,17 +154,15 @@ class Coupling:
         a = mca.sys.a
         for p, entry in enumerate(gather):
             part = solver.parts[p]
-            part.fcpl[...] = 0.0
-            part.fcpl_ext[...] = 0.0
             if entry is None:
+                part.fcpl[...] = 0.0
+                part.fcpl_ext[...] = 0.0
                 continue
             li, row, ai, w, _, _ = entry
             # internal part (pair forces) and external part (tractions on the coupled
             # automata), so the grid counts the work of the second as external work
-            np.add.at(part.fcpl, (li, row, 0), w * (a["fx"][ai] - a["fx_ext"][ai]))
-            np.add.at(part.fcpl, (li, row, 1), w * (a["fy"][ai] - a["fy_ext"][ai]))
-            np.add.at(part.fcpl_ext, (li, row, 0), w * a["fx_ext"][ai])
-            np.add.at(part.fcpl_ext, (li, row, 1), w * a["fy_ext"][ai])
+            gather_forces_kernel(li, row, ai, w, a["fx"], a["fy"], a["fx_ext"], a["fy_ext"],
+                                 part.fcpl, part.fcpl_ext)
 
     def interface_nodes(self, solver, mca, p):
         """(local column, row) arrays of part p's owned interface nodes, or None."""

@@ -391,3 +391,32 @@ def stable_dt_kernel(zones, mats, h):
             if lz / c < dt_min:
                 dt_min = lz / c
     return dt_min
+
+
+@njit(cache=True)
+def load_interface_nodes_kernel(li, row, fext, fcpl, fcpl_ext, nodes, zero_fext, v_old):
+    """Before the node update: fext[node] (+)= fcpl + fcpl_ext on the interface nodes
+    (``zero_fext``: there is no other external force there); v_old (n, 2) gets their
+    velocities at t^{n-1/2}."""
+    for e in range(li.shape[0]):
+        c = li[e]
+        r = row[e]
+        for d in range(2):
+            if zero_fext:
+                fext[c, r, d] = 0.0
+            fext[c, r, d] += fcpl[c, r, d] + fcpl_ext[c, r, d]
+            v_old[e, d] = nodes[c, r, N_VX + d]
+
+
+@njit(cache=True)
+def unload_interface_nodes_kernel(li, row, fext, fcpl, fcpl_ext, nodes, v_old, dt_v):
+    """After the node update: remove the coupling force from fext again and return the
+    work of its internal part over the step, dt_v sum F_cpl . (V_old + V_new)/2, J/m."""
+    work = 0.0
+    for e in range(li.shape[0]):
+        c = li[e]
+        r = row[e]
+        for d in range(2):
+            work += fcpl[c, r, d] * 0.5 * (v_old[e, d] + nodes[c, r, N_VX + d])
+            fext[c, r, d] -= fcpl[c, r, d] + fcpl_ext[c, r, d]
+    return dt_v * work

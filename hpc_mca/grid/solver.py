@@ -8,7 +8,8 @@ import numpy as np
 from hpc_mca.grid import layout as L
 from hpc_mca.grid.boundary import BoundarySet
 from hpc_mca.grid.kernels import (
-    node_update_kernel, stable_dt_kernel, zone_energy_kernel, zone_update_kernel,
+    load_interface_nodes_kernel, node_update_kernel, stable_dt_kernel,
+    unload_interface_nodes_kernel, zone_energy_kernel, zone_update_kernel,
 )
 from hpc_mca.grid.part import GridPart
 from hpc_mca.parallel.decomposition import column_ranges, owner_of
@@ -140,16 +141,14 @@ class GridSolver:
                 # the MCA force on interface nodes is internal to the body: add it to the
                 # node forces but keep its work out of the external work
                 li, row = cpl
-                if not bc.has_tractions:
-                    part.fext[li, row] = 0.0
-                part.fext[li, row] += part.fcpl[li, row] + part.fcpl_ext[li, row]
-                v_old = part.nodes[li, row, 2:4].copy()
+                v_old = np.empty((li.shape[0], 2))
+                load_interface_nodes_kernel(li, row, part.fext, part.fcpl, part.fcpl_ext,
+                                            part.nodes, not bc.has_tractions, v_old)
             k, w = node_update_kernel(part.nodes, part.zones, part.fext, part.bc_flag,
                                       part.bc_val, 1, 1 + part.n_owned, dt_v, dt_x)
             if cpl is not None:
-                v_new = part.nodes[li, row, 2:4]
-                w -= dt_v * float(np.sum(part.fcpl[li, row] * 0.5 * (v_old + v_new)))
-                part.fext[li, row] -= part.fcpl[li, row] + part.fcpl_ext[li, row]
+                w -= unload_interface_nodes_kernel(li, row, part.fext, part.fcpl,
+                                                   part.fcpl_ext, part.nodes, v_old, dt_v)
             ke += k
             work += w
         return ke, work
