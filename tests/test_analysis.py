@@ -17,7 +17,8 @@ pytest.importorskip("pywt")
 netCDF4 = pytest.importorskip("netCDF4")
 
 from hpc_mca.analysis import open_run                                      # noqa: E402
-from hpc_mca.analysis.friction import friction_statistics, plot_friction   # noqa: E402
+from hpc_mca.analysis.friction import (batch_means_stderr, friction_statistics,  # noqa: E402
+                                      plot_friction)
 from hpc_mca.analysis.report import analyze_run                            # noqa: E402
 from hpc_mca.analysis.spectra import (GHZ, cwt_scalogram, detrend_window,  # noqa: E402
                                       expected_frequencies, find_peaks_labelled,
@@ -263,6 +264,8 @@ def test_friction_statistics_known_mean(friction_run):
     assert st["mu_mean"] == pytest.approx(0.3, abs=4 * 0.01 / math.sqrt(n) + 2e-4)
     assert st["mu_std"] == pytest.approx(math.hypot(0.05 / math.sqrt(2), 0.01), rel=0.05)
     assert st["mu_max"] < 0.4 and st["mu_min"] > 0.2
+    # 5.7 ns kept < 4 roughness periods (lambda_r / V = 5 ns): no error estimate
+    assert st["n_batches"] < 4 and math.isnan(st["mu_stderr"])
     assert st["normal_force_mean"] == pytest.approx(60.0)
     assert st["friction_force_mean"] == pytest.approx(0.3 * 60.0, rel=2e-3)
     assert st["qfl_thickness_mean"] == pytest.approx(2.0e-9, rel=0.1)
@@ -272,6 +275,27 @@ def test_friction_statistics_known_mean(friction_run):
     assert st["sliding_distance"] == pytest.approx(5.0 * (t_end - 0.5e-9), rel=1e-4)
     assert st["sliding_velocity"] == 5.0
     assert len(plot_friction(ds).axes) == 2
+
+
+def test_batch_means_stderr_periodic_and_noise():
+    # mu = 0.1 (1 + 0.5 sin(2 pi t / P)) + white noise of std 0.05 on the friction force:
+    # batches of whole periods see only the noise, so SE = std(batch mean) / sqrt(nb) with
+    # std(batch mean) = 0.05 / sqrt(samples per batch) (normal force fixed at 1)
+    rng = np.random.default_rng(3)
+    period = 2.5e-9
+    t = np.arange(400_000) * 1e-13                      # 40 ns = 16 periods
+    fn = np.ones(t.size)
+    ft = 0.1 * (1 + 0.5 * np.sin(2 * np.pi * t / period)) + 0.05 * rng.standard_normal(t.size)
+    se, nb = batch_means_stderr(t, ft, fn, period)
+    assert nb == 16
+    expect = 0.05 / math.sqrt(t.size / nb) / math.sqrt(nb)
+    # sample std of 16 batch means: relative scatter 1/sqrt(2 (nb-1)) = 18 %; allow 3 sigma
+    assert se == pytest.approx(expect, rel=0.55)
+    # batches that cut the period leave the modulation in: the naive 10-batch error is larger
+    se10, nb10 = batch_means_stderr(t[:-12_000], ft[:-12_000], fn[:-12_000], None)
+    assert nb10 == 10 and se10 > 3 * expect
+    # too short for 4 whole periods: no estimate
+    assert math.isnan(batch_means_stderr(t[:80_000], ft[:80_000], fn[:80_000], period)[0])
 
 
 def _not_blank(path):

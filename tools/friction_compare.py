@@ -2,136 +2,298 @@
 """Model no more than the scene needs: the contact spot as hybrid (grid bodies, automata only
 in the contact layer) against the same contact spot all in automata.
 
-    python tools/friction_compare.py [--time 3e-9] [--out friction_compare]
+    python tools/friction_compare.py [--scene full|short] [--time 1e-7] [--phases 0 1.5]
+                                     [--out docs/friction_compare]
 
-Three variants of the short contact spot (hpc_mca/jobs/default.toml, 105 nm wide): the bodies
-on a grid of h = d (N = 1) or h = 3d (N = 3, coarser away from the contact), or in automata
-like the layer. Same materials, contact surface, loads and sensors; the friction force is the
-force across the contact surface (tests/test_friction.py), so the measure is the same in all
-three. Reported: mean friction coefficient (ratio of the mean forces after the running-in),
-main spectral peak of the probe's v_x and v_y, automata / zones, steps, wall time; CSV + PNG.
+Variants of one contact spot (materials, contact rules, loads and sensors of
+jobs/friction.toml; ``--scene full`` is close to its geometry, 225 x 165 nm, ``short`` to the
+README job's, 75 x 90 nm):
+
+* ``all_mca``  : the bodies are automata like the contact layer;
+* ``hybrid_N1``: the bodies are Wilkins grid with h = d;
+* ``hybrid_N3``: the bodies are grid with h = 3d (coarser away from the contact).
+
+The friction force is the force across the contact surface (tests/test_friction.py), so the
+measure is the same in all. Per run: mean friction coefficient (ratio of the mean forces after
+the first quarter, with its batch-means standard error over whole roughness periods), main
+spectral peaks of the probe's v_x and v_y (Welch), automata / zones, steps/s and wall time.
+A chaotic stick-slip record gives a mean that depends on the realisation beyond its batch
+error, so each variant runs for each roughness ``--phases`` value (independent realisations
+of the same statistics); the comparison uses the mean over the phases and the scatter between
+them. Writes OUT.csv (one row per run) and OUT.png.
 """
 import argparse
 import csv
 import os
-import re
 import subprocess
 import sys
 import time
+
+import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 D = 2.5e-9
+VARIANTS = ("all_mca", "hybrid_N1", "hybrid_N3")
+F_BAND = (3e9, 1e11)   # Hz: body modes; above ~0.3 THz the automata's lattice modes
+COMB = 4e9             # Hz: smoothing width of the envelope (two washboard lines)
+# (width, lower body, contact layer, upper body), m: multiples of 3d so that h = 3d fits,
+# widths whole roughness wavelengths (25 nm) so that the surface is periodic
+SCENES = {"full": (2.25e-7, 1.05e-7, 1.5e-8, 4.5e-8),
+          "short": (7.5e-8, 5.25e-8, 1.5e-8, 2.25e-8)}
+
+MATERIALS = """
+[[materials]]
+name = "steel"
+density = 7800.0
+young = 210e9
+poisson = 0.3
+yield_stress = 1.0e9
+hardening = 2.0e9
+
+[[materials]]
+name = "steel_surface"
+density = 7800.0
+young = 210e9
+poisson = 0.3
+yield_stress = 0.6e9
+hardening = 1.0e9
+fracture = "stress_intensity"
+critical_stress_intensity = 0.9e9
+friction = 0.3
+bondable = true
+bond_stress = 1.0e9
+weld_factor = 0.5
+"""
 
 
-def variant(kind, end):
-    """Job text: kind = 'hybrid_N1', 'hybrid_N3' or 'all_mca'."""
-    with open(os.path.join(ROOT, "hpc_mca", "jobs", "default.toml")) as f:
-        text = f.read()
-    text = text.replace("end = 3.0e-9", f"end = {end!r}")
-    text = text.replace('name = "default_friction_short"', f'name = "friction_{kind}"')
-    text = text.replace("x = [0.0, 1.0e-7]", "x = [0.0, 1.05e-7]")
-    text = text.replace("y = [0.0, 5.0e-8]", "y = [0.0, 5.25e-8]")
-    text = text.replace("y = [5.0e-8, 6.5e-8]", "y = [5.25e-8, 6.75e-8]")
-    text = text.replace("contact = { y = 5.75e-8,", "contact = { y = 6.0e-8,")
-    text = text.replace("y = [6.5e-8, 9.0e-8]", "y = [6.75e-8, 9.0e-8]")
-    h = 3 * D if kind == "hybrid_N3" else D
-    blocks = re.findall(r"\[\[blocks\]\].*?(?=\n\[\[|\n\[grid\])", text, flags=re.S)
-    lower, layer, upper = blocks
+def _block(name, kind, y0, y1, width, cell, extra=""):
+    packing = 'packing = "square"\n' if kind == "mca" else ""
+    return (f'[[blocks]]\nname = "{name}"\nkind = "{kind}"\n{packing}material = "steel"\n'
+            f"x = [0.0, {width!r}]\ny = [{y0!r}, {y1!r}]\ncell = {cell!r}\n{extra}\n")
+
+
+def variant(kind, end, scene="short", phase=0.0, absorber=None):
+    """Job text of one variant: kind in VARIANTS; end, s; phase of the roughness, rad;
+    absorber: (thickness as a fraction of the lower body, rate 1/s) of a damping layer along
+    the fixed bottom, or None."""
+    width, h_lo, h_layer, h_up = SCENES[scene]
+    y_c = h_lo + 0.5 * h_layer
+    y_top = h_lo + h_layer + h_up
+    contact = (f'contact = {{ y = {y_c!r}, amplitude = 1.0e-9, wavelength = 2.5e-8, '
+               f'phase = {phase!r}, material = "steel_surface", layer = 3.0e-9 }}\n')
+    text = (f'[job]\nname = "friction_{kind}"\ndescription = "contact spot, {kind}, '
+            f'{scene} scene"\n\n[time]\nend = {end!r}\ncourant = 0.5\n\n[domain]\n'
+            f"periodic_x = true\n{MATERIALS}\n")
     if kind == "all_mca":
-        merged = layer.replace("y = [5.25e-8, 6.75e-8]", "y = [0.0, 9.0e-8]")
-        text = text.replace(lower + "\n", "").replace(upper + "\n", "").replace(layer, merged)
+        text += _block("bodies_and_layer", "mca", 0.0, y_top, width, D, contact)
     else:
-        text = text.replace(lower, lower.replace("cell = 2.5e-9", f"cell = {h!r}"))
-        text = text.replace(upper, upper.replace("cell = 2.5e-9", f"cell = {h!r}"))
-    return text
+        h = 3 * D if kind == "hybrid_N3" else D
+        text += _block("lower_body", "grid", 0.0, h_lo, width, h)
+        text += _block("contact_layer", "mca", h_lo, h_lo + h_layer, width, D, contact)
+        text += _block("upper_body", "grid", h_lo + h_layer, y_top, width, h)
+    text += ("[grid]\nviscosity_linear = 0.1\nviscosity_quadratic = 1.0\nhourglass = 0.05\n\n"
+             '[[boundaries]]\nside = "bottom"\ntype = "fixed"\n\n'
+             '[[boundaries]]\nside = "top"\ntype = "velocity"\n'
+             'vx = { type = "ramp", value = 10.0, rise = 2.0e-10 }\n\n'
+             '[[boundaries]]\nside = "top"\ntype = "traction"\n'
+             'ty = { type = "ramp", value = -5.0e8, rise = 2.0e-10 }\n\n')
+    if absorber is not None:
+        frac, rate = absorber
+        text += (f'[[absorbers]]\nside = "bottom"\nthickness = {frac * h_lo!r}\n'
+                 f"rate = {rate!r}\n\n")
+    for name, y in (("probe", 0.5 * h_lo), ("probe_near_contact", h_lo - 2 * D),
+                    ("upper", y_top - 0.5 * h_up)):
+        text += f'[[sensors]]\nname = "{name}"\nx = {0.5 * width!r}\ny = {y!r}\n\n'
+    return text + "[output]\nsensor_interval = 2\n"
 
 
-def run(kind, end, workdir):
-    job = os.path.join(workdir, f"{kind}.toml")
+def run(kind, end, workdir, scene, phase, absorber):
+    tag = f"{kind}_p{phase:g}"
+    job = os.path.join(workdir, f"{tag}.toml")
     with open(job, "w") as f:
-        f.write(variant(kind, end))
-    out = os.path.join(workdir, kind)
+        f.write(variant(kind, end, scene, phase, absorber))
+    out = os.path.join(workdir, tag)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
                           "--overwrite"], capture_output=True, text=True,
                          env=dict(os.environ, PYTHONPATH=ROOT))
     wall = time.perf_counter() - t0
     if res.returncode != 0:
-        raise RuntimeError(f"{kind}: {res.stderr.strip()}")
+        raise RuntimeError(f"{tag}: {res.stderr.strip()}")
     return out, wall
 
 
-def measure(out, discard=0.3):
+def envelope_peak(psd, width=COMB, band=None):
+    """Frequency (Hz) of the maximum of the PSD smoothed over ``width`` Hz, refined by a
+    parabola through the three points around it, inside ``band`` (Hz).
+
+    Sliding one square lattice over another at V makes a comb of lines at multiples of
+    V/(2d) (2 GHz here: the washboard of the automata); which line is strongest depends on
+    small changes of the modal envelope, so the strongest line alone is a poor measure of
+    the bodies' resonance. Smoothing over one comb spacing leaves the envelope."""
+    band = band or F_BAND
+    f = np.asarray(psd["frequency"].values, dtype=float)
+    p = np.asarray(psd.values, dtype=float)
+    df = f[1] - f[0]
+    w = max(1, int(round(width / df)))
+    sm = np.convolve(p, np.ones(w) / w, mode="same")
+    idx = np.flatnonzero((f >= band[0]) & (f <= band[1]))
+    k = idx[np.argmax(sm[idx])]
+    if 0 < k < len(f) - 1:
+        a, b, c = np.log(sm[k - 1:k + 2])
+        den = a - 2 * b + c
+        if den < 0:
+            return float(f[k] + 0.5 * df * (a - c) / den)
+    return float(f[k])
+
+
+def measure(out, discard=0.25):
+    """Friction statistics and probe peaks of one run directory (dict)."""
     import json
 
-    import numpy as np
-
     from hpc_mca.analysis import open_run
+    from hpc_mca.analysis.friction import friction_statistics
     from hpc_mca.analysis.spectra import find_peaks_labelled, welch_psd
 
-    r = open_run(out)
-    ds = r.sensors
+    ds = open_run(out).sensors
+    st = friction_statistics(ds, discard=discard)
     t = ds.time.values
-    keep = t > t[0] + discard * (t[-1] - t[0])
-    ft = float(np.mean(ds.friction_force.values[keep]))
-    fn = float(np.mean(ds.normal_force.values[keep]))
-    peaks = {}
+    late = ds.isel(time=np.flatnonzero(t >= t[0] + discard * (t[-1] - t[0])))
+    peaks, env = {}, {}
     for comp in ("vx", "vy"):
-        psd = welch_psd(ds[comp].sel(sensor="probe"))
-        found = find_peaks_labelled(psd, n=1)
+        psd = welch_psd(late[comp].sel(sensor="probe"))
+        found = find_peaks_labelled(psd, n=1, fmin=F_BAND[0], fmax=F_BAND[1])
         peaks[comp] = found[0][0] if found else float("nan")
+        env[comp] = envelope_peak(psd)
     with open(os.path.join(out, "summary.json")) as f:
         s = json.load(f)
-    return {"mu": ft / fn, "friction_force": ft, "normal_force": fn,
+    return {"mu": st["mu_ratio_of_means"], "mu_stderr": st["mu_stderr"],
+            "friction_force": st["friction_force_mean"],
+            "normal_force": st["normal_force_mean"],
+            "qfl_nm": st["qfl_thickness_mean"] / 1e-9,
             "peak_vx_GHz": peaks["vx"] / 1e9, "peak_vy_GHz": peaks["vy"] / 1e9,
+            "envelope_vx_GHz": env["vx"] / 1e9, "envelope_vy_GHz": env["vy"] / 1e9,
             "automata": s["automata"], "zones": s["zones"], "steps": s["steps"]}
+
+
+def summarise(rows):
+    """Per variant: mean over phases of mu and peaks, phase scatter (std) and cost."""
+    out = {}
+    for kind in dict.fromkeys(r["variant"] for r in rows):
+        sel = [r for r in rows if r["variant"] == kind]
+        mus = np.array([r["mu"] for r in sel])
+        out[kind] = {
+            "mu": float(mus.mean()),
+            "mu_scatter": float(mus.std(ddof=1)) if len(sel) > 1 else float("nan"),
+            "mu_sem": (float(mus.std(ddof=1) / np.sqrt(len(sel))) if len(sel) > 1
+                       else float(sel[0]["mu_stderr"])),
+            "peak_vx_GHz": float(np.mean([r["peak_vx_GHz"] for r in sel])),
+            "peak_vy_GHz": float(np.mean([r["peak_vy_GHz"] for r in sel])),
+            "envelope_vx_GHz": float(np.mean([r["envelope_vx_GHz"] for r in sel])),
+            "envelope_vy_GHz": float(np.mean([r["envelope_vy_GHz"] for r in sel])),
+            "steps_per_s": float(np.mean([r["steps"] / r["wall_s"] for r in sel])),
+            "wall_s": float(np.mean([r["wall_s"] for r in sel])),
+            "automata": sel[0]["automata"], "zones": sel[0]["zones"]}
+    return out
+
+
+def chart(summary, path, title):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 3.4))
+    FigureCanvasAgg(fig)
+    names = list(summary)
+    colors = ["tab:gray", "tab:blue", "tab:green"][:len(names)]
+    panels = (("mu", "mu_sem", "friction coefficient (± s.e.)"),
+              ("envelope_vx_GHz", None, "probe v_x spectral peak (GHz)"),
+              ("envelope_vy_GHz", None, "probe v_y spectral peak (GHz)"),
+              ("wall_s", None, "wall time per run (s, 1 core)"))
+    for k, (key, err, label) in enumerate(panels):
+        ax = fig.add_subplot(1, 4, k + 1)
+        vals = [summary[n][key] for n in names]
+        ax.bar(names, vals, color=colors,
+               yerr=[summary[n][err] for n in names] if err else None, capsize=4)
+        ref = summary[names[0]][key]
+        for i, v in enumerate(vals[1:], start=1):
+            ax.text(i, v, f"{v / ref - 1:+.1%}" if key != "wall_s" else f"x{ref / v:.1f}",
+                    ha="center", va="bottom", fontsize=7)
+        ax.set_title(label, fontsize=8)
+        ax.tick_params(axis="x", labelsize=7, rotation=20)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--time", type=float, default=3e-9, help="simulated time, s")
+    ap.add_argument("--scene", choices=sorted(SCENES), default="full")
+    ap.add_argument("--time", type=float, default=1e-7, help="simulated time per run, s")
+    ap.add_argument("--phases", type=float, nargs="+", default=[0.0, 1.5],
+                    help="roughness phases (rad): one independent run per phase")
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
     ap.add_argument("--out", default="friction_compare")
+    ap.add_argument("--reuse", action="store_true",
+                    help="measure existing run directories instead of running")
+    ap.add_argument("--absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
+                    default=None, help="damping layer along the fixed bottom: thickness as "
+                    "a fraction of the lower body, rate (1/s)")
     args = ap.parse_args()
+    absorber = tuple(args.absorber) if args.absorber else None
     workdir = os.path.abspath(args.out + "_runs")
     os.makedirs(workdir, exist_ok=True)
     rows = []
-    for kind in ("all_mca", "hybrid_N1", "hybrid_N3"):
-        out, wall = run(kind, args.time, workdir)
-        m = measure(out)
-        m.update(variant=kind, wall_s=wall)
-        rows.append(m)
-        print(f"{kind:10s} mu = {m['mu']:.3f}  peaks vx {m['peak_vx_GHz']:.1f} GHz, vy "
-              f"{m['peak_vy_GHz']:.1f} GHz  {m['automata']} automata + {m['zones']} zones, "
-              f"{m['steps']} steps, {wall:.1f} s", flush=True)
-    ref = rows[0]
-    for r in rows[1:]:
-        print(f"{r['variant']} vs all-MCA: mu {r['mu'] / ref['mu'] - 1:+.1%}, peak vy "
-              f"{r['peak_vy_GHz'] / ref['peak_vy_GHz'] - 1:+.1%}, cost x{ref['wall_s'] / r['wall_s']:.2f} "
-              "cheaper")
+    for phase in args.phases:
+        for kind in args.variants:
+            tag = f"{kind}_p{phase:g}"
+            if args.reuse and os.path.exists(os.path.join(workdir, tag, "summary.json")):
+                out, wall = os.path.join(workdir, tag), float("nan")
+                prev = [r for r in _read_csv(args.out + ".csv") if r.get("run") == tag]
+                if prev:
+                    wall = float(prev[0]["wall_s"])
+            else:
+                out, wall = run(kind, args.time, workdir, args.scene, phase, absorber)
+            m = measure(out)
+            m.update(variant=kind, phase=phase, run=tag, wall_s=wall)
+            rows.append(m)
+            print(f"{tag:14s} mu = {m['mu']:.4f} ± {m['mu_stderr']:.4f}  peaks vx "
+                  f"{m['peak_vx_GHz']:.2f} GHz, vy {m['peak_vy_GHz']:.2f} GHz (envelope "
+                  f"{m['envelope_vx_GHz']:.2f} / {m['envelope_vy_GHz']:.2f})  QFL "
+                  f"{m['qfl_nm']:.2f} nm  {m['automata']} automata + {m['zones']} zones, "
+                  f"{m['steps']} steps, {wall:.1f} s", flush=True)
     with open(args.out + ".csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+    summary = summarise(rows)
+    ref = summary[args.variants[0]]
+    for kind, s in summary.items():
+        print(f"{kind:10s} mu = {s['mu']:.4f} (s.e. {s['mu_sem']:.4f}, phase scatter "
+              f"{s['mu_scatter']:.4f})  envelope peaks {s['envelope_vx_GHz']:.2f} / "
+              f"{s['envelope_vy_GHz']:.2f} "
+              f"GHz  {s['steps_per_s']:.0f} steps/s", end="")
+        if kind != args.variants[0]:
+            print(f"  vs {args.variants[0]}: mu {s['mu'] / ref['mu'] - 1:+.1%}, peaks "
+                  f"{s['envelope_vx_GHz'] / ref['envelope_vx_GHz'] - 1:+.1%} / "
+                  f"{s['envelope_vy_GHz'] / ref['envelope_vy_GHz'] - 1:+.1%}, "
+                  f"x{ref['wall_s'] / s['wall_s']:.2f} cheaper", end="")
+        print()
     try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
+        chart(summary, args.out + ".png",
+              f"contact spot, {args.scene} scene, {args.time * 1e9:g} ns x "
+              f"{len(args.phases)} roughness phases per variant")
     except ImportError:
         return
-    fig = Figure(figsize=(9, 3.2))
-    FigureCanvasAgg(fig)
-    names = [r["variant"] for r in rows]
-    for k, (key, label) in enumerate((("mu", "friction coefficient"),
-                                      ("peak_vy_GHz", "probe v_y main peak (GHz)"),
-                                      ("wall_s", "wall time (s)"))):
-        ax = fig.add_subplot(1, 3, k + 1)
-        ax.bar(names, [r[key] for r in rows], color=["tab:gray", "tab:blue", "tab:green"])
-        ax.set_title(label, fontsize=9)
-        ax.tick_params(axis="x", labelsize=7)
-    fig.tight_layout()
-    fig.savefig(args.out + ".png", dpi=110)
     print(f"wrote {args.out}.csv, {args.out}.png")
+
+
+def _read_csv(path):
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
 
 
 if __name__ == "__main__":

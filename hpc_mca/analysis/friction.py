@@ -20,8 +20,8 @@ import numpy as np
 FRICTION_VARIABLES = ("friction_force", "normal_force", "friction_coefficient",
                       "qfl_thickness")
 
-__all__ = ["FRICTION_VARIABLES", "has_friction", "friction_statistics", "sliding_distance",
-           "plot_friction"]
+__all__ = ["FRICTION_VARIABLES", "has_friction", "friction_statistics", "batch_means_stderr",
+           "sliding_distance", "plot_friction"]
 
 
 def has_friction(ds):
@@ -76,6 +76,33 @@ def _stats(x):
     return float(x.mean()), float(x.std()), float(x.min()), float(x.max())
 
 
+def batch_means_stderr(t, ft, fn, period=None, min_batches=4):
+    """Standard error of mu = mean(ft)/mean(fn) by batch means, and the batch count.
+
+    The friction force of a rough contact is modulated at the roughness period lambda_r/V
+    and rings at the stack's eigenfrequencies, so samples are strongly correlated; batches
+    of whole periods (``period``, s) remove the modulation from the batch-to-batch scatter.
+    The batch length is the smallest multiple of ``period`` that gives at most 20 batches
+    (without a period: 10 equal batches). (NaN, n) if fewer than ``min_batches`` fit.
+    """
+    t = np.asarray(t, dtype=float)
+    # each sample stands for one sampling interval: n samples cover n intervals
+    span = (t[-1] - t[0]) * t.size / (t.size - 1) if t.size > 1 else 0.0
+    if period is not None and np.isfinite(period) and period > 0:
+        length = period * max(1, math.ceil(span / (20 * period)))
+        n = int(span // length)
+    else:
+        n = 10
+        length = span / n if span > 0 else 0.0
+    if n < min_batches or length <= 0:
+        return math.nan, n
+    k = ((t - t[0]) // length).astype(np.int64)
+    keep = k < n
+    mus = np.array([ft[keep & (k == b)].mean() / fn[keep & (k == b)].mean()
+                    for b in range(n)])
+    return float(mus.std(ddof=1) / math.sqrt(n)), n
+
+
 def friction_statistics(ds, discard=0.3, job=None):
     """Statistics of the friction records after the running-in, as a dict of floats.
 
@@ -109,6 +136,20 @@ def friction_statistics(ds, discard=0.3, job=None):
     fn = out["normal_force_mean"]
     out["mu_ratio_of_means"] = (out["friction_force_mean"] / fn
                                 if np.isfinite(fn) and fn != 0 else math.nan)
+    text = _job_text(ds, job)
+    out["mu_stderr"], out["n_batches"] = math.nan, 0
+    if "friction_force" in ds and "normal_force" in ds:
+        period = None
+        if text:
+            from hpc_mca.analysis.spectra import job_parameters
+            try:
+                jp = job_parameters(text)
+                period = float(jp["wavelength"]) / float(jp["V"])
+            except Exception:
+                period = None
+        out["mu_stderr"], out["n_batches"] = batch_means_stderr(
+            t[keep], np.asarray(ds["friction_force"].values, dtype=float)[keep],
+            np.asarray(ds["normal_force"].values, dtype=float)[keep], period)
     if "qfl_thickness" in ds:
         q = np.asarray(ds["qfl_thickness"].values, dtype=float)[keep]
         ok = np.isfinite(q)
@@ -117,7 +158,6 @@ def friction_statistics(ds, discard=0.3, job=None):
     else:
         out["qfl_thickness_mean"] = math.nan
         out["qfl_fraction"] = math.nan
-    text = _job_text(ds, job)
     out["sliding_velocity"] = math.nan
     out["sliding_distance"] = out["sliding_distance_kept"] = math.nan
     if text:

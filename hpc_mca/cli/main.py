@@ -57,6 +57,13 @@ def _parser():
     an.add_argument("--discard", type=float, default=0.3,
                     help="running-in fraction left out of the friction statistics")
     an.add_argument("--unit", default="GHz", help="frequency unit of the plots (or 'auto')")
+    cm = sub.add_parser("compare", help="spectra and friction records of several runs of one "
+                                        "contact spot side by side (PNG, CSV, MD)")
+    cm.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="two or more run directories")
+    cm.add_argument("--out", default="compare", help="where to write (default ./compare)")
+    cm.add_argument("--sensor", default="probe", help="sensor whose spectra are compared")
+    cm.add_argument("--discard", type=float, default=0.3,
+                    help="running-in fraction left out of each record")
     c = sub.add_parser("check", help="validate a job and print its size and cost")
     c.add_argument("job", nargs="?", help="job file (TOML); default: the embedded default job")
     c.add_argument("--ranks", type=int, default=1, help="ranks to estimate the wall time for")
@@ -275,7 +282,32 @@ def main(argv=None):
         return cmd_plot(args)
     if args.command == "analyze":
         return cmd_analyze(args)
+    if args.command == "compare":
+        return cmd_compare(args)
     return cmd_run(args)
+
+
+def cmd_compare(args):
+    if len(args.run_dirs) < 2:
+        return _fail(0, "compare: needs at least two run directories", EXIT_INPUT)
+    for d in args.run_dirs:
+        if not os.path.isfile(os.path.join(d, "sensors.nc")):
+            return _fail(0, f"compare: {d}: not a run directory with sensors.nc", EXIT_INPUT)
+    if not 0.0 <= args.discard < 1.0:
+        return _fail(0, "compare: --discard must be in [0, 1)", EXIT_INPUT)
+    try:
+        from hpc_mca.analysis.compare import compare_runs
+    except ImportError as exc:
+        return _fail(0, f"compare: needs matplotlib ({exc}); pip install 'hpc_mca[plot]'",
+                     EXIT_INPUT)
+    try:
+        written = compare_runs(args.run_dirs, args.out, sensor=args.sensor,
+                               discard=args.discard)
+    except ValueError as exc:
+        return _fail(0, f"compare: {exc}", EXIT_INPUT)
+    for path in written:
+        print(path)
+    return 0
 
 
 def cmd_analyze(args):

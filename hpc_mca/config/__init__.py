@@ -26,6 +26,8 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
                    "traction", range = [a, b] (default whole side),
                    vx/vy (velocity, m/s), tx/ty (traction, Pa): histories (see history.py)
     [[sensors]]    name*, x*, y* inside the domain
+    [[absorbers]]  side* (one per side, not a periodic one), thickness* m in (0, extent],
+                   rate* 1/s > 0: damping layer alpha = rate (1 - s/thickness)^2
     [output]       dir (default "output"), sensor_interval int >= 1, progress_interval >= 0
     [mca]          skin (fraction of d, default 0.1), inertia "polygon"|"disc", contacts bool,
                    substeps int 1..16 (MCA sub-cycling)

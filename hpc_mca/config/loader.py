@@ -31,10 +31,11 @@ def _build(data: dict, text: str, source: str) -> Job:
     output = sections.parse_output(root)
     checkpoint = sections.parse_checkpoint(root)
     mca = sections.parse_mca(root)
+    absorbers = sections.parse_absorbers(root, bounds, periodic_x)
     return Job(name=name, description=description, source=source, text=text, time=time,
                periodic_x=periodic_x, materials=materials, blocks=blocks, grid=grid,
                boundaries=boundaries, sensors=sensors, output=output, checkpoint=checkpoint,
-               mca=mca)
+               mca=mca, absorbers=absorbers)
 
 
 def parse_job(text: str, source: str = "job.toml") -> Job:

@@ -217,6 +217,25 @@ class Boundary:
 
 
 @dataclass(frozen=True)
+class Absorber:
+    """A damping layer along one side of the domain (stands in for a body that goes on).
+
+    In the band within ``thickness`` (m) of ``side`` every grid node and free automaton
+    velocity is relaxed towards zero at the rate alpha(s) = rate (1 - s/thickness)^2 (1/s),
+    s = distance from the side in the reference configuration (grid) or now (automata):
+    v <- v / (1 + alpha dt) each step, implicit and stable for any rate. A wave that crosses
+    the layer and comes back keeps exp(-rate thickness / (3 c)) of its amplitude (the
+    damping acts on the kinetic half of its energy; the taper itself reflects far less when
+    the layer spans a few wavelengths). It leaves static loads alone, so it belongs on a
+    side that is held still (a fixed support), not on a side that slides.
+    """
+
+    side: str
+    thickness: float
+    rate: float
+
+
+@dataclass(frozen=True)
 class Sensor:
     """A point probe at ``(x, y)``, m, inside the (closed) domain rectangle."""
 
@@ -338,6 +357,7 @@ class Job:
     output: OutputSpec
     checkpoint: CheckpointSpec = CheckpointSpec()
     mca: MCAOptions = MCAOptions()
+    absorbers: tuple[Absorber, ...] = ()
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:

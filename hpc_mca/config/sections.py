@@ -11,15 +11,15 @@ from .errors import JobError, did_you_mean
 from .fields import Table, fmt_num, unknown_key_error
 from .geometry import AREA_RTOL, LATTICE_TOL
 from .history import parse_history
-from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
+from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Absorber, Block, Boundary,
                     CheckpointSpec, ContactSurface, GridOptions, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
 
 __all__ = ["ROOT_KEYS", "parse_header", "parse_domain", "parse_materials", "parse_blocks",
            "parse_time", "parse_grid", "parse_boundaries", "parse_sensors", "parse_output",
-           "parse_checkpoint", "parse_mca"]
+           "parse_checkpoint", "parse_mca", "parse_absorbers"]
 
 ROOT_KEYS = ("job", "time", "domain", "materials", "blocks", "grid", "boundaries",
-             "sensors", "output", "checkpoint", "mca")
+             "sensors", "output", "checkpoint", "mca", "absorbers")
 JOB_KEYS = ("name", "description")
 TIME_KEYS = ("end", "steps", "courant")
 DOMAIN_KEYS = ("periodic_x",)
@@ -38,6 +38,7 @@ BOUNDARY_COMPONENTS = {"free": (), "fixed": (), "velocity": ("vx", "vy"),
                        "traction": ("tx", "ty")}
 BOUNDARY_KEYS = BOUNDARY_BASE_KEYS + ("vx", "vy", "tx", "ty")
 SENSOR_KEYS = ("name", "x", "y")
+ABSORBER_KEYS = ("side", "thickness", "rate")
 OUTPUT_KEYS = ("dir", "sensor_interval", "progress_interval", "snapshot_interval",
                "snapshot_times")
 CHECKPOINT_KEYS = ("every_steps", "every_time", "every_wall", "keep", "method", "dir")
@@ -314,6 +315,28 @@ def parse_sensors(root: Table, bounds: tuple[float, float, float, float]) -> tup
                                f"[{fmt_num(lo)}, {fmt_num(hi)}]", key=t.key(axis),
                                value=t.data[axis])
         out.append(Sensor(name, min(max(x, X0), X1), min(max(y, Y0), Y1)))
+    return tuple(out)
+
+
+def parse_absorbers(root: Table, bounds: tuple[float, float, float, float],
+                    periodic_x: bool) -> tuple[Absorber, ...]:
+    """``[[absorbers]]`` (optional): damping layers, at most one per side."""
+    X0, X1, Y0, Y1 = bounds
+    out, seen = [], {}
+    for i, t in enumerate(root.tables("absorbers")):
+        t.check_keys(ABSORBER_KEYS)
+        side = t.string("side", choices=SIDES)
+        if side in seen:
+            raise JobError(f"a second absorber on side '{side}' (absorbers[{seen[side]}] "
+                           "has it already)", key=t.key("side"), value=side)
+        seen[side] = i
+        if periodic_x and side in ("left", "right"):
+            raise JobError("no absorber on a periodic side; use 'bottom' or 'top'",
+                           key=t.key("side"), value=side)
+        extent = (Y1 - Y0) if side in ("bottom", "top") else (X1 - X0)
+        thickness = t.number("thickness", gt=0.0, le=extent,
+                             why=f"the domain is {fmt_num(extent)} m across")
+        out.append(Absorber(side, thickness, t.number("rate", gt=0.0)))
     return tuple(out)
 
 

@@ -7,21 +7,50 @@ thickness of the quasi-fluid layer (QFL).
   F_n = sum F_y (it carries the normal load); mu = F_t / F_n. Measured at the contact
   itself, so the same measure serves a hybrid and an all-automata scene.
 * The QFL is the set of automata bonded to neither body: the connected components of the
-  linked-pair graph that contain no coupled automaton (those belong to the grid bodies).
+  linked-pair graph that contain no anchor automaton (the contact block's outer rows: the
+  automata coupled to the grid bodies in a hybrid scene, those carrying the fixed support
+  and the driven load in an all-automata scene).
   Its thickness is their area over the width of the domain. Evaluated every
   ``qfl_every`` samples (default 50; it gathers the linked pairs on rank 0).
 """
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def contact_force_kernel(side, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau_ji,
+                         nx, ny, S):
+    """Sum over owned active pairs (i < n_owned, state >= 0) whose members started on
+    opposite sides of the contact surface of the force on the upper member, (F_x, F_y) N/m.
+    side : by gid, 1 above, 0 below, -1 outside the contact block; pi, pj : local indices."""
+    fx = 0.0
+    fy = 0.0
+    for k in range(pi.shape[0]):
+        i = pi[k]
+        if i >= n_owned or state[k] < 0:
+            continue
+        si = side[gid[i]]
+        sj = side[gid[pj[k]]]
+        if si < 0 or sj < 0 or si == sj:
+            continue
+        sh = 0.5 * (sig_ij[k] + sig_ji[k])
+        th = 0.5 * (tau_ij[k] + tau_ji[k])
+        sign = 1.0 if si == 1 else -1.0          # +F on i if i is the upper one
+        fx += sign * S[k] * (sh * nx[k] - th * ny[k])
+        fy += sign * S[k] * (sh * ny[k] + th * nx[k])
+    return fx, fy
 
 
 class FrictionMonitor:
     """Friction diagnostics of one contact block (collective calls)."""
 
-    def __init__(self, sim, side, width, qfl_every=50):
+    def __init__(self, sim, side, width, anchor, qfl_every=50):
         """side : (n_automata,) int8 by gid: 1 above the contact surface at start, 0 below,
-        -1 not in the contact block; width : domain width, m."""
+        -1 not in the contact block; width : domain width, m; anchor : (n_automata,) bool
+        by gid, automata that belong to a body by construction (outer rows)."""
         self.sim = sim
         self.side = side
+        self.anchor = anchor
         self.width = width
         self.qfl_every = qfl_every
         self.n = 0
@@ -31,19 +60,10 @@ class FrictionMonitor:
         (local: pairs owned here)."""
         mca = self.sim.mca
         a, p = mca.sys.a, mca.sys.p
-        gid = a["gid"]
-        si = self.side[gid[p["i"]]]
-        sj = self.side[gid[p["j"]]]
-        cross = (p["i"] < mca.n_owned) & (p["state"] >= 0) & (si >= 0) & (sj >= 0) & (si != sj)
-        if not cross.any():
-            return 0.0, 0.0
-        sh = 0.5 * (p["sig_ij"][cross] + p["sig_ji"][cross])
-        th = 0.5 * (p["tau_ij"][cross] + p["tau_ji"][cross])
-        nx, ny, S = p["nx"][cross], p["ny"][cross], p["S"][cross]
-        sign = np.where(si[cross] == 1, 1.0, -1.0)       # +F on i if i is the upper one
-        fx = float(np.sum(sign * S * (sh * nx - th * ny)))
-        fy = float(np.sum(sign * S * (sh * ny + th * nx)))
-        return fx, fy
+        fx, fy = contact_force_kernel(self.side, a["gid"], p["i"], p["j"], p["state"],
+                                      mca.n_owned, p["sig_ij"], p["sig_ji"], p["tau_ij"],
+                                      p["tau_ji"], p["nx"], p["ny"], p["S"])
+        return float(fx), float(fy)
 
     def sample(self):
         """(friction force, normal force, coefficient, QFL thickness or NaN) — collective."""
@@ -65,19 +85,18 @@ class FrictionMonitor:
         mca = self.sim.mca
         a, p = mca.owned_state()
         linked = p["state"] == 1
-        mine = (a["gid"], a["coupled"], a["vol"], p["gid_i"][linked], p["gid_j"][linked])
+        mine = (a["gid"], a["vol"], p["gid_i"][linked], p["gid_j"][linked])
         parts = self.sim.world.gather(mine, root=0)
         if self.sim.world.rank != 0:
             return np.nan
         gid = np.concatenate([q[0] for q in parts])
-        coupled = np.concatenate([q[1] for q in parts])
-        vol = np.concatenate([q[2] for q in parts])
-        gi = np.concatenate([q[3] for q in parts])
-        gj = np.concatenate([q[4] for q in parts])
+        vol = np.concatenate([q[1] for q in parts])
+        gi = np.concatenate([q[2] for q in parts])
+        gj = np.concatenate([q[3] for q in parts])
         n = int(gid.max()) + 1 if gid.size else 0
         graph = coo_matrix((np.ones(len(gi)), (gi, gj)), shape=(n, n))
         _, label = connected_components(graph, directed=False)
         body = np.zeros(label.max() + 1 if n else 0, dtype=bool)
-        body[label[gid[coupled == 1]]] = True
+        body[label[gid[self.anchor[gid]]]] = True
         free = ~body[label[gid]]
         return float(vol[free].sum() / self.width)

@@ -30,7 +30,7 @@ def _friction_monitor(sim, job, mca_global):
     if side is None:
         return None
     x_lo, x_hi, _, _ = job.bounds
-    return FrictionMonitor(sim, side, x_hi - x_lo)
+    return FrictionMonitor(sim, side, x_hi - x_lo, mca_global.contact_anchor)
 
 
 def _nearest_automata(sensors, geoms, mca_global):
@@ -115,6 +115,12 @@ class Simulation:
                     self.grid, self.mca, p)
             self.friction = _friction_monitor(self, job, mca_global)
             del mca_global
+        self.absorbers = None
+        if job.absorbers:
+            from hpc_mca.engine.absorbers import Absorbers
+            self.absorbers = Absorbers(job.absorbers, job.bounds)
+            if self.mca is not None:
+                self.mca.absorbers = self.absorbers
         self.courant = job.time.courant
         self.dt_stable = self.grid.initial_dt()
         self.dt_grid0 = self.dt_stable
@@ -242,6 +248,8 @@ class Simulation:
             if check:
                 ie_m = self.mca.elastic_energy()
         ke, work = self.grid.advance_nodes(self.t, dt_v, dt)
+        if self.absorbers is not None:
+            self.absorbers.damp_grid(self.grid, dt)
         self.ke_last = ke + ke_m
         self.work += work
         ie_grid = self.grid.internal_energy() if check else 0.0

@@ -4,7 +4,8 @@
   velocity update, PHYSICS.md §2.9); a component that is not given stays free.
 * ``traction``: nominal traction t (Pa) on a segment of the side; each boundary node gets
   t times the part of its tributary reference length [s - h/2, s + h/2] that lies inside the
-  segment (a segment spanning two zones around a node gives the 1/4, 1/2, 1/4 split).
+  segment (a segment spanning two zones around a node gives the 1/4, 1/2, 1/4 split); on
+  a periodic side the intervals wrap around, so the whole side carries t times its length.
 * sides and parts of sides not listed are free; periodic x needs nothing here.
 """
 import numpy as np
@@ -32,6 +33,22 @@ def _side_nodes(geom, side, bounds):
     if side == "right" and abs(right - x_hi) < tol:
         return np.full_like(rows_all, geom.nxz), rows_all, geom.node_y(rows_all)
     return None
+
+
+def _tributary(s, h, a, b, period=None):
+    """Part of each node's reference interval [s - h/2, s + h/2] inside the segment [a, b].
+
+    Non-periodic side: the side's end nodes keep the half inside the side. Periodic side
+    (``period`` = its length): the side is closed, every node has a whole interval, and
+    the half of the first node that lies beyond the start is the end of the side."""
+    lo, hi = s - 0.5 * h, s + 0.5 * h
+    if period is None:
+        lo, hi = np.maximum(lo, s.min()), np.minimum(hi, s.max())
+        return np.clip(np.minimum(hi, b) - np.maximum(lo, a), 0.0, None)
+    length = np.zeros_like(s)
+    for shift in (-period, 0.0, period):
+        length += np.clip(np.minimum(hi + shift, b) - np.maximum(lo + shift, a), 0.0, None)
+    return length
 
 
 class BoundarySet:
@@ -69,11 +86,8 @@ class BoundarySet:
                         vel_c.append(comp)
                         vel_h.append(hid)
             elif b.type == "traction":
-                # side extent clips the tributary lengths of the corner nodes
-                s_lo, s_hi = s.min(), s.max()
-                lo = np.maximum(np.maximum(s - 0.5 * h, b.a), s_lo)
-                hi = np.minimum(np.minimum(s + 0.5 * h, b.b), s_hi)
-                length = np.clip(hi - lo, 0.0, None)
+                length = _tributary(s, h, b.a, b.b, geom.n_node_cols * h
+                                    if geom.periodic else None)
                 for comp, hist in ((0, b.tx), (1, b.ty)):
                     if hist is None:
                         continue

@@ -67,6 +67,7 @@ class DistributedMCA:
     def __init__(self, global_system, world, strip, periodic_length, skin, contacts,
                  boundaries=None, min_ghost_width=0.0):
         self.world = world
+        self.absorbers = None          # damping layers (engine.absorbers), set by the engine
         self.strip = np.asarray(strip, dtype=float)
         self.period = periodic_length
         self.mt = global_system.mt
@@ -232,6 +233,8 @@ class DistributedMCA:
         nb, nw = s.stage_fracture_bonding(dt)
         s.stage_forces(n)
         s.stage_integrate(dt, advance_coupled, n_owned=n)
+        if self.absorbers is not None:
+            self.absorbers.damp_mca(self, dt)
         self.work = self.bc.apply_velocities(s.a, t + 0.5 * dt, dt)
         s.nstep += 1
         self.nstep += 1

@@ -197,6 +197,14 @@ def apply_contact_surface(system, sl, contact, material):
     side = np.full(int(a["gid"].max()) + 1, -1, dtype=np.int8)
     side[a["gid"][idx]] = above[idx]
     system.contact_side = side
+    # the automata that belong to a body for sure: the block's outer rows (coupled to the
+    # grid in a hybrid scene, carrying the loads in an all-automata one)
+    y = a["y"][idx]
+    half = 0.5 * a["d"][idx]
+    outer = (y - half <= y.min() + 1e-3 * half) | (y + half >= y.max() - 1e-3 * half)
+    anchor = np.zeros(len(side), dtype=bool)
+    anchor[a["gid"][idx][outer]] = True
+    system.contact_anchor = anchor
     layer = idx[np.abs(a["y"][idx] - ys) <= contact.layer]
     rho_old = system.mt.rho[a["mat"][layer]]
     rho_new = system.mt.rho[material]
