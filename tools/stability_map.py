@@ -120,7 +120,7 @@ def main():
     except ImportError:
         print("matplotlib missing: no chart")
         return
-    fig = Figure(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4.6))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111)
     labels = []
@@ -137,7 +137,7 @@ def main():
     ax.set_yticks(range(len(labels)), labels)
     ax.set_xlabel("Courant factor C (x the method's stable step)")
     ax.set_title("stable (o) / unstable (x) from white noise; bar: bisected limit")
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=8)
     fig.tight_layout()
     fig.savefig(args.out + ".png", dpi=110)
     print(f"wrote {args.out}.csv, {args.out}.png")
