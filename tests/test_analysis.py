@@ -364,3 +364,55 @@ def test_plot_spectra_axes():
     texts = [t.get_text() for t in ax.texts]
     assert any(s.startswith("30") for s in texts)          # peak label in GHz
     assert any("c_p/2H" in s for s in texts)               # expected line label
+
+
+def _two_tone_run(path, a_slow, a_fast, mu):
+    """A friction-like run whose probe v_x holds a 1 GHz tone (sliding band) of amplitude
+    a_slow and a 16 GHz tone (elastic band) of amplitude a_fast, and a constant mu."""
+    rng = np.random.default_rng(5)
+    t = np.arange(2 ** 15) * 5e-13                       # 16 ns, fs = 2 THz
+    vals = np.zeros((t.size, 1, 4))
+    for c in range(4):
+        vals[:, 0, c] = (a_slow * np.sin(2 * np.pi * 1e9 * t)
+                         + a_fast * np.sin(2 * np.pi * 16e9 * t)
+                         + 1e-3 * rng.standard_normal(t.size))
+    fn = np.full(t.size, 50.0)
+    write_sensors(str(path / "sensors.nc"), t, vals, ["probe"], FRICTION_JOB,
+                  extra={"friction_force": (mu * fn, "N m-1"), "normal_force": (fn, "N m-1"),
+                         "friction_coefficient": (np.full(t.size, mu), "1"),
+                         "qfl_thickness": (np.full(t.size, 1e-9), "m")})
+
+
+def test_compare_runs_band_split(tmp_path):
+    from hpc_mca.analysis.compare import compare_runs
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    _two_tone_run(a, 1.0, 1.0, 0.2)          # equal tones: half the power in each band
+    _two_tone_run(b, 0.5, 1.0, 0.4)          # power ratio 1 : 4 -> 20 % sliding band
+    paths = compare_runs([str(a), str(b)], str(tmp_path / "cmp"), labels=["A", "B"], dpi=60)
+    assert {os.path.basename(p) for p in paths} == {"compare.png", "compare.csv",
+                                                     "compare.md"}
+    assert _not_blank(paths[0])
+    import csv
+    with open(tmp_path / "cmp" / "compare.csv") as fh:
+        rows = {r["run"]: r for r in csv.DictReader(fh)}
+    # Hann leakage and the 1e-3 noise move a few 1e-3 of the power across the 2 GHz edge
+    assert float(rows["A"]["vx_sliding_band"]) == pytest.approx(0.5, abs=0.01)
+    assert float(rows["B"]["vx_sliding_band"]) == pytest.approx(0.2, abs=0.01)
+    assert float(rows["B"]["mu"]) == pytest.approx(0.4, rel=1e-9)
+    assert rows["A"]["vx_peaks_GHz"].split()[0] in ("1.00", "16.00")
+
+
+def test_compare_cli_needs_two_runs(tmp_path):
+    from helpers import run_cli
+
+    _two_tone_run(tmp_path, 1.0, 1.0, 0.2)
+    res = run_cli(["compare", str(tmp_path)], cwd=tmp_path)
+    assert res.returncode == 2 and "at least two" in res.stderr
+    res = run_cli(["compare", str(tmp_path), str(tmp_path / "nope")], cwd=tmp_path)
+    assert res.returncode == 2 and "nope" in res.stderr and res.stderr.count("\n") == 1
+    res = run_cli(["compare", str(tmp_path), str(tmp_path), "--sensor", "x"], cwd=tmp_path)
+    assert res.returncode == 2 and "no sensor named 'x'" in res.stderr
+    assert not (tmp_path / "compare").exists()

@@ -103,3 +103,22 @@ def test_analyze_writes_spectra_scalogram_and_summary(short_run):
         assert any(w.endswith(name) for w in written), (name, written)
     md = (out / "analysis" / "summary.md").read_text()
     assert "c_p/2H" in md and "V/lambda_r" in md and "friction" in md.lower()
+
+
+def test_all_automata_spot_has_no_qfl_at_start(tmp_path):
+    # the same contact spot with the bodies in automata: nothing is coupled, the bodies are
+    # anchored on the block's outer rows, so the two intact bodies leave no free automata
+    # (the cut surface alone makes no quasi-fluid layer); the normal force is P x width
+    import sys
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    from friction_compare import variant
+    from helpers import run_inprocess
+
+    text = variant("all_mca", 1e-9, scene="short").replace("end = 1e-09", "steps = 4000")
+    sim = run_inprocess(text, tmp_path)
+    ds = read_sensors(sim.out_dir)
+    q = ds.qfl_thickness.values
+    assert np.isfinite(q).sum() >= 2 and np.nanmax(q) == 0.0
+    fn = ds.normal_force.values[ds.time.values > 0.4e-9]
+    # 0.5 GPa x 75 nm = 37.5 N/m; the load rings around it (+-50 % at 0.4-0.6 ns)
+    assert abs(fn.mean() / 37.5 - 1) < 0.25, fn.mean()
