@@ -74,10 +74,11 @@ def _block(name, kind, y0, y1, width, cell, extra=""):
             f"x = [0.0, {width!r}]\ny = [{y0!r}, {y1!r}]\ncell = {cell!r}\n{extra}\n")
 
 
-def variant(kind, end, scene="short", phase=0.0, absorber=None):
+def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0):
     """Job text of one variant: kind in VARIANTS; end, s; phase of the roughness, rad;
     absorber: (thickness as a fraction of the lower body, rate 1/s) of a damping layer along
-    the fixed bottom, or None."""
+    the fixed bottom, or None; pair_damping: the bulk steel's pair damping rate (1/s) for
+    automata (mca.damping), the counterpart of the grid's artificial viscosity."""
     width, h_lo, h_layer, h_up = SCENES[scene]
     y_c = h_lo + 0.5 * h_layer
     y_top = h_lo + h_layer + h_up
@@ -86,6 +87,9 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None):
     text = (f'[job]\nname = "friction_{kind}"\ndescription = "contact spot, {kind}, '
             f'{scene} scene"\n\n[time]\nend = {end!r}\ncourant = 0.5\n\n[domain]\n'
             f"periodic_x = true\n{MATERIALS}\n")
+    if pair_damping:
+        text = text.replace("hardening = 2.0e9\n", f"hardening = 2.0e9\npair_damping = "
+                            f"{pair_damping!r}\n", 1)
     if kind == "all_mca":
         text += _block("bodies_and_layer", "mca", 0.0, y_top, width, D, contact)
     else:
@@ -109,11 +113,11 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None):
     return text + "[output]\nsensor_interval = 2\n"
 
 
-def run(kind, end, workdir, scene, phase, absorber):
+def run(kind, end, workdir, scene, phase, absorber, pair_damping):
     tag = f"{kind}_p{phase:g}"
     job = os.path.join(workdir, f"{tag}.toml")
     with open(job, "w") as f:
-        f.write(variant(kind, end, scene, phase, absorber))
+        f.write(variant(kind, end, scene, phase, absorber, pair_damping))
     out = os.path.join(workdir, tag)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
@@ -240,6 +244,8 @@ def main():
     ap.add_argument("--absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
                     default=None, help="damping layer along the fixed bottom: thickness as "
                     "a fraction of the lower body, rate (1/s)")
+    ap.add_argument("--pair-damping", type=float, default=0.0, metavar="BETA",
+                    help="pair damping of the bulk steel's automata, 1/s (default 0)")
     args = ap.parse_args()
     absorber = tuple(args.absorber) if args.absorber else None
     workdir = os.path.abspath(args.out + "_runs")
@@ -254,7 +260,8 @@ def main():
                 if prev:
                     wall = float(prev[0]["wall_s"])
             else:
-                out, wall = run(kind, args.time, workdir, args.scene, phase, absorber)
+                out, wall = run(kind, args.time, workdir, args.scene, phase, absorber,
+                                args.pair_damping)
             m = measure(out)
             m.update(variant=kind, phase=phase, run=tag, wall_s=wall)
             rows.append(m)

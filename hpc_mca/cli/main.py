@@ -153,10 +153,12 @@ def cmd_run(args):
         return _fail(world.rank, f"{job.source}: {exc}", EXIT_INPUT)
     _install_stop_signals(sim)
     guard = _WallGuard(walltime, job.checkpoint.every_wall)
+    n_automata = sim.automaton_count()          # collective
     try:
         if world.rank == 0:
             print(f"hpc_mca: job '{job.name}' on {world.size} rank(s): "
-                  f"{sim.zone_count()} zones, dt = {sim.courant * sim.dt_stable:.4e} s, "
+                  f"{sim.zone_count()} zones, {n_automata} automata, "
+                  f"dt = {sim.step_size():.4e} s, "
                   f"~{sim.estimated_steps()} steps, output in {out_dir}", flush=True)
             with open(os.path.join(out_dir, "job.toml"), "w") as f:
                 f.write(job.text)

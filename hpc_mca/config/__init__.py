@@ -34,7 +34,8 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
     materials, MCA-only keys: fracture "none"|"drucker_prager"|"stress_intensity"|
                    "pair_strain" (+ tensile_strength, compressive_strength,
                    critical_stress_intensity, break_distance), friction, bondable,
-                   bond_stress, bond_overlap, bond_slip_velocity, weld_factor, overlap_limit
+                   bond_stress, bond_overlap, bond_slip_velocity, weld_factor, overlap_limit,
+                   pair_damping (1/s)
     [checkpoint]   every_steps int >= 0, every_time s >= 0, every_wall s >= 0 (0 = off),
                    keep int >= 1 (default 3), method "auto"|"mpio"|"gather", dir (default
                    "<output dir>/checkpoints")

@@ -46,6 +46,9 @@ class Material:
     bond_slip_velocity : bonding only below this tangential slip rate, m/s (inf = any)
     weld_factor : strength of a new weld relative to the material, in (0, 1]
     overlap_limit : automata closer than this fraction of their size stop the run
+    pair_damping : rate beta (1/s) of the viscous damping of the relative velocity of linked
+        automata (both of damped materials): the automata's counterpart of the grid's
+        artificial viscosity, acting on lattice-scale vibration; 0 = none
     """
 
     name: str
@@ -66,6 +69,7 @@ class Material:
     bond_slip_velocity: float = math.inf
     weld_factor: float = 1.0
     overlap_limit: float = 0.5
+    pair_damping: float = 0.0
 
     @property
     def shear_modulus(self) -> float:

@@ -27,7 +27,7 @@ MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardeni
                  "fracture", "tensile_strength", "compressive_strength",
                  "critical_stress_intensity", "break_distance", "friction", "bondable",
                  "bond_stress", "bond_overlap", "bond_slip_velocity", "weld_factor",
-                 "overlap_limit")
+                 "overlap_limit", "pair_damping")
 FRACTURE_KINDS = ("none", "drucker_prager", "stress_intensity", "pair_strain")
 MCA_KEYS = ("skin", "inertia", "contacts", "substeps")
 BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing", "contact")
@@ -112,6 +112,7 @@ def _automaton_material(t: Table) -> dict:
         bond_slip_velocity=t.number("bond_slip_velocity", inf, allow_inf=True, gt=0),
         weld_factor=t.number("weld_factor", 1.0, gt=0, le=1),
         overlap_limit=t.number("overlap_limit", 0.5, gt=0, lt=1),
+        pair_damping=t.number("pair_damping", 0.0, ge=0),
     )
     need = {"drucker_prager": ("tensile_strength", "compressive_strength"),
             "stress_intensity": ("critical_stress_intensity",),

@@ -130,6 +130,7 @@ class Simulation:
             # fixed for the run: C min(d/c_p, dt_rot) over all automata (PHYSICS.md 1.9)
             self.dt_mca = float(world.min_array([self.mca.sys.stable_dt(1.0)
                                                  if self.mca.sys.n else np.inf])[0])
+            self._check_pair_damping(job)
         self.t = 0.0
         self.step = 0
         self.dt_prev = None
@@ -290,6 +291,23 @@ class Simulation:
             self.recorder.record(self.t, self.step, self._sample(), extra)
         if self.world.size > 1 and self.step % self.follow_interval == 0:
             self.grid.follow_positions()
+
+    def _check_pair_damping(self, job):
+        """beta dt of every damped material within the stable bound of mca.damping."""
+        from hpc_mca.mca.damping import STABLE_BETA_DT
+
+        dt = self.courant * self.dt_mca          # the automata's (sub-)step
+        for k, m in enumerate(job.materials):
+            if m.pair_damping * dt > STABLE_BETA_DT:
+                raise SimulationError(
+                    f"materials[{k}].pair_damping = {m.pair_damping:g}: beta dt = "
+                    f"{m.pair_damping * dt:.3g} at the automata's step dt = {dt:.4g} s; "
+                    f"allowed beta dt <= {STABLE_BETA_DT} (pair_damping <= "
+                    f"{STABLE_BETA_DT / dt:.4g} 1/s)")
+
+    def step_size(self):
+        """The time step of the next step, s (before the end-of-run clipping)."""
+        return self.courant * min(self.dt_stable, self.job.mca.substeps * self.dt_mca)
 
     def _fail_zone(self, bad):
         mine = None

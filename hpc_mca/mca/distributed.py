@@ -27,6 +27,7 @@ module never calls MPI itself.
 import numpy as np
 
 from hpc_mca.mca import kernels as K
+from hpc_mca.mca.damping import apply_pair_damping, has_damping
 from hpc_mca.mca.fields import AUTOMATON_FIELDS, PAIR_FIELDS, field_names
 from hpc_mca.mca.system import MCAError, MCASystem
 from hpc_mca.parallel.decomposition import owner_of
@@ -68,6 +69,7 @@ class DistributedMCA:
                  boundaries=None, min_ghost_width=0.0):
         self.world = world
         self.absorbers = None          # damping layers (engine.absorbers), set by the engine
+        self._damped = has_damping(global_system.mt)
         self.strip = np.asarray(strip, dtype=float)
         self.period = periodic_length
         self.mt = global_system.mt
@@ -217,6 +219,11 @@ class DistributedMCA:
             self._exchange(GHOST_KINEMATICS, TAG_STAGE)
         s = self.sys
         n = self.n_owned
+        if self._damped:
+            # v^{n-1/2} of owned and ghost automata are current here (exchange above); the
+            # ghosts then take their owners' damped velocities for the pair kinematics
+            apply_pair_damping(s, n, dt)
+            self._exchange(("vx", "vy"), TAG_STAGE + 4)
         self.bc.apply_forces(s.a, t)
         try:
             s.stage_kinematics(dt)

@@ -31,6 +31,7 @@ class Material:
         h <= -h_bond) and |dl|/dt <= v_bond; the new link keeps q, sigma, tau and its
         strength is weld_factor x the material strength.
     overlap_frac : overlap guard; a pair with r < overlap_frac (q0_ij + q0_ji) stops the run.
+    damp : pair damping rate beta, 1/s (:mod:`hpc_mca.mca.damping`); 0 = none.
     """
 
     G: float
@@ -51,6 +52,7 @@ class Material:
     v_bond: float = INF
     weld_factor: float = 1.0
     overlap_frac: float = 0.5
+    damp: float = 0.0
 
     @classmethod
     def from_E_nu(cls, E: float, nu: float, rho: float, **kw) -> "Material":
@@ -107,7 +109,7 @@ MATERIAL_COLUMNS = {
     "Y0": np.float64, "H": np.float64, "fcrit": np.int64, "sigma_c": np.float64,
     "sigma_t": np.float64, "sigma_crit": np.float64, "h_break": np.float64, "mu": np.float64,
     "bondable": np.int64, "sigma_bond": np.float64, "h_bond": np.float64, "v_bond": np.float64,
-    "weld_factor": np.float64, "overlap_frac": np.float64,
+    "weld_factor": np.float64, "overlap_frac": np.float64, "damp": np.float64,
 }
 
 
@@ -142,6 +144,7 @@ class MaterialTable:
             self.v_bond[k] = m.v_bond
             self.weld_factor[k] = m.weld_factor
             self.overlap_frac[k] = m.overlap_frac
+            self.damp[k] = m.damp
 
     def __len__(self):
         return len(self.materials)

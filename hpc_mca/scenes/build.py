@@ -91,7 +91,7 @@ def mca_materials(job):
             sigma_crit=m.critical_stress_intensity, h_break=m.break_distance, mu=m.friction,
             bondable=m.bondable, sigma_bond=m.bond_stress, h_bond=m.bond_overlap,
             v_bond=m.bond_slip_velocity, weld_factor=m.weld_factor,
-            overlap_frac=m.overlap_limit))
+            overlap_frac=m.overlap_limit, damp=m.pair_damping))
     return MaterialTable(rows)
 
 
