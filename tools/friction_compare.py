@@ -74,14 +74,20 @@ def _block(name, kind, y0, y1, width, cell, extra=""):
             f"x = [0.0, {width!r}]\ny = [{y0!r}, {y1!r}]\ncell = {cell!r}\n{extra}\n")
 
 
-def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0):
+def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0,
+            layer=None):
     """Job text of one variant: kind in VARIANTS; end, s; phase of the roughness, rad;
     absorber: (thickness as a fraction of the lower body, rate 1/s) of a damping layer along
     the fixed bottom, or None; pair_damping: the bulk steel's pair damping rate (1/s) for
-    automata (mca.damping), the counterpart of the grid's artificial viscosity."""
+    automata (mca.damping), the counterpart of the grid's artificial viscosity; layer:
+    thickness of the automata layer around the contact (m, a multiple of 3d; default the
+    scene's), the bodies keep their outer faces."""
     width, h_lo, h_layer, h_up = SCENES[scene]
     y_c = h_lo + 0.5 * h_layer
     y_top = h_lo + h_layer + h_up
+    if layer is not None:
+        h_lo, h_layer = y_c - 0.5 * layer, layer
+        h_up = y_top - h_lo - h_layer
     contact = (f'contact = {{ y = {y_c!r}, amplitude = 1.0e-9, wavelength = 2.5e-8, '
                f'phase = {phase!r}, material = "steel_surface", layer = 3.0e-9 }}\n')
     text = (f'[job]\nname = "friction_{kind}"\ndescription = "contact spot, {kind}, '
@@ -92,6 +98,12 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
                             f"{pair_damping!r}\n", 1)
     if kind == "all_mca":
         text += _block("bodies_and_layer", "mca", 0.0, y_top, width, D, contact)
+    elif kind == "all_grid":
+        # the layer on the grid as well, in the surface material (a grid cannot cut links)
+        text += _block("lower_body", "grid", 0.0, h_lo, width, D)
+        text += _block("contact_layer", "grid", h_lo, h_lo + h_layer, width, D).replace(
+            'material = "steel"', 'material = "steel_surface"')
+        text += _block("upper_body", "grid", h_lo + h_layer, y_top, width, D)
     else:
         h = 3 * D if kind == "hybrid_N3" else D
         text += _block("lower_body", "grid", 0.0, h_lo, width, h)
@@ -105,19 +117,20 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
              'ty = { type = "ramp", value = -5.0e8, rise = 2.0e-10 }\n\n')
     if absorber is not None:
         frac, rate = absorber
-        text += (f'[[absorbers]]\nside = "bottom"\nthickness = {frac * h_lo!r}\n'
+        text += (f'[[absorbers]]\nside = "bottom"\nthickness = {frac * SCENES[scene][1]!r}\n'
                  f"rate = {rate!r}\n\n")
-    for name, y in (("probe", 0.5 * h_lo), ("probe_near_contact", h_lo - 2 * D),
+    h_body = SCENES[scene][1]                      # sensors stay where they are
+    for name, y in (("probe", 0.5 * h_body), ("probe_near_contact", h_body - 2 * D),
                     ("upper", y_top - 0.5 * h_up)):
         text += f'[[sensors]]\nname = "{name}"\nx = {0.5 * width!r}\ny = {y!r}\n\n'
     return text + "[output]\nsensor_interval = 2\n"
 
 
-def run(kind, end, workdir, scene, phase, absorber, pair_damping):
+def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None):
     tag = f"{kind}_p{phase:g}"
     job = os.path.join(workdir, f"{tag}.toml")
     with open(job, "w") as f:
-        f.write(variant(kind, end, scene, phase, absorber, pair_damping))
+        f.write(variant(kind, end, scene, phase, absorber, pair_damping, layer))
     out = os.path.join(workdir, tag)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
@@ -151,6 +164,24 @@ def envelope_peak(psd, width=COMB, band=None):
         if den < 0:
             return float(f[k] + 0.5 * df * (a - c) / den)
     return float(f[k])
+
+
+def all_grid_run(end, workdir, scene, absorber):
+    """The same spot all on the grid: (time it stopped at or NaN, last message line)."""
+    job = os.path.join(workdir, "all_grid.toml")
+    with open(job, "w") as f:
+        f.write(variant("all_grid", end, scene, 0.0, absorber))
+    out = os.path.join(workdir, "all_grid")
+    res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
+                          "--overwrite"], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=ROOT))
+    msg = (res.stderr.strip().splitlines() or ["finished"])[-1]
+    from hpc_mca.analysis import open_run
+    t_stop = float("nan")
+    if res.returncode != 0:
+        ds = open_run(out).sensors
+        t_stop = float(ds.time.values[-1]) if ds is not None and ds.time.size else 0.0
+    return t_stop, msg
 
 
 def measure(out, discard=0.25):
@@ -226,8 +257,8 @@ def chart(summary, path, title):
                     ha="center", va="bottom", fontsize=7)
         ax.set_title(label, fontsize=8)
         ax.tick_params(axis="x", labelsize=7, rotation=20)
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.9 if "\n" in title else 0.95))
     fig.savefig(path, dpi=110)
 
 
@@ -244,6 +275,10 @@ def main():
     ap.add_argument("--absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
                     default=None, help="damping layer along the fixed bottom: thickness as "
                     "a fraction of the lower body, rate (1/s)")
+    ap.add_argument("--layer", type=float, default=None, metavar="M",
+                    help="thickness of the hybrids' automata layer, m (multiple of 7.5e-9)")
+    ap.add_argument("--no-all-grid", action="store_true",
+                    help="skip the all-grid run (which stops when its zones are too distorted)")
     ap.add_argument("--pair-damping", type=float, default=0.0, metavar="BETA",
                     help="pair damping of the bulk steel's automata, 1/s (default 0)")
     args = ap.parse_args()
@@ -261,7 +296,7 @@ def main():
                     wall = float(prev[0]["wall_s"])
             else:
                 out, wall = run(kind, args.time, workdir, args.scene, phase, absorber,
-                                args.pair_damping)
+                                args.pair_damping, args.layer)
             m = measure(out)
             m.update(variant=kind, phase=phase, run=tag, wall_s=wall)
             rows.append(m)
@@ -287,10 +322,17 @@ def main():
                   f"{s['envelope_vy_GHz'] / ref['envelope_vy_GHz'] - 1:+.1%}, "
                   f"x{ref['wall_s'] / s['wall_s']:.2f} cheaper", end="")
         print()
+    title = (f"contact spot, {args.scene} scene, {args.time * 1e9:g} ns x "
+             f"{len(args.phases)} roughness phase(s) per variant")
+    if not args.no_all_grid:
+        t_stop, msg = all_grid_run(args.time, workdir, args.scene, absorber)
+        note = (f"all-grid: stopped at t = {t_stop * 1e9:.2f} ns ({10.0 * t_stop * 1e9:.0f} "
+                f"nm of sliding): {msg.replace('error: simulation stopped: ', '')[:120]}"
+                if np.isfinite(t_stop) else f"all-grid: {msg}")
+        print(note)
+        title += "\n" + note
     try:
-        chart(summary, args.out + ".png",
-              f"contact spot, {args.scene} scene, {args.time * 1e9:g} ns x "
-              f"{len(args.phases)} roughness phases per variant")
+        chart(summary, args.out + ".png", title)
     except ImportError:
         return
     print(f"wrote {args.out}.csv, {args.out}.png")

@@ -454,6 +454,7 @@ class Simulation:
         if progress is None:
             progress = Progress(total, self.job.output.progress_interval, self.world.rank == 0)
         t0 = _time.perf_counter()
+        step0 = self.step                       # > 0 after a restart
         progress.start(self)
         self.stop_agreed = False
         self.wall_checkpoint_agreed = False
@@ -482,11 +483,13 @@ class Simulation:
         progress.finish(self, wall)
         zones = self.zone_count()
         automata = self.automaton_count()
-        return {"steps": self.step, "time": self.t, "wall_s": wall,
+        done = self.step - step0                # steps of this segment
+        return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
                 "zones": zones, "automata": automata, "ranks": self.world.size,
-                "automaton_steps_per_s": automata * self.step / wall if wall > 0 else 0.0,
+                "steps_per_s": done / wall if wall > 0 else float("nan"),
+                "automaton_steps_per_s": automata * done / wall if wall > 0 else 0.0,
                 "columns_handed_over": int(self.world.sum_array([self.grid.columns_moved])[0]),
-                "zone_steps_per_s": zones * self.step / wall if wall > 0 else float("nan"),
+                "zone_steps_per_s": zones * done / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
                 "external_work": self.energy[2], "stopped": stopped,
                 "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None}
