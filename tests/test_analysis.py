@@ -80,9 +80,9 @@ ty = -3.0e8
 #   c_p = sqrt(E (1-nu) / (rho (1+nu) (1-2nu))) = sqrt(1.47e11 / 4056) = 6020.18 m/s
 #   c_s = sqrt(E / (2 rho (1+nu)))              = sqrt(210e9 / 20280) = 3217.92 m/s
 #   H = 0 - (-100 nm) = 100 nm: c_p/2H = 30.1009 GHz, c_s/2H = 16.0896 GHz (x 2 for /H)
-#   V / lambda_r = 5 m/s / 25 nm = 0.2 GHz
+#   V / lambda_r = 5 m/s / 25 nm = 0.2 GHz; washboard V / d = 5 m/s / 2.5 nm = 2 GHz
 EXPECTED_GHZ = {"c_p/2H": 30.1009, "c_p/H": 60.2018, "c_s/2H": 16.0896, "c_s/H": 32.1792,
-                "V/lambda_r": 0.2, "2V/lambda_r": 0.4}
+                "V/lambda_r": 0.2, "2V/lambda_r": 0.4, "V/d": 2.0}
 
 DT0 = 5.0e-13           # s: ~3 steps of a d = 2.5 nm steel lattice; fs ~ 2 THz
 N = 16384               # samples: 8.2 ns

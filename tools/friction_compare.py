@@ -2,8 +2,10 @@
 """Model no more than the scene needs: the contact spot as hybrid (grid bodies, automata only
 in the contact layer) against the same contact spot all in automata.
 
-    python tools/friction_compare.py [--scene full|short] [--time 1e-7] [--phases 0 1.5]
-                                     [--out docs/friction_compare]
+    python tools/friction_compare.py --out docs/friction_compare     # the README chart
+    python tools/friction_compare.py [--scene full|short] [--time 4e-8] [--phases 0 1.5]
+        [--layer 3e-8] [--pair-damping 0] [--no-absorber] [--elastic-bulk] [--all-grid]
+        [--variants all_mca hybrid_N1 hybrid_N3 mca_lower mca_upper]
 
 Variants of one contact spot (materials, contact rules, loads and sensors of
 jobs/friction.toml; ``--scene full`` is close to its geometry, 225 x 165 nm, ``short`` to the
@@ -36,6 +38,7 @@ sys.path.insert(0, ROOT)
 
 D = 2.5e-9
 VARIANTS = ("all_mca", "hybrid_N1", "hybrid_N3")
+DIAGNOSTIC_VARIANTS = ("mca_lower", "mca_upper")
 F_BAND = (3e9, 1e11)   # Hz: body modes; above ~0.3 THz the automata's lattice modes
 COMB = 4e9             # Hz: smoothing width of the envelope (two washboard lines)
 # (width, lower body, contact layer, upper body), m: multiples of 3d so that h = 3d fits,
@@ -75,13 +78,14 @@ def _block(name, kind, y0, y1, width, cell, extra=""):
 
 
 def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0,
-            layer=None):
+            layer=None, elastic_bulk=False):
     """Job text of one variant: kind in VARIANTS; end, s; phase of the roughness, rad;
     absorber: (thickness as a fraction of the lower body, rate 1/s) of a damping layer along
     the fixed bottom, or None; pair_damping: the bulk steel's pair damping rate (1/s) for
     automata (mca.damping), the counterpart of the grid's artificial viscosity; layer:
     thickness of the automata layer around the contact (m, a multiple of 3d; default the
-    scene's), the bodies keep their outer faces."""
+    scene's), the bodies keep their outer faces; elastic_bulk: the bodies' steel does not
+    yield (only the surface material is plastic)."""
     width, h_lo, h_layer, h_up = SCENES[scene]
     y_c = h_lo + 0.5 * h_layer
     y_top = h_lo + h_layer + h_up
@@ -93,11 +97,19 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     text = (f'[job]\nname = "friction_{kind}"\ndescription = "contact spot, {kind}, '
             f'{scene} scene"\n\n[time]\nend = {end!r}\ncourant = 0.5\n\n[domain]\n'
             f"periodic_x = true\n{MATERIALS}\n")
+    if elastic_bulk:
+        text = text.replace("yield_stress = 1.0e9\nhardening = 2.0e9\n", "", 1)
     if pair_damping:
-        text = text.replace("hardening = 2.0e9\n", f"hardening = 2.0e9\npair_damping = "
+        text = text.replace('poisson = 0.3\n', f"poisson = 0.3\npair_damping = "
                             f"{pair_damping!r}\n", 1)
     if kind == "all_mca":
         text += _block("bodies_and_layer", "mca", 0.0, y_top, width, D, contact)
+    elif kind == "mca_lower":        # diagnostic: lower body in automata, upper on the grid
+        text += _block("lower_body_and_layer", "mca", 0.0, h_lo + h_layer, width, D, contact)
+        text += _block("upper_body", "grid", h_lo + h_layer, y_top, width, D)
+    elif kind == "mca_upper":        # diagnostic: lower body on the grid, upper in automata
+        text += _block("lower_body", "grid", 0.0, h_lo, width, D)
+        text += _block("layer_and_upper_body", "mca", h_lo, y_top, width, D, contact)
     elif kind == "all_grid":
         # the layer on the grid as well, in the surface material (a grid cannot cut links)
         text += _block("lower_body", "grid", 0.0, h_lo, width, D)
@@ -126,11 +138,12 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     return text + "[output]\nsensor_interval = 2\n"
 
 
-def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None):
+def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None,
+        elastic_bulk=False):
     tag = f"{kind}_p{phase:g}"
     job = os.path.join(workdir, f"{tag}.toml")
     with open(job, "w") as f:
-        f.write(variant(kind, end, scene, phase, absorber, pair_damping, layer))
+        f.write(variant(kind, end, scene, phase, absorber, pair_damping, layer, elastic_bulk))
     out = os.path.join(workdir, tag)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
@@ -265,24 +278,28 @@ def chart(summary, path, title):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", choices=sorted(SCENES), default="full")
-    ap.add_argument("--time", type=float, default=1e-7, help="simulated time per run, s")
-    ap.add_argument("--phases", type=float, nargs="+", default=[0.0, 1.5],
+    ap.add_argument("--time", type=float, default=4e-8, help="simulated time per run, s")
+    ap.add_argument("--phases", type=float, nargs="+", default=[0.0],
                     help="roughness phases (rad): one independent run per phase")
-    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS + DIAGNOSTIC_VARIANTS,
+                    default=list(VARIANTS))
     ap.add_argument("--out", default="friction_compare")
     ap.add_argument("--reuse", action="store_true",
                     help="measure existing run directories instead of running")
     ap.add_argument("--absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
-                    default=None, help="damping layer along the fixed bottom: thickness as "
-                    "a fraction of the lower body, rate (1/s)")
+                    default=(0.45, 4e10), help="damping layer along the fixed bottom: "
+                    "thickness as a fraction of the lower body, rate (1/s); default 0.45 4e10")
+    ap.add_argument("--no-absorber", action="store_true")
     ap.add_argument("--layer", type=float, default=None, metavar="M",
                     help="thickness of the hybrids' automata layer, m (multiple of 7.5e-9)")
-    ap.add_argument("--no-all-grid", action="store_true",
-                    help="skip the all-grid run (which stops when its zones are too distorted)")
-    ap.add_argument("--pair-damping", type=float, default=0.0, metavar="BETA",
-                    help="pair damping of the bulk steel's automata, 1/s (default 0)")
+    ap.add_argument("--elastic-bulk", action="store_true",
+                    help="the bodies' steel does not yield (only the contact's surface layer)")
+    ap.add_argument("--all-grid", action="store_true",
+                    help="also run the spot all on the grid (reports where and why it stops)")
+    ap.add_argument("--pair-damping", type=float, default=2e11, metavar="BETA",
+                    help="pair damping of the bulk steel's automata, 1/s (default 2e11)")
     args = ap.parse_args()
-    absorber = tuple(args.absorber) if args.absorber else None
+    absorber = None if args.no_absorber else tuple(args.absorber)
     workdir = os.path.abspath(args.out + "_runs")
     os.makedirs(workdir, exist_ok=True)
     rows = []
@@ -296,7 +313,7 @@ def main():
                     wall = float(prev[0]["wall_s"])
             else:
                 out, wall = run(kind, args.time, workdir, args.scene, phase, absorber,
-                                args.pair_damping, args.layer)
+                                args.pair_damping, args.layer, args.elastic_bulk)
             m = measure(out)
             m.update(variant=kind, phase=phase, run=tag, wall_s=wall)
             rows.append(m)
@@ -324,7 +341,7 @@ def main():
         print()
     title = (f"contact spot, {args.scene} scene, {args.time * 1e9:g} ns x "
              f"{len(args.phases)} roughness phase(s) per variant")
-    if not args.no_all_grid:
+    if args.all_grid:
         t_stop, msg = all_grid_run(args.time, workdir, args.scene, absorber)
         note = (f"all-grid: stopped at t = {t_stop * 1e9:.2f} ns ({10.0 * t_stop * 1e9:.0f} "
                 f"nm of sliding): {msg.replace('error: simulation stopped: ', '')[:120]}"

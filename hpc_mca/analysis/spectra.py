@@ -494,16 +494,19 @@ def job_parameters(job):
     materials = {m.get("name"): m for m in job.get("materials", [])}
     blocks = list(job.get("blocks", []))
     contact = None
+    cell = float("nan")
     for b in sorted(blocks, key=lambda b: b.get("kind") != "mca"):
         if isinstance(b.get("contact"), dict):
             contact = b["contact"]
+            if b.get("kind") == "mca" and "cell" in b:
+                cell = float(b["cell"])
             break
     if contact is None and isinstance(job.get("mca", {}).get("contact"), dict):
         contact = job["mca"]["contact"]
     nan = float("nan")
     out = {"c_p": nan, "c_s": nan, "H": nan, "H_upper": nan, "V": nan, "vx_history": None,
            "pressure": nan, "wavelength": nan, "contact_y": nan, "length": nan,
-           "material": None}
+           "material": None, "d": cell}
     if blocks:
         ylo = min(float(b["y"][0]) for b in blocks)
         yhi = max(float(b["y"][1]) for b in blocks)
@@ -542,7 +545,9 @@ def expected_frequencies(job):
       lower body of height H between the fixed bottom and the contact, plane-strain speeds;
     * ``c_p/H``, ``c_s/H``: their second harmonics (n = 2 of n c / (2H));
     * ``V/lambda_r``, ``2V/lambda_r``: the roughness (asperity passing) frequency of the
-      sliding velocity V over the roughness wavelength lambda_r, and its first overtone.
+      sliding velocity V over the roughness wavelength lambda_r, and its first overtone;
+    * ``V/d``: the washboard frequency of one lattice of automata (size d) sliding over
+      another; the records show it with its subharmonic V/2d and their multiples, a comb.
 
     ``job`` is the TOML text (e.g. ``Run.job_text`` or the ``job_text`` attribute of
     sensors.nc), a parsed dict, a Run, the sensors Dataset, or an object with ``.text``. Entries whose
@@ -560,6 +565,8 @@ def expected_frequencies(job):
     if np.isfinite(v) and v != 0 and np.isfinite(lam) and lam > 0:
         out["V/lambda_r"] = abs(v) / lam
         out["2V/lambda_r"] = 2 * abs(v) / lam
+    if np.isfinite(v) and v != 0 and np.isfinite(p["d"]) and p["d"] > 0:
+        out["V/d"] = abs(v) / p["d"]
     return out
 
 
@@ -573,7 +580,7 @@ _QUANTITY_LABELS = {
 }
 _EXPECTED_LABELS = {
     "c_p/2H": "$c_p/2H$", "c_p/H": "$c_p/H$", "c_s/2H": "$c_s/2H$", "c_s/H": "$c_s/H$",
-    "V/lambda_r": r"$V/\lambda_r$", "2V/lambda_r": r"$2V/\lambda_r$",
+    "V/lambda_r": r"$V/\lambda_r$", "2V/lambda_r": r"$2V/\lambda_r$", "V/d": "$V/d$",
 }
 _EXPECTED_COLORS = {"c_p": "tab:blue", "c_s": "tab:green", "V/": "tab:red", "2V": "tab:red"}
 
