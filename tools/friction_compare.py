@@ -38,7 +38,7 @@ sys.path.insert(0, ROOT)
 
 D = 2.5e-9
 VARIANTS = ("all_mca", "hybrid_N1", "hybrid_N3")
-DIAGNOSTIC_VARIANTS = ("mca_lower", "mca_upper")
+DIAGNOSTIC_VARIANTS = ("mca_lower", "mca_upper", "mca_core")
 F_BAND = (3e9, 1e11)   # Hz: body modes; above ~0.3 THz the automata's lattice modes
 COMB = 4e9             # Hz: smoothing width of the envelope (two washboard lines)
 # (width, lower body, contact layer, upper body), m: multiples of 3d so that h = 3d fits,
@@ -110,6 +110,10 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     elif kind == "mca_upper":        # diagnostic: lower body on the grid, upper in automata
         text += _block("lower_body", "grid", 0.0, h_lo, width, D)
         text += _block("layer_and_upper_body", "mca", h_lo, y_top, width, D, contact)
+    elif kind == "mca_core":         # diagnostic: automata everywhere but one cell of grid
+        text += _block("bottom_strip", "grid", 0.0, 3 * D, width, D)     # under each load
+        text += _block("bodies_and_layer", "mca", 3 * D, y_top - 3 * D, width, D, contact)
+        text += _block("top_strip", "grid", y_top - 3 * D, y_top, width, D)
     elif kind == "all_grid":
         # the layer on the grid as well, in the surface material (a grid cannot cut links)
         text += _block("lower_body", "grid", 0.0, h_lo, width, D)
