@@ -142,18 +142,25 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     return text + "[output]\nsensor_interval = 2\n"
 
 
-def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None,
-        elastic_bulk=False):
-    tag = f"{kind}_p{phase:g}"
+def _run_job(text, workdir, tag):
+    """Write the job text to WORKDIR/TAG.toml and run it into WORKDIR/TAG on one process:
+    (output directory, CompletedProcess, wall time in s)."""
     job = os.path.join(workdir, f"{tag}.toml")
     with open(job, "w") as f:
-        f.write(variant(kind, end, scene, phase, absorber, pair_damping, layer, elastic_bulk))
+        f.write(text)
     out = os.path.join(workdir, tag)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
                           "--overwrite"], capture_output=True, text=True,
                          env=dict(os.environ, PYTHONPATH=ROOT))
-    wall = time.perf_counter() - t0
+    return out, res, time.perf_counter() - t0
+
+
+def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None,
+        elastic_bulk=False):
+    tag = f"{kind}_p{phase:g}"
+    out, res, wall = _run_job(variant(kind, end, scene, phase, absorber, pair_damping, layer,
+                                      elastic_bulk), workdir, tag)
     if res.returncode != 0:
         raise RuntimeError(f"{tag}: {res.stderr.strip()}")
     return out, wall
@@ -185,13 +192,7 @@ def envelope_peak(psd, width=COMB, band=None):
 
 def all_grid_run(end, workdir, scene, absorber):
     """The same spot all on the grid: (time it stopped at or NaN, last message line)."""
-    job = os.path.join(workdir, "all_grid.toml")
-    with open(job, "w") as f:
-        f.write(variant("all_grid", end, scene, 0.0, absorber))
-    out = os.path.join(workdir, "all_grid")
-    res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
-                          "--overwrite"], capture_output=True, text=True,
-                         env=dict(os.environ, PYTHONPATH=ROOT))
+    out, res, _ = _run_job(variant("all_grid", end, scene, 0.0, absorber), workdir, "all_grid")
     msg = (res.stderr.strip().splitlines() or ["finished"])[-1]
     from hpc_mca.analysis import open_run
     t_stop = float("nan")

@@ -190,7 +190,7 @@ class Simulation:
     def estimated_steps(self):
         steps = np.inf if self.n_steps is None else self.n_steps
         if self.end_time is not None:
-            dt = self.courant * min(self.dt_stable, self.job.mca.substeps * self.dt_mca)
+            dt = self.step_size()
             steps = min(steps, self.step + int(np.ceil((self.end_time - self.t) / dt)))
         return int(steps)
 
@@ -204,7 +204,7 @@ class Simulation:
 
     # -- the loop --------------------------------------------------------------------------
     def _next_dt(self):
-        dt = self.courant * min(self.dt_stable, self.job.mca.substeps * self.dt_mca)
+        dt = self.step_size()
         if self.end_time is not None:
             remaining = self.end_time - self.t
             if remaining < dt * (1.0 + 1e-9):
