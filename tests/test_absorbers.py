@@ -10,7 +10,7 @@ import pytest
 from helpers import ROOT, read_sensors, run_inprocess
 
 sys.path.insert(0, os.path.join(ROOT, "tools"))
-from interface_jobs import CP, NU, plane_wave_job, pulse  # noqa: E402
+from interface_jobs import CP, CS, NU, RHO, plane_wave_job, pulse  # noqa: E402
 
 H = 1e-3
 L = 200 * H                # each half of the strip; the "far" sensor is 0.5 L below the top
@@ -115,3 +115,68 @@ y = {0.75 * n * H!r}
     assert p[-1] == pytest.approx(expect, rel=0.01)
     # and the absorber did not hold the column still: the mean pressure is the full load
     assert np.abs(p[-len(p) // 10:] - expect).max() < 0.01 * expect
+
+
+@pytest.mark.parametrize("kind", ["grid", "mca"])
+@pytest.mark.parametrize("vref", ["drive", "zero"])
+def test_absorber_on_a_driven_side_damps_towards_its_reference(tmp_path, vref, kind):
+    # a column whose top row is driven at vx = V (bottom free, periodic x) rings in shear for
+    # ever without damping. A top absorber whose reference is the drive's velocity lets it
+    # settle to rigid sliding at V with no shear stress left. An absorber that relaxes
+    # towards zero drags the layer instead: in steady sliding the shear stress at depth s
+    # below the top carries the drag of the layer below s,
+    #   sigma_xy(s) = rho V int_s^T rate (1 - u/T)^2 du = rho V rate T (1 - s/T)^3 / 3,
+    # so a sensor at s = T/2 reads the von Mises value sqrt(3) rho V rate T / 24.
+    V = 1.0
+    n = 60
+    T = 0.75 * n * H          # the slowest mode has its velocity node at the driven top:
+    rate = 6.0 * CS / T       # a thick layer damps it in ~10 transits (modal rate ~ T^3)
+    ref = '\nvx = { type = "ramp", value = 1.0, rise = %r }' % (2 * n * H / CS)
+    text = f"""
+[time]
+end = {40 * n * H / CS!r}
+courant = 0.5
+[domain]
+periodic_x = true
+[[materials]]
+name = "steel"
+density = {RHO!r}
+young = 210e9
+poisson = {NU!r}
+[[blocks]]
+kind = "{kind}"
+material = "steel"
+x = [0.0, {4 * H!r}]
+y = [0.0, {n * H!r}]
+cell = {H!r}
+[[boundaries]]
+side = "top"
+type = "velocity"
+vx = {{ type = "ramp", value = {V!r}, rise = {2 * n * H / CS!r} }}
+[[absorbers]]
+side = "top"
+thickness = {T!r}
+rate = {rate!r}{ref if vref == "drive" else ""}
+[[sensors]]
+name = "bottom"
+x = {2 * H!r}
+y = 0.0
+[[sensors]]
+name = "in_layer"
+x = {2 * H!r}
+y = {n * H - T / 2!r}
+"""
+    ds = read_sensors(run_inprocess(text, tmp_path).out_dir)
+    late = slice(-len(ds.time) // 10, None)
+    vx_bottom = ds.vx.values[late, 0]
+    sig = ds.stress_intensity.values[late, 1]
+    # after 40 shear transit times the ring of the start-up ramp has decayed far below 1 %
+    assert np.abs(vx_bottom - V).max() < 0.01 * V
+    drag = np.sqrt(3.0) * RHO * V * rate * T / 24.0
+    if vref == "drive":
+        # what is left of the shear is the decayed ring (< 1 % of the drag scale)
+        assert sig.max() < 0.01 * drag
+    else:
+        # sensor and nodes at the same depth; the nodal sampling of the cubic profile
+        # (45 zones over the layer) is exact to O((h/T)^2) ~ 0.05 %, the ring < 1 %
+        assert sig.mean() == pytest.approx(drag, rel=0.02)

@@ -46,6 +46,61 @@ y = 0.004
 """
 
 
+SHEAR = """
+# hybrid column sheared by its automata: the lower grid block flows plastically under a layer
+# of automata whose top row is driven at 100 m/s, so its interface row runs ahead of the
+# column centres by more than one column; on 2 ranks the coupled automata must stay with
+# their interface columns' owners
+[time]
+steps = {steps}
+courant = 0.5
+[domain]
+periodic_x = true
+[[materials]]
+name = "soft"
+density = 7800.0
+young = 210e9
+poisson = 0.3
+yield_stress = 1.0e8
+[[materials]]
+name = "steel"
+density = 7800.0
+young = 210e9
+poisson = 0.3
+[[blocks]]
+name = "lower"
+kind = "grid"
+material = "soft"
+x = [0.0, 0.016]
+y = [0.0, 0.005]
+cell = 0.001
+[[blocks]]
+name = "layer"
+kind = "mca"
+packing = "square"
+material = "steel"
+x = [0.0, 0.016]
+y = [0.005, 0.007]
+cell = 0.001
+[grid]
+viscosity_quadratic = 2.0
+viscosity_linear = 0.1
+hourglass = 0.05
+[[boundaries]]
+side = "bottom"
+type = "fixed"
+[[boundaries]]
+side = "top"
+type = "velocity"
+vx = {{ type = "ramp", value = 100.0, rise = 5e-6 }}
+vy = 0.0
+[[sensors]]
+name = "mid"
+x = 0.008
+y = 0.004
+"""
+
+
 def _run(tmp_path, job_path, ranks, steps=None, extra=()):
     out = tmp_path / f"out{ranks}"
     dump = tmp_path / f"state{ranks}.npz"
@@ -89,6 +144,21 @@ def test_sliding_periodic_block_bitwise_and_hands_over_columns(tmp_path):
         with xr.open_dataset(out / "sensors.nc") as a, xr.open_dataset(out1 / "sensors.nc") as b:
             assert np.array_equal(a.vx.values, b.vx.values)
             assert np.array_equal(a.stress_intensity.values, b.stress_intensity.values)
+
+
+def test_sheared_interface_row_keeps_automata_with_their_columns(tmp_path):
+    # regression: coupled automata used to migrate by their own x and grid columns by their
+    # centre; once the interface row ran more than one column ahead of the centres the
+    # rank owning an automaton no longer held its node column (CouplingError)
+    job = tmp_path / "shear.toml"
+    job.write_text(SHEAR.format(steps=500))
+    ref, _ = _run(tmp_path, job, 1)
+    dx = ref["part0_nodes"][..., 0] / 1e-3                 # in columns (h = 1 mm)
+    offset = dx[:, -1].mean() - dx.mean(axis=1).mean()
+    assert offset > 1.5, offset                             # the case that used to fail
+    for n in (2, 3):
+        st, _ = _run(tmp_path, job, n)
+        _assert_same(ref, st)
 
 
 def test_exception_on_one_rank_aborts_all(tmp_path):

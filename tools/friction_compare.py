@@ -78,14 +78,16 @@ def _block(name, kind, y0, y1, width, cell, extra=""):
 
 
 def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0,
-            layer=None, elastic_bulk=False):
+            layer=None, elastic_bulk=False, top_absorber=None):
     """Job text of one variant: kind in VARIANTS; end, s; phase of the roughness, rad;
     absorber: (thickness as a fraction of the lower body, rate 1/s) of a damping layer along
     the fixed bottom, or None; pair_damping: the bulk steel's pair damping rate (1/s) for
     automata (mca.damping), the counterpart of the grid's artificial viscosity; layer:
     thickness of the automata layer around the contact (m, a multiple of 3d; default the
     scene's), the bodies keep their outer faces; elastic_bulk: the bodies' steel does not
-    yield (only the surface material is plastic)."""
+    yield (only the surface material is plastic); top_absorber: (thickness as a fraction of
+    the upper body, rate 1/s) of a damping layer along the driven top that relaxes towards
+    the drive's velocity, or None."""
     width, h_lo, h_layer, h_up = SCENES[scene]
     y_c = h_lo + 0.5 * h_layer
     y_top = h_lo + h_layer + h_up
@@ -135,6 +137,10 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
         frac, rate = absorber
         text += (f'[[absorbers]]\nside = "bottom"\nthickness = {frac * SCENES[scene][1]!r}\n'
                  f"rate = {rate!r}\n\n")
+    if top_absorber is not None:
+        frac, rate = top_absorber
+        text += (f'[[absorbers]]\nside = "top"\nthickness = {frac * SCENES[scene][3]!r}\n'
+                 f'rate = {rate!r}\nvx = {{ type = "ramp", value = 10.0, rise = 2.0e-10 }}\n\n')
     h_body = SCENES[scene][1]                      # sensors stay where they are
     for name, y in (("probe", 0.5 * h_body), ("probe_near_contact", h_body - 2 * D),
                     ("upper", y_top - 0.5 * h_up)):
@@ -157,10 +163,10 @@ def _run_job(text, workdir, tag):
 
 
 def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None,
-        elastic_bulk=False):
+        elastic_bulk=False, top_absorber=None):
     tag = f"{kind}_p{phase:g}"
     out, res, wall = _run_job(variant(kind, end, scene, phase, absorber, pair_damping, layer,
-                                      elastic_bulk), workdir, tag)
+                                      elastic_bulk, top_absorber), workdir, tag)
     if res.returncode != 0:
         raise RuntimeError(f"{tag}: {res.stderr.strip()}")
     return out, wall
@@ -295,6 +301,9 @@ def main():
                     default=(0.45, 4e10), help="damping layer along the fixed bottom: "
                     "thickness as a fraction of the lower body, rate (1/s); default 0.45 4e10")
     ap.add_argument("--no-absorber", action="store_true")
+    ap.add_argument("--top-absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
+                    default=None, help="damping layer along the driven top, relaxing towards "
+                    "the drive's velocity: thickness as a fraction of the upper body, rate")
     ap.add_argument("--layer", type=float, default=None, metavar="M",
                     help="thickness of the hybrids' automata layer, m (multiple of 7.5e-9)")
     ap.add_argument("--elastic-bulk", action="store_true",
@@ -318,7 +327,8 @@ def main():
                     wall = float(prev[0]["wall_s"])
             else:
                 out, wall = run(kind, args.time, workdir, args.scene, phase, absorber,
-                                args.pair_damping, args.layer, args.elastic_bulk)
+                                args.pair_damping, args.layer, args.elastic_bulk,
+                                args.top_absorber)
             m = measure(out)
             m.update(variant=kind, phase=phase, run=tag, wall_s=wall)
             rows.append(m)

@@ -225,18 +225,22 @@ class Absorber:
     """A damping layer along one side of the domain (stands in for a body that goes on).
 
     In the band within ``thickness`` (m) of ``side`` every grid node and free automaton
-    velocity is relaxed towards zero at the rate alpha(s) = rate (1 - s/thickness)^2 (1/s),
-    s = distance from the side in the reference configuration (grid) or now (automata):
-    v <- v / (1 + alpha dt) each step, implicit and stable for any rate. A wave that crosses
+    velocity is relaxed towards the reference velocity (``vx``, ``vy``: histories in m/s,
+    default zero) at the rate alpha(s) = rate (1 - s/thickness)^2 (1/s), s = distance from
+    the side in the reference configuration (grid) or now (automata):
+    v <- (v + alpha dt v_ref) / (1 + alpha dt) each step, implicit and stable for any rate. A wave that crosses
     the layer and comes back keeps exp(-rate thickness / (3 c)) of its amplitude (the
     damping acts on the kinetic half of its energy; the taper itself reflects far less when
-    the layer spans a few wavelengths). It leaves static loads alone, so it belongs on a
-    side that is held still (a fixed support), not on a side that slides.
+    the layer spans a few wavelengths). It leaves static loads alone. On a side that is held
+    still the reference is zero; on a driven side it is the drive's velocity, so that the
+    layer damps the vibrations of the body and not its sliding.
     """
 
     side: str
     thickness: float
     rate: float
+    vx: History | float = 0.0
+    vy: History | float = 0.0
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,7 @@ BOUNDARY_COMPONENTS = {"free": (), "fixed": (), "velocity": ("vx", "vy"),
                        "traction": ("tx", "ty")}
 BOUNDARY_KEYS = BOUNDARY_BASE_KEYS + ("vx", "vy", "tx", "ty")
 SENSOR_KEYS = ("name", "x", "y")
-ABSORBER_KEYS = ("side", "thickness", "rate")
+ABSORBER_KEYS = ("side", "thickness", "rate", "vx", "vy")
 OUTPUT_KEYS = ("dir", "sensor_interval", "progress_interval", "snapshot_interval",
                "snapshot_times")
 CHECKPOINT_KEYS = ("every_steps", "every_time", "every_wall", "keep", "method", "dir")
@@ -337,7 +337,8 @@ def parse_absorbers(root: Table, bounds: tuple[float, float, float, float],
         extent = (Y1 - Y0) if side in ("bottom", "top") else (X1 - X0)
         thickness = t.number("thickness", gt=0.0, le=extent,
                              why=f"the domain is {fmt_num(extent)} m across")
-        out.append(Absorber(side, thickness, t.number("rate", gt=0.0)))
+        ref = {c: parse_history(t.data[c], t.key(c)) for c in ("vx", "vy") if c in t.data}
+        out.append(Absorber(side, thickness, t.number("rate", gt=0.0), **ref))
     return tuple(out)
 
 

@@ -1,8 +1,12 @@
 """Damping layers along sides of the domain (job ``[[absorbers]]``, config.model.Absorber).
 
 In the band within ``thickness`` of a side the velocities of grid nodes and of free
-automata relax towards zero at alpha(s) = rate (1 - s/thickness)^2, s = distance from the
-side: v <- v / (1 + alpha dt) once per step, after the velocity update. The implicit factor
+automata relax towards the layer's reference velocity v_ref(t) (zero by default; the drive's
+velocity on a driven side) at alpha(s) = rate (1 - s/thickness)^2, s = distance from the
+side: v <- (v + sum_k alpha_k dt v_ref,k) / (1 + sum_k alpha_k dt) once per step, after the
+velocity update (the sum runs over the layers that overlap at a corner); positions move
+with the relaxed velocity (as if the damping were one of the step's forces) and its work
+enters the energy balance. Velocity components that a boundary prescribes are left to it. The implicit factor
 is stable for any alpha dt; the quadratic taper keeps the reflection from the layer's inner
 edge small. The layer stands in for a body that goes on beyond the modelled box: waves that
 enter it lose their energy instead of ringing between the contact and a rigid support.
@@ -13,14 +17,17 @@ its own position only, so results do not depend on the decomposition.
 import numpy as np
 from numba import njit
 
-from hpc_mca.grid.layout import N_VX, N_VY
+from hpc_mca.grid.layout import N_DX, N_DY, N_MASS, N_VX, N_VY
 
 AXIS = {"left": 0, "right": 0, "bottom": 1, "top": 1}
 
 
 @njit(cache=True)
-def _alpha(x, y, axis, edge, direction, thickness, rate):
-    a = 0.0
+def _relax(vx, vy, x, y, axis, edge, direction, thickness, rate, vref, dt):
+    """(vx, vy) after one step of relaxation at the point (x, y); vref: (k, 2) m/s."""
+    adt = 0.0
+    px = 0.0
+    py = 0.0
     for k in range(axis.shape[0]):
         c = x if axis[k] == 0 else y
         s = direction[k] * (c - edge[k])
@@ -28,38 +35,75 @@ def _alpha(x, y, axis, edge, direction, thickness, rate):
             if s < 0.0:
                 s = 0.0
             r = 1.0 - s / thickness[k]
-            a += rate[k] * r * r
-    return a
+            a = rate[k] * r * r * dt
+            adt += a
+            px += a * vref[k, 0]
+            py += a * vref[k, 1]
+    if adt == 0.0:
+        return vx, vy
+    return (vx + px) / (1.0 + adt), (vy + py) / (1.0 + adt)
 
 
 @njit(cache=True)
-def damp_nodes_kernel(nodes, i0, i1, x_first, y0, h, axis, edge, direction, thickness,
-                      rate, dt):
+def damp_nodes_kernel(nodes, v_old, bc_flag, i0, i1, x_first, y0, h, axis, edge, direction,
+                      thickness, rate, vref, dt_v, dt_x):
     """Relax node velocities of local columns i0..i1-1 (reference x of column i0:
-    ``x_first``, rows at y0 + j h), m and s."""
+    ``x_first``, rows at y0 + j h), m and s, after their leapfrog update, and move the nodes
+    with the relaxed velocity. Components with bc_flag (n, ny+1, 2) set are prescribed and
+    kept. v_old (n, ny+1, 2): the velocities before the update (t^{n-1/2}). Returns the
+    layers' work over the step, J/m: impulse times mid-step velocity, the bookkeeping of
+    the boundary reactions (grid.kernels.node_update_kernel), exact for leapfrog."""
+    work = 0.0
     for i in range(i0, i1):
         x = x_first + (i - i0) * h
         for j in range(nodes.shape[1]):
-            a = _alpha(x, y0 + j * h, axis, edge, direction, thickness, rate)
-            if a > 0.0:
-                f = 1.0 / (1.0 + a * dt)
-                nodes[i, j, N_VX] *= f
-                nodes[i, j, N_VY] *= f
+            m = nodes[i, j, N_MASS]
+            if m <= 0.0:
+                continue
+            vx0 = nodes[i, j, N_VX]
+            vy0 = nodes[i, j, N_VY]
+            vx1, vy1 = _relax(vx0, vy0, x, y0 + j * h, axis, edge, direction, thickness,
+                              rate, vref, dt_v)
+            if bc_flag[i, j, 0] != 0:
+                vx1 = vx0
+            if bc_flag[i, j, 1] != 0:
+                vy1 = vy0
+            work += m * ((vx1 - vx0) * 0.5 * (v_old[i, j, 0] + vx1)
+                         + (vy1 - vy0) * 0.5 * (v_old[i, j, 1] + vy1))
+            nodes[i, j, N_VX] = vx1
+            nodes[i, j, N_VY] = vy1
+            nodes[i, j, N_DX] += dt_x * (vx1 - vx0)
+            nodes[i, j, N_DY] += dt_x * (vy1 - vy0)
+    return work
 
 
 @njit(cache=True)
-def damp_automata_kernel(n, x, y, vx, vy, coupled, axis, edge, direction, thickness, rate,
-                         dt):
+def damp_automata_kernel(n, x, y, vx, vy, vx_old, vy_old, mass, coupled, prescribed, axis,
+                         edge, direction, thickness, rate, vref, dt):
     """Relax the velocities of automata 0..n-1 that are not coupled to a grid (those
-    follow their nodes), at their current positions x, y (m)."""
+    follow their nodes) after their leapfrog update, at their positions x, y (m), and move
+    them with the relaxed velocity; components with ``prescribed`` (n, 2) set are kept (a
+    boundary holds them). vx_old, vy_old: velocities before the update. Returns the layers'
+    work on them, J/m (same bookkeeping as the nodes)."""
+    work = 0.0
     for i in range(n):
         if coupled[i] != 0:
             continue
-        a = _alpha(x[i], y[i], axis, edge, direction, thickness, rate)
-        if a > 0.0:
-            f = 1.0 / (1.0 + a * dt)
-            vx[i] *= f
-            vy[i] *= f
+        vx0 = vx[i]
+        vy0 = vy[i]
+        vx1, vy1 = _relax(vx0, vy0, x[i], y[i], axis, edge, direction, thickness, rate, vref,
+                          dt)
+        if prescribed[i, 0] != 0:
+            vx1 = vx0
+        if prescribed[i, 1] != 0:
+            vy1 = vy0
+        work += mass[i] * ((vx1 - vx0) * 0.5 * (vx_old[i] + vx1)
+                           + (vy1 - vy0) * 0.5 * (vy_old[i] + vy1))
+        vx[i] = vx1
+        vy[i] = vy1
+        x[i] += dt * (vx1 - vx0)
+        y[i] += dt * (vy1 - vy0)
+    return work
 
 
 class Absorbers:
@@ -74,19 +118,45 @@ class Absorbers:
                                for a in absorbers]),
                      np.array([a.thickness for a in absorbers], dtype=np.float64),
                      np.array([a.rate for a in absorbers], dtype=np.float64))
+        self.references = [(a.vx, a.vy) for a in absorbers]
 
-    def damp_grid(self, solver, dt):
-        """Owned nodes of every grid part on this rank."""
-        for part in solver.parts:
+    def vref(self, t):
+        """(k, 2) reference velocities of the layers at time t, m/s."""
+        return np.array([[_value(vx, t), _value(vy, t)] for vx, vy in self.references],
+                        dtype=np.float64).reshape(-1, 2)
+
+    def remember_grid(self, solver):
+        """Keep the node velocities t^{n-1/2} before the grid's leapfrog update."""
+        self._v_grid = [part.nodes[:, :, N_VX:N_VY + 1].copy() for part in solver.parts]
+
+    def damp_grid(self, solver, t, dt_v, dt_x):
+        """Owned nodes of every grid part on this rank after their update; their velocities
+        are at t (s). Returns the layers' work on them over the step, J/m."""
+        work = 0.0
+        vref = self.vref(t)
+        for part, v_old in zip(solver.parts, self._v_grid):
             n = part.n_owned
             if n == 0:
                 continue
             g = part.geom
             x_first = g.x0 + (part.start) * g.h     # local column 1 = global column start
-            damp_nodes_kernel(part.nodes, 1, 1 + n, x_first, g.y0, g.h, *self.args, dt)
+            work += damp_nodes_kernel(part.nodes, v_old, part.bc_flag, 1, 1 + n, x_first,
+                                      g.y0, g.h, *self.args, vref, dt_v, dt_x)
+        return work
 
-    def damp_mca(self, mca, dt):
-        """Owned automata on this rank."""
+    def remember_mca(self, mca):
+        """Keep the velocities of the owned automata before their leapfrog update."""
         a = mca.sys.a
-        damp_automata_kernel(mca.n_owned, a["x"], a["y"], a["vx"], a["vy"], a["coupled"],
-                             *self.args, dt)
+        self._v_mca = (a["vx"][:mca.n_owned].copy(), a["vy"][:mca.n_owned].copy())
+
+    def damp_mca(self, mca, t, dt):
+        """Owned automata on this rank after their update; their velocities are at t (s).
+        Returns the layers' work on them over the step, J/m."""
+        a = mca.sys.a
+        return damp_automata_kernel(mca.n_owned, a["x"], a["y"], a["vx"], a["vy"],
+                                    *self._v_mca, a["mass"], a["coupled"],
+                                    mca.bc.prescribed, *self.args, self.vref(t), dt)
+
+
+def _value(hist, t):
+    return hist(t) if callable(hist) else float(hist)

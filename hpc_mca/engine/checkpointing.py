@@ -192,7 +192,7 @@ def restore_mca(mca, world, read):
 
     _, xs = read({"mca/automata/x": None})
     x = xs["mca/automata/x"]
-    mine = np.flatnonzero(mca._owner(x) == world.rank).astype(np.int64)
+    mine = np.flatnonzero(mca._owner(x, np.arange(len(x))) == world.rank).astype(np.int64)
     names = [k for k in STATE_A if k not in ("xb", "yb")]
     _, av = read({f"mca/automata/{k}": mine for k in names})
     owned = {k: av[f"mca/automata/{k}"] for k in names}

@@ -22,6 +22,36 @@ ZONE_COST = 1.0 / 1.5e7
 AUTOMATON_COST = 1.0 / 5.0e6
 
 
+def _coupled_owner(table, solver):
+    """Callable gid array -> rank that owns each coupled automaton's left interface column
+    (-1 for automata not coupled), read from the grid's current column ranges; None when
+    the job has no coupling. The right column is that one's neighbour, held as a ghost."""
+    if table is None or not len(table["gid"]):
+        return None
+    t_gid = np.asarray(table["gid"], dtype=np.int64)
+    t_part = np.asarray(table["part"], dtype=np.int64)
+    t_col = np.array([solver.parts[p].geom.wrap(int(c)) for p, c in zip(t_part, table["lc"])],
+                     dtype=np.int64)
+
+    def owner(gid):
+        gid = np.asarray(gid, dtype=np.int64)
+        out = np.full(gid.shape, -1, dtype=np.int64)
+        k = np.minimum(np.searchsorted(t_gid, gid), len(t_gid) - 1)
+        hit = t_gid[k] == gid
+        for p, ranges in enumerate(solver.ranges):
+            sel = np.flatnonzero(hit & (t_part[k] == p))
+            if not len(sel):
+                continue
+            n_cols = solver.parts[p].geom.n_node_cols
+            col = t_col[k[sel]]
+            for r, (start, stop) in enumerate(ranges):
+                mine = np.mod(col - start, n_cols) < stop - start
+                out[sel[mine]] = r
+        return out
+
+    return owner
+
+
 def _friction_monitor(sim, job, mca_global):
     """FrictionMonitor of the mca block with a contact surface, or None."""
     from hpc_mca.engine.friction import FrictionMonitor
@@ -105,7 +135,8 @@ class Simulation:
             self.mca = DistributedMCA(mca_global, world, self.strip, period,
                                       skin=mca_global.skin, contacts=job.mca.contacts,
                                       boundaries=boundary_table(job, mca_global.a),
-                                      min_ghost_width=h_max if cpl_table is not None else 0.0)
+                                      min_ghost_width=h_max if cpl_table is not None else 0.0,
+                                      coupled_owner=_coupled_owner(cpl_table, self.grid))
             if cpl_table is not None and len(cpl_table["gid"]):
                 from hpc_mca.coupling.interface import Coupling
                 masses = mca_global.a["mass"][cpl_table["gid"]]
@@ -248,9 +279,11 @@ class Simulation:
             mca_err = float(self.mca.error is not None)
             if check:
                 ie_m = self.mca.elastic_energy()
+        if self.absorbers is not None:
+            self.absorbers.remember_grid(self.grid)
         ke, work = self.grid.advance_nodes(self.t, dt_v, dt)
         if self.absorbers is not None:
-            self.absorbers.damp_grid(self.grid, dt)
+            self.work += self.absorbers.damp_grid(self.grid, self.t + 0.5 * dt, dt_v, dt)
         self.ke_last = ke + ke_m
         self.work += work
         ie_grid = self.grid.internal_energy() if check else 0.0
@@ -290,7 +323,11 @@ class Simulation:
             extra = self.friction.sample() if self.friction is not None else None
             self.recorder.record(self.t, self.step, self._sample(), extra)
         if self.world.size > 1 and self.step % self.follow_interval == 0:
-            self.grid.follow_positions()
+            if self.grid.follow_positions() and self.coupling is not None:
+                # coupled automata follow their columns to the new owners now, before the
+                # next step drives them (every rank sees the same moved flag)
+                self.mca.redistribute()
+                self._mca_rebuild = False
 
     def _check_pair_damping(self, job):
         """beta dt of every damped material within the stable bound of mca.damping."""

@@ -108,6 +108,7 @@ class MCABoundaries:
         self.trac_table = trac
         self.vel = []
         self.trac = []
+        self.prescribed = np.zeros((0, 2), dtype=np.int8)
 
     def map_local(self, gids_owned):
         """Local indices (owned automata are 0..n-1 in ``gids_owned`` order)."""
@@ -119,9 +120,12 @@ class MCABoundaries:
             return np.array([i for i in idx if i >= 0], dtype=np.int64), keep
 
         self.vel = []
+        # (n, 2) int8: 1 where a velocity component of an owned automaton is prescribed
+        self.prescribed = np.zeros((len(gids_owned), 2), dtype=np.int8)
         for gids, comp, hist in self.vel_table:
             idx, _ = local(gids)
             self.vel.append((idx, comp, hist))
+            self.prescribed[idx, comp] = 1
         self.trac = []
         for gids, comp, hist, length in self.trac_table:
             idx, keep = local(gids)

@@ -66,8 +66,12 @@ class DistributedMCA:
     """
 
     def __init__(self, global_system, world, strip, periodic_length, skin, contacts,
-                 boundaries=None, min_ghost_width=0.0):
+                 boundaries=None, min_ghost_width=0.0, coupled_owner=None):
         self.world = world
+        # gid array -> owning rank of each coupled automaton (-1 where not coupled): a
+        # coupled automaton lives on the rank that owns its interface column, wherever the
+        # shear of the grid has carried the node (engine.simulation builds it)
+        self.coupled_owner = coupled_owner
         self.absorbers = None          # damping layers (engine.absorbers), set by the engine
         self._damped = has_damping(global_system.mt)
         self.strip = np.asarray(strip, dtype=float)
@@ -88,7 +92,7 @@ class DistributedMCA:
             raise MCAError(f"strips of {widths.min():.4g} m are narrower than the MCA ghost "
                            f"layer ({self.ghost_width:.4g} m): use fewer ranks")
         self.neighbours = self._neighbour_ranks()
-        owner = self._owner(a["x"])
+        owner = self._owner(a["x"], a["gid"])
         mine = np.flatnonzero(owner == world.rank)
         aa = {k: a[k][mine] for k in a}
         p = global_system.p
@@ -103,8 +107,14 @@ class DistributedMCA:
         self._rebuild_local(aa, pp)
 
     # -- geometry of the decomposition ----------------------------------------------------
-    def _owner(self, x):
-        return owner_of(x, self.strip, self.period)
+    def _owner(self, x, gid):
+        """Owning rank of automata at x (m) with ids gid: the strip holding the centre, or
+        for a coupled automaton the owner of its interface column."""
+        owner = owner_of(x, self.strip, self.period)
+        if self.coupled_owner is not None:
+            col = self.coupled_owner(gid)
+            owner = np.where(col >= 0, col, owner)
+        return owner
 
     def _neighbour_ranks(self):
         r, n = self.world.rank, self.world.size
@@ -133,9 +143,10 @@ class DistributedMCA:
         order = np.argsort(owned["gid"], kind="stable")
         owned = {k: v[order] for k, v in owned.items()}
         n_own = len(owned["gid"])
+        width = self._ghost_width_now(owned["x"])
         sends, send_idx = [], {}
         for q in self.neighbours:
-            idx = np.flatnonzero(self._distance_to_strip(owned["x"], q) < self.ghost_width)
+            idx = np.flatnonzero(self._distance_to_strip(owned["x"], q) < width)
             send_idx[q] = idx
         counts = self.world.exchange_objects({q: len(send_idx[q]) for q in self.neighbours},
                                              self.neighbours)
@@ -173,7 +184,7 @@ class DistributedMCA:
         if not present.all():
             bad = np.flatnonzero(~present)[0]
             raise MCAError(f"pair ({gi[bad]}, {gj[bad]}) reaches beyond the ghost layer of rank "
-                           f"{self.world.rank} ({self.ghost_width:.4g} m): a linked pair was "
+                           f"{self.world.rank} ({width:.4g} m): a linked pair was "
                            "stretched far beyond the automaton size")
         nstep = self.nstep
         sysm = MCASystem.from_state(self.mt, a, pairs, self.box, skin=self.skin,
@@ -183,6 +194,22 @@ class DistributedMCA:
         self._drop_ghost_pairs()
         self._index = None
         self.bc.map_local(sysm.a["gid"][:n_own])
+
+    def _ghost_width_now(self, x_owned):
+        """Ghost layer width for this build, m (collective): the base width plus the
+        farthest any owned automaton sits outside its owner's strip (coupled automata
+        follow their column's owner, and a sheared interface row carries them past the
+        strip edge); the partners of such an automaton must still be ghosts here."""
+        if self.world.size == 1:
+            return self.ghost_width
+        out = self._distance_to_strip(x_owned, self.world.rank)
+        offset = -float(self.world.min_array([-float(out.max(initial=0.0))])[0])
+        width = self.ghost_width + offset
+        if np.diff(self.strip).min() < width:
+            raise MCAError(f"the interface row has sheared {offset:.4g} m past a strip edge: "
+                           f"the MCA ghost layer ({width:.4g} m) is wider than the narrowest "
+                           f"strip ({np.diff(self.strip).min():.4g} m); use fewer ranks")
+        return width
 
     def _drop_ghost_pairs(self):
         """Pairs of two ghosts (found by the neighbour search) are not needed here."""
@@ -239,10 +266,13 @@ class DistributedMCA:
         s.stage_ghost_return(n)
         nb, nw = s.stage_fracture_bonding(dt)
         s.stage_forces(n)
-        s.stage_integrate(dt, advance_coupled, n_owned=n)
         if self.absorbers is not None:
-            self.absorbers.damp_mca(self, dt)
-        self.work = self.bc.apply_velocities(s.a, t + 0.5 * dt, dt)
+            self.absorbers.remember_mca(self)
+        s.stage_integrate(dt, advance_coupled, n_owned=n)
+        w_layers = 0.0
+        if self.absorbers is not None:
+            w_layers = self.absorbers.damp_mca(self, t + 0.5 * dt, dt)
+        self.work = self.bc.apply_velocities(s.a, t + 0.5 * dt, dt) + w_layers
         s.nstep += 1
         self.nstep += 1
         return s.ke_tn
@@ -267,7 +297,7 @@ class DistributedMCA:
         neighbour lists (collective)."""
         a, p = self.sys.a, self.sys.p
         n = self.n_owned
-        owner = self._owner(a["x"][:n])
+        owner = self._owner(a["x"][:n], a["gid"][:n])
         me = self.world.rank
         leaving = owner != me
         bad = leaving & ~np.isin(owner, self.neighbours)
