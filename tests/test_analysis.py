@@ -416,3 +416,34 @@ def test_compare_cli_needs_two_runs(tmp_path):
     res = run_cli(["compare", str(tmp_path), str(tmp_path), "--sensor", "x"], cwd=tmp_path)
     assert res.returncode == 2 and "no sensor named 'x'" in res.stderr
     assert not (tmp_path / "compare").exists()
+
+
+def test_compare_until_uses_the_same_window(tmp_path):
+    from hpc_mca.analysis.compare import compare_runs
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    _two_tone_run(a, 1.0, 1.0, 0.2)
+    _two_tone_run(b, 1.0, 1.0, 0.2)
+    # run b's friction force doubles after 8 ns (mu 0.2 -> 0.4): over the window up to
+    # 8 ns both runs give 0.2 exactly, over the whole record b gives 0.3 (discard 0)
+    import netCDF4
+    with netCDF4.Dataset(b / "sensors.nc", "a") as ds:
+        t = ds["time"][:]
+        ft = ds["friction_force"][:]
+        ds["friction_force"][:] = np.where(t > 8e-9, 2.0 * ft, ft)
+    import csv
+
+    def mu(until):
+        out = tmp_path / f"cmp{until}"
+        compare_runs([str(a), str(b)], str(out), labels=["A", "B"], dpi=40, discard=0.0,
+                     until=until)
+        with open(out / "compare.csv") as fh:
+            return {r["run"]: float(r["mu"]) for r in csv.DictReader(fh)}
+
+    whole, window = mu(None), mu(8e-9)
+    assert window["B"] == pytest.approx(0.2, rel=1e-9)
+    assert whole["B"] == pytest.approx(0.3, rel=0.01)      # half the records after 8 ns
+    with pytest.raises(ValueError, match="fewer than 16 records"):
+        mu(1e-15)

@@ -489,3 +489,12 @@ def test_cli_check_reports_one_line(name: str, tmp_path: Path):
     assert "Traceback" not in proc.stderr
     assert expect in lines[0]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "jobs")
+                                        .glob("*.toml")), ids=lambda p: p.name)
+def test_shipped_job_files_are_valid(path):
+    # every job users are pointed to must parse (a typo in a long job would otherwise be
+    # found only when the batch job starts)
+    job = parse_job(path.read_text(), source=str(path))
+    assert job.blocks

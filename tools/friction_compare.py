@@ -71,6 +71,18 @@ weld_factor = 0.5
 """
 
 
+# contact-zone rule sets (the surface material): the jobs' weak welding (jobs/friction.toml),
+# none (jobs/friction_nobond.toml), strong welding (jobs/friction_adhesive.toml), and a
+# brittle surface (elastic up to fracture, no welding)
+_WEAK_WELD = "bondable = true\nbond_stress = 1.0e9\nweld_factor = 0.5\n"
+RULES = {"weak_weld": MATERIALS,
+         "nobond": MATERIALS.replace(_WEAK_WELD, "bondable = false\n"),
+         "adhesive": MATERIALS.replace(_WEAK_WELD, "bondable = true\nbond_stress = 0.5e9\n"
+                                       "weld_factor = 1.0\n"),
+         "brittle": MATERIALS.replace(_WEAK_WELD, "bondable = false\n").replace(
+             "yield_stress = 0.6e9\nhardening = 1.0e9\n", "")}
+
+
 def _block(name, kind, y0, y1, width, cell, extra=""):
     packing = 'packing = "square"\n' if kind == "mca" else ""
     return (f'[[blocks]]\nname = "{name}"\nkind = "{kind}"\n{packing}material = "steel"\n'
@@ -78,7 +90,7 @@ def _block(name, kind, y0, y1, width, cell, extra=""):
 
 
 def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0,
-            layer=None, elastic_bulk=False, top_absorber=None):
+            layer=None, elastic_bulk=False, top_absorber=None, rules="weak_weld"):
     """Job text of one variant: kind in VARIANTS; end, s; phase of the roughness, rad;
     absorber: (thickness as a fraction of the lower body, rate 1/s) of a damping layer along
     the fixed bottom, or None; pair_damping: the bulk steel's pair damping rate (1/s) for
@@ -87,7 +99,7 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     scene's), the bodies keep their outer faces; elastic_bulk: the bodies' steel does not
     yield (only the surface material is plastic); top_absorber: (thickness as a fraction of
     the upper body, rate 1/s) of a damping layer along the driven top that relaxes towards
-    the drive's velocity, or None."""
+    the drive's velocity, or None; rules: the contact zone's rule set (key of RULES)."""
     width, h_lo, h_layer, h_up = SCENES[scene]
     y_c = h_lo + 0.5 * h_layer
     y_top = h_lo + h_layer + h_up
@@ -98,7 +110,7 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
                f'phase = {phase!r}, material = "steel_surface", layer = 3.0e-9 }}\n')
     text = (f'[job]\nname = "friction_{kind}"\ndescription = "contact spot, {kind}, '
             f'{scene} scene"\n\n[time]\nend = {end!r}\ncourant = 0.5\n\n[domain]\n'
-            f"periodic_x = true\n{MATERIALS}\n")
+            f"periodic_x = true\n{RULES[rules]}\n")
     if elastic_bulk:
         text = text.replace("yield_stress = 1.0e9\nhardening = 2.0e9\n", "", 1)
     if pair_damping:
@@ -163,10 +175,10 @@ def _run_job(text, workdir, tag):
 
 
 def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None,
-        elastic_bulk=False, top_absorber=None):
+        elastic_bulk=False, top_absorber=None, rules="weak_weld"):
     tag = f"{kind}_p{phase:g}"
     out, res, wall = _run_job(variant(kind, end, scene, phase, absorber, pair_damping, layer,
-                                      elastic_bulk, top_absorber), workdir, tag)
+                                      elastic_bulk, top_absorber, rules), workdir, tag)
     if res.returncode != 0:
         raise RuntimeError(f"{tag}: {res.stderr.strip()}")
     return out, wall
@@ -301,6 +313,8 @@ def main():
                     default=(0.45, 4e10), help="damping layer along the fixed bottom: "
                     "thickness as a fraction of the lower body, rate (1/s); default 0.45 4e10")
     ap.add_argument("--no-absorber", action="store_true")
+    ap.add_argument("--rules", choices=sorted(RULES), default="weak_weld",
+                    help="contact-zone rule set (surface material); default weak_weld")
     ap.add_argument("--top-absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
                     default=None, help="damping layer along the driven top, relaxing towards "
                     "the drive's velocity: thickness as a fraction of the upper body, rate")
@@ -328,7 +342,7 @@ def main():
             else:
                 out, wall = run(kind, args.time, workdir, args.scene, phase, absorber,
                                 args.pair_damping, args.layer, args.elastic_bulk,
-                                args.top_absorber)
+                                args.top_absorber, args.rules)
             m = measure(out)
             m.update(variant=kind, phase=phase, run=tag, wall_s=wall)
             rows.append(m)

@@ -1,6 +1,6 @@
 """Side-by-side spectra and friction records of several runs of one contact spot (regimes).
 
-    hpc-mca compare RUN_DIR RUN_DIR [...] [--out DIR] [--sensor probe]
+    hpc-mca compare RUN_DIR RUN_DIR [...] [--out DIR] [--sensor probe] [--until SECONDS]
 
 or from Python:
 
@@ -61,14 +61,21 @@ def _running_mean(x, w):
         return num / den
 
 
-def compare_runs(run_dirs, out_dir, sensor="probe", discard=0.3, labels=None, dpi=110):
-    """Compare runs (see module docstring); returns the written paths."""
+def compare_runs(run_dirs, out_dir, sensor="probe", discard=0.3, labels=None, dpi=110,
+                 until=None):
+    """Compare runs (see module docstring); returns the written paths. ``until`` (s): use
+    each record up to that time only, so that runs of different lengths are compared over
+    the same window (``discard`` then applies to that window)."""
     if len(run_dirs) < 2:
         raise ValueError("compare needs at least two run directories")
     runs = [open_run(d) for d in run_dirs]
     for d, r in zip(run_dirs, runs):
         if r.sensors is None:
             raise FileNotFoundError(f"{os.path.join(str(d), 'sensors.nc')} does not exist")
+        if until is not None:
+            r.sensors = r.sensors.sel(time=slice(None, until))
+            if r.sensors.sizes["time"] < 16:
+                raise ValueError(f"{d}: fewer than 16 records up to t = {until:g} s")
         if sensor not in list(r.sensors["sensor"].values):
             raise ValueError(f"{d}: no sensor named {sensor!r}")
     labels = list(labels) if labels else [_label(r, d) for r, d in zip(runs, run_dirs)]

@@ -64,6 +64,9 @@ def _parser():
     cm.add_argument("--sensor", default="probe", help="sensor whose spectra are compared")
     cm.add_argument("--discard", type=float, default=0.3,
                     help="running-in fraction left out of each record")
+    cm.add_argument("--until", type=float, default=None, metavar="SECONDS",
+                    help="use each record up to this time only (the same window of runs "
+                         "of different lengths)")
     c = sub.add_parser("check", help="validate a job and print its size and cost")
     c.add_argument("job", nargs="?", help="job file (TOML); default: the embedded default job")
     c.add_argument("--ranks", type=int, default=1, help="ranks to estimate the wall time for")
@@ -297,6 +300,8 @@ def cmd_compare(args):
             return _fail(0, f"compare: {d}: not a run directory with sensors.nc", EXIT_INPUT)
     if not 0.0 <= args.discard < 1.0:
         return _fail(0, "compare: --discard must be in [0, 1)", EXIT_INPUT)
+    if args.until is not None and not args.until > 0.0:
+        return _fail(0, "compare: --until must be a time > 0 s", EXIT_INPUT)
     try:
         from hpc_mca.analysis.compare import compare_runs
     except ImportError as exc:
@@ -304,7 +309,7 @@ def cmd_compare(args):
                      EXIT_INPUT)
     try:
         written = compare_runs(args.run_dirs, args.out, sensor=args.sensor,
-                               discard=args.discard)
+                               discard=args.discard, until=args.until)
     except ValueError as exc:
         return _fail(0, f"compare: {exc}", EXIT_INPUT)
     for path in written:
