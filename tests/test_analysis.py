@@ -403,6 +403,11 @@ def test_compare_runs_band_split(tmp_path):
     assert float(rows["B"]["vx_sliding_band"]) == pytest.approx(0.2, abs=0.01)
     assert float(rows["B"]["mu"]) == pytest.approx(0.4, rel=1e-9)
     assert rows["A"]["vx_peaks_GHz"].split()[0] in ("1.00", "16.00")
+    # a sine of amplitude a has rms a / sqrt(2): B's 1 GHz tone (0.5) in the sliding decade,
+    # its 16 GHz tone (1.0) in the body-mode decade; Hann leakage and noise < 1 %
+    assert float(rows["B"]["vx_rms_0.3-3GHz"]) == pytest.approx(0.5 / np.sqrt(2), rel=0.01)
+    assert float(rows["B"]["vx_rms_3-30GHz"]) == pytest.approx(1.0 / np.sqrt(2), rel=0.01)
+    assert float(rows["B"]["vx_rms_300-infGHz"]) < 0.01
 
 
 def test_compare_cli_needs_two_runs(tmp_path):

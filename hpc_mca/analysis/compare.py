@@ -16,6 +16,9 @@ stick-slip) and the *elastic band* (2 GHz up to the Nyquist frequency: body eige
 trains of individual asperity events). Those two numbers are what separates a regime of
 continuous re-bonding (quasi-fluid layer) from one of breaking only (wear particles) in the
 records: the frequencies of the peaks are set by the bodies and stay, their weights move.
+The rms amplitude per decade band (0.3-3, 3-30, 30-300 GHz and above) follows where the
+energy goes: adhesive junctions that weld and are sheared again emit short, broadband wave
+trains, so their regime is loud above 30 GHz.
 """
 import csv
 import math
@@ -31,7 +34,11 @@ from hpc_mca.analysis.spectra import (GHZ, NS, _new_figure, expected_frequencies
 SLIDING_BAND = 2.0e9          # Hz: upper edge of the sliding band (V/lambda_r ~ 0.1-1 GHz)
 COLORS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 
-__all__ = ["band_fractions", "compare_runs", "SLIDING_BAND"]
+# decade bands (Hz) of the rms table: sliding (roughness line and harmonics), body modes,
+# short wave trains of junction events, lattice band of the automata
+DECADES = ((0.3e9, 3e9), (3e9, 3e10), (3e10, 3e11), (3e11, math.inf))
+
+__all__ = ["band_fractions", "band_rms", "compare_runs", "DECADES", "SLIDING_BAND"]
 
 
 def band_fractions(psd, edge=SLIDING_BAND):
@@ -45,6 +52,21 @@ def band_fractions(psd, edge=SLIDING_BAND):
         return math.nan, math.nan
     low = float(np.sum(p[ok & (f < edge)])) / total
     return low, 1.0 - low
+
+
+def band_rms(psd, bands=DECADES):
+    """rms amplitude (units of the record) in each (lo, hi] band of a one-sided PSD:
+    sqrt(integral of the PSD over the band). ``psd``: DataArray from welch_psd."""
+    f = np.asarray(psd["frequency"].values, dtype=float)
+    p = np.asarray(psd.values, dtype=float)
+    df = f[1] - f[0]
+    return [float(np.sqrt(np.sum(p[(f > lo) & (f <= hi)]) * df)) for lo, hi in bands]
+
+
+def _band_name(lo, hi):
+    def g(x):
+        return "inf" if math.isinf(x) else f"{x / GHZ:g}"
+    return f"{g(lo)}-{g(hi)}GHz"
 
 
 def _label(run, run_dir):
@@ -101,6 +123,8 @@ def compare_runs(run_dirs, out_dir, sensor="probe", discard=0.3, labels=None, dp
             row[f"{comp}_sliding_band"] = low
             row[f"{comp}_elastic_band"] = high
             row[f"{comp}_rms"] = float(np.std(np.asarray(rec.values, dtype=float)))
+            for (lo, hi), r in zip(DECADES, band_rms(psd)):
+                row[f"{comp}_rms_{_band_name(lo, hi)}"] = r
         rows.append(row)
 
     fig = _new_figure((10.5, 7.0))
