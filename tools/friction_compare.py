@@ -1,28 +1,37 @@
 #!/usr/bin/env python
 """Model no more than the scene needs: the contact spot as hybrid (grid bodies, automata only
-in the contact layer) against the same contact spot all in automata.
+in the contact layer) against the same contact spot with bodies of automata.
 
     python tools/friction_compare.py --out docs/friction_compare     # the README chart
     python tools/friction_compare.py [--scene full|short] [--time 4e-8] [--phases 0 1.5]
-        [--layer 3e-8] [--pair-damping 0] [--no-absorber] [--elastic-bulk] [--all-grid]
-        [--variants all_mca hybrid_N1 hybrid_N3 mca_lower mca_upper]
+        [--rules brittle|weak_weld|nobond|adhesive] [--layer 3e-8] [--pair-damping 0]
+        [--no-absorber] [--top-absorber 0.5 4e10] [--elastic-bulk] [--all-grid] [--reuse]
+        [--variants mca_core hybrid_N1 hybrid_N3 all_mca mca_lower mca_upper ...]
 
-Variants of one contact spot (materials, contact rules, loads and sensors of
-jobs/friction.toml; ``--scene full`` is close to its geometry, 225 x 165 nm, ``short`` to the
-README job's, 75 x 90 nm):
+Variants of one contact spot (materials, contact, loads and sensors of jobs/friction.toml;
+``--scene full`` is close to its geometry, 225 x 165 nm, ``short`` to the README job's,
+75 x 90 nm):
 
-* ``all_mca``  : the bodies are automata like the contact layer;
+* ``mca_core`` : the bodies are automata like the contact layer; the support and the drive
+  act on a 3-cell strip of grid (h = d) at each end, 7.5 nm of the 165 nm;
 * ``hybrid_N1``: the bodies are Wilkins grid with h = d;
-* ``hybrid_N3``: the bodies are grid with h = 3d (coarser away from the contact).
+* ``hybrid_N3``: the bodies are grid with h = 3d (coarser away from the contact);
+* ``all_mca``  : automata everywhere, the support and the drive on the outer rows of automata;
+* diagnostics: ``mca_lower`` / ``mca_upper`` (one body in automata, the other on the grid),
+  ``mca_core_top`` / ``mca_core_bottom`` (the grid strip at one end only).
 
-The friction force is the force across the contact surface (tests/test_friction.py), so the
-measure is the same in all. Per run: mean friction coefficient (ratio of the mean forces after
-the first quarter, with its batch-means standard error over whole roughness periods), main
-spectral peaks of the probe's v_x and v_y (Welch), automata / zones, steps/s and wall time.
-A chaotic stick-slip record gives a mean that depends on the realisation beyond its batch
-error, so each variant runs for each roughness ``--phases`` value (independent realisations
-of the same statistics); the comparison uses the mean over the phases and the scatter between
-them. Writes OUT.csv (one row per run) and OUT.png.
+The default rule set is ``brittle`` (the surface layer is elastic up to its 0.9 GPa fracture,
+no welding): its quasi-fluid layer forms within the first nanoseconds, so a 40 ns window
+compares steady sliding; with the jobs' ``weak_weld`` rules the layer takes ~23 ns to form and
+the window is mostly running-in. The friction force is the force across the contact surface
+(tests/test_friction.py), so the measure is the same in all. Per run: mean friction
+coefficient (ratio of the mean forces after the first quarter, with its batch-means standard
+error over whole roughness periods), main spectral peaks of the probe's v_x and v_y (Welch),
+automata / zones, steps/s and wall time of the time loop (from the run's summary.json, so
+``--reuse`` keeps them). A chaotic stick-slip record gives a mean that depends on the
+realisation beyond its batch error, so each variant runs for each roughness ``--phases`` value
+(independent realisations of the same statistics); the comparison uses the mean over the
+phases and the scatter between them. Writes OUT.csv (one row per run) and OUT.png.
 """
 import argparse
 import csv
@@ -37,8 +46,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 D = 2.5e-9
-VARIANTS = ("all_mca", "hybrid_N1", "hybrid_N3")
-DIAGNOSTIC_VARIANTS = ("mca_lower", "mca_upper", "mca_core")
+VARIANTS = ("mca_core", "hybrid_N1", "hybrid_N3", "all_mca")
+DIAGNOSTIC_VARIANTS = ("mca_lower", "mca_upper", "mca_core_top", "mca_core_bottom")
 F_BAND = (3e9, 1e11)   # Hz: body modes; above ~0.3 THz the automata's lattice modes
 COMB = 4e9             # Hz: smoothing width of the envelope (two washboard lines)
 # (width, lower body, contact layer, upper body), m: multiples of 3d so that h = 3d fits,
@@ -124,10 +133,16 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     elif kind == "mca_upper":        # diagnostic: lower body on the grid, upper in automata
         text += _block("lower_body", "grid", 0.0, h_lo, width, D)
         text += _block("layer_and_upper_body", "mca", h_lo, y_top, width, D, contact)
-    elif kind == "mca_core":         # diagnostic: automata everywhere but one cell of grid
-        text += _block("bottom_strip", "grid", 0.0, 3 * D, width, D)     # under each load
-        text += _block("bodies_and_layer", "mca", 3 * D, y_top - 3 * D, width, D, contact)
-        text += _block("top_strip", "grid", y_top - 3 * D, y_top, width, D)
+    elif kind.startswith("mca_core"):
+        # diagnostic: automata everywhere but a 3-cell strip of grid under each load
+        # (mca_core), under the driven top only (_top) or on the fixed bottom only (_bottom)
+        lo = 0.0 if kind == "mca_core_top" else 3 * D
+        hi = y_top if kind == "mca_core_bottom" else y_top - 3 * D
+        if lo > 0.0:
+            text += _block("bottom_strip", "grid", 0.0, lo, width, D)
+        text += _block("bodies_and_layer", "mca", lo, hi, width, D, contact)
+        if hi < y_top:
+            text += _block("top_strip", "grid", hi, y_top, width, D)
     elif kind == "all_grid":
         # the layer on the grid as well, in the surface material (a grid cannot cut links)
         text += _block("lower_body", "grid", 0.0, h_lo, width, D)
@@ -246,7 +261,8 @@ def measure(out, discard=0.25):
             "qfl_nm": st["qfl_thickness_mean"] / 1e-9,
             "peak_vx_GHz": peaks["vx"] / 1e9, "peak_vy_GHz": peaks["vy"] / 1e9,
             "envelope_vx_GHz": env["vx"] / 1e9, "envelope_vy_GHz": env["vy"] / 1e9,
-            "automata": s["automata"], "zones": s["zones"], "steps": s["steps"]}
+            "automata": s["automata"], "zones": s["zones"], "steps": s["steps"],
+            "wall_s": s["wall_s"]}
 
 
 def summarise(rows):
@@ -277,7 +293,8 @@ def chart(summary, path, title):
     fig = Figure(figsize=(10, 3.4))
     FigureCanvasAgg(fig)
     names = list(summary)
-    colors = ["tab:gray", "tab:blue", "tab:green"][:len(names)]
+    colors = ["tab:gray", "tab:blue", "tab:green", "tab:red", "tab:purple",
+              "tab:orange"][:len(names)]
     panels = (("mu", "mu_sem", "friction coefficient (± s.e.)"),
               ("envelope_vx_GHz", None, "probe v_x spectral peak (GHz)"),
               ("envelope_vy_GHz", None, "probe v_y spectral peak (GHz)"),
@@ -302,7 +319,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", choices=sorted(SCENES), default="full")
     ap.add_argument("--time", type=float, default=4e-8, help="simulated time per run, s")
-    ap.add_argument("--phases", type=float, nargs="+", default=[0.0],
+    ap.add_argument("--phases", type=float, nargs="+", default=[0.0, 1.5, 3.0, 4.5],
                     help="roughness phases (rad): one independent run per phase")
     ap.add_argument("--variants", nargs="+", choices=VARIANTS + DIAGNOSTIC_VARIANTS,
                     default=list(VARIANTS))
@@ -313,8 +330,8 @@ def main():
                     default=(0.45, 4e10), help="damping layer along the fixed bottom: "
                     "thickness as a fraction of the lower body, rate (1/s); default 0.45 4e10")
     ap.add_argument("--no-absorber", action="store_true")
-    ap.add_argument("--rules", choices=sorted(RULES), default="weak_weld",
-                    help="contact-zone rule set (surface material); default weak_weld")
+    ap.add_argument("--rules", choices=sorted(RULES), default="brittle",
+                    help="contact-zone rule set (surface material); default brittle")
     ap.add_argument("--top-absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
                     default=None, help="damping layer along the driven top, relaxing towards "
                     "the drive's velocity: thickness as a fraction of the upper body, rate")
@@ -334,23 +351,18 @@ def main():
     for phase in args.phases:
         for kind in args.variants:
             tag = f"{kind}_p{phase:g}"
-            if args.reuse and os.path.exists(os.path.join(workdir, tag, "summary.json")):
-                out, wall = os.path.join(workdir, tag), float("nan")
-                prev = [r for r in _read_csv(args.out + ".csv") if r.get("run") == tag]
-                if prev:
-                    wall = float(prev[0]["wall_s"])
-            else:
-                out, wall = run(kind, args.time, workdir, args.scene, phase, absorber,
-                                args.pair_damping, args.layer, args.elastic_bulk,
-                                args.top_absorber, args.rules)
+            if not (args.reuse and os.path.exists(os.path.join(workdir, tag, "summary.json"))):
+                run(kind, args.time, workdir, args.scene, phase, absorber, args.pair_damping,
+                    args.layer, args.elastic_bulk, args.top_absorber, args.rules)
+            out = os.path.join(workdir, tag)
             m = measure(out)
-            m.update(variant=kind, phase=phase, run=tag, wall_s=wall)
+            m.update(variant=kind, phase=phase, run=tag)
             rows.append(m)
             print(f"{tag:14s} mu = {m['mu']:.4f} ± {m['mu_stderr']:.4f}  peaks vx "
                   f"{m['peak_vx_GHz']:.2f} GHz, vy {m['peak_vy_GHz']:.2f} GHz (envelope "
                   f"{m['envelope_vx_GHz']:.2f} / {m['envelope_vy_GHz']:.2f})  QFL "
                   f"{m['qfl_nm']:.2f} nm  {m['automata']} automata + {m['zones']} zones, "
-                  f"{m['steps']} steps, {wall:.1f} s", flush=True)
+                  f"{m['steps']} steps, {m['wall_s']:.1f} s", flush=True)
     with open(args.out + ".csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -382,13 +394,6 @@ def main():
     except ImportError:
         return
     print(f"wrote {args.out}.csv, {args.out}.png")
-
-
-def _read_csv(path):
-    if not os.path.exists(path):
-        return []
-    with open(path) as f:
-        return list(csv.DictReader(f))
 
 
 if __name__ == "__main__":

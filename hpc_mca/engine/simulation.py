@@ -621,7 +621,9 @@ class Simulation:
 
         Returns a dict ``{"part<p>_nodes": (n_node_cols, ny+1, NODE_NF),
         "part<p>_zones": (nxz, ny, ZONE_NF)}`` in global column order, independent of
-        the decomposition (used by dumps and the rank-count determinism tests).
+        the decomposition (used by dumps and the rank-count determinism tests), and the
+        automata and their pairs (``mca_a_*`` by gid, ``mca_p_*`` in (gid_i, gid_j) order,
+        linked and contact pairs only).
         """
         out = {}
         for p, part in enumerate(self.grid.parts):
@@ -646,6 +648,11 @@ class Simulation:
                 pr = {k: np.concatenate([pc[1][k] for pc in pieces]) for k in pieces[0][1]}
                 oa = np.argsort(a["gid"], kind="stable")
                 op = np.lexsort((pr["gid_j"], pr["gid_i"]))
+                # candidates of the neighbour lists (NEAR: no history) depend on when the
+                # lists were last rebuilt, which depends on the decomposition: bookkeeping,
+                # like xb/yb, not state
+                from hpc_mca.mca.fields import NEAR
+                op = op[pr["state"][op] != NEAR]
                 for k, v in a.items():
                     if k not in ("xb", "yb"):          # neighbour-list bookkeeping only
                         out[f"mca_a_{k}"] = v[oa]
