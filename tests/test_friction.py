@@ -73,6 +73,11 @@ def test_friction_bitwise_on_1_and_2_ranks(tmp_path):
         states.append(np.load(dump))
     for k in states[0].files:
         assert np.array_equal(states[0][k], states[1][k]), k
+    # the friction records too: the pair terms are summed in one global order (a reduction
+    # over ranks would differ in the 8th digit of F_x, a sum of terms of both signs)
+    a, b = read_sensors(tmp_path / "o1"), read_sensors(tmp_path / "o2")
+    for v in ("friction_force", "normal_force", "friction_coefficient", "vx", "pressure"):
+        assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
 
 
 def test_all_grid_contact_fails_cleanly(tmp_path):

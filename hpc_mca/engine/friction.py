@@ -20,25 +20,34 @@ from numba import njit
 @njit(cache=True)
 def contact_force_kernel(side, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau_ji,
                          nx, ny, S):
-    """Sum over owned active pairs (i < n_owned, state >= 0) whose members started on
-    opposite sides of the contact surface of the force on the upper member, (F_x, F_y) N/m.
-    side : by gid, 1 above, 0 below, -1 outside the contact block; pi, pj : local indices."""
-    fx = 0.0
-    fy = 0.0
+    """Per owned active pair (i < n_owned, state >= 0) whose members started on opposite
+    sides of the contact surface, the force on the upper member: (key, F_x, F_y) arrays, N/m,
+    key = min gid * n + max gid (n = len(side)) so that the terms can be summed in one global
+    order. side : by gid, 1 above, 0 below, -1 outside the contact block; pi, pj : local
+    indices."""
+    n_total = side.shape[0]
+    m = 0
+    key = np.empty(pi.shape[0], dtype=np.int64)
+    fx = np.empty(pi.shape[0])
+    fy = np.empty(pi.shape[0])
     for k in range(pi.shape[0]):
         i = pi[k]
         if i >= n_owned or state[k] < 0:
             continue
-        si = side[gid[i]]
-        sj = side[gid[pj[k]]]
+        gi = gid[i]
+        gj = gid[pj[k]]
+        si = side[gi]
+        sj = side[gj]
         if si < 0 or sj < 0 or si == sj:
             continue
         sh = 0.5 * (sig_ij[k] + sig_ji[k])
         th = 0.5 * (tau_ij[k] + tau_ji[k])
         sign = 1.0 if si == 1 else -1.0          # +F on i if i is the upper one
-        fx += sign * S[k] * (sh * nx[k] - th * ny[k])
-        fy += sign * S[k] * (sh * ny[k] + th * nx[k])
-    return fx, fy
+        key[m] = min(gi, gj) * n_total + max(gi, gj)
+        fx[m] = sign * S[k] * (sh * nx[k] - th * ny[k])
+        fy[m] = sign * S[k] * (sh * ny[k] + th * nx[k])
+        m += 1
+    return key[:m], fx[:m], fy[:m]
 
 
 class FrictionMonitor:
@@ -55,20 +64,9 @@ class FrictionMonitor:
         self.qfl_every = qfl_every
         self.n = 0
 
-    def contact_force(self):
-        """Force of the lower body on the upper one across the contact, (F_x, F_y) N/m
-        (local: pairs owned here)."""
-        mca = self.sim.mca
-        a, p = mca.sys.a, mca.sys.p
-        fx, fy = contact_force_kernel(self.side, a["gid"], p["i"], p["j"], p["state"],
-                                      mca.n_owned, p["sig_ij"], p["sig_ji"], p["tau_ij"],
-                                      p["tau_ji"], p["nx"], p["ny"], p["S"])
-        return float(fx), float(fy)
-
     def sample(self):
         """(friction force, normal force, coefficient, QFL thickness or NaN) — collective."""
-        sim = self.sim
-        fx, fy = sim.world.sum_array(list(self.contact_force()))
+        fx, fy = self.contact_force()
         ft, fn = -fx, fy
         mu = ft / fn if fn > 0 else np.nan
         qfl = np.nan
@@ -76,6 +74,22 @@ class FrictionMonitor:
             qfl = self.qfl_thickness()
         self.n += 1
         return np.array([ft, fn, mu, qfl])
+
+    def contact_force(self):
+        """Force of the lower body on the upper one across the contact, (F_x, F_y) N/m
+        (collective). The pair terms of all ranks are summed in (gid, gid) order, so the
+        record does not depend on the decomposition (a plain reduction differs in the last
+        bits, and F_x, a sum of terms of both signs, in the 8th digit)."""
+        mca = self.sim.mca
+        a, p = mca.sys.a, mca.sys.p
+        terms = contact_force_kernel(self.side, a["gid"], p["i"], p["j"], p["state"],
+                                     mca.n_owned, p["sig_ij"], p["sig_ji"], p["tau_ij"],
+                                     p["tau_ji"], p["nx"], p["ny"], p["S"])
+        # keys < n^2 are exact in float64 for n < 9e7 automata
+        rows = self.sim.world.allgather_rows(np.vstack([terms[0].astype(np.float64),
+                                                        terms[1], terms[2]]))
+        order = np.argsort(rows[0], kind="stable")
+        return float(np.sum(rows[1][order])), float(np.sum(rows[2][order]))
 
     def qfl_thickness(self):
         """Area of the automata bonded to neither body / width, m (rank 0; NaN elsewhere)."""
