@@ -127,3 +127,28 @@ def test_all_automata_spot_has_no_qfl_at_start(tmp_path):
     fn = ds.normal_force.values[ds.time.values > 0.4e-9]
     # 0.5 GPa x 75 nm = 37.5 N/m; the load rings around it (+-50 % at 0.4-0.6 ns)
     assert abs(fn.mean() / 37.5 - 1) < 0.25, fn.mean()
+
+
+@pytest.mark.mpi
+def test_friction_records_continue_bitwise_across_a_restart(tmp_path):
+    # the friction terms of the samples wait in the monitor until the recorder flushes; a
+    # checkpoint flushes them, so a run restarted from it (here on another rank count)
+    # writes the same records as one that went through
+    with open(os.path.join(ROOT, "hpc_mca", "jobs", "default.toml")) as f:
+        text = f.read().replace("end = 3.0e-9", "end = 6.0e-10")
+    assert "end = 6.0e-10" in text
+    text += "\n[checkpoint]\nevery_steps = 1500\nkeep = 2\n"
+    job = tmp_path / "job.toml"
+    job.write_text(text)
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "full")], ranks=1, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "seg"), "--steps", "1500"],
+                  ranks=1, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "seg"), "--restart", "latest"],
+                  ranks=2, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    a, b = read_sensors(tmp_path / "full"), read_sensors(tmp_path / "seg")
+    assert a.sizes["time"] == b.sizes["time"] > 1000
+    for v in ("friction_force", "normal_force", "friction_coefficient", "vx"):
+        assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v

@@ -63,33 +63,51 @@ class FrictionMonitor:
         self.width = width
         self.qfl_every = qfl_every
         self.n = 0
+        self._pending = []          # pair terms of the samples since the last flush
 
     def sample(self):
-        """(friction force, normal force, coefficient, QFL thickness or NaN) — collective."""
-        fx, fy = self.contact_force()
-        ft, fn = -fx, fy
-        mu = ft / fn if fn > 0 else np.nan
+        """(NaN, NaN, NaN, QFL thickness or NaN) — collective. The friction force, normal
+        force and coefficient of the sample are filled in by :meth:`flush` (the recorder's
+        ``extra_source``): the pair terms of every sample wait here until then, so that they
+        can be summed in one global (gid, gid) order, the same on any number of ranks, with
+        one gather per flush instead of a collective per sample."""
+        self._pending.append(self.contact_terms())
         qfl = np.nan
         if self.n % self.qfl_every == 0:
             qfl = self.qfl_thickness()
         self.n += 1
-        return np.array([ft, fn, mu, qfl])
+        return np.array([np.nan, np.nan, np.nan, qfl])
 
-    def contact_force(self):
-        """Force of the lower body on the upper one across the contact, (F_x, F_y) N/m
-        (collective). The pair terms of all ranks are summed in (gid, gid) order, so the
-        record does not depend on the decomposition (a plain reduction differs in the last
-        bits, and F_x, a sum of terms of both signs, in the 8th digit)."""
+    def contact_terms(self):
+        """This rank's pair terms of the force of the lower body on the upper one across the
+        contact: (keys, F_x terms, F_y terms), N/m (see :func:`contact_force_kernel`)."""
         mca = self.sim.mca
         a, p = mca.sys.a, mca.sys.p
-        terms = contact_force_kernel(self.side, a["gid"], p["i"], p["j"], p["state"],
-                                     mca.n_owned, p["sig_ij"], p["sig_ji"], p["tau_ij"],
-                                     p["tau_ji"], p["nx"], p["ny"], p["S"])
-        # keys < n^2 are exact in float64 for n < 9e7 automata
-        rows = self.sim.world.allgather_rows(np.vstack([terms[0].astype(np.float64),
-                                                        terms[1], terms[2]]))
-        order = np.argsort(rows[0], kind="stable")
-        return float(np.sum(rows[1][order])), float(np.sum(rows[2][order]))
+        return contact_force_kernel(self.side, a["gid"], p["i"], p["j"], p["state"],
+                                    mca.n_owned, p["sig_ij"], p["sig_ji"], p["tau_ij"],
+                                    p["tau_ji"], p["nx"], p["ny"], p["S"])
+
+    def flush(self, m):
+        """The pending samples' (friction force, normal force, coefficient), (m, 3) on rank 0,
+        None elsewhere (collective). Per sample the terms of all ranks are summed in (gid, gid)
+        order: a reduction over ranks would differ in the last bits (and F_x, a sum of terms
+        of both signs, in the 8th digit)."""
+        if len(self._pending) != m:
+            raise RuntimeError(f"friction monitor holds {len(self._pending)} samples, the "
+                               f"recorder {m}")
+        parts = self.sim.world.gather(self._pending, root=0)
+        self._pending = []
+        if self.sim.world.rank != 0:
+            return None
+        out = np.empty((m, 3))
+        for k in range(m):
+            key = np.concatenate([pr[k][0] for pr in parts])
+            order = np.argsort(key, kind="stable")
+            fx = float(np.sum(np.concatenate([pr[k][1] for pr in parts])[order]))
+            fy = float(np.sum(np.concatenate([pr[k][2] for pr in parts])[order]))
+            ft, fn = -fx, fy
+            out[k] = (ft, fn, ft / fn if fn > 0 else np.nan)
+        return out
 
     def qfl_thickness(self):
         """Area of the automata bonded to neither body / width, m (rank 0; NaN elsewhere)."""

@@ -216,6 +216,7 @@ class Simulation:
                     writer = SensorWriter(path, job.sensors, job, extras)
             self.recorder = SensorRecorder(world, writer, len(job.sensors),
                                            n_extras=len(extras))
+            self.recorder.extra_source = self.friction
 
     # -- sizes -----------------------------------------------------------------------------
     def estimated_steps(self):

@@ -152,6 +152,9 @@ class SensorRecorder:
         self.n_extras = n_extras
         self.flush_every = flush_every
         self.times, self.steps, self.values, self.extra = [], [], [], []
+        # object whose flush(m) (collective) returns, on rank 0, the first columns of the
+        # m buffered samples' extras, computed only now (engine.friction.FrictionMonitor)
+        self.extra_source = None
 
     def record(self, t, step, values, extra=None):
         """values (n_sensors, 4) and extra (n_extras,): NaN where this rank has nothing."""
@@ -168,11 +171,14 @@ class SensorRecorder:
         local = (np.array(self.values).reshape(m, self.n_sensors, 4),
                  np.array(self.extra).reshape(m, self.n_extras))
         parts = self.world.gather(local, root=0)
+        late = self.extra_source.flush(m) if self.extra_source is not None else None
         if self.writer is not None and m:
             merged = parts[0][0].copy()
             extra = parts[0][1].copy()
             for pv, pe in parts[1:]:
                 merged = np.where(np.isnan(merged), pv, merged)
                 extra = np.where(np.isnan(extra), pe, extra)
+            if late is not None:
+                extra[:, :late.shape[1]] = late
             self.writer.append(self.times, self.steps, merged, extra)
         self.times, self.steps, self.values, self.extra = [], [], [], []

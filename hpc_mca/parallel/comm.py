@@ -77,23 +77,6 @@ class World:
     def allgather(self, obj):
         return self.comm.allgather(obj)
 
-    def allgather_rows(self, rows):
-        """Rows (k, m_r) float64 of every rank side by side, (k, sum m_r), in rank order
-        (buffer based: two collectives, no pickling; for small per-sample tables)."""
-        rows = np.ascontiguousarray(rows, dtype=np.float64)
-        k, m = rows.shape
-        counts = np.empty(self.size, dtype=np.int64)
-        self.comm.Allgather(np.array([m], dtype=np.int64), counts)
-        if counts.sum() == 0:
-            return np.empty((k, 0))
-        flat = np.empty(int(counts.sum()) * k)
-        self.comm.Allgatherv(rows.ravel(), [flat, counts * k])
-        pieces, off = [], 0
-        for c in counts:
-            pieces.append(flat[off:off + c * k].reshape(k, c))
-            off += c * k
-        return np.concatenate(pieces, axis=1)
-
     def gather(self, obj, root=0):
         return self.comm.gather(obj, root=root)
 
@@ -161,9 +144,6 @@ class SerialWorld:
 
     def allgather(self, obj):
         return [obj]
-
-    def allgather_rows(self, rows):
-        return np.ascontiguousarray(rows, dtype=np.float64)
 
     def gather(self, obj, root=0):
         return [obj]
