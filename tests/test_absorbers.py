@@ -68,29 +68,34 @@ def test_absorber_takes_the_reflection_out(tmp_path, kind):
     assert inc1 == pytest.approx(inc0, rel=1e-6)
 
 
+def _column(end, n, kind="grid"):
+    """Job text head of a steel column 4 x n cells (h = H), periodic in x, run to ``end``."""
+    return f"""
+[time]
+end = {end!r}
+courant = 0.5
+[domain]
+periodic_x = true
+[[materials]]
+name = "steel"
+density = {RHO!r}
+young = 210e9
+poisson = {NU!r}
+[[blocks]]
+kind = "{kind}"
+material = "steel"
+x = [0.0, {4 * H!r}]
+y = [0.0, {n * H!r}]
+cell = {H!r}"""
+
+
 def test_absorber_leaves_the_static_load(tmp_path):
     # a column pressed at P on top with a fixed bottom rings for ever without damping; with
     # an absorber along the fixed bottom it settles to the static state, in which uniaxial
     # strain gives the mean pressure p = P (1 + nu) / (3 (1 - nu)) everywhere
     P = 1.0e8
     n = 60
-    text = f"""
-[time]
-end = {40 * n * H / CP!r}
-courant = 0.5
-[domain]
-periodic_x = true
-[[materials]]
-name = "steel"
-density = 7800.0
-young = 210e9
-poisson = {NU!r}
-[[blocks]]
-kind = "grid"
-material = "steel"
-x = [0.0, {4 * H!r}]
-y = [0.0, {n * H!r}]
-cell = {H!r}
+    text = _column(40 * n * H / CP, n) + f"""
 [[boundaries]]
 side = "bottom"
 type = "fixed"
@@ -132,23 +137,7 @@ def test_absorber_on_a_driven_side_damps_towards_its_reference(tmp_path, vref, k
     T = 0.75 * n * H          # the slowest mode has its velocity node at the driven top:
     rate = 6.0 * CS / T       # a thick layer damps it in ~10 transits (modal rate ~ T^3)
     ref = '\nvx = { type = "ramp", value = 1.0, rise = %r }' % (2 * n * H / CS)
-    text = f"""
-[time]
-end = {40 * n * H / CS!r}
-courant = 0.5
-[domain]
-periodic_x = true
-[[materials]]
-name = "steel"
-density = {RHO!r}
-young = 210e9
-poisson = {NU!r}
-[[blocks]]
-kind = "{kind}"
-material = "steel"
-x = [0.0, {4 * H!r}]
-y = [0.0, {n * H!r}]
-cell = {H!r}
+    text = _column(40 * n * H / CS, n, kind) + f"""
 [[boundaries]]
 side = "top"
 type = "velocity"

@@ -191,12 +191,12 @@ def _run_job(text, workdir, tag):
 
 def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None,
         elastic_bulk=False, top_absorber=None, rules="weak_weld"):
+    """Run one variant into WORKDIR/<kind>_p<phase>; raises RuntimeError if it fails."""
     tag = f"{kind}_p{phase:g}"
-    out, res, wall = _run_job(variant(kind, end, scene, phase, absorber, pair_damping, layer,
-                                      elastic_bulk, top_absorber, rules), workdir, tag)
+    _, res, _ = _run_job(variant(kind, end, scene, phase, absorber, pair_damping, layer,
+                                 elastic_bulk, top_absorber, rules), workdir, tag)
     if res.returncode != 0:
         raise RuntimeError(f"{tag}: {res.stderr.strip()}")
-    return out, wall
 
 
 def envelope_peak(psd, width=COMB, band=None):

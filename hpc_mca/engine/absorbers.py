@@ -45,18 +45,19 @@ def _relax(vx, vy, x, y, axis, edge, direction, thickness, rate, vref, dt):
 
 
 @njit(cache=True)
-def damp_nodes_kernel(nodes, v_old, bc_flag, i0, i1, x_first, y0, h, axis, edge, direction,
-                      thickness, rate, vref, dt_v, dt_x):
-    """Relax node velocities of local columns i0..i1-1 (reference x of column i0:
-    ``x_first``, rows at y0 + j h), m and s, after their leapfrog update, and move the nodes
-    with the relaxed velocity. Components with bc_flag (n, ny+1, 2) set are prescribed and
-    kept. v_old (n, ny+1, 2): the velocities before the update (t^{n-1/2}). Returns the
-    layers' work over the step, J/m: impulse times mid-step velocity, the bookkeeping of
-    the boundary reactions (grid.kernels.node_update_kernel), exact for leapfrog."""
+def damp_nodes_kernel(nodes, v_old, bc_flag, i0, i1, j0, j1, x_first, y0, h, axis, edge,
+                      direction, thickness, rate, vref, dt_v, dt_x):
+    """Relax node velocities of local columns i0..i1-1 and rows j0..j1-1 (reference x of
+    column i0: ``x_first``, rows at y0 + j h), m and s, after their leapfrog update, and move
+    the nodes with the relaxed velocity. Components with bc_flag (n, ny+1, 2) set are
+    prescribed and kept. v_old (n, j1-j0, 2): the velocities of those rows before the update
+    (t^{n-1/2}). Returns the layers' work over the step, J/m: impulse times mid-step
+    velocity, the bookkeeping of the boundary reactions (grid.kernels.node_update_kernel),
+    exact for leapfrog."""
     work = 0.0
     for i in range(i0, i1):
         x = x_first + (i - i0) * h
-        for j in range(nodes.shape[1]):
+        for j in range(j0, j1):
             m = nodes[i, j, N_MASS]
             if m <= 0.0:
                 continue
@@ -68,8 +69,8 @@ def damp_nodes_kernel(nodes, v_old, bc_flag, i0, i1, x_first, y0, h, axis, edge,
                 vx1 = vx0
             if bc_flag[i, j, 1] != 0:
                 vy1 = vy0
-            work += m * ((vx1 - vx0) * 0.5 * (v_old[i, j, 0] + vx1)
-                         + (vy1 - vy0) * 0.5 * (v_old[i, j, 1] + vy1))
+            work += m * ((vx1 - vx0) * 0.5 * (v_old[i, j - j0, 0] + vx1)
+                         + (vy1 - vy0) * 0.5 * (v_old[i, j - j0, 1] + vy1))
             nodes[i, j, N_VX] = vx1
             nodes[i, j, N_VY] = vy1
             nodes[i, j, N_DX] += dt_x * (vx1 - vx0)
@@ -119,29 +120,62 @@ class Absorbers:
                      np.array([a.thickness for a in absorbers], dtype=np.float64),
                      np.array([a.rate for a in absorbers], dtype=np.float64))
         self.references = [(a.vx, a.vy) for a in absorbers]
+        self._band_cache = {}          # grid part index -> node-row bands in reach
 
     def vref(self, t):
         """(k, 2) reference velocities of the layers at time t, m/s."""
         return np.array([[_value(vx, t), _value(vy, t)] for vx, vy in self.references],
                         dtype=np.float64).reshape(-1, 2)
 
+    def _bands(self, g):
+        """Merged node-row intervals [(j0, j1)] of grid part geometry g that a layer reaches
+        (a layer along the left or right side reaches every row): the only rows the grid
+        kernel visits and whose velocities are kept, so a thin layer costs a thin band.
+        Cached per part (the geometry is fixed)."""
+        if g.index in self._band_cache:
+            return self._band_cache[g.index]
+        n_rows = g.ny + 1
+        axis, edge, direction, thickness, _ = self.args
+        bands = []
+        for ax, e, d, th in zip(axis, edge, direction, thickness):
+            if ax == 0:
+                bands.append((0, n_rows))
+                continue
+            lo, hi = (e, e + th) if d > 0 else (e - th, e)     # y range of the layer
+            j0 = int(np.floor((lo - g.y0) / g.h)) - 1           # one row of margin each
+            j1 = int(np.ceil((hi - g.y0) / g.h)) + 2            # side: the kernel tests
+            j0, j1 = max(j0, 0), min(j1, n_rows)                # each node itself
+            if j0 < j1:
+                bands.append((j0, j1))
+        merged = []
+        for j0, j1 in sorted(bands):
+            if merged and j0 <= merged[-1][1]:
+                merged[-1] = (merged[-1][0], max(merged[-1][1], j1))
+            else:
+                merged.append((j0, j1))
+        self._band_cache[g.index] = merged
+        return merged
+
     def remember_grid(self, solver):
-        """Keep the node velocities t^{n-1/2} before the grid's leapfrog update."""
-        self._v_grid = [part.nodes[:, :, N_VX:N_VY + 1].copy() for part in solver.parts]
+        """Keep the node velocities t^{n-1/2} of the rows in reach before the grid's
+        leapfrog update."""
+        self._v_grid = [[(j0, j1, part.nodes[:, j0:j1, N_VX:N_VY + 1].copy())
+                         for j0, j1 in self._bands(part.geom)] for part in solver.parts]
 
     def damp_grid(self, solver, t, dt_v, dt_x):
         """Owned nodes of every grid part on this rank after their update; their velocities
         are at t (s). Returns the layers' work on them over the step, J/m."""
         work = 0.0
         vref = self.vref(t)
-        for part, v_old in zip(solver.parts, self._v_grid):
+        for part, kept in zip(solver.parts, self._v_grid):
             n = part.n_owned
             if n == 0:
                 continue
             g = part.geom
             x_first = g.x0 + (part.start) * g.h     # local column 1 = global column start
-            work += damp_nodes_kernel(part.nodes, v_old, part.bc_flag, 1, 1 + n, x_first,
-                                      g.y0, g.h, *self.args, vref, dt_v, dt_x)
+            for j0, j1, v_old in kept:
+                work += damp_nodes_kernel(part.nodes, v_old, part.bc_flag, 1, 1 + n, j0, j1,
+                                          x_first, g.y0, g.h, *self.args, vref, dt_v, dt_x)
         return work
 
     def remember_mca(self, mca):

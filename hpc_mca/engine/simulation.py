@@ -13,6 +13,7 @@ from hpc_mca.engine.progress import Progress
 from hpc_mca.grid import layout as L
 from hpc_mca.grid.probe import GridProbes
 from hpc_mca.grid.solver import GridSolver
+from hpc_mca.mca.fields import NEAR
 from hpc_mca.parallel.decomposition import strip_bounds
 from hpc_mca.scenes.build import column_costs, grid_parts, material_table, mca_global_system
 
@@ -652,7 +653,6 @@ class Simulation:
                 # candidates of the neighbour lists (NEAR: no history) depend on when the
                 # lists were last rebuilt, which depends on the decomposition: bookkeeping,
                 # like xb/yb, not state
-                from hpc_mca.mca.fields import NEAR
                 op = op[pr["state"][op] != NEAR]
                 for k, v in a.items():
                     if k not in ("xb", "yb"):          # neighbour-list bookkeeping only
