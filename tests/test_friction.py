@@ -1,5 +1,6 @@
 """The sliding-friction contact spot: the scene runs and records what a tribologist needs,
 it is decomposition independent, and the same scene on the grid alone fails cleanly."""
+import json
 import os
 import re
 
@@ -76,8 +77,22 @@ def test_friction_bitwise_on_1_and_2_ranks(tmp_path):
     # the friction records too: the pair terms are summed in one global order (a reduction
     # over ranks would differ in the 8th digit of F_x, a sum of terms of both signs)
     a, b = read_sensors(tmp_path / "o1"), read_sensors(tmp_path / "o2")
-    for v in ("friction_force", "normal_force", "friction_coefficient", "vx", "pressure"):
+    for v in ("friction_force", "normal_force", "friction_coefficient", "links_broken",
+              "links_welded", "vx", "pressure"):
         assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
+    # the link counts close the balance of linked pairs exactly: linked at the end = linked
+    # at the start - broken + welded (a pair that spans two ranks is counted once)
+    from hpc_mca.config import load_job
+    from hpc_mca.scenes.build import mca_global_system
+
+    system, _ = mca_global_system(load_job(DEFAULT))
+    linked0 = int(np.sum(system.p["state"] == 1))
+    for n, st in zip((1, 2), states):
+        counts = json.loads((tmp_path / f"o{n}" / "summary.json").read_text())
+        assert counts["links_broken"] > 100                 # the surface layer breaks
+        assert int(np.sum(st["mca_p_state"] == 1)) == \
+            linked0 - counts["links_broken"] + counts["links_welded"], counts
+        assert counts["links_broken"] == int(a.links_broken.values[-1])
 
 
 def test_all_grid_contact_fails_cleanly(tmp_path):
@@ -137,12 +152,14 @@ def test_friction_records_continue_bitwise_across_a_restart(tmp_path):
     with open(os.path.join(ROOT, "hpc_mca", "jobs", "default.toml")) as f:
         text = f.read().replace("end = 3.0e-9", "end = 6.0e-10")
     assert "end = 6.0e-10" in text
-    text += "\n[checkpoint]\nevery_steps = 1500\nkeep = 2\n"
+    # 1550 steps = 775 samples: the layer thickness is evaluated every 50th sample, so the
+    # restart falls between two evaluations (a counter restarted at 0 would shift them)
+    text += "\n[checkpoint]\nevery_steps = 1550\nkeep = 2\n"
     job = tmp_path / "job.toml"
     job.write_text(text)
     res = run_cli(["run", str(job), "--out", str(tmp_path / "full")], ranks=1, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    res = run_cli(["run", str(job), "--out", str(tmp_path / "seg"), "--steps", "1500"],
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "seg"), "--steps", "1550"],
                   ranks=1, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     res = run_cli(["run", str(job), "--out", str(tmp_path / "seg"), "--restart", "latest"],
@@ -150,5 +167,6 @@ def test_friction_records_continue_bitwise_across_a_restart(tmp_path):
     assert res.returncode == 0, res.stderr
     a, b = read_sensors(tmp_path / "full"), read_sensors(tmp_path / "seg")
     assert a.sizes["time"] == b.sizes["time"] > 1000
-    for v in ("friction_force", "normal_force", "friction_coefficient", "vx"):
+    for v in ("friction_force", "normal_force", "friction_coefficient", "qfl_thickness",
+              "links_broken", "links_welded", "vx"):
         assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v

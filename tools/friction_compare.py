@@ -3,9 +3,11 @@
 in the contact layer) against the same contact spot with bodies of automata.
 
     python tools/friction_compare.py --out docs/friction_compare     # the README chart
-    python tools/friction_compare.py [--scene full|short] [--time 4e-8] [--phases 0 1.5]
+    python tools/friction_compare.py [--scene full|short] [--time 4e-8] [--seeds 1 2 3 4]
+        [--phases 1.5] [--by-phase]
         [--rules brittle|weak_weld|nobond|adhesive] [--layer 3e-8] [--pair-damping 0]
         [--no-absorber] [--top-absorber 0.5 4e10] [--elastic-bulk] [--all-grid] [--reuse]
+        [--interface-damping 1.6e13 5e-9]
         [--variants mca_core hybrid_N1 hybrid_N3 all_mca mca_lower mca_upper ...]
 
 Variants of one contact spot (materials, contact, loads and sensors of jobs/friction.toml;
@@ -16,6 +18,9 @@ Variants of one contact spot (materials, contact, loads and sensors of jobs/fric
   act on a 3-cell strip of grid (h = d) at each end, 7.5 nm of the 165 nm;
 * ``hybrid_N1``: the bodies are Wilkins grid with h = d;
 * ``hybrid_N3``: the bodies are grid with h = 3d (coarser away from the contact);
+  ``hybrid_N3_band`` the same with the damping band next to its interfaces (BAND);
+  ``hybrid_N2`` (diagnostic) with h = 2d; ``--interface-damping RATE BAND`` adds the
+  hybrids' damping band next to the grid interfaces (``[mca] interface_damping``);
 * ``all_mca``  : automata everywhere, the support and the drive on the outer rows of automata;
 * diagnostics: ``mca_lower`` / ``mca_upper`` (one body in automata, the other on the grid),
   ``mca_core_top`` / ``mca_core_bottom`` (the grid strip at one end only).
@@ -29,9 +34,13 @@ coefficient (ratio of the mean forces after the first quarter, with its batch-me
 error over whole roughness periods), main spectral peaks of the probe's v_x and v_y (Welch),
 automata / zones, steps/s and wall time of the time loop (from the run's summary.json, so
 ``--reuse`` keeps them). A chaotic stick-slip record gives a mean that depends on the
-realisation beyond its batch error, so each variant runs for each roughness ``--phases`` value
-(independent realisations of the same statistics); the comparison uses the mean over the
-phases and the scatter between them. Writes OUT.csv (one row per run) and OUT.png.
+realisation beyond its batch error, so each variant runs once per ``--seeds`` value: random
+initial velocities of 1 mm/s (``[mca] velocity_noise``), far below any velocity of the run,
+which the chaos of the sliding turns into independent realisations of the same statistics.
+(Roughness phases are no substitute: a surface of amplitude 1 nm < d/2 cuts the lattice as a
+square wave, so phases 1.5 and 3.0 give the same surface shifted by two columns, which the
+h = 2d hybrid reproduces bit for bit.) The comparison uses the mean over the realisations and
+the scatter between them. Writes OUT.csv (one row per run) and OUT.png.
 """
 import argparse
 import csv
@@ -46,10 +55,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 D = 2.5e-9
-VARIANTS = ("mca_core", "hybrid_N1", "hybrid_N3", "all_mca")
-DIAGNOSTIC_VARIANTS = ("mca_lower", "mca_upper", "mca_core_top", "mca_core_bottom")
+VARIANTS = ("mca_core", "hybrid_N1", "hybrid_N3", "hybrid_N3_band", "all_mca")
+BAND = (1.6e13, 5e-9)  # hybrid_N3_band: interface damping rate (1/s) and band thickness (m)
+DIAGNOSTIC_VARIANTS = ("hybrid_N2", "mca_lower", "mca_upper", "mca_core_top", "mca_core_bottom")
 F_BAND = (3e9, 1e11)   # Hz: body modes; above ~0.3 THz the automata's lattice modes
 COMB = 4e9             # Hz: smoothing width of the envelope (two washboard lines)
+NOISE = 1e-3           # m/s: initial velocity noise that tells realisations (--seeds) apart
 # (width, lower body, contact layer, upper body), m: multiples of 3d so that h = 3d fits,
 # widths whole roughness wavelengths (25 nm) so that the surface is periodic
 SCENES = {"full": (2.25e-7, 1.05e-7, 1.5e-8, 4.5e-8),
@@ -99,7 +110,8 @@ def _block(name, kind, y0, y1, width, cell, extra=""):
 
 
 def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0,
-            layer=None, elastic_bulk=False, top_absorber=None, rules="weak_weld"):
+            layer=None, elastic_bulk=False, top_absorber=None, rules="weak_weld",
+            interface_damping=None, seed=None):
     """Job text of one variant: kind in VARIANTS; end, s; phase of the roughness, rad;
     absorber: (thickness as a fraction of the lower body, rate 1/s) of a damping layer along
     the fixed bottom, or None; pair_damping: the bulk steel's pair damping rate (1/s) for
@@ -108,7 +120,11 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     scene's), the bodies keep their outer faces; elastic_bulk: the bodies' steel does not
     yield (only the surface material is plastic); top_absorber: (thickness as a fraction of
     the upper body, rate 1/s) of a damping layer along the driven top that relaxes towards
-    the drive's velocity, or None; rules: the contact zone's rule set (key of RULES)."""
+    the drive's velocity, or None; rules: the contact zone's rule set (key of RULES);
+    interface_damping: (rate 1/s, band thickness m or 0 for 3d) of the damping band next
+    to the grid interfaces ([mca] interface_damping / interface_band), or None; seed: the
+    realisation, random initial velocities of NOISE m/s from this seed ([mca]
+    velocity_noise / seed), or None for none."""
     width, h_lo, h_layer, h_up = SCENES[scene]
     y_c = h_lo + 0.5 * h_layer
     y_top = h_lo + h_layer + h_up
@@ -150,7 +166,9 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
             'material = "steel"', 'material = "steel_surface"')
         text += _block("upper_body", "grid", h_lo + h_layer, y_top, width, D)
     else:
-        h = 3 * D if kind == "hybrid_N3" else D
+        h = int(kind[len("hybrid_N")]) * D
+        if kind.endswith("_band") and interface_damping is None:
+            interface_damping = BAND
         text += _block("lower_body", "grid", 0.0, h_lo, width, h)
         text += _block("contact_layer", "mca", h_lo, h_lo + h_layer, width, D, contact)
         text += _block("upper_body", "grid", h_lo + h_layer, y_top, width, h)
@@ -168,6 +186,14 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
         frac, rate = top_absorber
         text += (f'[[absorbers]]\nside = "top"\nthickness = {frac * SCENES[scene][3]!r}\n'
                  f'rate = {rate!r}\nvx = {{ type = "ramp", value = 10.0, rise = 2.0e-10 }}\n\n')
+    mca = ""
+    if interface_damping is not None and kind.startswith("hybrid"):
+        rate, band = interface_damping
+        mca += f"interface_damping = {rate!r}\ninterface_band = {band!r}\n"
+    if seed is not None:
+        mca += f"velocity_noise = {NOISE!r}\nseed = {int(seed)}\n"
+    if mca:
+        text += f"[mca]\n{mca}\n"
     h_body = SCENES[scene][1]                      # sensors stay where they are
     for name, y in (("probe", 0.5 * h_body), ("probe_near_contact", h_body - 2 * D),
                     ("upper", y_top - 0.5 * h_up)):
@@ -175,13 +201,18 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     return text + "[output]\nsensor_interval = 2\n"
 
 
-def _run_job(text, workdir, tag):
-    """Write the job text to WORKDIR/TAG.toml and run it into WORKDIR/TAG on one process:
+def tag(kind, phase, seed=None):
+    """Run name of a variant at a roughness phase (rad) or a noise seed."""
+    return f"{kind}_p{phase:g}" if seed is None else f"{kind}_s{seed}"
+
+
+def _run_job(text, workdir, name):
+    """Write the job text to WORKDIR/NAME.toml and run it into WORKDIR/NAME on one process:
     (output directory, CompletedProcess, wall time in s)."""
-    job = os.path.join(workdir, f"{tag}.toml")
+    job = os.path.join(workdir, f"{name}.toml")
     with open(job, "w") as f:
         f.write(text)
-    out = os.path.join(workdir, tag)
+    out = os.path.join(workdir, name)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "hpc_mca", "run", job, "--out", out,
                           "--overwrite"], capture_output=True, text=True,
@@ -190,13 +221,16 @@ def _run_job(text, workdir, tag):
 
 
 def run(kind, end, workdir, scene, phase, absorber, pair_damping, layer=None,
-        elastic_bulk=False, top_absorber=None, rules="weak_weld"):
-    """Run one variant into WORKDIR/<kind>_p<phase>; raises RuntimeError if it fails."""
-    tag = f"{kind}_p{phase:g}"
+        elastic_bulk=False, top_absorber=None, rules="weak_weld", interface_damping=None,
+        seed=None):
+    """Run one variant into WORKDIR/<tag> (see :func:`tag`); raises RuntimeError if it
+    fails."""
+    name = tag(kind, phase, seed)
     _, res, _ = _run_job(variant(kind, end, scene, phase, absorber, pair_damping, layer,
-                                 elastic_bulk, top_absorber, rules), workdir, tag)
+                                 elastic_bulk, top_absorber, rules, interface_damping, seed),
+                         workdir, name)
     if res.returncode != 0:
-        raise RuntimeError(f"{tag}: {res.stderr.strip()}")
+        raise RuntimeError(f"{name}: {res.stderr.strip()}")
 
 
 def envelope_peak(psd, width=COMB, band=None):
@@ -266,7 +300,8 @@ def measure(out, discard=0.25):
 
 
 def summarise(rows):
-    """Per variant: mean over phases of mu and peaks, phase scatter (std) and cost."""
+    """Per variant: mean over the realisations of mu and peaks, their scatter (std) and
+    cost."""
     out = {}
     for kind in dict.fromkeys(r["variant"] for r in rows):
         sel = [r for r in rows if r["variant"] == kind]
@@ -319,8 +354,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", choices=sorted(SCENES), default="full")
     ap.add_argument("--time", type=float, default=4e-8, help="simulated time per run, s")
-    ap.add_argument("--phases", type=float, nargs="+", default=[0.0, 1.5, 3.0, 4.5],
-                    help="roughness phases (rad): one independent run per phase")
+    ap.add_argument("--phases", type=float, nargs="+", default=[1.5],
+                    help="roughness phase(s), rad: the first one for the seeded realisations, "
+                    "all of them with --by-phase")
     ap.add_argument("--variants", nargs="+", choices=VARIANTS + DIAGNOSTIC_VARIANTS,
                     default=list(VARIANTS))
     ap.add_argument("--out", default="friction_compare")
@@ -343,22 +379,36 @@ def main():
                     help="also run the spot all on the grid (reports where and why it stops)")
     ap.add_argument("--pair-damping", type=float, default=2e11, metavar="BETA",
                     help="pair damping of the bulk steel's automata, 1/s (default 2e11)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4],
+                    help="realisations: random initial velocities (NOISE m/s) from these "
+                    "seeds, at the first of --phases (default 1 2 3 4)")
+    ap.add_argument("--by-phase", action="store_true",
+                    help="one realisation per roughness phase instead (note: a surface of "
+                    "amplitude < d/2 on the lattice is a square wave, so phases that shift "
+                    "it by whole columns give the same surface)")
+    ap.add_argument("--interface-damping", type=float, nargs=2, default=None,
+                    metavar=("RATE", "BAND"), help="damping band next to the grid "
+                    "interfaces of the hybrids: rate (1/s) and thickness (m, 0 = 3d)")
     args = ap.parse_args()
     absorber = None if args.no_absorber else tuple(args.absorber)
     workdir = os.path.abspath(args.out + "_runs")
     os.makedirs(workdir, exist_ok=True)
     rows = []
-    for phase in args.phases:
+    # realisations: one run per roughness phase, or per noise seed at the first phase
+    realisations = [(ph, None) for ph in args.phases] if args.by_phase else \
+        [(args.phases[0], sd) for sd in args.seeds]
+    for phase, seed in realisations:
         for kind in args.variants:
-            tag = f"{kind}_p{phase:g}"
-            if not (args.reuse and os.path.exists(os.path.join(workdir, tag, "summary.json"))):
+            name = tag(kind, phase, seed)
+            if not (args.reuse and os.path.exists(os.path.join(workdir, name, "summary.json"))):
                 run(kind, args.time, workdir, args.scene, phase, absorber, args.pair_damping,
-                    args.layer, args.elastic_bulk, args.top_absorber, args.rules)
-            out = os.path.join(workdir, tag)
+                    args.layer, args.elastic_bulk, args.top_absorber, args.rules,
+                    args.interface_damping, seed)
+            out = os.path.join(workdir, name)
             m = measure(out)
-            m.update(variant=kind, phase=phase, run=tag)
+            m.update(variant=kind, phase=phase, seed=-1 if seed is None else seed, run=name)
             rows.append(m)
-            print(f"{tag:14s} mu = {m['mu']:.4f} ± {m['mu_stderr']:.4f}  peaks vx "
+            print(f"{name:14s} mu = {m['mu']:.4f} ± {m['mu_stderr']:.4f}  peaks vx "
                   f"{m['peak_vx_GHz']:.2f} GHz, vy {m['peak_vy_GHz']:.2f} GHz (envelope "
                   f"{m['envelope_vx_GHz']:.2f} / {m['envelope_vy_GHz']:.2f})  QFL "
                   f"{m['qfl_nm']:.2f} nm  {m['automata']} automata + {m['zones']} zones, "
@@ -380,8 +430,9 @@ def main():
                   f"{s['envelope_vy_GHz'] / ref['envelope_vy_GHz'] - 1:+.1%}, "
                   f"x{ref['wall_s'] / s['wall_s']:.2f} cheaper", end="")
         print()
-    title = (f"contact spot, {args.scene} scene, {args.time * 1e9:g} ns x "
-             f"{len(args.phases)} roughness phase(s) per variant")
+    what = f"{len(args.phases)} roughness phase(s)" if args.by_phase else \
+        f"{len(args.seeds)} seed(s)"
+    title = f"contact spot, {args.scene} scene, {args.time * 1e9:g} ns x {what} per variant"
     if args.all_grid:
         t_stop, msg = all_grid_run(args.time, workdir, args.scene, absorber)
         note = (f"all-grid: stopped at t = {t_stop * 1e9:.2f} ns ({10.0 * t_stop * 1e9:.0f} "

@@ -30,7 +30,7 @@ def _build(data: dict, text: str, source: str) -> Job:
     sensors = sections.parse_sensors(root, bounds)
     output = sections.parse_output(root)
     checkpoint = sections.parse_checkpoint(root)
-    mca = sections.parse_mca(root)
+    mca = sections.parse_mca(root, blocks)
     absorbers = sections.parse_absorbers(root, bounds, periodic_x)
     return Job(name=name, description=description, source=source, text=text, time=time,
                periodic_x=periodic_x, materials=materials, blocks=blocks, grid=grid,

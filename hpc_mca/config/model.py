@@ -307,12 +307,25 @@ class MCAOptions:
     substeps : MCA sub-steps per grid step (sub-cycling, PHYSICS.md 3.2), 1..16: the grid
         steps at up to ``substeps`` x the automata's stable step; coupled automata move
         kinematically in between and return their time-averaged force
+    interface_damping : rate (1/s) at which free automata next to a grid interface relax
+        towards the velocity of the coupled automaton at the foot of their normal to it
+        (coupling.band), 0 = off: it takes out the sub-grid motion that a coarser grid
+        cannot carry away and would reflect into the automata
+    interface_band : thickness of that band, m; 0 = three automaton sizes
+    velocity_noise : standard deviation (m/s) of random initial velocities of the free
+        automata, 0 = none (scenes.build.add_velocity_noise): independent realisations
+        of a chaotic run
+    seed : seed of that random field, integer >= 0
     """
 
     skin: float = 0.1
     inertia: str = "polygon"
     contacts: bool = True
     substeps: int = 1
+    interface_damping: float = 0.0
+    interface_band: float = 0.0
+    velocity_noise: float = 0.0
+    seed: int = 0
 
 
 @dataclass(frozen=True)

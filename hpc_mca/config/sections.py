@@ -29,7 +29,8 @@ MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardeni
                  "bond_stress", "bond_overlap", "bond_slip_velocity", "weld_factor",
                  "overlap_limit", "pair_damping")
 FRACTURE_KINDS = ("none", "drucker_prager", "stress_intensity", "pair_strain")
-MCA_KEYS = ("skin", "inertia", "contacts", "substeps")
+MCA_KEYS = ("skin", "inertia", "contacts", "substeps", "interface_damping", "interface_band",
+            "velocity_noise", "seed")
 BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing", "contact")
 CONTACT_KEYS = ("y", "amplitude", "wavelength", "phase", "material", "layer")
 GRID_KEYS = ("viscosity_quadratic", "viscosity_linear", "hourglass")
@@ -207,16 +208,40 @@ def parse_time(root: Table, has_mca: bool) -> TimeSpec:
     return TimeSpec(end=end, steps=steps, courant=courant)
 
 
-def parse_mca(root: Table) -> MCAOptions:
+def _grid_meets_mca(blocks) -> bool:
+    """True if some mca block shares a stretch of an edge with a grid block."""
+    for m in blocks:
+        for g in blocks:
+            if m.kind != "mca" or g.kind != "grid":
+                continue
+            tol = 1e-9 * min(m.cell, g.cell)
+            x_overlap = min(m.x1, g.x1) - max(m.x0, g.x0) > tol
+            y_overlap = min(m.y1, g.y1) - max(m.y0, g.y0) > tol
+            if x_overlap and (abs(m.y0 - g.y1) < tol or abs(m.y1 - g.y0) < tol):
+                return True
+            if y_overlap and (abs(m.x0 - g.x1) < tol or abs(m.x1 - g.x0) < tol):
+                return True
+    return False
+
+
+def parse_mca(root: Table, blocks=()) -> MCAOptions:
     """``[mca]`` (optional): numerics of the automata."""
     t = root.subtable("mca")
     if t is None:
         return MCAOptions()
     t.check_keys(MCA_KEYS)
+    if t.number("interface_damping", 0.0, ge=0) > 0 and not _grid_meets_mca(blocks):
+        raise JobError("allowed only where an mca block meets a grid block (no grid-"
+                       "automata interface in this job); use 0",
+                       key=t.key("interface_damping"), value=t.data["interface_damping"])
     return MCAOptions(skin=t.number("skin", 0.1, gt=0, le=1),
                       inertia=t.string("inertia", "polygon", choices=("polygon", "disc")),
                       contacts=t.boolean("contacts", True),
-                      substeps=t.integer("substeps", 1, ge=1, le=16))
+                      substeps=t.integer("substeps", 1, ge=1, le=16),
+                      interface_damping=t.number("interface_damping", 0.0, ge=0),
+                      interface_band=t.number("interface_band", 0.0, ge=0),
+                      velocity_noise=t.number("velocity_noise", 0.0, ge=0),
+                      seed=t.integer("seed", 0, ge=0))
 
 
 def parse_grid(root: Table) -> GridOptions:

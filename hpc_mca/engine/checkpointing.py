@@ -100,6 +100,7 @@ def state_attrs(sim, n_records):
         "e_max": float(sim.e_max),
         "w_max": float(sim.w_max),
         "work_total": float(sim.world.sum_array([sim.work])[0]),
+        **sim.link_counts(),
         "sensor_records": int(n_records),
         "nprocs": int(sim.world.size),
         "job_name": sim.job.name,

@@ -12,6 +12,8 @@ thickness of the quasi-fluid layer (QFL).
   and the driven load in an all-automata scene).
   Its thickness is their area over the width of the domain. Evaluated every
   ``qfl_every`` samples (default 50; it gathers the linked pairs on rank 0).
+* The links broken and welded since the start of the run (all automata, each link event
+  counted once over the ranks: mca.distributed) go with every sample.
 """
 import numpy as np
 from numba import njit
@@ -62,7 +64,6 @@ class FrictionMonitor:
         self.anchor = anchor
         self.width = width
         self.qfl_every = qfl_every
-        self.n = 0
         self._pending = []          # pair terms of the samples since the last flush
 
     def sample(self):
@@ -71,12 +72,15 @@ class FrictionMonitor:
         ``extra_source``): the pair terms of every sample wait here until then, so that they
         can be summed in one global (gid, gid) order, the same on any number of ranks, with
         one gather per flush instead of a collective per sample."""
-        self._pending.append(self.contact_terms())
+        mca = self.sim.mca
+        self._pending.append(self.contact_terms() + (mca.links_broken, mca.links_welded))
         qfl = np.nan
-        if self.n % self.qfl_every == 0:
+        # the sample's index from the step counter (samples at every sensor_interval-th
+        # step), so that a restarted run evaluates the layer at the same samples
+        n = self.sim.step // self.sim.job.output.sensor_interval - 1
+        if n % self.qfl_every == 0:
             qfl = self.qfl_thickness()
-        self.n += 1
-        return np.array([np.nan, np.nan, np.nan, qfl])
+        return np.array([np.nan, np.nan, np.nan, np.nan, np.nan, qfl])
 
     def contact_terms(self):
         """This rank's pair terms of the force of the lower body on the upper one across the
@@ -88,10 +92,11 @@ class FrictionMonitor:
                                     p["tau_ji"], p["nx"], p["ny"], p["S"])
 
     def flush(self, m):
-        """The pending samples' (friction force, normal force, coefficient), (m, 3) on rank 0,
-        None elsewhere (collective). Per sample the terms of all ranks are summed in (gid, gid)
-        order: a reduction over ranks would differ in the last bits (and F_x, a sum of terms
-        of both signs, in the 8th digit)."""
+        """The pending samples' (friction force, normal force, coefficient, links broken, links
+        welded), (m, 5) on rank 0, None elsewhere (collective). Per sample the terms of all
+        ranks are summed in (gid, gid) order: a reduction over ranks would differ in the last
+        bits (and F_x, a sum of terms of both signs, in the 8th digit); the link counts are
+        each rank's share (engine.simulation.link_counts)."""
         if len(self._pending) != m:
             raise RuntimeError(f"friction monitor holds {len(self._pending)} samples, the "
                                f"recorder {m}")
@@ -99,14 +104,15 @@ class FrictionMonitor:
         self._pending = []
         if self.sim.world.rank != 0:
             return None
-        out = np.empty((m, 3))
+        out = np.empty((m, 5))
         for k in range(m):
             key = np.concatenate([pr[k][0] for pr in parts])
             order = np.argsort(key, kind="stable")
             fx = float(np.sum(np.concatenate([pr[k][1] for pr in parts])[order]))
             fy = float(np.sum(np.concatenate([pr[k][2] for pr in parts])[order]))
             ft, fn = -fx, fy
-            out[k] = (ft, fn, ft / fn if fn > 0 else np.nan)
+            out[k] = (ft, fn, ft / fn if fn > 0 else np.nan,
+                      sum(pr[k][3] for pr in parts), sum(pr[k][4] for pr in parts))
         return out
 
     def qfl_thickness(self):

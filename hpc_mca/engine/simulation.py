@@ -146,6 +146,7 @@ class Simulation:
                 self.grid.coupled_nodes = lambda p: self.coupling.interface_nodes(
                     self.grid, self.mca, p)
             self.friction = _friction_monitor(self, job, mca_global)
+            self._attach_band(job, mca_global)
             del mca_global
         self.absorbers = None
         if job.absorbers:
@@ -330,6 +331,21 @@ class Simulation:
                 # next step drives them (every rank sees the same moved flag)
                 self.mca.redistribute()
                 self._mca_rebuild = False
+
+    def _attach_band(self, job, mca_global):
+        """The damping band next to the grid interfaces (``[mca] interface_damping``)."""
+        rate = job.mca.interface_damping
+        if rate <= 0.0:
+            return
+        a = mca_global.a
+        if self.coupling is None:
+            raise SimulationError(f"mca.interface_damping = {rate:g}: the job has no "
+                                  "automata coupled to a grid part; allowed only with a "
+                                  "grid-automata interface (or 0)")
+        from hpc_mca.coupling.band import InterfaceBand, band_table
+
+        thickness = job.mca.interface_band or 3.0 * float(a["d"][a["coupled"] != 0].max())
+        self.mca.band = InterfaceBand(band_table(a, thickness, rate))
 
     def _check_pair_damping(self, job):
         """beta dt of every damped material within the stable bound of mca.damping."""
@@ -528,10 +544,20 @@ class Simulation:
                 "steps_per_s": done / wall if wall > 0 else float("nan"),
                 "automaton_steps_per_s": automata * done / wall if wall > 0 else 0.0,
                 "columns_handed_over": int(self.world.sum_array([self.grid.columns_moved])[0]),
+                **self.link_counts(),
                 "zone_steps_per_s": zones * done / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
                 "external_work": self.energy[2], "stopped": stopped,
                 "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None}
+
+    def link_counts(self):
+        """{"links_broken", "links_welded"}: events since the start of the run, all ranks
+        (collective); zeros without automata."""
+        if self.mca is None:
+            return {"links_broken": 0, "links_welded": 0}
+        b, w = self.world.sum_array([float(self.mca.links_broken),
+                                     float(self.mca.links_welded)])
+        return {"links_broken": int(b), "links_welded": int(w)}
 
     # -- checkpoints ------------------------------------------------------------------------
     def save_checkpoint(self):
@@ -601,6 +627,11 @@ class Simulation:
         self.e_max = float(attrs["e_max"])
         self.w_max = float(attrs["w_max"])
         self.work = float(attrs["work_total"]) if self.world.rank == 0 else 0.0
+        if self.mca is not None:
+            # totals on rank 0 (an older checkpoint carries none: counted from here)
+            first = self.world.rank == 0
+            self.mca.links_broken = int(attrs.get("links_broken", 0)) if first else 0
+            self.mca.links_welded = int(attrs.get("links_welded", 0)) if first else 0
         self.next_time_checkpoint = float(attrs["next_time_checkpoint"])
         if self.ckpt.every_time > 0 and not np.isfinite(self.next_time_checkpoint):
             self.next_time_checkpoint = self.t + self.ckpt.every_time

@@ -28,6 +28,8 @@ FRICTION_EXTRAS = (
     ("friction_force", "N m-1", "tangential force of the contact layer on the upper body"),
     ("normal_force", "N m-1", "normal force of the contact layer on the upper body"),
     ("friction_coefficient", "1", "friction_force / normal_force"),
+    ("links_broken", "1", "links between automata broken since the start of the run"),
+    ("links_welded", "1", "links between automata formed (welded) since the start of the run"),
     ("qfl_thickness", "m", "thickness of the quasi-fluid layer (automata bonded to "
                            "neither body), NaN where not evaluated"),
 )
@@ -106,7 +108,8 @@ class SensorWriter:
                                   f"{n_records}")
                 old = (ds["time"][:n_records].data.copy(), ds["step"][:n_records].data.copy(),
                        np.stack([ds[k][:n_records, :].data for k in VARIABLES], axis=-1),
-                       np.stack([ds[e[0]][:n_records].data for e in extras], axis=-1)
+                       np.stack([ds[e[0]][:n_records].data if e[0] in ds.variables
+                                 else np.full(n_records, np.nan) for e in extras], axis=-1)
                        if extras else None)
         elif n_records:
             raise OSError(f"{path} is missing; the checkpoint expects {n_records} samples")

@@ -73,6 +73,7 @@ class DistributedMCA:
         # shear of the grid has carried the node (engine.simulation builds it)
         self.coupled_owner = coupled_owner
         self.absorbers = None          # damping layers (engine.absorbers), set by the engine
+        self.band = None               # interface damping band (coupling.band), likewise
         self._damped = has_damping(global_system.mt)
         self.strip = np.asarray(strip, dtype=float)
         self.period = periodic_length
@@ -102,6 +103,10 @@ class DistributedMCA:
         self.version = 0
         self.error = None
         self.work = 0.0            # boundary work of the last step, J/m
+        # links broken / welded since the start of the run, counted once over all ranks
+        # (engine.simulation sums them; a checkpoint carries the totals on rank 0)
+        self.links_broken = 0
+        self.links_welded = 0
         from hpc_mca.mca.boundary import MCABoundaries
         self.bc = MCABoundaries(*(boundaries or ([], [])))
         self._rebuild_local(aa, pp)
@@ -264,14 +269,24 @@ class DistributedMCA:
         s.stage_automaton_stress(n)
         self._exchange(GHOST_STRESS, TAG_STAGE + 2)
         s.stage_ghost_return(n)
+        state_before = s.p["state"].copy()
         nb, nw = s.stage_fracture_bonding(dt)
+        if nb or nw:
+            b, w = K.count_link_events_kernel(state_before, s.p["state"], s.p["i"], s.p["j"],
+                                              s.a["gid"], n)
+            self.links_broken += b
+            self.links_welded += w
         s.stage_forces(n)
         if self.absorbers is not None:
             self.absorbers.remember_mca(self)
+        if self.band is not None:
+            self.band.remember(self)
         s.stage_integrate(dt, advance_coupled, n_owned=n)
         w_layers = 0.0
         if self.absorbers is not None:
             w_layers = self.absorbers.damp_mca(self, t + 0.5 * dt, dt)
+        if self.band is not None:
+            w_layers += self.band.damp(self, dt)
         self.work = self.bc.apply_velocities(s.a, t + 0.5 * dt, dt) + w_layers
         s.nstep += 1
         self.nstep += 1

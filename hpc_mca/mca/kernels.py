@@ -713,6 +713,32 @@ def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_j
     return nb, nw
 
 
+@njit(cache=True)
+def count_link_events_kernel(before, after, pi, pj, gid, n_owned):
+    """(links broken, links welded) among the pairs this rank accounts for.
+
+    before, after : (n_pairs,) pair states around the fracture/bonding stage (1 = linked);
+    pi, pj : local automaton indices of the pairs; gid : (n_local,) global ids. A pair that
+    spans two ranks is held by both: it is counted by the rank that owns the automaton of
+    the smaller gid (local index < n_owned), so a sum over ranks counts it once.
+    """
+    nb = 0
+    nw = 0
+    for p in range(before.shape[0]):
+        if before[p] == after[p]:
+            continue
+        i = pi[p]
+        j = pj[p]
+        first = i if gid[i] < gid[j] else j
+        if first >= n_owned:
+            continue
+        if before[p] == 1:
+            nb += 1
+        elif after[p] == 1:
+            nw += 1
+    return nb, nw
+
+
 # --------------------------------------------------------------------------------------------
 # (f) forces and torques
 @njit(cache=True)

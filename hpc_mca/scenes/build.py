@@ -173,7 +173,30 @@ def mca_global_system(job, geoms=None):
             apply_contact_surface(system, slice(off, off + pk.n), b.contact,
                                   job.material_index(b.contact.material))
         off += pk.n
+    if job.mca.velocity_noise > 0.0:
+        add_velocity_noise(system.a, job.mca.velocity_noise, job.mca.seed)
     return system, table
+
+
+def add_velocity_noise(a, sigma, seed):
+    """Add random initial velocities to the free automata (in place).
+
+    Each component is drawn from a normal distribution of standard deviation ``sigma``
+    (m/s) by a generator seeded with ``seed``, in gid order, so every rank and every
+    restart builds the same field. The mass-weighted mean is removed, so the noise carries
+    no momentum. Coupled automata are left alone: their grid nodes drive them. This gives
+    independent realisations of a chaotic run (sliding friction) that differ only in a
+    perturbation far below any physical velocity.
+    """
+    rng = np.random.default_rng(seed)
+    order = np.argsort(a["gid"], kind="stable")
+    noise = rng.normal(0.0, sigma, size=(len(order), 2))
+    free = order[a["coupled"][order] == 0]
+    draw = noise[a["coupled"][order] == 0]
+    m = a["mass"][free]
+    for c, key in enumerate(("vx", "vy")):
+        v = draw[:, c]
+        a[key][free] += v - np.sum(m * v) / np.sum(m)
 
 
 def apply_contact_surface(system, sl, contact, material):

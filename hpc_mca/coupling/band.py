@@ -1,0 +1,133 @@
+"""Damping band next to a grid interface (job ``[mca] interface_damping``, ``interface_band``).
+
+A grid with cells h = N d (N > 1) carries waves down to about 2h; the coupled automata on
+the interface follow the linear interpolation between its nodes, so motion of the
+automata on shorter scales meets a kinematically constrained row and is reflected back
+into the automata instead of leaving through the grid. In a contact layer this trapped
+energy agitates the layer (tools/friction_compare.py: with h = 3d the layer's velocity
+scatter is 1.5-2x that of automata bodies and the friction coefficient comes out 19 % low).
+
+The band takes that motion out: a free automaton at distance s < T from a coupled face
+relaxes towards the velocity of its *foot*, the coupled automaton at the foot of its
+normal to the face (same column for a horizontal face, same row for a vertical one), at
+alpha(s) = rate (1 - s/T)^2, implicitly: v <- (v + alpha dt v_foot) / (1 + alpha dt), once
+per step after the leapfrog update (like engine.absorbers). The foot moves with the grid,
+so motion the grid carries (wavelengths >> T) is barely touched, while sub-grid motion
+(relative to the interpolated interface) is damped. Positions move with the relaxed
+velocity and the band's work enters the energy balance.
+
+The table is built once from the job's global system (by gid, from the initial lattice),
+so it is the same on every rank and after a restart; each automaton's update depends on
+its own and its foot's state only, so results do not depend on the decomposition.
+"""
+import numpy as np
+from numba import njit
+
+
+def band_table(a, thickness, rate):
+    """Free automata within ``thickness`` (m) of a coupled automaton along a lattice line.
+
+    a : automaton arrays of the global system (x, y, d, gid, coupled). The foot of a free
+    automaton is the nearest coupled automaton straight below/above it (same x) or beside
+    it (same y) within ``thickness``. Returns dict of arrays sorted by gid: gid, foot (gid),
+    alpha (1/s) = rate (1 - s/thickness)^2, s the distance to the foot.
+    """
+    x, y, d, gid = a["x"], a["y"], a["d"], a["gid"]
+    coupled = np.flatnonzero(a["coupled"] != 0)
+    free = np.flatnonzero(a["coupled"] == 0)
+    tol = 1e-6 * float(d.min()) if len(d) else 0.0
+    best = np.full(len(free), np.inf)
+    foot = np.full(len(free), -1, dtype=np.int64)
+    for c in coupled:
+        for along, across in ((x, y), (y, x)):      # horizontal face: same x; vertical: same y
+            s = np.abs(across[free] - across[c])
+            hit = (np.abs(along[free] - along[c]) < tol) & (s > tol) & (s < thickness) & \
+                (s < best)
+            best[hit] = s[hit]
+            foot[hit] = gid[c]
+    keep = (foot >= 0) & (best < thickness * (1.0 - 1e-6))   # alpha > 0 only
+    r = 1.0 - best[keep] / thickness
+    out = {"gid": gid[free][keep].astype(np.int64), "foot": foot[keep],
+           "alpha": rate * r * r}
+    order = np.argsort(out["gid"], kind="stable")
+    return {k: v[order] for k, v in out.items()}
+
+
+@njit(cache=True)
+def damp_band_kernel(idx, foot, alpha, x, y, vx, vy, vx_old, vy_old, mass, prescribed, dt):
+    """Relax automata ``idx`` (local indices, after their leapfrog update) towards the
+    velocities of their feet ``foot`` (local indices, owned or ghost), rates ``alpha``
+    (1/s); move them with the relaxed velocity. Components with ``prescribed`` (n, 2) set
+    are kept. vx_old, vy_old : (len(idx),) velocities of ``idx`` before the update.
+    Returns the band's work over the step, J/m (impulse x mid-step velocity)."""
+    work = 0.0
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        c = foot[k]
+        adt = alpha[k] * dt
+        vx0 = vx[i]
+        vy0 = vy[i]
+        vx1 = (vx0 + adt * vx[c]) / (1.0 + adt)
+        vy1 = (vy0 + adt * vy[c]) / (1.0 + adt)
+        if prescribed[i, 0] != 0:
+            vx1 = vx0
+        if prescribed[i, 1] != 0:
+            vy1 = vy0
+        work += mass[i] * ((vx1 - vx0) * 0.5 * (vx_old[k] + vx1)
+                           + (vy1 - vy0) * 0.5 * (vy_old[k] + vy1))
+        vx[i] = vx1
+        vy[i] = vy1
+        x[i] += dt * (vx1 - vx0)
+        y[i] += dt * (vy1 - vy0)
+    return work
+
+
+class InterfaceBand:
+    """The band table mapped to one rank's local automata (owned ones are damped, their
+    feet may be ghosts). ``mca`` is a DistributedMCA; the map is rebuilt whenever its
+    local arrays change (``mca.version``)."""
+
+    def __init__(self, table):
+        self.t = table
+        self._version = None
+
+    def __len__(self):
+        return len(self.t["gid"])
+
+    def _map(self, mca):
+        if self._version == mca.version:
+            return
+        a = mca.sys.a
+        n = mca.n_owned
+        gids = a["gid"].tolist()
+        where = dict(zip(gids, range(len(gids))))
+        owned = np.array([where.get(int(g), n) < n for g in self.t["gid"].tolist()],
+                         dtype=bool)
+        idx = np.array([where[int(g)] for g in self.t["gid"][owned].tolist()],
+                       dtype=np.int64)
+        feet = self.t["foot"][owned]
+        foot = np.array([where.get(int(f), -1) for f in feet.tolist()], dtype=np.int64)
+        lost = foot < 0
+        if lost.any():
+            # reported through the MCA error flag (collective stop after this step); the
+            # automaton relaxes towards itself meanwhile, i.e. not at all
+            mca.error = (f"mca.interface_band: interface automaton {int(feet[lost][0])}, "
+                         f"the foot of a damped automaton, is not held on rank "
+                         f"{mca.world.rank}: use a thinner band or fewer ranks")
+            foot[lost] = idx[lost]
+        self.idx = idx
+        self.foot = foot
+        self.alpha = self.t["alpha"][owned]
+        self._version = mca.version
+
+    def remember(self, mca):
+        """Keep the velocities of the damped automata before their leapfrog update."""
+        self._map(mca)
+        a = mca.sys.a
+        self._v_old = (a["vx"][self.idx].copy(), a["vy"][self.idx].copy())
+
+    def damp(self, mca, dt):
+        """After the update: relax; returns the band's work on this rank, J/m."""
+        a = mca.sys.a
+        return damp_band_kernel(self.idx, self.foot, self.alpha, a["x"], a["y"], a["vx"],
+                                a["vy"], *self._v_old, a["mass"], mca.bc.prescribed, dt)
