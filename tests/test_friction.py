@@ -138,10 +138,32 @@ def test_all_automata_spot_has_no_qfl_at_start(tmp_path):
     sim = run_inprocess(text, tmp_path)
     ds = read_sensors(sim.out_dir)
     q = ds.qfl_thickness.values
-    assert np.isfinite(q).sum() >= 2 and np.nanmax(q) == 0.0
+    # until the first asperity tip breaks off (after 0.45 ns, 4.5 nm of sliding: a free
+    # fragment of 1-2 automata) the layer is empty
+    early = np.isfinite(q) & (ds.time.values < 0.4e-9)
+    assert early.sum() >= 2 and q[early].max() == 0.0
     fn = ds.normal_force.values[ds.time.values > 0.4e-9]
     # 0.5 GPa x 75 nm = 37.5 N/m; the load rings around it (+-50 % at 0.4-0.6 ns)
     assert abs(fn.mean() / 37.5 - 1) < 0.25, fn.mean()
+
+
+def test_roughness_that_falls_between_rows_is_an_input_error(tmp_path):
+    # a 1 nm roughness on a mean line halfway between two rows of 2.5 nm automata cuts the
+    # lattice flat (two perfectly matched lattices, not a rough contact): exit 2, one line
+    import sys
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    from friction_compare import D, variant
+
+    text = variant("all_mca", 1e-9, scene="short")
+    y_row = re.search(r"contact = \{ y = ([0-9.e+-]+),", text).group(1)
+    text = text.replace(f"y = {y_row},", f"y = {float(y_row) - 0.5 * D!r},")
+    job = tmp_path / "flat.toml"
+    job.write_text(text)
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "o")], cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    msg = res.stderr.strip()
+    assert len(msg.splitlines()) == 1 and "contact.amplitude = 1e-09 m is not resolved" in msg
+    assert not (tmp_path / "o" / "sensors.nc").exists()
 
 
 @pytest.mark.mpi

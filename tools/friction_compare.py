@@ -131,7 +131,12 @@ def variant(kind, end, scene="short", phase=0.0, absorber=None, pair_damping=0.0
     if layer is not None:
         h_lo, h_layer = y_c - 0.5 * layer, layer
         h_up = y_top - h_lo - h_layer
-    contact = (f'contact = {{ y = {y_c!r}, amplitude = 1.0e-9, wavelength = 2.5e-8, '
+    # the roughness (1 nm < d/2) cuts the lattice as a square wave in the row on the mean
+    # contact line: the node-centred lattices of the other variants have a row at y_c,
+    # the cell-centred lattice of all_mca has its rows d/2 off, so its contact line moves
+    # onto a row (without that the cut would be flat: two perfectly matched lattices)
+    y_cut = y_c + 0.5 * D if kind == "all_mca" else y_c
+    contact = (f'contact = {{ y = {y_cut!r}, amplitude = 1.0e-9, wavelength = 2.5e-8, '
                f'phase = {phase!r}, material = "steel_surface", layer = 3.0e-9 }}\n')
     text = (f'[job]\nname = "friction_{kind}"\ndescription = "contact spot, {kind}, '
             f'{scene} scene"\n\n[time]\nend = {end!r}\ncourant = 0.5\n\n[domain]\n'

@@ -146,13 +146,14 @@ def cmd_run(args):
             return _fail(world.rank, restart[len("error: "):], EXIT_INPUT)
     from hpc_mca.coupling.interface import CouplingError
     from hpc_mca.mca.system import MCAError
+    from hpc_mca.scenes.build import SceneError
 
     sim = None
     try:
         sim = Simulation(job, world, out_dir=out_dir, max_steps=args.steps, restart=restart,
                          allow_change=tuple(args.allow_change))
     except (RestartError, CheckpointError, OSError, MCAError, CouplingError, GridError,
-            SimulationError) as exc:
+            SimulationError, SceneError) as exc:
         return _fail(world.rank, f"{job.source}: {exc}", EXIT_INPUT)
     _install_stop_signals(sim)
     guard = _WallGuard(walltime, job.checkpoint.every_wall)

@@ -170,8 +170,11 @@ def mca_global_system(job, geoms=None):
     off = 0
     for pk, b in zip(packings, blocks):
         if b.contact is not None:
-            apply_contact_surface(system, slice(off, off + pk.n), b.contact,
-                                  job.material_index(b.contact.material))
+            try:
+                apply_contact_surface(system, slice(off, off + pk.n), b.contact,
+                                      job.material_index(b.contact.material))
+            except ValueError as exc:
+                raise SceneError(f"blocks: mca block '{b.name}': {exc}") from None
         off += pk.n
     if job.mca.velocity_noise > 0.0:
         add_velocity_noise(system.a, job.mca.velocity_noise, job.mca.seed)
@@ -216,6 +219,15 @@ def apply_contact_surface(system, sl, contact, material):
     inside = np.zeros(len(a["gid"]), dtype=bool)
     above[idx] = (a["y"][idx] > ys).astype(np.int8)
     inside[idx] = True
+    y_up, y_down = a["y"][idx][above[idx] == 1], a["y"][idx][above[idx] == 0]
+    if contact.amplitude > 0 and len(y_up) and len(y_down) and y_down.max() < y_up.min():
+        # every row lies wholly on one side: the roughness fell between two rows and the
+        # bodies would meet on a flat plane, two perfectly matched lattices
+        raise ValueError(f"contact.amplitude = {contact.amplitude:g} m is not resolved: the "
+                         f"surface passes between two rows of automata (y = "
+                         f"{y_down.max():.6g} and {y_up.min():.6g} m) and cuts the lattice "
+                         "flat; put contact.y on a row or make the amplitude at least half "
+                         "the distance between rows")
     # body membership by gid (1 above, 0 below, -1 elsewhere) for the friction diagnostics
     side = np.full(int(a["gid"].max()) + 1, -1, dtype=np.int8)
     side[a["gid"][idx]] = above[idx]
