@@ -349,7 +349,9 @@ def chart(summary, path, title):
             ax.text(i, v, f"{v / ref - 1:+.1%}" if key != "wall_s" else f"x{ref / v:.1f}",
                     ha="center", va="bottom", fontsize=7)
         ax.set_title(label, fontsize=8)
-        ax.tick_params(axis="x", labelsize=7, rotation=20)
+        ax.tick_params(axis="x", labelsize=7, rotation=35)
+        for lab in ax.get_xticklabels():
+            lab.set_horizontalalignment("right")
     fig.suptitle(title, fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.9 if "\n" in title else 0.95))
     fig.savefig(path, dpi=110)

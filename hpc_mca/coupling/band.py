@@ -3,9 +3,10 @@
 A grid with cells h = N d (N > 1) carries waves down to about 2h; the coupled automata on
 the interface follow the linear interpolation between its nodes, so motion of the
 automata on shorter scales meets a kinematically constrained row and is reflected back
-into the automata instead of leaving through the grid. In a contact layer this trapped
-energy agitates the layer (tools/friction_compare.py: with h = 3d the layer's velocity
-scatter is 1.5-2x that of automata bodies and the friction coefficient comes out 19 % low).
+into the automata instead of leaving through the grid. Whether that matters depends on the
+scene; on the contact spot of tools/friction_compare.py (h = 3d, 15 nm of automata) the
+band did not change the friction coefficient beyond the scatter between realisations
+(README).
 
 The band takes that motion out: a free automaton at distance s < T from a coupled face
 relaxes towards the velocity of its *foot*, the coupled automaton at the foot of its
