@@ -45,6 +45,7 @@ the scatter between them. Writes OUT.csv (one row per run) and OUT.png.
 import argparse
 import csv
 import os
+import re
 import subprocess
 import sys
 import time
@@ -304,6 +305,24 @@ def measure(out, discard=0.25):
             "wall_s": s["wall_s"]}
 
 
+def merged_rows(workdir, variants):
+    """Measurements of every finished run in WORKDIR of the given variants, in their order
+    and then by seed or phase."""
+    rows = []
+    for kind in variants:
+        found = []
+        for name in os.listdir(workdir):
+            m = re.fullmatch(re.escape(kind) + r"_(s|p)([0-9.eE+-]+)", name)
+            if m and os.path.exists(os.path.join(workdir, name, "summary.json")):
+                found.append((m.group(1), float(m.group(2)), name))
+        for how, value, name in sorted(found):
+            r = measure(os.path.join(workdir, name))
+            r.update(variant=kind, phase=value if how == "p" else np.nan,
+                     seed=int(value) if how == "s" else -1, run=name)
+            rows.append(r)
+    return rows
+
+
 def summarise(rows):
     """Per variant: mean over the realisations of mu and peaks, their scatter (std) and
     cost."""
@@ -369,6 +388,9 @@ def main():
     ap.add_argument("--out", default="friction_compare")
     ap.add_argument("--reuse", action="store_true",
                     help="measure existing run directories instead of running")
+    ap.add_argument("--merge", action="store_true",
+                    help="run nothing: measure and chart every run directory in OUT_runs "
+                    "(of the --variants), e.g. after invocations with different seeds")
     ap.add_argument("--absorber", type=float, nargs=2, metavar=("FRACTION", "RATE"),
                     default=(0.45, 4e10), help="damping layer along the fixed bottom: "
                     "thickness as a fraction of the lower body, rate (1/s); default 0.45 4e10")
@@ -400,10 +422,16 @@ def main():
     absorber = None if args.no_absorber else tuple(args.absorber)
     workdir = os.path.abspath(args.out + "_runs")
     os.makedirs(workdir, exist_ok=True)
-    rows = []
-    # realisations: one run per roughness phase, or per noise seed at the first phase
-    realisations = [(ph, None) for ph in args.phases] if args.by_phase else \
-        [(args.phases[0], sd) for sd in args.seeds]
+    if args.merge:
+        rows, realisations = merged_rows(workdir, args.variants), []
+        if not rows:
+            sys.exit(f"error: --merge: no finished run of {' '.join(args.variants)} in "
+                     f"{workdir}")
+    else:
+        # realisations: one run per noise seed at the first phase, or per roughness phase
+        rows = []
+        realisations = [(ph, None) for ph in args.phases] if args.by_phase else \
+            [(args.phases[0], sd) for sd in args.seeds]
     for phase, seed in realisations:
         for kind in args.variants:
             name = tag(kind, phase, seed)
@@ -427,7 +455,7 @@ def main():
     summary = summarise(rows)
     ref = summary[args.variants[0]]
     for kind, s in summary.items():
-        print(f"{kind:10s} mu = {s['mu']:.4f} (s.e. {s['mu_sem']:.4f}, phase scatter "
+        print(f"{kind:10s} mu = {s['mu']:.4f} (s.e. {s['mu_sem']:.4f}, scatter "
               f"{s['mu_scatter']:.4f})  envelope peaks {s['envelope_vx_GHz']:.2f} / "
               f"{s['envelope_vy_GHz']:.2f} "
               f"GHz  {s['steps_per_s']:.0f} steps/s", end="")
@@ -437,8 +465,12 @@ def main():
                   f"{s['envelope_vy_GHz'] / ref['envelope_vy_GHz'] - 1:+.1%}, "
                   f"x{ref['wall_s'] / s['wall_s']:.2f} cheaper", end="")
         print()
-    what = f"{len(args.phases)} roughness phase(s)" if args.by_phase else \
-        f"{len(args.seeds)} seed(s)"
+    if args.merge:
+        counts = [sum(r["variant"] == k for r in rows) for k in summary]
+        what = ", ".join(str(c) for c in counts) + " realisations"
+    else:
+        what = f"{len(args.phases)} roughness phase(s)" if args.by_phase else \
+            f"{len(args.seeds)} seed(s)"
     title = f"contact spot, {args.scene} scene, {args.time * 1e9:g} ns x {what} per variant"
     if args.all_grid:
         t_stop, msg = all_grid_run(args.time, workdir, args.scene, absorber)
