@@ -24,6 +24,8 @@ its own and its foot's state only, so results do not depend on the decomposition
 import numpy as np
 from numba import njit
 
+from hpc_mca.mca.damping import set_relaxed_velocity
+
 
 def band_table(a, thickness, rate):
     """Free automata within ``thickness`` (m) of a coupled automaton along a lattice line.
@@ -66,20 +68,10 @@ def damp_band_kernel(idx, foot, alpha, x, y, vx, vy, vx_old, vy_old, mass, presc
         i = idx[k]
         c = foot[k]
         adt = alpha[k] * dt
-        vx0 = vx[i]
-        vy0 = vy[i]
-        vx1 = (vx0 + adt * vx[c]) / (1.0 + adt)
-        vy1 = (vy0 + adt * vy[c]) / (1.0 + adt)
-        if prescribed[i, 0] != 0:
-            vx1 = vx0
-        if prescribed[i, 1] != 0:
-            vy1 = vy0
-        work += mass[i] * ((vx1 - vx0) * 0.5 * (vx_old[k] + vx1)
-                           + (vy1 - vy0) * 0.5 * (vy_old[k] + vy1))
-        vx[i] = vx1
-        vy[i] = vy1
-        x[i] += dt * (vx1 - vx0)
-        y[i] += dt * (vy1 - vy0)
+        vx1 = (vx[i] + adt * vx[c]) / (1.0 + adt)
+        vy1 = (vy[i] + adt * vy[c]) / (1.0 + adt)
+        work += set_relaxed_velocity(i, vx1, vy1, vx_old[k], vy_old[k], x, y, vx, vy, mass,
+                                     prescribed, dt)
     return work
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from hpc_mca.grid.layout import N_DX, N_DY, N_MASS, N_VX, N_VY
+from hpc_mca.mca.damping import set_relaxed_velocity
 
 AXIS = {"left": 0, "right": 0, "bottom": 1, "top": 1}
 
@@ -90,20 +91,10 @@ def damp_automata_kernel(n, x, y, vx, vy, vx_old, vy_old, mass, coupled, prescri
     for i in range(n):
         if coupled[i] != 0:
             continue
-        vx0 = vx[i]
-        vy0 = vy[i]
-        vx1, vy1 = _relax(vx0, vy0, x[i], y[i], axis, edge, direction, thickness, rate, vref,
-                          dt)
-        if prescribed[i, 0] != 0:
-            vx1 = vx0
-        if prescribed[i, 1] != 0:
-            vy1 = vy0
-        work += mass[i] * ((vx1 - vx0) * 0.5 * (vx_old[i] + vx1)
-                           + (vy1 - vy0) * 0.5 * (vy_old[i] + vy1))
-        vx[i] = vx1
-        vy[i] = vy1
-        x[i] += dt * (vx1 - vx0)
-        y[i] += dt * (vy1 - vy0)
+        vx1, vy1 = _relax(vx[i], vy[i], x[i], y[i], axis, edge, direction, thickness, rate,
+                          vref, dt)
+        work += set_relaxed_velocity(i, vx1, vy1, vx_old[i], vy_old[i], x, y, vx, vy, mass,
+                                     prescribed, dt)
     return work
 
 

@@ -23,6 +23,27 @@ STABLE_BETA_DT = 0.5
 
 
 @njit(cache=True)
+def set_relaxed_velocity(i, vx1, vy1, vx_old, vy_old, x, y, vx, vy, mass, prescribed, dt):
+    """Give automaton i the relaxed velocity (vx1, vy1) after its leapfrog update and move it
+    with it, keeping the components that ``prescribed`` (n, 2) holds (a boundary sets them);
+    vx_old, vy_old: its velocity before the update. Returns the work of the relaxation,
+    J/m: impulse times mid-step velocity, the bookkeeping of the boundary reactions, exact for
+    leapfrog. Shared by the damping layers (engine.absorbers) and the interface band
+    (coupling.band)."""
+    vx0 = vx[i]
+    vy0 = vy[i]
+    if prescribed[i, 0] != 0:
+        vx1 = vx0
+    if prescribed[i, 1] != 0:
+        vy1 = vy0
+    vx[i] = vx1
+    vy[i] = vy1
+    x[i] += dt * (vx1 - vx0)
+    y[i] += dt * (vy1 - vy0)
+    return mass[i] * ((vx1 - vx0) * 0.5 * (vx_old + vx1) + (vy1 - vy0) * 0.5 * (vy_old + vy1))
+
+
+@njit(cache=True)
 def pair_damping_kernel(n_owned, row_ptr, col_pair, col_side, pi, pj, state, mat, damp,
                         mass, coupled, vx, vy, dt):
     """Damp vx, vy (m/s) of owned automata 0..n_owned-1 in place; partners may be ghosts

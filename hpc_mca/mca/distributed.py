@@ -107,6 +107,8 @@ class DistributedMCA:
         # (engine.simulation sums them; a checkpoint carries the totals on rank 0)
         self.links_broken = 0
         self.links_welded = 0
+        # whether any link can break or weld at all (else the stage changes no state)
+        self._links_change = bool(np.any(self.mt.fcrit != 0) or np.any(self.mt.bondable != 0))
         from hpc_mca.mca.boundary import MCABoundaries
         self.bc = MCABoundaries(*(boundaries or ([], [])))
         self._rebuild_local(aa, pp)
@@ -269,7 +271,7 @@ class DistributedMCA:
         s.stage_automaton_stress(n)
         self._exchange(GHOST_STRESS, TAG_STAGE + 2)
         s.stage_ghost_return(n)
-        state_before = s.p["state"].copy()
+        state_before = s.p["state"].copy() if self._links_change else None
         nb, nw = s.stage_fracture_bonding(dt)
         if nb or nw:
             b, w = K.count_link_events_kernel(state_before, s.p["state"], s.p["i"], s.p["j"],
