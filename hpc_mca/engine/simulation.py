@@ -207,7 +207,8 @@ class Simulation:
             n_records = self._restore(restart, allow_change)
         self.recorder = None
         if job.sensors or self.friction is not None:
-            from hpc_mca.io.sensors import FRICTION_EXTRAS, SensorRecorder, SensorWriter
+            from hpc_mca.engine.recorder import SensorRecorder
+            from hpc_mca.io.sensors import FRICTION_EXTRAS, SensorWriter
             extras = FRICTION_EXTRAS if self.friction is not None else ()
             writer = None
             if world.rank == 0 and out_dir is not None:
@@ -485,7 +486,9 @@ class Simulation:
 
         state = self.gather_state()
         if self.world.rank == 0:
-            write_snapshot(snapshot_path(self.out_dir, self.step), self, state)
+            write_snapshot(snapshot_path(self.out_dir, self.step), state,
+                           {"time": self.t, "step": self.step, "job_name": self.job.name,
+                            "geoms": self.geoms})
 
     def checkpoint_due(self):
         """Whether the cadence asks for a checkpoint after the step just taken."""

@@ -28,8 +28,10 @@ def snapshot_path(out_dir, step):
     return os.path.join(out_dir, "snapshots", f"snap_{step:09d}.nc")
 
 
-def write_snapshot(path, sim, state):
-    """Write the gathered ``state`` (from ``Simulation.gather_state``) of ``sim``."""
+def write_snapshot(path, state, meta):
+    """Write the gathered ``state`` (global index order, see ``gather_state`` of the
+    engine) described by ``meta``: {"time": s, "step": int, "job_name": str,
+    "geoms": list of grid PartGeometry}."""
     import netCDF4
 
     os.makedirs(os.path.dirname(path), exist_ok=True)
@@ -37,11 +39,12 @@ def write_snapshot(path, sim, state):
     with netCDF4.Dataset(tmp, "w", format="NETCDF4") as ds:
         ds.Conventions = "CF-1.8"
         ds.format_version = FORMAT_VERSION
-        ds.time = float(sim.t)
-        ds.step = int(sim.step)
-        ds.job_name = sim.job.name
-        ds.grid_parts = len(sim.geoms)
-        for p, g in enumerate(sim.geoms):
+        ds.time = float(meta["time"])
+        ds.step = int(meta["step"])
+        ds.job_name = meta["job_name"]
+        geoms = meta["geoms"]
+        ds.grid_parts = len(geoms)
+        for p, g in enumerate(geoms):
             nodes = state[f"part{p}_nodes"]
             zones = state[f"part{p}_zones"]
             ni = nodes.shape[0] + (1 if g.periodic else 0)      # close the periodic seam
