@@ -105,8 +105,7 @@ class DistributedMCA:
         self.work = 0.0            # boundary work of the last step, J/m
         # links broken / welded since the start of the run, counted once over all ranks
         # (engine.simulation sums them; a checkpoint carries the totals on rank 0)
-        self.links_broken = 0
-        self.links_welded = 0
+        self._events = np.zeros(2, dtype=np.int64)
         # whether any link can break or weld at all (else the stage changes no state)
         self._links_change = bool(np.any(self.mt.fcrit != 0) or np.any(self.mt.bondable != 0))
         from hpc_mca.mca.boundary import MCABoundaries
@@ -259,31 +258,23 @@ class DistributedMCA:
             apply_pair_damping(s, n, dt)
             self._exchange(("vx", "vy"), TAG_STAGE + 4)
         self.bc.apply_forces(s.a, t)
-        try:
-            s.stage_kinematics(dt)
-        except MCAError as exc:
+        A, P, C, M, B = self._bundles()
+        bad = K.stage_kinematics_mean(A, P, C, M, B, dt, n)
+        if bad >= 0:
             # keep the collective sequence of this step; the caller stops after it on
             # every rank (the error flag travels in the per-step reduction)
-            self.error = str(exc)
-        s.stage_mean_stress(n)
+            self.error = str(s._overlap_error(bad))
         self._exchange(GHOST_MEAN_STRESS, TAG_STAGE + 1)
-        s.stage_pair_update()
-        s.stage_automaton_stress(n)
+        K.stage_pair_stress(A, P, C, M, n)
         self._exchange(GHOST_STRESS, TAG_STAGE + 2)
-        s.stage_ghost_return(n)
-        state_before = s.p["state"].copy() if self._links_change else None
-        nb, nw = s.stage_fracture_bonding(dt)
-        if nb or nw:
-            b, w = K.count_link_events_kernel(state_before, s.p["state"], s.p["i"], s.p["j"],
-                                              s.a["gid"], n)
-            self.links_broken += b
-            self.links_welded += w
-        s.stage_forces(n)
+        nb, nw = K.stage_fracture_forces(A, P, C, M, dt, n, self._links_change, self._events)
+        s.n_broken += nb
+        s.n_bonded += nw
         if self.absorbers is not None:
             self.absorbers.remember_mca(self)
         if self.band is not None:
             self.band.remember(self)
-        s.stage_integrate(dt, advance_coupled, n_owned=n)
+        s.ke_tn = K.stage_integrate(A, dt, int(advance_coupled), n)
         w_layers = 0.0
         if self.absorbers is not None:
             w_layers = self.absorbers.damp_mca(self, t + 0.5 * dt, dt)
@@ -293,6 +284,38 @@ class DistributedMCA:
         s.nstep += 1
         self.nstep += 1
         return s.ke_tn
+
+    @property
+    def links_broken(self):
+        return int(self._events[0])
+
+    @links_broken.setter
+    def links_broken(self, value):
+        self._events[0] = value
+
+    @property
+    def links_welded(self):
+        return int(self._events[1])
+
+    @links_welded.setter
+    def links_welded(self, value):
+        self._events[1] = value
+
+    def _bundles(self):
+        """The kernel argument tuples of the present local arrays (stage groups of
+        mca.kernels), rebuilt only when the arrays change."""
+        s = self.sys
+        # the dicts and the CSR array are held in _bkey, so their ids cannot be reused by
+        # new objects while the key is alive
+        key = (s.a, s.p, s.row_ptr)
+        old = getattr(self, "_bkey", None)
+        if old is None or any(u is not v for u, v in zip(old, key)):
+            M = tuple(getattr(s.mt, k) for k in K.DRIVER_M)
+            self._b = (tuple(s.a[k] for k in K.DRIVER_A), tuple(s.p[k] for k in K.DRIVER_P),
+                       (s.row_ptr, s.col_pair, s.col_side), M,
+                       (s.box.arr, s.box.px, s.box.py))
+            self._bkey = key
+        return self._b
 
     def exchange_forces(self):
         """Ghost copies get their owners' forces at t^n (for the grid coupling)."""

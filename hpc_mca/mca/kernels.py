@@ -1011,3 +1011,104 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
             ke_trace[n] = ke
             ee_trace[n] = pair_energy_kernel(state, work)
     return nsteps, 0, -1, nbt, nwt, ke
+
+
+# --------------------------------------------------------------------------------------------
+# stage groups: the interface the engine's step calls (engine.stepper), one call per group
+# between two ghost exchanges. The arguments are the driver tuples A (DRIVER_A order),
+# P (DRIVER_P order), C = (row_ptr, col_pair, col_side), M (DRIVER_M order, material table)
+# and B = (box, px, py); per-automaton stages run over the owned automata 0..n_owned-1,
+# per-pair stages over every local pair. Their results are bitwise those of the stage
+# kernels above called in the same order (tests/mca/test_mca_determinism.py).
+@njit(cache=True)
+def stage_kinematics_mean(A, P, C, M, B, dt, n_owned):
+    """(a) + (b). Returns the overlapping pair with the smallest (gid_i, gid_j), or -1 (the
+    caller reports it after the step: the collective sequence goes on)."""
+    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
+     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
+     xb, yb) = A
+    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     de0_ij, de0_ji) = P
+    row_ptr, col_pair, col_side = C
+    box, px, py = B
+    bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
+                                 sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
+                                 gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, M[0],
+                                 M[15], box, px, py, dt, nx, ny, rcur, dh, dl, de0_ij, de0_ji)
+    mean_stress_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, w_ij, w_ji, de0_ij,
+                       de0_ji, mat, M[0], M[1], dsm, wsum)
+    return bad
+
+
+@njit(cache=True)
+def stage_pair_stress(A, P, C, M, n_owned):
+    """(c) over every local pair + (d) over the owned automata (needs the ghosts' dsm)."""
+    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
+     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
+     xb, yb) = A
+    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     de0_ij, de0_ji) = P
+    row_ptr, col_pair, col_side = C
+    pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl, sig_ij, sig_ji,
+                       tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, M[0],
+                       M[1], M[9], dsm)
+    automaton_stress_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, nx, ny, w_ij,
+                            w_ji, sig_ij, sig_ji, tau_ij, tau_ji, mat, M[0], M[1], M[2], M[3],
+                            dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM)
+
+
+@njit(cache=True)
+def stage_fracture_forces(A, P, C, M, dt, n_owned, links_change, events):
+    """(d') ghost return (when there are ghosts) + (e) fracture and bonding (when
+    ``links_change``: some material has a criterion or bonds) + (f) forces of the owned
+    automata. ``events`` (2,) int64 accumulates (links broken, links welded) among the pairs
+    this rank accounts for (owner of the smaller gid: summed over ranks, each event counts
+    once). Returns (n_broken, n_bonded) of the local pairs (both copies of a pair across a
+    strip edge count)."""
+    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
+     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
+     xb, yb) = A
+    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     de0_ij, de0_ji) = P
+    row_ptr, col_pair, col_side = C
+    if n_owned < x.shape[0]:
+        ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji)
+    nb = 0
+    nw = 0
+    if links_change:
+        before = state.copy()
+        nb, nw = fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij,
+                                         sig_ji, tau_ij, tau_ji, strength, work, mat, M[4],
+                                         M[5], M[6], M[7], M[8], M[9], M[10], M[11], M[12],
+                                         M[13], M[14], sxx, syy, sxy, szz, dt)
+        if nb or nw:
+            eb, ew = count_link_events_kernel(before, state, pi, pj, gid, n_owned)
+            events[0] += eb
+            events[1] += ew
+    force_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
+                 sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+    return nb, nw
+
+
+@njit(cache=True)
+def stage_integrate(A, dt, advance_coupled, n_owned):
+    """(g) leapfrog of the owned automata; returns their kinetic energy at t^n (product
+    form, see integrate_kernel)."""
+    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
+     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
+     xb, yb) = A
+    n = n_owned
+    return integrate_kernel(coupled[:n], mass[:n], inertia[:n], fx[:n], fy[:n], tq[:n],
+                            x[:n], y[:n], vx[:n], vy[:n], theta[:n], omega[:n], dt,
+                            advance_coupled)
+
+
+@njit(cache=True)
+def stage_max_disp2(A, n_owned):
+    """Largest squared displacement of an owned automaton since the last neighbour build."""
+    x, y, xb, yb = A[1], A[2], A[29], A[30]
+    n = n_owned
+    return max_disp2_kernel(x[:n], y[:n], xb[:n], yb[:n])
