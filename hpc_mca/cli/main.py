@@ -105,7 +105,12 @@ def cmd_check(args):
         return _fail(0, str(exc), EXIT_INPUT)
     if args.ranks < 1:
         return _fail(0, "check: --ranks must be >= 1", EXIT_INPUT)
-    print(describe_job(job, ranks=args.ranks, calibrate=not args.no_calibrate))
+    from hpc_mca.scenes.assemble import AssemblyError
+    try:
+        text = describe_job(job, ranks=args.ranks, calibrate_rate=not args.no_calibrate)
+    except AssemblyError as exc:
+        return _fail(0, f"{job.source}: {exc}", EXIT_INPUT)
+    print(text)
     return 0
 
 
@@ -144,16 +149,14 @@ def cmd_run(args):
         restart = _resolve_restart(world, args.restart, job, out_dir)
         if restart.startswith("error:"):
             return _fail(world.rank, restart[len("error: "):], EXIT_INPUT)
-    from hpc_mca.coupling.interface import CouplingError
-    from hpc_mca.mca.system import MCAError
-    from hpc_mca.scenes.build import SceneError
+    from hpc_mca.scenes.assemble import AssemblyError
 
     sim = None
     try:
         sim = Simulation(job, world, out_dir=out_dir, max_steps=args.steps, restart=restart,
                          allow_change=tuple(args.allow_change))
-    except (RestartError, CheckpointError, OSError, MCAError, CouplingError, GridError,
-            SimulationError, SceneError) as exc:
+    except (RestartError, CheckpointError, OSError, AssemblyError, GridError,
+            SimulationError) as exc:
         return _fail(world.rank, f"{job.source}: {exc}", EXIT_INPUT)
     _install_stop_signals(sim)
     guard = _WallGuard(walltime, job.checkpoint.every_wall)

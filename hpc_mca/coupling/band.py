@@ -75,6 +75,12 @@ def damp_band_kernel(idx, foot, alpha, x, y, vx, vy, vx_old, vy_old, mass, presc
     return work
 
 
+def empty_bundle():
+    """The BAND bundle of a run without a band."""
+    z = np.zeros(0, np.int64)
+    return (z, z, np.zeros(0), np.zeros((0, 2)))
+
+
 class InterfaceBand:
     """The band table mapped to one rank's local automata (owned ones are damped, their
     feet may be ghosts). ``mca`` is a DistributedMCA; the map is rebuilt whenever its
@@ -87,9 +93,12 @@ class InterfaceBand:
     def __len__(self):
         return len(self.t["gid"])
 
-    def _map(self, mca):
+    def bundle(self, mca):
+        """BAND = (idx, foot, alpha, v_old): the owned damped automata (local indices),
+        their feet (local indices, owned or ghost), rates alpha (1/s), and a (n, 2) scratch
+        for their velocities before the update."""
         if self._version == mca.version:
-            return
+            return self._bundle
         a = mca.sys.a
         n = mca.n_owned
         gids = a["gid"].tolist()
@@ -108,19 +117,7 @@ class InterfaceBand:
                          f"the foot of a damped automaton, is not held on rank "
                          f"{mca.world.rank}: use a thinner band or fewer ranks")
             foot[lost] = idx[lost]
-        self.idx = idx
-        self.foot = foot
-        self.alpha = self.t["alpha"][owned]
+        self._bundle = (idx, foot, np.ascontiguousarray(self.t["alpha"][owned]),
+                        np.zeros((len(idx), 2)))
         self._version = mca.version
-
-    def remember(self, mca):
-        """Keep the velocities of the damped automata before their leapfrog update."""
-        self._map(mca)
-        a = mca.sys.a
-        self._v_old = (a["vx"][self.idx].copy(), a["vy"][self.idx].copy())
-
-    def damp(self, mca, dt):
-        """After the update: relax; returns the band's work on this rank, J/m."""
-        a = mca.sys.a
-        return damp_band_kernel(self.idx, self.foot, self.alpha, a["x"], a["y"], a["vx"],
-                                a["vy"], *self._v_old, a["mass"], mca.bc.prescribed, dt)
+        return self._bundle

@@ -50,8 +50,8 @@ def damp_nodes_kernel(nodes, v_old, bc_flag, i0, i1, j0, j1, x_first, y0, h, axi
                       direction, thickness, rate, vref, dt_v, dt_x):
     """Relax node velocities of local columns i0..i1-1 and rows j0..j1-1 (reference x of
     column i0: ``x_first``, rows at y0 + j h), m and s, after their leapfrog update, and move
-    the nodes with the relaxed velocity. Components with bc_flag (n, ny+1, 2) set are
-    prescribed and kept. v_old (n, j1-j0, 2): the velocities of those rows before the update
+    the nodes with the relaxed velocity. Components with bc_flag (2, nl, ny+1) set are
+    prescribed and kept. v_old (2, nl, j1-j0): the velocities of those rows before the update
     (t^{n-1/2}). Returns the layers' work over the step, J/m: impulse times mid-step
     velocity, the bookkeeping of the boundary reactions (grid.kernels.node_update_kernel),
     exact for leapfrog."""
@@ -59,23 +59,23 @@ def damp_nodes_kernel(nodes, v_old, bc_flag, i0, i1, j0, j1, x_first, y0, h, axi
     for i in range(i0, i1):
         x = x_first + (i - i0) * h
         for j in range(j0, j1):
-            m = nodes[i, j, N_MASS]
+            m = nodes[N_MASS, i, j]
             if m <= 0.0:
                 continue
-            vx0 = nodes[i, j, N_VX]
-            vy0 = nodes[i, j, N_VY]
+            vx0 = nodes[N_VX, i, j]
+            vy0 = nodes[N_VY, i, j]
             vx1, vy1 = _relax(vx0, vy0, x, y0 + j * h, axis, edge, direction, thickness,
                               rate, vref, dt_v)
-            if bc_flag[i, j, 0] != 0:
+            if bc_flag[0, i, j] != 0:
                 vx1 = vx0
-            if bc_flag[i, j, 1] != 0:
+            if bc_flag[1, i, j] != 0:
                 vy1 = vy0
-            work += m * ((vx1 - vx0) * 0.5 * (v_old[i, j - j0, 0] + vx1)
-                         + (vy1 - vy0) * 0.5 * (v_old[i, j - j0, 1] + vy1))
-            nodes[i, j, N_VX] = vx1
-            nodes[i, j, N_VY] = vy1
-            nodes[i, j, N_DX] += dt_x * (vx1 - vx0)
-            nodes[i, j, N_DY] += dt_x * (vy1 - vy0)
+            work += m * ((vx1 - vx0) * 0.5 * (v_old[0, i, j - j0] + vx1)
+                         + (vy1 - vy0) * 0.5 * (v_old[1, i, j - j0] + vy1))
+            nodes[N_VX, i, j] = vx1
+            nodes[N_VY, i, j] = vy1
+            nodes[N_DX, i, j] += dt_x * (vx1 - vx0)
+            nodes[N_DY, i, j] += dt_x * (vy1 - vy0)
     return work
 
 
@@ -98,90 +98,75 @@ def damp_automata_kernel(n, x, y, vx, vy, vx_old, vy_old, mass, coupled, prescri
     return work
 
 
-class Absorbers:
-    """The job's damping layers as kernel arguments."""
+def row_bands(absorbers, g):
+    """Merged node-row intervals [(j0, j1)] of grid part geometry g that a layer reaches (a
+    layer along the left or right side reaches every row): the only rows the grid kernel
+    visits and whose velocities are kept, so a thin layer costs a thin band."""
+    n_rows = g.ny + 1
+    bands = []
+    for a in absorbers:
+        if AXIS[a.side] == 0:
+            bands.append((0, n_rows))
+            continue
+        e = a.edge
+        lo, hi = (e, e + a.thickness) if a.side == "bottom" else (e - a.thickness, e)
+        j0 = int(np.floor((lo - g.y0) / g.h)) - 1           # one row of margin each
+        j1 = int(np.ceil((hi - g.y0) / g.h)) + 2            # side: the kernel tests
+        j0, j1 = max(j0, 0), min(j1, n_rows)                # each node itself
+        if j0 < j1:
+            bands.append((j0, j1))
+    merged = []
+    for j0, j1 in sorted(bands):
+        if merged and j0 <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], j1))
+        else:
+            merged.append((j0, j1))
+    return merged
 
-    def __init__(self, absorbers, bounds):
+
+class _Layer:
+    """One absorber with the coordinate of its side (m)."""
+
+    def __init__(self, absorber, bounds):
         x0, x1, y0, y1 = bounds
-        edges = {"left": x0, "right": x1, "bottom": y0, "top": y1}
-        self.args = (np.array([AXIS[a.side] for a in absorbers], dtype=np.int64),
-                     np.array([edges[a.side] for a in absorbers], dtype=np.float64),
-                     np.array([1.0 if a.side in ("left", "bottom") else -1.0
-                               for a in absorbers]),
-                     np.array([a.thickness for a in absorbers], dtype=np.float64),
-                     np.array([a.rate for a in absorbers], dtype=np.float64))
-        self.references = [(a.vx, a.vy) for a in absorbers]
-        self._band_cache = {}          # grid part index -> node-row bands in reach
-
-    def vref(self, t):
-        """(k, 2) reference velocities of the layers at time t, m/s."""
-        return np.array([[_value(vx, t), _value(vy, t)] for vx, vy in self.references],
-                        dtype=np.float64).reshape(-1, 2)
-
-    def _bands(self, g):
-        """Merged node-row intervals [(j0, j1)] of grid part geometry g that a layer reaches
-        (a layer along the left or right side reaches every row): the only rows the grid
-        kernel visits and whose velocities are kept, so a thin layer costs a thin band.
-        Cached per part (the geometry is fixed)."""
-        if g.index in self._band_cache:
-            return self._band_cache[g.index]
-        n_rows = g.ny + 1
-        axis, edge, direction, thickness, _ = self.args
-        bands = []
-        for ax, e, d, th in zip(axis, edge, direction, thickness):
-            if ax == 0:
-                bands.append((0, n_rows))
-                continue
-            lo, hi = (e, e + th) if d > 0 else (e - th, e)     # y range of the layer
-            j0 = int(np.floor((lo - g.y0) / g.h)) - 1           # one row of margin each
-            j1 = int(np.ceil((hi - g.y0) / g.h)) + 2            # side: the kernel tests
-            j0, j1 = max(j0, 0), min(j1, n_rows)                # each node itself
-            if j0 < j1:
-                bands.append((j0, j1))
-        merged = []
-        for j0, j1 in sorted(bands):
-            if merged and j0 <= merged[-1][1]:
-                merged[-1] = (merged[-1][0], max(merged[-1][1], j1))
-            else:
-                merged.append((j0, j1))
-        self._band_cache[g.index] = merged
-        return merged
-
-    def remember_grid(self, solver):
-        """Keep the node velocities t^{n-1/2} of the rows in reach before the grid's
-        leapfrog update."""
-        self._v_grid = [[(j0, j1, part.nodes[:, j0:j1, N_VX:N_VY + 1].copy())
-                         for j0, j1 in self._bands(part.geom)] for part in solver.parts]
-
-    def damp_grid(self, solver, t, dt_v, dt_x):
-        """Owned nodes of every grid part on this rank after their update; their velocities
-        are at t (s). Returns the layers' work on them over the step, J/m."""
-        work = 0.0
-        vref = self.vref(t)
-        for part, kept in zip(solver.parts, self._v_grid):
-            n = part.n_owned
-            if n == 0:
-                continue
-            g = part.geom
-            x_first = g.x0 + (part.start) * g.h     # local column 1 = global column start
-            for j0, j1, v_old in kept:
-                work += damp_nodes_kernel(part.nodes, v_old, part.bc_flag, 1, 1 + n, j0, j1,
-                                          x_first, g.y0, g.h, *self.args, vref, dt_v, dt_x)
-        return work
-
-    def remember_mca(self, mca):
-        """Keep the velocities of the owned automata before their leapfrog update."""
-        a = mca.sys.a
-        self._v_mca = (a["vx"][:mca.n_owned].copy(), a["vy"][:mca.n_owned].copy())
-
-    def damp_mca(self, mca, t, dt):
-        """Owned automata on this rank after their update; their velocities are at t (s).
-        Returns the layers' work on them over the step, J/m."""
-        a = mca.sys.a
-        return damp_automata_kernel(mca.n_owned, a["x"], a["y"], a["vx"], a["vy"],
-                                    *self._v_mca, a["mass"], a["coupled"],
-                                    mca.bc.prescribed, *self.args, self.vref(t), dt)
+        self.side = absorber.side
+        self.edge = {"left": x0, "right": x1, "bottom": y0, "top": y1}[absorber.side]
+        self.thickness = absorber.thickness
+        self.rate = absorber.rate
+        self.vx, self.vy = absorber.vx, absorber.vy
 
 
-def _value(hist, t):
-    return hist(t) if callable(hist) else float(hist)
+class Absorbers:
+    """The job's damping layers as kernel tables (engine.stages: ABS_* order).
+
+    absorbers : the job's ``[[absorbers]]``; bounds : domain (x0, x1, y0, y1), m;
+    histories : the run's :class:`~hpc_mca.engine.histories.HistoryTable` (the layers'
+    reference velocities are registered there).
+    """
+
+    def __init__(self, absorbers, bounds, histories):
+        self.layers = [_Layer(a, bounds) for a in absorbers]
+        k = len(self.layers)
+        self.axis = np.array([AXIS[a.side] for a in self.layers], dtype=np.int64)
+        self.edge = np.array([a.edge for a in self.layers], dtype=np.float64)
+        self.direction = np.array([1.0 if a.side in ("left", "bottom") else -1.0
+                                   for a in self.layers], dtype=np.float64)
+        self.thickness = np.array([a.thickness for a in self.layers], dtype=np.float64)
+        self.rate = np.array([a.rate for a in self.layers], dtype=np.float64)
+        self.vref_hist = np.array([[histories.register(a.vx), histories.register(a.vy)]
+                                   for a in self.layers], dtype=np.int64).reshape(k, 2)
+
+    def bands(self, geoms):
+        """(n_bands, 3) int64 rows (part, j0, j1) of the node rows the layers reach."""
+        rows = [(g.index, j0, j1) for g in geoms for j0, j1 in row_bands(self.layers, g)]
+        return np.array(rows, dtype=np.int64).reshape(-1, 3)
+
+    @staticmethod
+    def empty_args():
+        z = np.zeros(0)
+        return (np.zeros(0, np.int64), z, z, z, z, np.zeros((0, 2), np.int64))
+
+    def args(self):
+        """(axis, edge, direction, thickness, rate, vref_hist) of the layers."""
+        return (self.axis, self.edge, self.direction, self.thickness, self.rate,
+                self.vref_hist)

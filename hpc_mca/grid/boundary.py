@@ -7,6 +7,9 @@
   segment (a segment spanning two zones around a node gives the 1/4, 1/2, 1/4 split); on
   a periodic side the intervals wrap around, so the whole side carries t times its length.
 * sides and parts of sides not listed are free; periodic x needs nothing here.
+
+:func:`boundary_tables` turns the job's boundaries into the kernel tables of one rank
+(engine.stages.grid_nodes applies them every step); nothing here runs per step.
 """
 import numpy as np
 
@@ -51,14 +54,30 @@ def _tributary(s, h, a, b, period=None):
     return length
 
 
-class BoundarySet:
-    """Prescribed velocities and tractions on the owned nodes of one grid part."""
+def _local_cols(part, cols):
+    """Local index of each global column owned by ``part`` (-1 where not owned)."""
+    g = part.geom
+    off = np.mod(cols - part.start, g.n_node_cols) if g.periodic else cols - part.start
+    return np.where((off >= 0) & (off < part.n_owned), off + 1, -1)
 
-    def __init__(self, part, boundaries, bounds):
-        self.part = part
-        self.histories = []          # one per (boundary, component)
-        vel_i, vel_j, vel_c, vel_h = [], [], [], []
-        tr_i, tr_j, tr_c, tr_h, tr_len = [], [], [], [], []
+
+def boundary_tables(parts, boundaries, bounds, histories):
+    """Kernel tables of the job's boundaries on this rank's owned nodes.
+
+    parts : the rank's GridPart views; boundaries : the job's; bounds : (x0, x1, y0, y1) m;
+    histories : the run's HistoryTable (each boundary component's history registered).
+    Sets each part's bc_flag (1 on prescribed components) and clears fext, bc_val.
+
+    Returns the GBC bundle (engine.stages): vel_tab (nv, 4) and trac_tab (nt, 4) int64 rows
+    (part, local column, row, component) sorted by part, in the order of the job's
+    boundaries within a part; vel_hist, trac_hist (int64 history ids); trac_len (nt,) m;
+    part_rows (2, n_parts + 1) int64 first rows per part; has_trac (n_parts,) int64.
+    """
+    vel, vel_h, trac, trac_h, trac_len = [], [], [], [], []
+    n_parts = len(parts)
+    part_rows = np.zeros((2, n_parts + 1), dtype=np.int64)
+    has_trac = np.zeros(n_parts, dtype=np.int64)
+    for p, part in enumerate(parts):
         geom = part.geom
         h = geom.h
         part.bc_flag[...] = 0
@@ -69,61 +88,43 @@ class BoundarySet:
             if found is None or b.type == "free":
                 continue
             cols, rows, s = found
+            li = _local_cols(part, cols)
             if b.type in ("fixed", "velocity"):
                 comps = [(0, b.vx), (1, b.vy)] if b.type == "velocity" else [(0, 0.0), (1, 0.0)]
-                inside = (s >= b.a - _TOL * h) & (s <= b.b + _TOL * h)
+                inside = (s >= b.a - _TOL * h) & (s <= b.b + _TOL * h) & (li >= 0)
                 for comp, hist in comps:
                     if hist is None:
                         continue
-                    hid = len(self.histories)
-                    self.histories.append(hist)
-                    for c, r in zip(cols[inside], rows[inside]):
-                        li = part.global_to_local_col(int(c))
-                        if li is None:
-                            continue
-                        vel_i.append(li)
-                        vel_j.append(int(r))
-                        vel_c.append(comp)
-                        vel_h.append(hid)
+                    hid = histories.register(hist)
+                    m = int(inside.sum())
+                    vel.append(np.stack([np.full(m, p), li[inside], rows[inside],
+                                         np.full(m, comp)], axis=1))
+                    vel_h.append(np.full(m, hid))
             elif b.type == "traction":
                 length = _tributary(s, h, b.a, b.b, geom.n_node_cols * h
                                     if geom.periodic else None)
+                keep = (length > 0.0) & (li >= 0)
                 for comp, hist in ((0, b.tx), (1, b.ty)):
                     if hist is None:
                         continue
-                    hid = len(self.histories)
-                    self.histories.append(hist)
-                    for c, r, ln in zip(cols, rows, length):
-                        if ln <= 0.0:
-                            continue
-                        li = part.global_to_local_col(int(c))
-                        if li is None:
-                            continue
-                        tr_i.append(li)
-                        tr_j.append(int(r))
-                        tr_c.append(comp)
-                        tr_h.append(hid)
-                        tr_len.append(ln)
-        self.vel = (np.array(vel_i, dtype=np.int64), np.array(vel_j, dtype=np.int64),
-                    np.array(vel_c, dtype=np.int64), np.array(vel_h, dtype=np.int64))
-        self.trac = (np.array(tr_i, dtype=np.int64), np.array(tr_j, dtype=np.int64),
-                     np.array(tr_c, dtype=np.int64), np.array(tr_h, dtype=np.int64),
-                     np.array(tr_len, dtype=float))
-        part.bc_flag[self.vel[0], self.vel[1], self.vel[2]] = 1
-        self.has_tractions = len(self.trac[0]) > 0
+                    hid = histories.register(hist)
+                    m = int(keep.sum())
+                    trac.append(np.stack([np.full(m, p), li[keep], rows[keep],
+                                          np.full(m, comp)], axis=1))
+                    trac_h.append(np.full(m, hid))
+                    trac_len.append(length[keep])
+                    has_trac[p] |= int(m > 0)
+        part_rows[0, p + 1] = sum(len(v) for v in vel)
+        part_rows[1, p + 1] = sum(len(v) for v in trac)
 
-    def apply(self, t_force, t_velocity):
-        """Set external forces at ``t_force`` (t^n) and velocities at ``t_velocity``."""
-        if not self.histories:
-            return
-        part = self.part
-        if len(self.vel[0]):
-            vals = np.array([hist(t_velocity) if callable(hist) else float(hist)
-                             for hist in self.histories])
-            part.bc_val[self.vel[0], self.vel[1], self.vel[2]] = vals[self.vel[3]]
-        if len(self.trac[0]):
-            vals = np.array([hist(t_force) if callable(hist) else float(hist)
-                             for hist in self.histories])
-            part.fext[...] = 0.0
-            np.add.at(part.fext, (self.trac[0], self.trac[1], self.trac[2]),
-                      vals[self.trac[3]] * self.trac[4])
+    def cat(chunks, shape, dtype):
+        return (np.concatenate(chunks).astype(dtype) if chunks
+                else np.zeros(shape, dtype=dtype))
+
+    vel_tab = cat(vel, (0, 4), np.int64).reshape(-1, 4)
+    trac_tab = cat(trac, (0, 4), np.int64).reshape(-1, 4)
+    for part in parts:
+        sel = vel_tab[:, 0] == part.index
+        part.bc_flag[vel_tab[sel, 3], vel_tab[sel, 1], vel_tab[sel, 2]] = 1
+    return (vel_tab, cat(vel_h, (0,), np.int64), trac_tab, cat(trac_h, (0,), np.int64),
+            cat(trac_len, (0,), np.float64), part_rows, has_trac)

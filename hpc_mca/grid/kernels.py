@@ -33,11 +33,11 @@ from hpc_mca.grid.layout import (
 def node_mass_kernel(nodes, zones):
     """Lumped node masses: a quarter of the mass of each active zone around the node.
 
-    nodes: (nnl, ny+1, NODE_NF), zones: (nnl-1, ny, ZONE_NF); writes nodes[..., N_MASS].
+    nodes: (NODE_NF, nnl, ny+1), zones: (ZONE_NW, nnl-1, ny); writes nodes[N_MASS].
     Ghost node columns get incomplete masses, which is harmless (only owned nodes move).
     """
-    nnl, ny1 = nodes.shape[0], nodes.shape[1]
-    nzl, ny = zones.shape[0], zones.shape[1]
+    nnl, ny1 = nodes.shape[1], nodes.shape[2]
+    nzl, ny = zones.shape[1], zones.shape[2]
     for i in range(nnl):
         for j in range(ny1):
             m = 0.0
@@ -49,9 +49,9 @@ def node_mass_kernel(nodes, zones):
                     l = j - 1 + dl
                     if l < 0 or l >= ny:
                         continue
-                    if zones[k, l, Z_MAT] >= 0.0:
-                        m += 0.25 * zones[k, l, Z_MASS]
-            nodes[i, j, N_MASS] = m
+                    if zones[Z_MAT, k, l] >= 0.0:
+                        m += 0.25 * zones[Z_MASS, k, l]
+            nodes[N_MASS, i, j] = m
 
 
 @njit(cache=True)
@@ -60,11 +60,11 @@ def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt
 
     Parameters
     ----------
-    nodes : (nnl, ny+1, NODE_NF) float64, updated in place.
-    zones : (nnl-1, ny, ZONE_NF) float64, corner forces at t^n are read.
-    fext : (nnl, ny+1, 2) external force at t^n (boundary tractions), N/m.
-    bc_flag : (nnl, ny+1, 2) int8, 1 where the velocity component is prescribed.
-    bc_val : (nnl, ny+1, 2) prescribed velocity at t^{n+1/2}, m/s.
+    nodes : (NODE_NF, nnl, ny+1) float64, updated in place.
+    zones : (ZONE_NW, nnl-1, ny) float64, corner forces at t^n are read.
+    fext : (2, nnl, ny+1) external force at t^n (boundary tractions), N/m.
+    bc_flag : (2, nnl, ny+1) int8, 1 where the velocity component is prescribed.
+    bc_val : (2, nnl, ny+1) prescribed velocity at t^{n+1/2}, m/s.
     dt_v : step for the velocity update (mean of the two half steps), s.
     dt_x : step for the displacement update, s.
 
@@ -74,13 +74,13 @@ def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt
      work this is the energy leapfrog conserves exactly for a linear system;
      work of external forces and of boundary reactions over the step, J/m)
     """
-    ny1 = nodes.shape[1]
-    nzl, ny = zones.shape[0], zones.shape[1]
+    ny1 = nodes.shape[2]
+    nzl, ny = zones.shape[1], zones.shape[2]
     ke = 0.0
     work = 0.0
     for i in range(i_lo, i_hi):
         for j in range(ny1):
-            m = nodes[i, j, N_MASS]
+            m = nodes[N_MASS, i, j]
             if m <= 0.0:
                 continue
             fx = 0.0
@@ -88,39 +88,39 @@ def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt
             # fixed gather order: zone below-left, below-right, above-left, above-right;
             # the node is corner 3, 4, 2, 1 of those zones (corners counted from 1).
             if j - 1 >= 0:
-                if i - 1 >= 0 and zones[i - 1, j - 1, Z_MAT] >= 0.0:
-                    fx += zones[i - 1, j - 1, Z_F0 + 4]
-                    fy += zones[i - 1, j - 1, Z_F0 + 5]
-                if i < nzl and zones[i, j - 1, Z_MAT] >= 0.0:
-                    fx += zones[i, j - 1, Z_F0 + 6]
-                    fy += zones[i, j - 1, Z_F0 + 7]
+                if i - 1 >= 0 and zones[Z_MAT, i - 1, j - 1] >= 0.0:
+                    fx += zones[Z_F0 + 4, i - 1, j - 1]
+                    fy += zones[Z_F0 + 5, i - 1, j - 1]
+                if i < nzl and zones[Z_MAT, i, j - 1] >= 0.0:
+                    fx += zones[Z_F0 + 6, i, j - 1]
+                    fy += zones[Z_F0 + 7, i, j - 1]
             if j < ny:
-                if i - 1 >= 0 and zones[i - 1, j, Z_MAT] >= 0.0:
-                    fx += zones[i - 1, j, Z_F0 + 2]
-                    fy += zones[i - 1, j, Z_F0 + 3]
-                if i < nzl and zones[i, j, Z_MAT] >= 0.0:
-                    fx += zones[i, j, Z_F0 + 0]
-                    fy += zones[i, j, Z_F0 + 1]
-            ex = fext[i, j, 0]
-            ey = fext[i, j, 1]
-            vxo = nodes[i, j, N_VX]
-            vyo = nodes[i, j, N_VY]
+                if i - 1 >= 0 and zones[Z_MAT, i - 1, j] >= 0.0:
+                    fx += zones[Z_F0 + 2, i - 1, j]
+                    fy += zones[Z_F0 + 3, i - 1, j]
+                if i < nzl and zones[Z_MAT, i, j] >= 0.0:
+                    fx += zones[Z_F0 + 0, i, j]
+                    fy += zones[Z_F0 + 1, i, j]
+            ex = fext[0, i, j]
+            ey = fext[1, i, j]
+            vxo = nodes[N_VX, i, j]
+            vyo = nodes[N_VY, i, j]
             vx = vxo + dt_v * (fx + ex) / m
             vy = vyo + dt_v * (fy + ey) / m
-            if bc_flag[i, j, 0] != 0:
-                vs = bc_val[i, j, 0]
+            if bc_flag[0, i, j] != 0:
+                vs = bc_val[0, i, j]
                 work += m * (vs - vx) * 0.5 * (vxo + vs)
                 vx = vs
-            if bc_flag[i, j, 1] != 0:
-                vs = bc_val[i, j, 1]
+            if bc_flag[1, i, j] != 0:
+                vs = bc_val[1, i, j]
                 work += m * (vs - vy) * 0.5 * (vyo + vs)
                 vy = vs
             work += dt_v * (ex * 0.5 * (vxo + vx) + ey * 0.5 * (vyo + vy))
             ke += 0.5 * m * (vxo * vx + vyo * vy)
-            nodes[i, j, N_VX] = vx
-            nodes[i, j, N_VY] = vy
-            nodes[i, j, N_DX] += dt_x * vx
-            nodes[i, j, N_DY] += dt_x * vy
+            nodes[N_VX, i, j] = vx
+            nodes[N_VY, i, j] = vy
+            nodes[N_DX, i, j] += dt_x * vx
+            nodes[N_DY, i, j] += dt_x * vy
     return ke, work
 
 
@@ -170,14 +170,14 @@ def _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4, sxx, syy, sxy, area,
         f4x -= hg_coef * gdx * g4
         f4y -= hg_coef * gdy * g4
         dissip = hg_coef * (gdx * gdx + gdy * gdy)
-    zones[k, j, Z_F0 + 0] = f1x
-    zones[k, j, Z_F0 + 1] = f1y
-    zones[k, j, Z_F0 + 2] = f2x
-    zones[k, j, Z_F0 + 3] = f2y
-    zones[k, j, Z_F0 + 4] = f3x
-    zones[k, j, Z_F0 + 5] = f3y
-    zones[k, j, Z_F0 + 6] = f4x
-    zones[k, j, Z_F0 + 7] = f4y
+    zones[Z_F0 + 0, k, j] = f1x
+    zones[Z_F0 + 1, k, j] = f1y
+    zones[Z_F0 + 2, k, j] = f2x
+    zones[Z_F0 + 3, k, j] = f2y
+    zones[Z_F0 + 4, k, j] = f3x
+    zones[Z_F0 + 5, k, j] = f3y
+    zones[Z_F0 + 6, k, j] = f4x
+    zones[Z_F0 + 7, k, j] = f4y
     return dissip
 
 
@@ -187,8 +187,8 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
 
     Parameters
     ----------
-    nodes : (nnl, ny+1, NODE_NF), displacements at t^{n+1} and velocities at t^{n+1/2}.
-    zones : (nnl-1, ny, ZONE_NF), updated in place (stress, area, energy, corner forces).
+    nodes : (NODE_NF, nnl, ny+1), displacements at t^{n+1} and velocities at t^{n+1/2}.
+    zones : (ZONE_NW, nnl-1, ny), updated in place (stress, area, energy, corner forces).
     mats : (n_materials, MAT_NC) material table (rho, G, K, Y0, H, c_p).
     h : reference zone size, m.   dt : step t^n -> t^{n+1}, s.
     cq, cl : quadratic and linear artificial-viscosity coefficients (C_Q, C_L).
@@ -201,12 +201,12 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
     Smallest Courant-limited step L/(sqrt(c^2+b^2)+b) over the zones (before the Courant
     factor), s; +inf when there are no active zones.
     """
-    nzl, ny = zones.shape[0], zones.shape[1]
+    nzl, ny = zones.shape[1], zones.shape[2]
     dt_min = np.inf
     half_dt = 0.5 * dt
     for k in range(nzl):
         for j in range(ny):
-            mf = zones[k, j, Z_MAT]
+            mf = zones[Z_MAT, k, j]
             if mf < 0.0:
                 continue
             mi = int(mf)
@@ -214,24 +214,24 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
             bulk = mats[mi, M_K]
             c = mats[mi, M_CP]
             # node displacements and velocities, corners 1..4 counter-clockwise
-            dx1 = nodes[k, j, N_DX]
-            dy1 = nodes[k, j, N_DY]
-            vx1 = nodes[k, j, N_VX]
-            vy1 = nodes[k, j, N_VY]
-            vx2 = nodes[k + 1, j, N_VX]
-            vy2 = nodes[k + 1, j, N_VY]
-            vx3 = nodes[k + 1, j + 1, N_VX]
-            vy3 = nodes[k + 1, j + 1, N_VY]
-            vx4 = nodes[k, j + 1, N_VX]
-            vy4 = nodes[k, j + 1, N_VY]
+            dx1 = nodes[N_DX, k, j]
+            dy1 = nodes[N_DY, k, j]
+            vx1 = nodes[N_VX, k, j]
+            vy1 = nodes[N_VY, k, j]
+            vx2 = nodes[N_VX, k + 1, j]
+            vy2 = nodes[N_VY, k + 1, j]
+            vx3 = nodes[N_VX, k + 1, j + 1]
+            vy3 = nodes[N_VY, k + 1, j + 1]
+            vx4 = nodes[N_VX, k, j + 1]
+            vy4 = nodes[N_VY, k, j + 1]
             # positions at t^{n+1} relative to node 1 (reference offsets + displacement
             # differences), so the result is independent of the periodic image
-            x2 = h + (nodes[k + 1, j, N_DX] - dx1)
-            y2 = nodes[k + 1, j, N_DY] - dy1
-            x3 = h + (nodes[k + 1, j + 1, N_DX] - dx1)
-            y3 = h + (nodes[k + 1, j + 1, N_DY] - dy1)
-            x4 = nodes[k, j + 1, N_DX] - dx1
-            y4 = h + (nodes[k, j + 1, N_DY] - dy1)
+            x2 = h + (nodes[N_DX, k + 1, j] - dx1)
+            y2 = nodes[N_DY, k + 1, j] - dy1
+            x3 = h + (nodes[N_DX, k + 1, j + 1] - dx1)
+            y3 = h + (nodes[N_DY, k + 1, j + 1] - dy1)
+            x4 = nodes[N_DX, k, j + 1] - dx1
+            y4 = h + (nodes[N_DY, k, j + 1] - dy1)
             # mid-step positions x^{n+1/2} = x^{n+1} - dt/2 v^{n+1/2} (relative to node 1)
             hx2 = x2 - half_dt * (vx2 - vx1)
             hy2 = y2 - half_dt * (vy2 - vy1)
@@ -241,7 +241,7 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
             hy4 = y4 - half_dt * (vy4 - vy1)
             a_new = 0.5 * (x3 * (y4 - y2) - (x4 - x2) * y3)
             a_half = 0.5 * (hx3 * (hy4 - hy2) - (hx4 - hx2) * hy3)
-            a_old = zones[k, j, Z_AREA]
+            a_old = zones[Z_AREA, k, j]
             if not (a_new > 0.0 and a_half > 0.0):
                 if err[0] == ERR_NONE:
                     err[0] = ERR_INVERTED if a_new == a_new else ERR_NONFINITE
@@ -259,12 +259,12 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
             w = 0.5 * (dvdx - dudy)
             third = vrate / 3.0
             # old total stress (for the mid-step work)
-            sxx = zones[k, j, Z_SXX]
-            syy = zones[k, j, Z_SYY]
-            sxy = zones[k, j, Z_SXY]
-            szz = zones[k, j, Z_SZZ]
-            p = zones[k, j, Z_P]
-            q = zones[k, j, Z_Q]
+            sxx = zones[Z_SXX, k, j]
+            syy = zones[Z_SYY, k, j]
+            sxy = zones[Z_SXY, k, j]
+            szz = zones[Z_SZZ, k, j]
+            p = zones[Z_P, k, j]
+            q = zones[Z_Q, k, j]
             oxx = sxx - (p + q)
             oyy = syy - (p + q)
             oxy = sxy
@@ -277,7 +277,7 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
             # von Mises radial return with linear hardening
             j2 = 0.5 * (nxx * nxx + nyy * nyy + nzz * nzz) + nxy * nxy
             seq = math.sqrt(3.0 * j2)
-            eps_p = zones[k, j, Z_EPSP]
+            eps_p = zones[Z_EPSP, k, j]
             y0 = mats[mi, M_Y0]
             hard = mats[mi, M_H]
             yld = y0 + hard * eps_p
@@ -288,10 +288,10 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
                 nyy *= scale
                 nxy *= scale
                 nzz *= scale
-                zones[k, j, Z_EPSP] = eps_p + deps
+                zones[Z_EPSP, k, j] = eps_p + deps
             # artificial viscosity (compression only)
             q_new = 0.0
-            rho = zones[k, j, Z_MASS] / a_new
+            rho = zones[Z_MASS, k, j] / a_new
             if vrate < 0.0 and (cq > 0.0 or cl > 0.0):
                 q_new = rho * (cq * cq * a_new * vrate * vrate
                                + cl * c * math.sqrt(a_new) * (-vrate))
@@ -300,20 +300,20 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
             # internal energy: mid-step stress times strain rate (plane strain: no zz work)
             power = (0.5 * (oxx + txx) * dudx + 0.5 * (oyy + tyy) * dvdy
                      + (oxy + nxy) * exy)
-            e_int = zones[k, j, Z_EINT] + power * a_half * dt
-            zones[k, j, Z_SXX] = nxx
-            zones[k, j, Z_SYY] = nyy
-            zones[k, j, Z_SXY] = nxy
-            zones[k, j, Z_SZZ] = nzz
-            zones[k, j, Z_P] = p_new
-            zones[k, j, Z_Q] = q_new
-            zones[k, j, Z_AREA] = a_new
+            e_int = zones[Z_EINT, k, j] + power * a_half * dt
+            zones[Z_SXX, k, j] = nxx
+            zones[Z_SYY, k, j] = nyy
+            zones[Z_SXY, k, j] = nxy
+            zones[Z_SZZ, k, j] = nzz
+            zones[Z_P, k, j] = p_new
+            zones[Z_Q, k, j] = q_new
+            zones[Z_AREA, k, j] = a_new
             hg_coef = 0.0
             if kappa > 0.0:
                 hg_coef = 0.25 * kappa * rho * c * math.sqrt(a_new)
             dissip = _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4, txx, tyy, nxy,
                                     a_new, vx1, vy1, vx2, vy2, vx3, vy3, vx4, vy4, hg_coef)
-            zones[k, j, Z_EINT] = e_int + dissip * dt
+            zones[Z_EINT, k, j] = e_int + dissip * dt
             if not (e_int == e_int and txx == txx and tyy == tyy and nxy == nxy):
                 if err[0] == ERR_NONE:
                     err[0] = ERR_NONFINITE
@@ -344,50 +344,50 @@ def zone_forces_kernel(nodes, zones, mats, h):
 
     Same arrays as :func:`zone_update_kernel`; no hourglass term (velocities are at rest).
     """
-    nzl, ny = zones.shape[0], zones.shape[1]
+    nzl, ny = zones.shape[1], zones.shape[2]
     for k in range(nzl):
         for j in range(ny):
-            if zones[k, j, Z_MAT] < 0.0:
+            if zones[Z_MAT, k, j] < 0.0:
                 continue
-            dx1 = nodes[k, j, N_DX]
-            dy1 = nodes[k, j, N_DY]
-            x2 = h + (nodes[k + 1, j, N_DX] - dx1)
-            y2 = nodes[k + 1, j, N_DY] - dy1
-            x3 = h + (nodes[k + 1, j + 1, N_DX] - dx1)
-            y3 = h + (nodes[k + 1, j + 1, N_DY] - dy1)
-            x4 = nodes[k, j + 1, N_DX] - dx1
-            y4 = h + (nodes[k, j + 1, N_DY] - dy1)
-            pq = zones[k, j, Z_P] + zones[k, j, Z_Q]
+            dx1 = nodes[N_DX, k, j]
+            dy1 = nodes[N_DY, k, j]
+            x2 = h + (nodes[N_DX, k + 1, j] - dx1)
+            y2 = nodes[N_DY, k + 1, j] - dy1
+            x3 = h + (nodes[N_DX, k + 1, j + 1] - dx1)
+            y3 = h + (nodes[N_DY, k + 1, j + 1] - dy1)
+            x4 = nodes[N_DX, k, j + 1] - dx1
+            y4 = h + (nodes[N_DY, k, j + 1] - dy1)
+            pq = zones[Z_P, k, j] + zones[Z_Q, k, j]
             _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4,
-                           zones[k, j, Z_SXX] - pq, zones[k, j, Z_SYY] - pq,
-                           zones[k, j, Z_SXY], zones[k, j, Z_AREA],
+                           zones[Z_SXX, k, j] - pq, zones[Z_SYY, k, j] - pq,
+                           zones[Z_SXY, k, j], zones[Z_AREA, k, j],
                            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True)
 def zone_energy_kernel(zones, k_lo, k_hi):
     """Sum of internal energy over local zone columns k_lo <= k < k_hi, J/m."""
-    ny = zones.shape[1]
+    ny = zones.shape[2]
     e = 0.0
     for k in range(k_lo, k_hi):
         for j in range(ny):
-            if zones[k, j, Z_MAT] >= 0.0:
-                e += zones[k, j, Z_EINT]
+            if zones[Z_MAT, k, j] >= 0.0:
+                e += zones[Z_EINT, k, j]
     return e
 
 
 @njit(cache=True)
 def stable_dt_kernel(zones, mats, h):
     """Courant-limited step of the reference (undeformed) zones, s; used before step 0."""
-    nzl, ny = zones.shape[0], zones.shape[1]
+    nzl, ny = zones.shape[1], zones.shape[2]
     dt_min = np.inf
     for k in range(nzl):
         for j in range(ny):
-            mf = zones[k, j, Z_MAT]
+            mf = zones[Z_MAT, k, j]
             if mf < 0.0:
                 continue
             c = mats[int(mf), M_CP]
-            lz = zones[k, j, Z_AREA] / h
+            lz = zones[Z_AREA, k, j] / h
             if lz / c < dt_min:
                 dt_min = lz / c
     return dt_min
@@ -403,9 +403,9 @@ def load_interface_nodes_kernel(li, row, fext, fcpl, fcpl_ext, nodes, zero_fext,
         r = row[e]
         for d in range(2):
             if zero_fext:
-                fext[c, r, d] = 0.0
-            fext[c, r, d] += fcpl[c, r, d] + fcpl_ext[c, r, d]
-            v_old[e, d] = nodes[c, r, N_VX + d]
+                fext[d, c, r] = 0.0
+            fext[d, c, r] += fcpl[d, c, r] + fcpl_ext[d, c, r]
+            v_old[e, d] = nodes[N_VX + d, c, r]
 
 
 @njit(cache=True)
@@ -417,6 +417,49 @@ def unload_interface_nodes_kernel(li, row, fext, fcpl, fcpl_ext, nodes, v_old, d
         c = li[e]
         r = row[e]
         for d in range(2):
-            work += fcpl[c, r, d] * 0.5 * (v_old[e, d] + nodes[c, r, N_VX + d])
-            fext[c, r, d] -= fcpl[c, r, d] + fcpl_ext[c, r, d]
+            work += fcpl[d, c, r] * 0.5 * (v_old[e, d] + nodes[N_VX + d, c, r])
+            fext[d, c, r] -= fcpl[d, c, r] + fcpl_ext[d, c, r]
     return dt_v * work
+
+
+# --------------------------------------------------------------------------------------------
+# halo columns and sensor samples of one part (engine.stages calls them)
+@njit(cache=True)
+def pack_columns_kernel(nodes, cols, buf):
+    """buf[c] <- the node column cols[c] of nodes (NODE_NF, nl, ny+1), as (NODE_NF*(ny+1),)."""
+    nf, ny1 = nodes.shape[0], nodes.shape[2]
+    for c in range(cols.shape[0]):
+        i = cols[c]
+        for f in range(nf):
+            for j in range(ny1):
+                buf[c, f * ny1 + j] = nodes[f, i, j]
+
+
+@njit(cache=True)
+def unpack_columns_kernel(buf, cols, nodes):
+    """The inverse of pack_columns_kernel."""
+    nf, ny1 = nodes.shape[0], nodes.shape[2]
+    for c in range(cols.shape[0]):
+        i = cols[c]
+        for f in range(nf):
+            for j in range(ny1):
+                nodes[f, i, j] = buf[c, f * ny1 + j]
+
+
+@njit(cache=True)
+def sample_part_kernel(nodes, zones, li, row, lk, zrow, out):
+    """One sensor of one part: out (4,) <- v_x, v_y of local node (li, row) and stress
+    intensity and pressure (Pa, without artificial viscosity) of local zone (lk, zrow); a
+    negative index leaves its entries alone (another rank owns it)."""
+    if li >= 0:
+        out[0] = nodes[N_VX, li, row]
+        out[1] = nodes[N_VY, li, row]
+    if lk >= 0:
+        p = zones[Z_P, lk, zrow]
+        sxx = zones[Z_SXX, lk, zrow] - p
+        syy = zones[Z_SYY, lk, zrow] - p
+        szz = zones[Z_SZZ, lk, zrow] - p
+        sxy = zones[Z_SXY, lk, zrow]
+        out[2] = math.sqrt(0.5 * ((sxx - syy) ** 2 + (syy - szz) ** 2 + (szz - sxx) ** 2)
+                           + 3.0 * sxy ** 2)
+        out[3] = p

@@ -1,4 +1,4 @@
-"""One rectangular grid region ("part") and the strip of it that this rank holds.
+"""Grid parts: their global description, and the strips of them one rank holds in flat buffers.
 
 A part is a structured lattice of ``nxz`` x ``ny`` square zones of size ``h`` with its lower
 left reference corner at (x0, y0). Node columns: ``nxz + 1``, or ``nxz`` when the part is
@@ -13,13 +13,17 @@ each side and one ghost zone column on the left::
 
 The ghost zone is computed redundantly from the (exchanged) ghost nodes, so only node
 columns travel each step.
+
+All parts of a rank live in a few flat buffers (:class:`GridArrays`), one per kind of array,
+so that the compiled step takes the same handful of arguments whatever the number of parts;
+``GridPart`` gives the numpy views of one part (field-first layout, see
+:mod:`hpc_mca.grid.layout`).
 """
 from dataclasses import dataclass
 
 import numpy as np
 
 from hpc_mca.grid import layout as L
-from hpc_mca.grid.kernels import node_mass_kernel, zone_forces_kernel
 
 
 @dataclass
@@ -63,24 +67,76 @@ class PartGeometry:
         return self.periodic or 0 <= col < self.nxz
 
 
-class GridPart:
-    """Local arrays of the strip [start, stop) of one :class:`PartGeometry` on this rank."""
+class GridArrays:
+    """Flat buffers of every grid part held by one rank, and the part tables.
 
-    def __init__(self, geom, start, stop, mats):
-        self.geom = geom
-        self.mats = mats
-        self.start = int(start)
-        self.stop = int(stop)
-        n = self.stop - self.start
-        ny = geom.ny
-        self.nodes = np.zeros((n + 2, ny + 1, L.NODE_NF))
-        self.zones = np.zeros((n + 1, ny, L.ZONE_NF))
-        self.zones[..., L.Z_MAT] = -1.0
-        self.fext = np.zeros((n + 2, ny + 1, 2))
-        self.bc_flag = np.zeros((n + 2, ny + 1, 2), dtype=np.int8)
-        self.bc_val = np.zeros((n + 2, ny + 1, 2))
-        self.fcpl = np.zeros((n + 2, ny + 1, 2))    # force of coupled automata, N/m
-        self.fcpl_ext = np.zeros((n + 2, ny + 1, 2))  # tractions acting on them, N/m
+    ``ranges`` : per part, the owned (start, stop) node columns. Buffers (float64 unless
+    stated), each the concatenation over parts of the part's block:
+
+    * ``nodes`` (NODE_NF, nl, ny+1), ``zones`` (ZONE_NW, nl-1, ny) with nl = n + 2 local columns;
+    * ``fext`` external force, ``bc_val`` prescribed velocity, ``bc_flag`` (int8) its flag,
+      ``fcpl`` / ``fcpl_ext`` force of the coupled automata (internal / external part), each
+      (2, nl, ny+1), N/m and m/s.
+
+    ``ptab`` (n_parts, P_NTAB) int64 and ``pgeo`` (n_parts, 3) float64 are the part tables of
+    :mod:`hpc_mca.grid.layout`; ``off`` (n_parts, 3) int64 the offsets of each part's block in
+    ``nodes``, ``zones`` and the two-component buffers.
+    """
+
+    def __init__(self, geoms, ranges):
+        self.geoms = geoms
+        n_parts = len(geoms)
+        self.ptab = np.zeros((n_parts, L.P_NTAB), dtype=np.int64)
+        self.pgeo = np.zeros((n_parts, 3))
+        self.off = np.zeros((n_parts, 3), dtype=np.int64)
+        on = oz = ov = 0
+        for p, (g, (start, stop)) in enumerate(zip(geoms, ranges)):
+            n = stop - start
+            nl = n + 2
+            self.ptab[p] = (n, start, g.n_node_cols, g.nxz, int(g.periodic), g.ny)
+            self.pgeo[p] = (g.x0, g.y0, g.h)
+            self.off[p] = (on, oz, ov)
+            on += L.NODE_NF * nl * (g.ny + 1)
+            oz += L.ZONE_NW * (nl - 1) * g.ny
+            ov += 2 * nl * (g.ny + 1)
+        self.nodes = np.zeros(on)
+        self.zones = np.zeros(oz)
+        self.fext = np.zeros(ov)
+        self.bc_val = np.zeros(ov)
+        self.bc_flag = np.zeros(ov, dtype=np.int8)
+        self.fcpl = np.zeros(ov)
+        self.fcpl_ext = np.zeros(ov)
+        self.parts = [GridPart(self, p) for p in range(n_parts)]
+        for part in self.parts:
+            part.zones[L.Z_MAT] = -1.0
+
+    def bundle(self):
+        """The tuple the compiled step takes (hpc_mca.engine.stages: GRID_* order)."""
+        return (self.nodes, self.zones, self.fext, self.bc_val, self.bc_flag, self.fcpl,
+                self.fcpl_ext, self.ptab, self.pgeo, self.off)
+
+
+class GridPart:
+    """Views of one part's block in :class:`GridArrays` (the strip [start, stop))."""
+
+    def __init__(self, arrays, p):
+        g = arrays.geoms[p]
+        self.geom = g
+        self.index = p
+        n, start = int(arrays.ptab[p, L.P_NOWN]), int(arrays.ptab[p, L.P_START])
+        self.start = start
+        self.stop = start + n
+        nl, ny1 = n + 2, g.ny + 1
+        on, oz, ov = (int(v) for v in arrays.off[p])
+        self.nodes = arrays.nodes[on:on + L.NODE_NF * nl * ny1].reshape(L.NODE_NF, nl, ny1)
+        self.zones = arrays.zones[oz:oz + L.ZONE_NW * (nl - 1) * g.ny].reshape(
+            L.ZONE_NW, nl - 1, g.ny)
+        vec = slice(ov, ov + 2 * nl * ny1)
+        self.fext = arrays.fext[vec].reshape(2, nl, ny1)
+        self.bc_val = arrays.bc_val[vec].reshape(2, nl, ny1)
+        self.bc_flag = arrays.bc_flag[vec].reshape(2, nl, ny1)
+        self.fcpl = arrays.fcpl[vec].reshape(2, nl, ny1)
+        self.fcpl_ext = arrays.fcpl_ext[vec].reshape(2, nl, ny1)
 
     # -- index helpers --------------------------------------------------------------------
     @property
@@ -94,44 +150,46 @@ class GridPart:
     def global_to_local_col(self, col):
         """Local index of owned global column ``col``, or None if not owned here."""
         g = self.geom
-        if g.periodic:
-            off = (col - self.start) % g.n_node_cols
-        else:
-            off = col - self.start
+        off = (col - self.start) % g.n_node_cols if g.periodic else col - self.start
         if 0 <= off < self.n_owned:
             return off + 1
         return None
 
+    def held_local_col(self, col):
+        """Local index of a global column held here (owned or ghost), or None."""
+        g = self.geom
+        n_local = self.n_owned + 2
+        off = (col - (self.start - 1)) % g.n_node_cols if g.periodic else col - (self.start - 1)
+        if 0 <= off < n_local and g.column_exists(self.start - 1 + off):
+            return off
+        return None
+
+    def owned_node_slice(self):
+        return slice(1, 1 + self.n_owned)
+
     # -- construction ---------------------------------------------------------------------
-    def fill_reference_state(self):
+    def fill_reference_state(self, mats):
         """Zones at rest in the reference configuration (material, mass, area)."""
         g = self.geom
         h2 = g.h * g.h
-        for k in range(self.zones.shape[0]):
+        for k in range(self.zones.shape[1]):
             col = self.start - 1 + k
             if not g.zone_exists(col):
                 continue
             mat_col = g.zone_material[g.wrap(col) % g.nxz]
             active = mat_col >= 0
-            self.zones[k, :, L.Z_MAT] = np.where(active, mat_col, -1).astype(float)
-            rho = self.mats[np.maximum(mat_col, 0), L.M_RHO]
-            self.zones[k, :, L.Z_MASS] = np.where(active, rho * h2, 0.0)
-            self.zones[k, :, L.Z_AREA] = np.where(active, h2, 0.0)
-        self.refresh_derived()
+            self.zones[L.Z_MAT, k] = np.where(active, mat_col, -1).astype(float)
+            rho = mats[np.maximum(mat_col, 0), L.M_RHO]
+            self.zones[L.Z_MASS, k] = np.where(active, rho * h2, 0.0)
+            self.zones[L.Z_AREA, k] = np.where(active, h2, 0.0)
 
-    def refresh_derived(self):
-        """Recompute node masses and corner forces from the present zone state."""
-        node_mass_kernel(self.nodes, self.zones)
-        zone_forces_kernel(self.nodes, self.zones, self.mats, self.geom.h)
+    # -- global-order (column-first) views for checkpoints and dumps ----------------------
+    def owned_nodes_cf(self):
+        """(n, ny+1, NODE_NF) copy of the owned node columns, column-first."""
+        n = self.n_owned
+        return np.ascontiguousarray(np.moveaxis(self.nodes[:, 1:n + 1], 0, -1))
 
-    # -- column blocks for hand-over --------------------------------------------------------
-    def take_columns(self, first, count):
-        """Copy of the node and zone data of ``count`` owned local columns from ``first``."""
-        sl = slice(first, first + count)
-        return np.ascontiguousarray(self.nodes[sl]), np.ascontiguousarray(self.zones[sl])
-
-    def owned_node_slice(self):
-        return slice(1, 1 + self.n_owned)
-
-    def owned_zone_slice(self):
-        return slice(1, 1 + self.n_owned)
+    def owned_zones_cf(self):
+        """(n, ny, ZONE_NF) copy of the owned zone columns, column-first (state fields)."""
+        n = self.n_owned
+        return np.ascontiguousarray(np.moveaxis(self.zones[:L.ZONE_NF, 1:n + 1], 0, -1))

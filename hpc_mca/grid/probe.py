@@ -1,4 +1,4 @@
-"""Point sensors in grid parts: which node and zone a sensor reads, and sampling them.
+"""Point sensors in grid parts: which node and zone a sensor reads (engine.sensors maps them).
 
 A sensor is fixed to the material (Lagrangian): it reads the velocity of the node nearest
 to its reference position and the stress of the zone containing it. Quantities:
@@ -38,32 +38,3 @@ def stress_intensity(sxx, syy, szz, sxy):
     """von Mises equivalent of a plane-strain stress (any common shape), Pa."""
     return np.sqrt(0.5 * ((sxx - syy) ** 2 + (syy - szz) ** 2 + (szz - sxx) ** 2)
                    + 3.0 * sxy ** 2)
-
-
-class GridProbes:
-    """Samples the sensors this rank owns; NaN for the others."""
-
-    def __init__(self, sensors, geoms):
-        self.n = len(sensors)
-        self.where = [locate(geoms, s.x, s.y) for s in sensors]
-
-    def sample(self, solver):
-        """(n_sensors, 4) values of QUANTITIES; NaN where this rank does not own the item."""
-        out = np.full((self.n, len(QUANTITIES)), np.nan)
-        for s, loc in enumerate(self.where):
-            if loc is None:
-                continue
-            p, i, j, k, l = loc
-            part = solver.parts[p]
-            li = part.global_to_local_col(i)
-            if li is not None:
-                out[s, 0] = part.nodes[li, j, L.N_VX]
-                out[s, 1] = part.nodes[li, j, L.N_VY]
-            lk = part.global_to_local_col(k)
-            if lk is not None:
-                z = part.zones[lk, l]
-                p_ = z[L.Z_P]
-                sxx, syy, szz = z[L.Z_SXX] - p_, z[L.Z_SYY] - p_, z[L.Z_SZZ] - p_
-                out[s, 2] = stress_intensity(sxx, syy, szz, z[L.Z_SXY])
-                out[s, 3] = p_
-        return out

@@ -1,24 +1,58 @@
-"""Time stepping of all grid parts held by this rank, with halo exchange and column hand-over.
+"""The grid parts held by one rank: their arrays, ghost columns and the column hand-over.
 
-The solver calls the numba kernels on local arrays and asks the ``world`` object
-(:mod:`hpc_mca.parallel.comm`) to move column blocks; it never calls MPI itself.
+The step itself is compiled (:mod:`hpc_mca.engine.stages`); this object owns what it works
+on (:class:`~hpc_mca.grid.part.GridArrays`), builds the tables it takes (boundaries), moves
+ghost columns between ranks (one packed message per neighbour) and hands columns to a
+neighbour when a sliding block carries them into its strip. It asks the ``world`` object
+(:mod:`hpc_mca.parallel.comm`) to move buffers; it never calls MPI itself.
 """
 import numpy as np
+from numba import njit
 
 from hpc_mca.grid import layout as L
-from hpc_mca.grid.boundary import BoundarySet
-from hpc_mca.grid.kernels import (
-    load_interface_nodes_kernel, node_update_kernel, stable_dt_kernel,
-    unload_interface_nodes_kernel, zone_energy_kernel, zone_update_kernel,
-)
-from hpc_mca.grid.part import GridPart
-from hpc_mca.parallel.decomposition import column_ranges, owner_of
+from hpc_mca.grid.boundary import boundary_tables
+from hpc_mca.grid.kernels import node_mass_kernel, stable_dt_kernel, zone_forces_kernel
+from hpc_mca.grid.part import GridArrays
+from hpc_mca.parallel import tags
 
-LEFTWARD, RIGHTWARD = 0, 1      # message tags: direction the data travels
+# a column is handed to the neighbour only when its centre lies this fraction of a zone
+# inside the neighbour's strip (and comes back only as far inside this one): a column that
+# vibrates about a strip edge is not handed back and forth
+HANDOVER_HYSTERESIS = 0.5
+FOLLOW_INTERVAL = 20            # steps between two hand-over checks
 
 
 class GridError(RuntimeError):
     """Numerical failure in the grid (inverted zone, non-finite state)."""
+
+
+@njit(cache=True)
+def _pack_halo(nodes, ptab, off, items, buf):
+    """buf[items[c, 2]:] <- node column items[c, 1] of part items[c, 0] (all fields)."""
+    for c in range(items.shape[0]):
+        p, col, o = items[c, 0], items[c, 1], items[c, 2]
+        nl = ptab[p, L.P_NOWN] + 2
+        ny1 = ptab[p, L.P_NY] + 1
+        v = nodes[off[p, 0]:off[p, 0] + L.NODE_NF * nl * ny1].reshape((L.NODE_NF, nl, ny1))
+        k = o
+        for f in range(L.NODE_NF):
+            for j in range(ny1):
+                buf[k] = v[f, col, j]
+                k += 1
+
+
+@njit(cache=True)
+def _unpack_halo(buf, ptab, off, items, nodes):
+    for c in range(items.shape[0]):
+        p, col, o = items[c, 0], items[c, 1], items[c, 2]
+        nl = ptab[p, L.P_NOWN] + 2
+        ny1 = ptab[p, L.P_NY] + 1
+        v = nodes[off[p, 0]:off[p, 0] + L.NODE_NF * nl * ny1].reshape((L.NODE_NF, nl, ny1))
+        k = o
+        for f in range(L.NODE_NF):
+            for j in range(ny1):
+                v[f, col, j] = buf[k]
+                k += 1
 
 
 class GridSolver:
@@ -31,145 +65,162 @@ class GridSolver:
     options : job ``[grid]`` options (viscosity_quadratic, viscosity_linear, hourglass).
     boundaries, bounds : job boundaries and domain bounds (x0, x1, y0, y1).
     world : communicator wrapper (``World`` or ``SerialWorld``).
-    strip : (nranks + 1,) strip edges along x.
+    decomp : :class:`~hpc_mca.parallel.decomposition.Decomposition` (its column ranges are
+        set here).
+    histories : the run's HistoryTable (boundary histories are registered in it).
+    ranges : per part, [(start, stop)] over ranks to start from (default: by reference
+        position).
     """
 
-    def __init__(self, geoms, mats, options, boundaries, bounds, world, strip):
+    def __init__(self, geoms, mats, options, boundaries, bounds, world, decomp, histories,
+                 ranges=None):
         self.geoms = geoms
         self.mats = mats
-        self.cq = options.viscosity_quadratic
-        self.cl = options.viscosity_linear
-        self.kappa = options.hourglass
+        self.gopt = np.array([options.viscosity_quadratic, options.viscosity_linear,
+                              options.hourglass])
         self.boundaries = boundaries
         self.bounds = bounds
         self.world = world
-        self.strip = strip
-        self.err = np.zeros(5, dtype=np.int64)
-        self.dt_min_zone = None      # (part, local k, j) of the smallest stable step
-        self.columns_moved = 0     # columns this rank handed to a neighbour (diagnostic)
-        self.version = 0           # bumped whenever the local parts are rebuilt
-        self.coupled_nodes = None  # callable(p) -> (cols, rows) of interface nodes, or None
-        self.ranges = []     # per part: list over ranks of (start, stop)
-        self.parts = []
-        self.bcs = []
+        self.decomp = decomp
+        self.histories = histories
+        self.columns_moved = 0          # columns this rank handed to a neighbour
+        self.handovers = 0              # hand-overs this rank took part in
+        self.handover_seconds = 0.0     # wall time spent in them
+        self.version = 0                # bumped whenever the local arrays are rebuilt
+        self.extra_mass = None          # callable(solver) adding coupled-automata masses
         for g in geoms:
-            ranges = self._initial_ranges(g)
-            self.ranges.append(ranges)
-            start, stop = ranges[world.rank]
-            part = GridPart(g, start, stop, mats)
-            part.fill_reference_state()
-            self.parts.append(part)
-        self._rebuild_boundaries()
+            if g.periodic and world.size > g.n_node_cols:
+                raise GridError(f"grid part {g.index}: {g.nxz} columns cannot be split over "
+                                f"{world.size} ranks (each rank needs at least one column)")
+        for p, g in enumerate(geoms):
+            decomp.set_ranges(p, ranges[p] if ranges is not None else decomp.column_ranges(g))
+            if g.periodic and any(b - a < 1 for a, b in decomp.ranges[p]):
+                raise GridError(f"grid part {g.index}: {g.nxz} columns cannot be split over "
+                                f"{world.size} ranks (each rank needs at least one column)")
+        self.arrays = None
+        self._allocate()
+        for part in self.parts:
+            part.fill_reference_state(mats)
 
-    # -- decomposition --------------------------------------------------------------------
-    def _initial_ranges(self, g):
-        cols = np.arange(g.n_node_cols)
-        centre = g.node_x(cols)          # ownership by node position (see coupling)
-        period = g.length_x if g.periodic else None
-        owners = owner_of(centre, self.strip, period)
-        ranges = column_ranges(owners, self.world.size, g.periodic)
-        if g.periodic and any(b - a < 1 for a, b in ranges):
-            raise GridError(f"grid part {g.index}: {g.nxz} columns cannot be split over "
-                            f"{self.world.size} ranks (each rank needs at least one column)")
-        return ranges
+    # -- arrays ---------------------------------------------------------------------------
+    @property
+    def parts(self):
+        return self.arrays.parts
 
-    def _neighbours(self, p):
-        """(left owner, right owner) of part p's ghost columns, None at a physical edge."""
-        g = self.geoms[p]
-        start, stop = self.ranges[p][self.world.rank]
-        if stop <= start:
-            return None, None
-        out = []
-        for col in (start - 1, stop):
-            if not g.column_exists(col):
-                out.append(None)
-                continue
-            col = g.wrap(col)
-            owner = None
-            for r, (a, b) in enumerate(self.ranges[p]):
-                off = (col - a) % g.n_node_cols if g.periodic else col - a
-                if b > a and 0 <= off < b - a:
-                    owner = r
-                    break
-            out.append(owner)
-        return out[0], out[1]
+    @property
+    def ranges(self):
+        return self.decomp.ranges
 
-    def _rebuild_boundaries(self):
+    def _allocate(self):
+        """Fresh arrays for the present ranges (contents zero, zones inactive)."""
+        me = self.world.rank
+        self.arrays = GridArrays(self.geoms, [self.decomp.ranges[p][me]
+                                              for p in range(len(self.geoms))])
+
+    def finish_setup(self):
+        """Derived fields, boundary tables, exchange plans after the arrays were filled
+        (at start-up, after a restore or a hand-over)."""
+        for part in self.parts:
+            node_mass_kernel(part.nodes, part.zones)
+            zone_forces_kernel(part.nodes, part.zones, self.mats, part.geom.h)
+        if self.extra_mass is not None:
+            self.extra_mass(self)
+        self.bc = boundary_tables(self.parts, self.boundaries, self.bounds, self.histories)
+        self._plan_halo()
         self.version += 1
-        self.bcs = [BoundarySet(part, self.boundaries, self.bounds) for part in self.parts]
-        self.neigh = [self._neighbours(p) for p in range(len(self.parts))]
+
+    def bundle(self):
+        return self.arrays.bundle()
+
+    def numerics(self):
+        return (self.mats, self.gopt)
 
     # -- halo exchange ----------------------------------------------------------------------
-    def exchange_halos(self, with_zones=False):
-        """Fill ghost node columns (and the ghost zone column) from their owners."""
-        sends, recvs = [], []
+    def _plan_halo(self):
+        """One packed message per neighbour rank and direction, items in a fixed order."""
+        world, d = self.world, self.decomp
+        if getattr(self, "_halo", None) is not None:
+            self._halo.free()
+        self._halo = None
+        if world.size == 1:
+            return
+        send, recv = {}, {}
         for p, part in enumerate(self.parts):
-            left, right = self.neigh[p]
             n = part.n_owned
             if n == 0:
                 continue
-            base = 4 * p
-            if left is not None:
-                sends.append((left, base + LEFTWARD, part.nodes[1]))
-                recvs.append((left, base + RIGHTWARD, part.nodes[0]))
-            if right is not None:
-                sends.append((right, base + RIGHTWARD, part.nodes[n]))
-                recvs.append((right, base + LEFTWARD, part.nodes[n + 1]))
-            if with_zones:
-                if right is not None:
-                    sends.append((right, base + 2, part.zones[n]))
-                if left is not None:
-                    recvs.append((left, base + 2, part.zones[0]))
-        self.world.exchange(sends, recvs)
+            left, right = d.column_neighbours(part.geom)
+            size = L.NODE_NF * (part.geom.ny + 1)
+            # the receiver's left ghost first, then its right ghost (both sides agree)
+            for q, col in ((right, n), (left, 1)):
+                if q is not None and q != world.rank:
+                    send.setdefault(q, []).append((p, col, size))
+            for q, col in ((left, 0), (right, n + 1)):
+                if q is not None and q != world.rank:
+                    recv.setdefault(q, []).append((p, col, size))
+        ranks = sorted(set(send) | set(recv))
+        self._halo_items = []
+        sends, recvs = [], []
 
-    # -- one step ---------------------------------------------------------------------------
-    def initial_dt(self):
-        """Global stable step of the reference configuration, s (before the Courant factor)."""
-        local = min([stable_dt_kernel(p.zones, self.mats, p.geom.h) for p in self.parts] + [np.inf])
-        return float(self.world.min_array([local])[0])
+        def table(entries):
+            rows, o = [], 0
+            for p, col, size in entries:
+                rows.append((p, col, o))
+                o += size
+            return np.array(rows, dtype=np.int64).reshape(-1, 3), np.empty(o)
 
-    def advance_nodes(self, t, dt_v, dt_x):
-        """Boundary values, node velocities and displacements; returns (KE_local, W_local)."""
-        ke = 0.0
-        work = 0.0
-        for p, (part, bc) in enumerate(zip(self.parts, self.bcs)):
-            if part.n_owned == 0:
+        for q in ranks:
+            s_items, s_buf = table(send.get(q, []))
+            r_items, r_buf = table(recv.get(q, []))
+            self._halo_items.append((s_items, s_buf, r_items, r_buf))
+            if len(s_items):
+                sends.append((q, tags.GRID_HALO, s_buf))
+            if len(r_items):
+                recvs.append((q, tags.GRID_HALO, r_buf))
+        self._halo = world.persistent(sends, recvs) if ranks else None
+
+    def exchange_halos(self):
+        """Fill ghost node columns from their owners (collective among neighbours)."""
+        from hpc_mca.engine.stages import halo_self
+        a = self.arrays
+        halo_self(a.bundle())
+        if self._halo is None:
+            return
+        for s_items, s_buf, _, _ in self._halo_items:
+            _pack_halo(a.nodes, a.ptab, a.off, s_items, s_buf)
+        self._halo.run()
+        for _, _, r_items, r_buf in self._halo_items:
+            _unpack_halo(r_buf, a.ptab, a.off, r_items, a.nodes)
+
+    def exchange_ghost_zones(self):
+        """Ghost zone column (local 0) from the left neighbour (after a hand-over)."""
+        sends, recvs = [], []
+        for p, part in enumerate(self.parts):
+            n = part.n_owned
+            if n == 0:
                 continue
-            bc.apply(t, t + 0.5 * dt_x)
-            cpl = self.coupled_nodes(p) if self.coupled_nodes is not None else None
-            if cpl is not None:
-                # the MCA force on interface nodes is internal to the body: add it to the
-                # node forces but keep its work out of the external work
-                li, row = cpl
-                v_old = np.empty((li.shape[0], 2))
-                load_interface_nodes_kernel(li, row, part.fext, part.fcpl, part.fcpl_ext,
-                                            part.nodes, not bc.has_tractions, v_old)
-            k, w = node_update_kernel(part.nodes, part.zones, part.fext, part.bc_flag,
-                                      part.bc_val, 1, 1 + part.n_owned, dt_v, dt_x)
-            if cpl is not None:
-                w -= unload_interface_nodes_kernel(li, row, part.fext, part.fcpl,
-                                                   part.fcpl_ext, part.nodes, v_old, dt_v)
-            ke += k
-            work += w
-        return ke, work
-
-    def advance_zones(self, dt):
-        """Stress update of all local zones; returns (local stable step, error tuple)."""
-        dt_min = np.inf
-        self.err[:] = 0
-        bad = None
+            left, right = self.decomp.column_neighbours(part.geom)
+            if right is not None:
+                sends.append((right, tags.GRID_HALO_ZONES + p,
+                              np.ascontiguousarray(part.zones[:, n])))
+            if left is not None:
+                buf = np.empty_like(part.zones[:, 0])
+                recvs.append((left, tags.GRID_HALO_ZONES + p, buf))
+        self.world.exchange(sends, recvs)
+        bufs = iter(recvs)
         for p, part in enumerate(self.parts):
             if part.n_owned == 0:
                 continue
-            d = zone_update_kernel(part.nodes, part.zones, self.mats, part.geom.h, dt,
-                                   self.cq, self.cl, self.kappa, self.err)
-            if d < dt_min:
-                self.dt_min_zone = (p, int(self.err[3]), int(self.err[4]))
-            dt_min = min(dt_min, d)
-            if self.err[0] != L.ERR_NONE and bad is None:
-                bad = (p, int(self.err[0]), int(self.err[1]), int(self.err[2]))
-                self.err[:3] = 0
-        return dt_min, bad
+            left, _ = self.decomp.column_neighbours(part.geom)
+            if left is not None:
+                part.zones[:, 0] = next(bufs)[2]
+
+    # -- step sizes and diagnostics -----------------------------------------------------------
+    def initial_dt(self):
+        """Global stable step of the reference configuration, s (before the Courant factor)."""
+        local = min([stable_dt_kernel(p.zones, self.mats, p.geom.h) for p in self.parts]
+                    + [np.inf])
+        return float(self.world.min_array([local])[0])
 
     def describe_zone(self, p, k_local, j):
         part = self.parts[p]
@@ -179,79 +230,166 @@ class GridSolver:
         y = g.y0 + (j + 0.5) * g.h
         return f"grid part {p} zone (i={col}, j={j}) at x={x:.4g} m, y={y:.4g} m"
 
-    def internal_energy(self):
-        return sum(zone_energy_kernel(p.zones, 1, 1 + p.n_owned) for p in self.parts)
+    def zone_count(self):
+        return int(sum((g.zone_material >= 0).sum() for g in self.geoms))
 
     # -- ownership follows position -------------------------------------------------------
     def follow_positions(self):
-        """Hand columns whose centre left this rank's strip to the neighbouring rank.
+        """Hand columns carried well into a neighbour's strip to that neighbour (collective).
 
-        Only periodic parts translate far enough to need it (a sliding block). Columns
-        move only to the owners of the adjacent columns, so communication stays
-        neighbour-only however far the block slides; a column that moved past the
-        neighbour's strip between two calls is an error (call more often).
+        Only periodic parts translate far enough to need it (a sliding block). A column moves
+        when its centre lies more than HANDOVER_HYSTERESIS zones inside the neighbour's
+        strip, to the owner of the adjacent column only, so communication stays
+        neighbour-only however far the block slides. Returns whether any column moved.
         """
-        world = self.world
-        moved_any = False
+        import time as _time
+        world, d = self.world, self.decomp
+        if world.size == 1 or not any(g.periodic for g in self.geoms):
+            return False
+        t0 = _time.perf_counter()
+        me = world.rank
+        counts_local = []
         for p, part in enumerate(self.parts):
             g = part.geom
-            if not g.periodic or world.size == 1:
-                continue
             n = part.n_owned
-            left, right = self.neigh[p]
-            own = part.nodes[1:n + 1]
-            cols = part.start + np.arange(n)
-            centre = g.node_x(cols) + own[:, :, L.N_DX].mean(axis=1)
-            target = owner_of(centre, self.strip, g.length_x)
-            me = world.rank
-            n_left = 0
-            while n_left < n - 1 and target[n_left] == left and target[n_left] != me:
-                n_left += 1
-            n_right = 0
-            while n_right < n - 1 - n_left and target[n - 1 - n_right] == right \
-                    and target[n - 1 - n_right] != me:
-                n_right += 1
-            counts = world.allgather((n_left, n_right))
-            if all(a == 0 and b == 0 for a, b in counts):
-                continue
-            moved_any = True
+            n_left = n_right = 0
+            if g.periodic and n > 1:
+                left, right = d.column_neighbours(g)
+                margin = HANDOVER_HYSTERESIS * g.h
+                cols = part.start + np.arange(n)
+                centre = g.node_x(cols) + part.nodes[L.N_DX, 1:n + 1].mean(axis=1)
+                beyond_l = d.distance_to_strip(centre, me) > margin
+                owner = d.owner_of(centre)
+                while n_left < n - 1 and beyond_l[n_left] and owner[n_left] == left:
+                    n_left += 1
+                while n_right < n - 1 - n_left and beyond_l[n - 1 - n_right] and \
+                        owner[n - 1 - n_right] == right:
+                    n_right += 1
+            counts_local.append((n_left, n_right))
+        counts = world.allgather(counts_local)
+        if all(a == 0 and b == 0 for c in counts for a, b in c):
+            return False
+        old = self.arrays
+        old_ranges = [list(r) for r in d.ranges]
+        received = []
+        for p, part in enumerate(old.parts):
+            g = part.geom
+            n = part.n_owned
+            n_left, n_right = counts[me][p]
             new_ranges = []
-            for r, (a, b) in enumerate(self.ranges[p]):
-                lr = (r - 1) % world.size
-                rr = (r + 1) % world.size
-                na = a + counts[r][0] - counts[lr][1]
-                nb = b - counts[r][1] + counts[rr][0]
+            for r, (a, b) in enumerate(old_ranges[p]):
+                lr, rr = (r - 1) % world.size, (r + 1) % world.size
+                na = a + counts[r][p][0] - counts[lr][p][1]
+                nb = b - counts[r][p][1] + counts[rr][p][0]
                 shift = (na // g.n_node_cols) * g.n_node_cols
                 new_ranges.append((na - shift, nb - shift))
+            left, right = d.column_neighbours(g) if n else (None, None)
+            from_right = counts[(me + 1) % world.size][p][0]
+            from_left = counts[(me - 1) % world.size][p][1]
+            out_l = (np.ascontiguousarray(part.nodes[:, 1:1 + n_left]),
+                     np.ascontiguousarray(part.zones[:, 1:1 + n_left]))
+            out_r = (np.ascontiguousarray(part.nodes[:, n + 1 - n_right:n + 1]),
+                     np.ascontiguousarray(part.zones[:, n + 1 - n_right:n + 1]))
+            in_l = (np.empty((L.NODE_NF, from_left, g.ny + 1)),
+                    np.empty((L.ZONE_NW, from_left, g.ny)))
+            in_r = (np.empty((L.NODE_NF, from_right, g.ny + 1)),
+                    np.empty((L.ZONE_NW, from_right, g.ny)))
+            base = tags.GRID_HANDOVER + 4 * p
             sends, recvs = [], []
-            out_l = part.take_columns(1, n_left)
-            out_r = part.take_columns(n + 1 - n_right, n_right)
-            lr_count = counts[(me + 1) % world.size][0]   # from right neighbour's left end
-            rl_count = counts[(me - 1) % world.size][1]   # from left neighbour's right end
-            shape_n = part.nodes.shape[1:]
-            shape_z = part.zones.shape[1:]
-            in_l = (np.empty((rl_count,) + shape_n), np.empty((rl_count,) + shape_z))
-            in_r = (np.empty((lr_count,) + shape_n), np.empty((lr_count,) + shape_z))
-            base = 100 + 4 * p
             if n_left:
                 sends += [(left, base + 0, out_l[0]), (left, base + 1, out_l[1])]
             if n_right:
                 sends += [(right, base + 2, out_r[0]), (right, base + 3, out_r[1])]
-            if rl_count:
-                recvs += [(left, base + 2, in_l[0]), (left, base + 3, in_l[1])]
-            if lr_count:
-                recvs += [(right, base + 0, in_r[0]), (right, base + 1, in_r[1])]
+            if from_left:
+                recvs += [((me - 1) % world.size, base + 2, in_l[0]),
+                          ((me - 1) % world.size, base + 3, in_l[1])]
+            if from_right:
+                recvs += [((me + 1) % world.size, base + 0, in_r[0]),
+                          ((me + 1) % world.size, base + 1, in_r[1])]
             world.exchange(sends, recvs)
             self.columns_moved += n_left + n_right
             keep = slice(1 + n_left, n + 1 - n_right)
-            na, nb = new_ranges[me]
-            new = GridPart(g, na, nb, self.mats)
-            new.nodes[1:nb - na + 1] = np.concatenate([in_l[0], part.nodes[keep], in_r[0]])
-            new.zones[1:nb - na + 1] = np.concatenate([in_l[1], part.zones[keep], in_r[1]])
-            self.parts[p] = new
-            self.ranges[p] = new_ranges
-        if moved_any:
-            # node masses travel with their columns (they include coupled-automata mass)
-            self._rebuild_boundaries()
-            self.exchange_halos(with_zones=True)
-        return moved_any
+            received.append((np.concatenate([in_l[0], part.nodes[:, keep], in_r[0]], axis=1),
+                             np.concatenate([in_l[1], part.zones[:, keep], in_r[1]], axis=1)))
+            d.set_ranges(p, new_ranges)
+        self._allocate()
+        for part, (nodes, zones) in zip(self.parts, received):
+            n = part.n_owned
+            part.nodes[:, 1:n + 1] = nodes
+            part.zones[:, 1:n + 1] = zones
+        # node masses travel with their columns (they include coupled-automata mass), so
+        # they are not recomputed here: only the boundary tables and the exchange plans
+        self.bc = boundary_tables(self.parts, self.boundaries, self.bounds, self.histories)
+        self._plan_halo()
+        self.version += 1
+        self.exchange_halos()
+        self.exchange_ghost_zones()
+        self.handovers += 1
+        self.handover_seconds += _time.perf_counter() - t0
+        return True
+
+    # -- state protocol ---------------------------------------------------------------------
+    def state_attrs(self):
+        return {}
+
+    def datasets(self):
+        """Dict name -> Distributed of this rank's owned grid columns (global order):
+        ``grid/p<p>/nodes`` (n_node_cols, ny+1, NODE_NF), ``grid/p<p>/zones`` (nxz, ny,
+        ZONE_NF), ``grid/p<p>/centre`` (n_node_cols,) present column centre x, m."""
+        from hpc_mca.io.checkpoint import Distributed
+
+        out = {}
+        for p, part in enumerate(self.parts):
+            g = part.geom
+            n = part.n_owned
+            rows = (part.start + np.arange(n)) % g.n_node_cols
+            nodes = part.owned_nodes_cf()
+            zones = part.owned_zones_cf()
+            exists = rows < g.nxz
+            centre = g.node_x(part.start + np.arange(n)) + nodes[:, :, L.N_DX].mean(axis=1)
+            out[f"grid/p{p}/nodes"] = Distributed((g.n_node_cols,) + nodes.shape[1:],
+                                                  rows.astype(np.int64), nodes)
+            out[f"grid/p{p}/zones"] = Distributed((g.nxz,) + zones.shape[1:],
+                                                  rows[exists].astype(np.int64),
+                                                  np.ascontiguousarray(zones[exists]))
+            out[f"grid/p{p}/centre"] = Distributed((g.n_node_cols,), rows.astype(np.int64),
+                                                   np.ascontiguousarray(centre))
+        return out
+
+    def restore(self, read):
+        """Rebuild this rank's parts from a checkpoint (collective). ``read(select)`` reads
+        datasets with the given row selections. Ownership follows the checkpointed column
+        centres, so any rank count works; ghost columns are read directly (they equal the
+        owners' copies bit for bit)."""
+        names = {f"grid/p{p}/centre": None for p in range(len(self.geoms))}
+        _, centres = read(names)
+        select, masks = {}, {}
+        me = self.world.rank
+        for p, g in enumerate(self.geoms):
+            self.decomp.set_ranges(p, self.decomp.column_ranges(g, centres[f"grid/p{p}/centre"]))
+            start, stop = self.decomp.ranges[p][me]
+            cols = np.arange(start - 1, stop + 1)
+            exists = np.array([g.column_exists(c) for c in cols], dtype=bool)
+            select[f"grid/p{p}/nodes"] = np.array([g.wrap(c) for c in cols[exists]],
+                                                  dtype=np.int64)
+            zcols = cols[:-1]
+            zexists = np.array([g.zone_exists(c) for c in zcols], dtype=bool)
+            select[f"grid/p{p}/zones"] = np.array([g.wrap(c) % max(g.nxz, 1)
+                                                   for c in zcols[zexists]], dtype=np.int64)
+            masks[p] = (exists, zexists)
+        _, data = read(select)
+        self._allocate()
+        for p, part in enumerate(self.parts):
+            exists, zexists = masks[p]
+            part.nodes[:, exists] = np.moveaxis(data[f"grid/p{p}/nodes"], -1, 0)
+            part.zones[:L.ZONE_NF, zexists] = np.moveaxis(data[f"grid/p{p}/zones"], -1, 0)
+        # masses and corner forces are state (read above): only the tables are rebuilt
+        self.bc = boundary_tables(self.parts, self.boundaries, self.bounds, self.histories)
+        self._plan_halo()
+        self.version += 1
+
+    def owned_state(self):
+        """[(start, owned nodes (n, ny+1, NODE_NF), owned zones (n, ny, ZONE_NF))] per part,
+        column-first (for gathered dumps and snapshots)."""
+        return [(part.start, part.owned_nodes_cf(), part.owned_zones_cf())
+                for part in self.parts]

@@ -96,74 +96,55 @@ def boundary_table(job, a):
     return vel, trac
 
 
-def _value(hist, t):
-    return hist(t) if callable(hist) else float(hist)
-
-
 class MCABoundaries:
-    """The boundary table mapped to this rank's owned automata."""
+    """The boundary table mapped to this rank's owned automata, as the MBC kernel bundle
+    (engine.stages: mca_boundary_forces / mca_boundary_velocities).
 
-    def __init__(self, vel, trac):
-        self.vel_table = vel
-        self.trac_table = trac
-        self.vel = []
-        self.trac = []
-        self.prescribed = np.zeros((0, 2), dtype=np.int8)
+    vel, trac : the global tables of :func:`boundary_table` (by gid); histories : the run's
+    HistoryTable (each history is registered there once)."""
+
+    def __init__(self, vel, trac, histories):
+        self.vel_table = [(np.asarray(g, dtype=np.int64), comp, histories.register(h))
+                          for g, comp, h in vel]
+        self.trac_table = [(np.asarray(g, dtype=np.int64), comp, histories.register(h),
+                            np.asarray(length, dtype=np.float64))
+                           for g, comp, h, length in trac]
+        self.map_local(np.zeros(0, dtype=np.int64))
 
     def map_local(self, gids_owned):
         """Local indices (owned automata are 0..n-1 in ``gids_owned`` order)."""
-        pos = {int(g): k for k, g in enumerate(gids_owned.tolist())}
+        gids_owned = np.asarray(gids_owned, dtype=np.int64)
+        order = np.argsort(gids_owned, kind="stable")
+        sg = gids_owned[order]
 
         def local(gids):
-            idx = [pos.get(int(g), -1) for g in gids.tolist()]
-            keep = np.array([i >= 0 for i in idx], dtype=bool)
-            return np.array([i for i in idx if i >= 0], dtype=np.int64), keep
+            pos = np.minimum(np.searchsorted(sg, gids), max(len(sg) - 1, 0))
+            keep = (sg[pos] == gids) if len(sg) else np.zeros(len(gids), dtype=bool)
+            return order[pos[keep]].astype(np.int64), keep
 
-        self.vel = []
+        v_idx, v_comp, v_hist = [], [], []
+        for gids, comp, hid in self.vel_table:
+            idx, _ = local(gids)
+            v_idx.append(idx)
+            v_comp.append(np.full(len(idx), comp, dtype=np.int64))
+            v_hist.append(np.full(len(idx), hid, dtype=np.int64))
+        t_idx, t_comp, t_hist, t_len = [], [], [], []
+        for gids, comp, hid, length in self.trac_table:
+            idx, keep = local(gids)
+            t_idx.append(idx)
+            t_comp.append(np.full(len(idx), comp, dtype=np.int64))
+            t_hist.append(np.full(len(idx), hid, dtype=np.int64))
+            t_len.append(length[keep])
+
+        def cat(chunks, dtype):
+            return np.concatenate(chunks).astype(dtype) if chunks else np.zeros(0, dtype)
+
+        vel_idx, vel_comp = cat(v_idx, np.int64), cat(v_comp, np.int64)
         # (n, 2) int8: 1 where a velocity component of an owned automaton is prescribed
         self.prescribed = np.zeros((len(gids_owned), 2), dtype=np.int8)
-        for gids, comp, hist in self.vel_table:
-            idx, _ = local(gids)
-            self.vel.append((idx, comp, hist))
-            self.prescribed[idx, comp] = 1
-        self.trac = []
-        for gids, comp, hist, length in self.trac_table:
-            idx, keep = local(gids)
-            self.trac.append((idx, comp, hist, length[keep]))
-
-    def apply_forces(self, a, t):
-        """External forces at t^n (before the step); remembers v^{n-1/2} for the work."""
-        self._v_old = [(a["vx"][idx].copy(), a["vy"][idx].copy()) for idx, *_ in self.vel]
-        if not self.trac:
-            return
-        a["fx_ext"][:] = 0.0
-        a["fy_ext"][:] = 0.0
-        self._trac_v = []
-        for idx, comp, hist, length in self.trac:
-            key = "fx_ext" if comp == 0 else "fy_ext"
-            force = _value(hist, t) * length
-            a[key][idx] += force
-            # the work on coupled automata is counted by their grid nodes
-            free = (a["coupled"][idx] == 0).astype(float)
-            self._trac_v.append((a["vx" if comp == 0 else "vy"][idx].copy(), force * free))
-
-    def apply_velocities(self, a, t_half, dt):
-        """Prescribed velocities at t^{n+1/2} (after the leapfrog update).
-
-        Returns the work of the tractions and of the boundary reactions over the step,
-        J/m (same bookkeeping as the grid nodes)."""
-        work = 0.0
-        if self.trac:
-            for (idx, comp, _, _), (v_old, force) in zip(self.trac, self._trac_v):
-                v_new = a["vx" if comp == 0 else "vy"][idx]
-                work += float(np.sum(force * 0.5 * (v_old + v_new))) * dt
-        for (idx, comp, hist), (vx_old, vy_old) in zip(self.vel, self._v_old):
-            if len(idx) == 0:
-                continue
-            v = _value(hist, t_half)
-            kv, kx = ("vx", "x") if comp == 0 else ("vy", "y")
-            v_old = vx_old if comp == 0 else vy_old
-            work += float(np.sum(a["mass"][idx] * (v - a[kv][idx]) * 0.5 * (v_old + v)))
-            a[kx][idx] += dt * (v - a[kv][idx])
-            a[kv][idx] = v
-        return work
+        self.prescribed[vel_idx, vel_comp] = 1
+        trac_idx = cat(t_idx, np.int64)
+        self.bundle = (vel_idx, vel_comp, cat(v_hist, np.int64), trac_idx,
+                       cat(t_comp, np.int64), cat(t_hist, np.int64), cat(t_len, np.float64),
+                       self.prescribed, np.zeros(len(vel_idx)), np.zeros(len(trac_idx)),
+                       np.zeros(len(trac_idx)))

@@ -1,10 +1,12 @@
 """MCA on MPI strips: owned automata, ghosts, migration and the per-stage exchanges.
 
 Each rank holds an :class:`~hpc_mca.mca.system.MCASystem` whose first ``n_owned`` automata
-are those whose centre lies in its strip (wrapped along a periodic x) and whose others are
-*ghosts*: copies of the neighbours' automata within ``ghost_width`` of the strip. Pairs are
-held when at least one member is owned; a pair across a strip edge is held by both ranks
-and computed redundantly, bitwise identically, because every stage gets the same inputs:
+are those it owns (the strip holding their centre; a coupled automaton: the owner of its
+interface column, :class:`~hpc_mca.parallel.decomposition.Decomposition`) and whose others
+are *ghosts*: copies of the neighbours' automata within ``ghost_width`` of the strip, stored
+after the owned ones in neighbour order. Pairs are held when at least one member is owned; a
+pair across a strip edge is held by both ranks and computed redundantly, bitwise
+identically, because every stage gets the same inputs:
 
 =====================  =======================================================
 before stage           ghost fields exchanged (README.md of this package)
@@ -12,32 +14,41 @@ before stage           ghost fields exchanged (README.md of this package)
 (a) kinematics         x, y, vx, vy, omega, theta
 (c) pair update        dsm, wsum
 (d') ghost return      sxx, syy, sxy, szz, smean, sint, rsm, rM
+grid coupling          fx, fy
 =====================  =======================================================
 
-Per-automaton sums run over each automaton's pairs in partner-gid order, so the result
-does not depend on the decomposition. When the largest displacement since the last
-neighbour build exceeds skin/2 (a global decision, taken by the caller from
-:meth:`max_displacement2`), :meth:`redistribute` migrates automata that left the strip
-(with their pairs), rebuilds the ghost layer and the neighbour lists. The one pair owner
-(checkpoints, energies) is the rank that owns the pair's smaller-gid member.
+Each exchange is a fixed set of persistent messages, one per neighbour, packed and unpacked
+by compiled loops; they are rebuilt when the local arrays change. Per-automaton sums run
+over each automaton's pairs in partner-gid order, so the result does not depend on the
+decomposition. When the largest displacement since the last neighbour build exceeds skin/2
+(a global decision, taken by the caller), :meth:`redistribute` migrates automata that left
+the strip (with their pairs), rebuilds the ghost layer and the neighbour lists. The one pair
+owner (checkpoints, energies) is the rank that owns the pair's smaller-gid member.
 
 Communication goes through the ``world`` object (:mod:`hpc_mca.parallel.comm`); this
 module never calls MPI itself.
 """
 import numpy as np
+from numba import njit
 
 from hpc_mca.mca import kernels as K
-from hpc_mca.mca.damping import apply_pair_damping, has_damping
+from hpc_mca.mca.damping import has_damping
 from hpc_mca.mca.fields import AUTOMATON_FIELDS, PAIR_FIELDS, field_names
 from hpc_mca.mca.system import MCAError, MCASystem
-from hpc_mca.parallel.decomposition import owner_of
+from hpc_mca.parallel import tags
 
 STATE_A = field_names(AUTOMATON_FIELDS) + ("xb", "yb")
 STATE_P = field_names(PAIR_FIELDS)
 GHOST_KINEMATICS = ("x", "y", "vx", "vy", "omega", "theta")
 GHOST_MEAN_STRESS = ("dsm", "wsum")
 GHOST_STRESS = ("sxx", "syy", "sxy", "szz", "smean", "sint", "rsm", "rM")
-TAG_MIGRATE, TAG_GHOST, TAG_STAGE = 300, 400, 500
+GHOST_FORCES = ("fx", "fy")
+GHOST_VELOCITIES = ("vx", "vy")
+STAGE_EXCHANGES = {"kinematics": (GHOST_KINEMATICS, tags.MCA_KINEMATICS),
+                   "mean_stress": (GHOST_MEAN_STRESS, tags.MCA_MEAN_STRESS),
+                   "stress": (GHOST_STRESS, tags.MCA_STRESS),
+                   "forces": (GHOST_FORCES, tags.MCA_FORCES),
+                   "velocities": (GHOST_VELOCITIES, tags.MCA_VELOCITIES)}
 
 
 def _pack(arrays, names, idx):
@@ -48,8 +59,56 @@ def _pack(arrays, names, idx):
     return buf
 
 
+@njit(cache=True)
+def pack_fields(fields, idx, buf):
+    """buf (m, n_fields) <- fields[c][idx] (fields: a tuple of float64 arrays)."""
+    for c in range(len(fields)):
+        f = fields[c]
+        for k in range(idx.shape[0]):
+            buf[k, c] = f[idx[k]]
+
+
+@njit(cache=True)
+def unpack_fields(buf, fields, first):
+    """fields[c][first + k] <- buf[k, c] (the ghosts, stored contiguously)."""
+    for c in range(len(fields)):
+        f = fields[c]
+        for k in range(buf.shape[0]):
+            f[first + k] = buf[k, c]
+
+
 def _pair_key(p):
     return p["gid_i"].astype(np.int64), p["gid_j"].astype(np.int64)
+
+
+class _StageExchange:
+    """One per-step exchange of ghost fields: persistent messages over fixed buffers."""
+
+    def __init__(self, mca, names, tag):
+        a = mca.sys.a
+        self.fields = tuple(a[k] for k in names)
+        idx = [mca.send_idx[q] for q in mca.neighbours]
+        self.idx = np.concatenate(idx).astype(np.int64) if idx else np.zeros(0, np.int64)
+        nf = len(names)
+        self.sendbuf = np.empty((len(self.idx), nf))
+        n_ghost = a["gid"].shape[0] - mca.n_owned
+        self.recvbuf = np.empty((n_ghost, nf))
+        self.first = mca.n_owned
+        sends, recvs = [], []
+        o = 0
+        for q in mca.neighbours:
+            m = len(mca.send_idx[q])
+            sends.append((q, tag, self.sendbuf[o:o + m]))
+            o += m
+        for q in mca.neighbours:
+            sl = mca.recv_slices[q]
+            recvs.append((q, tag, self.recvbuf[sl.start - mca.n_owned:sl.stop - mca.n_owned]))
+        self.plan = mca.world.persistent(sends, recvs)
+
+    def run(self):
+        pack_fields(self.fields, self.idx, self.sendbuf)
+        self.plan.run()
+        unpack_fields(self.recvbuf, self.fields, self.first)
 
 
 class DistributedMCA:
@@ -59,24 +118,19 @@ class DistributedMCA:
     ----------
     global_system : MCASystem with every automaton of the job (built identically on every
         rank, contacts off); only the strip's automata and their pairs are kept.
-    world : communicator wrapper.
-    strip : (nranks + 1,) strip edges along x, m.
-    periodic_length : Lx for periodic x, else None.
+    world : communicator wrapper; decomp : the run's Decomposition.
     skin, contacts : neighbour-list settings of the local systems.
+    boundaries : :class:`~hpc_mca.mca.boundary.MCABoundaries` of the job.
+    min_ghost_width : the ghost layer is at least this wide (m): with a grid coupling, every
+        automaton attached to an owned interface node (up to one grid cell away) must be here.
     """
 
-    def __init__(self, global_system, world, strip, periodic_length, skin, contacts,
-                 boundaries=None, min_ghost_width=0.0, coupled_owner=None):
+    def __init__(self, global_system, world, decomp, skin, contacts, boundaries,
+                 min_ghost_width=0.0):
         self.world = world
-        # gid array -> owning rank of each coupled automaton (-1 where not coupled): a
-        # coupled automaton lives on the rank that owns its interface column, wherever the
-        # shear of the grid has carried the node (engine.simulation builds it)
-        self.coupled_owner = coupled_owner
-        self.absorbers = None          # damping layers (engine.absorbers), set by the engine
-        self.band = None               # interface damping band (coupling.band), likewise
+        self.decomp = decomp
         self._damped = has_damping(global_system.mt)
-        self.strip = np.asarray(strip, dtype=float)
-        self.period = periodic_length
+        self.period = decomp.period
         self.mt = global_system.mt
         self.box = global_system.box
         self.skin = skin
@@ -85,15 +139,12 @@ class DistributedMCA:
         self.d_max = float(a["d"].max()) if a["d"].size else 0.0
         # a linked pair may stretch a little beyond d before it breaks; the ghost layer
         # must hold every partner of every owned automaton, and every contact candidate
-        # with a grid coupling, every automaton attached to an owned interface node (up
-        # to one grid cell away) must be here too
         self.ghost_width = max(1.5 * self.d_max, min_ghost_width) + skin
-        widths = np.diff(self.strip)
-        if world.size > 1 and widths.min() < self.ghost_width:
-            raise MCAError(f"strips of {widths.min():.4g} m are narrower than the MCA ghost "
-                           f"layer ({self.ghost_width:.4g} m): use fewer ranks")
-        self.neighbours = self._neighbour_ranks()
-        owner = self._owner(a["x"], a["gid"])
+        if world.size > 1 and decomp.narrowest_strip() < self.ghost_width:
+            raise MCAError(f"strips of {decomp.narrowest_strip():.4g} m are narrower than the "
+                           f"MCA ghost layer ({self.ghost_width:.4g} m): use fewer ranks")
+        self.neighbours = decomp.neighbours()
+        owner = decomp.automaton_owner(a["x"], a["gid"])
         mine = np.flatnonzero(owner == world.rank)
         aa = {k: a[k][mine] for k in a}
         p = global_system.p
@@ -102,46 +153,14 @@ class DistributedMCA:
         self.nstep = 0
         self.version = 0
         self.error = None
-        self.work = 0.0            # boundary work of the last step, J/m
         # links broken / welded since the start of the run, counted once over all ranks
-        # (engine.simulation sums them; a checkpoint carries the totals on rank 0)
+        # (the engine sums them; a checkpoint carries the totals on rank 0)
         self._events = np.zeros(2, dtype=np.int64)
         # whether any link can break or weld at all (else the stage changes no state)
         self._links_change = bool(np.any(self.mt.fcrit != 0) or np.any(self.mt.bondable != 0))
-        from hpc_mca.mca.boundary import MCABoundaries
-        self.bc = MCABoundaries(*(boundaries or ([], [])))
+        self.bc = boundaries
+        self._exchanges = {}
         self._rebuild_local(aa, pp)
-
-    # -- geometry of the decomposition ----------------------------------------------------
-    def _owner(self, x, gid):
-        """Owning rank of automata at x (m) with ids gid: the strip holding the centre, or
-        for a coupled automaton the owner of its interface column."""
-        owner = owner_of(x, self.strip, self.period)
-        if self.coupled_owner is not None:
-            col = self.coupled_owner(gid)
-            owner = np.where(col >= 0, col, owner)
-        return owner
-
-    def _neighbour_ranks(self):
-        r, n = self.world.rank, self.world.size
-        if n == 1:
-            return []
-        cand = [r - 1, r + 1]
-        if self.period is not None:
-            cand = [c % n for c in cand]
-        return sorted({c for c in cand if 0 <= c < n and c != r})
-
-    def _distance_to_strip(self, x, q):
-        """Distance along x from positions to rank q's strip (periodic aware), m."""
-        lo, hi = self.strip[q], self.strip[q + 1]
-        if self.period is None:
-            return np.maximum(np.maximum(lo - x, x - hi), 0.0)
-        L = self.period
-        xw = self.strip[0] + np.mod(x - self.strip[0], L)
-        d = np.maximum(np.maximum(lo - xw, xw - hi), 0.0)
-        d = np.minimum(d, np.maximum(np.maximum(lo - (xw - L), (xw - L) - hi), 0.0))
-        d = np.minimum(d, np.maximum(np.maximum(lo - (xw + L), (xw + L) - hi), 0.0))
-        return d
 
     # -- (re)building the local system -------------------------------------------------------
     def _rebuild_local(self, owned, pairs):
@@ -152,15 +171,15 @@ class DistributedMCA:
         width = self._ghost_width_now(owned["x"])
         sends, send_idx = [], {}
         for q in self.neighbours:
-            idx = np.flatnonzero(self._distance_to_strip(owned["x"], q) < width)
+            idx = np.flatnonzero(self.decomp.distance_to_strip(owned["x"], q) < width)
             send_idx[q] = idx
         counts = self.world.exchange_objects({q: len(send_idx[q]) for q in self.neighbours},
                                              self.neighbours)
         recvs = {}
         for q in self.neighbours:
-            sends.append((q, TAG_GHOST, _pack(owned, STATE_A, send_idx[q])))
+            sends.append((q, tags.MCA_GHOST, _pack(owned, STATE_A, send_idx[q])))
             recvs[q] = np.empty((counts[q], len(STATE_A)))
-        self.world.exchange(sends, [(q, TAG_GHOST, recvs[q]) for q in self.neighbours])
+        self.world.exchange(sends, [(q, tags.MCA_GHOST, recvs[q]) for q in self.neighbours])
         ghost_cols = {}
         for c, k in enumerate(STATE_A):
             parts = [recvs[q][:, c] for q in self.neighbours]
@@ -192,14 +211,17 @@ class DistributedMCA:
             raise MCAError(f"pair ({gi[bad]}, {gj[bad]}) reaches beyond the ghost layer of rank "
                            f"{self.world.rank} ({width:.4g} m): a linked pair was "
                            "stretched far beyond the automaton size")
-        nstep = self.nstep
         sysm = MCASystem.from_state(self.mt, a, pairs, self.box, skin=self.skin,
-                                    contacts=self.contacts, nstep=nstep)
+                                    contacts=self.contacts, nstep=self.nstep)
         self.sys = sysm
-        self.version += 1
         self._drop_ghost_pairs()
         self._index = None
         self.bc.map_local(sysm.a["gid"][:n_own])
+        self._bundles = None
+        for plan in self._exchanges.values():
+            plan.plan.free()
+        self._exchanges = {}
+        self.version += 1
 
     def _ghost_width_now(self, x_owned):
         """Ghost layer width for this build, m (collective): the base width plus the
@@ -208,13 +230,13 @@ class DistributedMCA:
         strip edge); the partners of such an automaton must still be ghosts here."""
         if self.world.size == 1:
             return self.ghost_width
-        out = self._distance_to_strip(x_owned, self.world.rank)
+        out = self.decomp.distance_to_strip(x_owned, self.world.rank)
         offset = -float(self.world.min_array([-float(out.max(initial=0.0))])[0])
         width = self.ghost_width + offset
-        if np.diff(self.strip).min() < width:
+        if self.decomp.narrowest_strip() < width:
             raise MCAError(f"the interface row has sheared {offset:.4g} m past a strip edge: "
                            f"the MCA ghost layer ({width:.4g} m) is wider than the narrowest "
-                           f"strip ({np.diff(self.strip).min():.4g} m); use fewer ranks")
+                           f"strip ({self.decomp.narrowest_strip():.4g} m); use fewer ranks")
         return width
 
     def _drop_ghost_pairs(self):
@@ -225,65 +247,37 @@ class DistributedMCA:
             s.p = {k: v[keep] for k, v in s.p.items()}
             s.build_adjacency()
 
-    # -- per-stage ghost exchange -----------------------------------------------------------
-    def _exchange(self, names, tag):
+    # -- kernel arguments and exchanges --------------------------------------------------------
+    @property
+    def has_ghosts(self):
+        return self.sys.n > self.n_owned
+
+    def bundle(self):
+        """(A, P, C, M, B) of the present local arrays (mca.kernels stage groups)."""
+        if self._bundles is None:
+            s = self.sys
+            self._bundles = (tuple(s.a[k] for k in K.DRIVER_A),
+                             tuple(s.p[k] for k in K.DRIVER_P),
+                             (s.row_ptr, s.col_pair, s.col_side),
+                             tuple(getattr(s.mt, k) for k in K.DRIVER_M),
+                             (s.box.arr, s.box.px, s.box.py))
+        return self._bundles
+
+    def extras(self, advance_coupled=False):
+        """MX = (damp, n_owned, links_change, advance_coupled, damped, events)."""
+        return (self.mt.damp, self.n_owned, self._links_change, int(advance_coupled),
+                self._damped, self._events)
+
+    def exchange(self, what):
+        """Run the per-step exchange ``what`` (a key of STAGE_EXCHANGES), if there are
+        neighbours (collective among them)."""
         if not self.neighbours:
             return
-        a = self.sys.a
-        sends, recvs = [], []
-        for q in self.neighbours:
-            sends.append((q, tag, _pack(a, names, self.send_idx[q])))
-            sl = self.recv_slices[q]
-            recvs.append((q, tag, np.empty((sl.stop - sl.start, len(names)))))
-        self.world.exchange(sends, recvs)
-        for (q, _, buf) in recvs:
-            sl = self.recv_slices[q]
-            for c, k in enumerate(names):
-                a[k][sl] = buf[:, c]
-
-    # -- one step ---------------------------------------------------------------------------
-    def step(self, dt, rebuild, t=0.0, advance_coupled=False):
-        """One MCA step t^n -> t^{n+1} (collective). ``rebuild``: global decision that the
-        neighbour lists are stale (from :meth:`max_displacement2` of the previous step);
-        ``t`` = t^n for the boundary histories."""
-        if rebuild:
-            self.redistribute()
-        else:
-            self._exchange(GHOST_KINEMATICS, TAG_STAGE)
-        s = self.sys
-        n = self.n_owned
-        if self._damped:
-            # v^{n-1/2} of owned and ghost automata are current here (exchange above); the
-            # ghosts then take their owners' damped velocities for the pair kinematics
-            apply_pair_damping(s, n, dt)
-            self._exchange(("vx", "vy"), TAG_STAGE + 4)
-        self.bc.apply_forces(s.a, t)
-        A, P, C, M, B = self._bundles()
-        bad = K.stage_kinematics_mean(A, P, C, M, B, dt, n)
-        if bad >= 0:
-            # keep the collective sequence of this step; the caller stops after it on
-            # every rank (the error flag travels in the per-step reduction)
-            self.error = str(s._overlap_error(bad))
-        self._exchange(GHOST_MEAN_STRESS, TAG_STAGE + 1)
-        K.stage_pair_stress(A, P, C, M, n)
-        self._exchange(GHOST_STRESS, TAG_STAGE + 2)
-        nb, nw = K.stage_fracture_forces(A, P, C, M, dt, n, self._links_change, self._events)
-        s.n_broken += nb
-        s.n_bonded += nw
-        if self.absorbers is not None:
-            self.absorbers.remember_mca(self)
-        if self.band is not None:
-            self.band.remember(self)
-        s.ke_tn = K.stage_integrate(A, dt, int(advance_coupled), n)
-        w_layers = 0.0
-        if self.absorbers is not None:
-            w_layers = self.absorbers.damp_mca(self, t + 0.5 * dt, dt)
-        if self.band is not None:
-            w_layers += self.band.damp(self, dt)
-        self.work = self.bc.apply_velocities(s.a, t + 0.5 * dt, dt) + w_layers
-        s.nstep += 1
-        self.nstep += 1
-        return s.ke_tn
+        plan = self._exchanges.get(what)
+        if plan is None:
+            names, tag = STAGE_EXCHANGES[what]
+            plan = self._exchanges[what] = _StageExchange(self, names, tag)
+        plan.run()
 
     @property
     def links_broken(self):
@@ -301,34 +295,6 @@ class DistributedMCA:
     def links_welded(self, value):
         self._events[1] = value
 
-    def _bundles(self):
-        """The kernel argument tuples of the present local arrays (stage groups of
-        mca.kernels), rebuilt only when the arrays change."""
-        s = self.sys
-        # the dicts and the CSR array are held in _bkey, so their ids cannot be reused by
-        # new objects while the key is alive
-        key = (s.a, s.p, s.row_ptr)
-        old = getattr(self, "_bkey", None)
-        if old is None or any(u is not v for u, v in zip(old, key)):
-            M = tuple(getattr(s.mt, k) for k in K.DRIVER_M)
-            self._b = (tuple(s.a[k] for k in K.DRIVER_A), tuple(s.p[k] for k in K.DRIVER_P),
-                       (s.row_ptr, s.col_pair, s.col_side), M,
-                       (s.box.arr, s.box.px, s.box.py))
-            self._bkey = key
-        return self._b
-
-    def exchange_forces(self):
-        """Ghost copies get their owners' forces at t^n (for the grid coupling)."""
-        self._exchange(("fx", "fy"), TAG_STAGE + 3)
-
-    def max_displacement2(self):
-        """Largest squared displacement of an owned automaton since the last build, m^2."""
-        a = self.sys.a
-        n = self.n_owned
-        if n == 0:
-            return 0.0
-        return float(K.max_disp2_kernel(a["x"][:n], a["y"][:n], a["xb"][:n], a["yb"][:n]))
-
     def rebuild_threshold2(self):
         return (0.5 * self.skin) ** 2
 
@@ -337,7 +303,7 @@ class DistributedMCA:
         neighbour lists (collective)."""
         a, p = self.sys.a, self.sys.p
         n = self.n_owned
-        owner = self._owner(a["x"][:n], a["gid"][:n])
+        owner = self.decomp.automaton_owner(a["x"][:n], a["gid"][:n])
         me = self.world.rank
         leaving = owner != me
         bad = leaving & ~np.isin(owner, self.neighbours)
@@ -355,14 +321,14 @@ class DistributedMCA:
             g = a["gid"][idx]
             pm = np.isin(p["gid_i"], g) | np.isin(p["gid_j"], g)
             objs[q] = (len(idx), int(pm.sum()))
-            sends.append((q, TAG_MIGRATE, _pack(a, STATE_A, idx)))
-            sends.append((q, TAG_MIGRATE + 1, _pack(p, STATE_P, np.flatnonzero(pm))))
+            sends.append((q, tags.MCA_MIGRATE, _pack(a, STATE_A, idx)))
+            sends.append((q, tags.MCA_MIGRATE + 1, _pack(p, STATE_P, np.flatnonzero(pm))))
         counts = self.world.exchange_objects(objs, self.neighbours)
         recvs = []
         for q in self.neighbours:
             na, np_ = counts[q]
-            recvs.append((q, TAG_MIGRATE, np.empty((na, len(STATE_A)))))
-            recvs.append((q, TAG_MIGRATE + 1, np.empty((np_, len(STATE_P)))))
+            recvs.append((q, tags.MCA_MIGRATE, np.empty((na, len(STATE_A)))))
+            recvs.append((q, tags.MCA_MIGRATE + 1, np.empty((np_, len(STATE_P)))))
         self.world.exchange(sends, recvs)
         for q_i in range(len(self.neighbours)):
             ba = recvs[2 * q_i][2]
@@ -379,9 +345,6 @@ class DistributedMCA:
         self._rebuild_local(owned, pairs)
 
     # -- diagnostics and state ------------------------------------------------------------
-    def kinetic_energy_tn(self):
-        return self.sys.ke_tn
-
     def pair_counts(self):
         """(linked, contact) pairs owned here (owner of the smaller-gid member)."""
         p = self.sys.p
@@ -390,10 +353,8 @@ class DistributedMCA:
 
     def elastic_energy(self):
         """Pair work of the pairs this rank owns (owner of the smaller-gid member), J/m."""
-        p = self.sys.p
-        own = p["i"] < self.n_owned
-        active = own & (p["state"] >= 0)
-        return float(p["work"][active].sum())
+        from hpc_mca.engine.stages import mca_elastic_energy
+        return float(mca_elastic_energy(self.bundle(), self.n_owned))
 
     def owned_state(self):
         """(automaton state fields of owned automata, pair state fields of owned pairs)."""
@@ -409,3 +370,69 @@ class DistributedMCA:
             g = self.sys.a["gid"][:self.n_owned]
             self._index = dict(zip(g.tolist(), range(len(g))))
         return self._index.get(int(gid))
+
+    def count(self):
+        """Automata on all ranks (collective)."""
+        return int(self.world.sum_array([self.n_owned])[0])
+
+    # -- state protocol ---------------------------------------------------------------------
+    def state_attrs(self):
+        """Link-event totals over all ranks (collective; the same on every rank)."""
+        b, w = self.world.sum_array([float(self.links_broken), float(self.links_welded)])
+        return {"links_broken": int(b), "links_welded": int(w)}
+
+    def datasets(self):
+        """Dict name -> Distributed of the automata (rows = gid) and the pairs this rank owns.
+
+        Pairs are stored in global (gid_i, gid_j) order: the row of a pair is the number of
+        pairs of all smaller gid_i (an all-reduce of per-automaton pair counts) plus its rank
+        among the pairs of its gid_i, so the file does not depend on the decomposition.
+        """
+        from hpc_mca.io.checkpoint import Distributed
+
+        world = self.world
+        a, p = self.owned_state()
+        n_total = int(world.sum_array([len(a["gid"])])[0])
+        out = {}
+        rows = a["gid"].astype(np.int64)
+        for k in STATE_A:
+            if k in ("xb", "yb"):
+                continue
+            out[f"mca/automata/{k}"] = Distributed((n_total,), rows, np.ascontiguousarray(a[k]))
+        counts = np.zeros(n_total)
+        np.add.at(counts, p["gid_i"], 1.0)
+        counts = world.sum_array(counts).astype(np.int64)
+        offset = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        order = np.lexsort((p["gid_j"], p["gid_i"]))
+        gi = p["gid_i"][order]
+        first = np.searchsorted(gi, gi, side="left")          # start of each gid_i group
+        prow = offset[gi] + (np.arange(len(gi)) - first)
+        n_pairs = int(counts.sum())
+        for k in STATE_P:
+            out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow.astype(np.int64),
+                                                np.ascontiguousarray(p[k][order]))
+        return out
+
+    def restore(self, read, attrs):
+        """Replace the automata by the checkpointed ones (collective)."""
+        _, xs = read({"mca/automata/x": None})
+        x = xs["mca/automata/x"]
+        mine = np.flatnonzero(self.decomp.automaton_owner(x, np.arange(len(x)))
+                              == self.world.rank).astype(np.int64)
+        names = [k for k in STATE_A if k not in ("xb", "yb")]
+        _, av = read({f"mca/automata/{k}": mine for k in names})
+        owned = {k: av[f"mca/automata/{k}"] for k in names}
+        owned["xb"] = owned["x"].copy()
+        owned["yb"] = owned["y"].copy()
+        _, keys = read({"mca/pairs/gid_i": None, "mca/pairs/gid_j": None})
+        gi, gj = keys["mca/pairs/gid_i"], keys["mca/pairs/gid_j"]
+        gids = owned["gid"]
+        rows = np.flatnonzero(np.isin(gi, gids) | np.isin(gj, gids)).astype(np.int64)
+        _, pv = read({f"mca/pairs/{k}": rows for k in STATE_P})
+        pairs = {k: pv[f"mca/pairs/{k}"] for k in STATE_P}
+        self.nstep = int(attrs["step"])
+        self._rebuild_local(owned, pairs)
+        # totals on rank 0 (an older checkpoint carries none: counted from here)
+        first = self.world.rank == 0
+        self.links_broken = int(attrs.get("links_broken", 0)) if first else 0
+        self.links_welded = int(attrs.get("links_welded", 0)) if first else 0

@@ -12,6 +12,8 @@ import traceback
 
 import numpy as np
 
+from hpc_mca.parallel import tags
+
 _WORLD = None
 
 
@@ -121,13 +123,53 @@ class World:
         requests = []
         for dest, obj in sends.items():
             if dest != self.rank:
-                requests.append(self.comm.isend(obj, dest=dest, tag=7007))
+                requests.append(self.comm.isend(obj, dest=dest, tag=tags.OBJECTS))
         out = {}
         for src in recvs_from:
-            out[src] = sends[src] if src == self.rank else self.comm.recv(source=src, tag=7007)
+            out[src] = sends[src] if src == self.rank else \
+                self.comm.recv(source=src, tag=tags.OBJECTS)
         for r in requests:
             r.wait()
         return out
+
+    def persistent(self, sends, recvs):
+        """A fixed exchange, started and completed as one by its ``run()``: persistent
+        requests over the given buffers (which must stay where they are; rebuild the
+        exchange when they are reallocated). sends / recvs as for :meth:`exchange`."""
+        return PersistentExchange(self, sends, recvs)
+
+
+class PersistentExchange:
+    """Persistent point-to-point requests over fixed buffers (see World.persistent)."""
+
+    def __init__(self, world, sends, recvs):
+        MPI = world._mpi
+        self._mpi = MPI
+        self._copies = []
+        local = {}
+        self._requests = []
+        for dest, tag, buf in sends:
+            if dest == world.rank:
+                local[tag] = buf
+            else:
+                self._requests.append(world.comm.Send_init(buf, dest=dest, tag=tag))
+        for src, tag, buf in recvs:
+            if src == world.rank:
+                self._copies.append((local[tag], buf))
+            else:
+                self._requests.append(world.comm.Recv_init(buf, source=src, tag=tag))
+
+    def run(self):
+        for src, dst in self._copies:
+            dst[...] = src
+        if self._requests:
+            self._mpi.Prequest.Startall(self._requests)
+            self._mpi.Request.Waitall(self._requests)
+
+    def free(self):
+        for r in self._requests:
+            r.Free()
+        self._requests = []
 
 
 class SerialWorld:
@@ -164,3 +206,21 @@ class SerialWorld:
 
     def exchange_objects(self, sends, recvs_from):
         return {src: sends[src] for src in recvs_from}
+
+    def persistent(self, sends, recvs):
+        return _LocalExchange(sends, recvs)
+
+
+class _LocalExchange:
+    """The one-process form of PersistentExchange: every message is a copy."""
+
+    def __init__(self, sends, recvs):
+        local = {tag: buf for dest, tag, buf in sends}
+        self._copies = [(local[tag], buf) for src, tag, buf in recvs]
+
+    def run(self):
+        for src, dst in self._copies:
+            dst[...] = src
+
+    def free(self):
+        pass

@@ -7,7 +7,7 @@ periodic x hands columns to the neighbouring strip and communication stays neigh
 import numpy as np
 
 
-def strip_bounds(x_lo, x_hi, cost_x, cost, nranks):
+def strip_bounds(x_lo, x_hi, cost_x, cost, nranks, periodic=False):
     """Cut [x_lo, x_hi) into ``nranks`` strips of equal estimated cost.
 
     Parameters
@@ -21,13 +21,21 @@ def strip_bounds(x_lo, x_hi, cost_x, cost, nranks):
     -------
     bounds : (nranks + 1,) strip edges, bounds[0] = x_lo, bounds[-1] = x_hi. Edges are
     placed half-way between the items on either side of the equal-cost cut, so that no
-    item sits on an edge.
+    item sits on an edge. With ``periodic`` the seam moves off the lattice too: bounds[0]
+    lies half-way between the last item (wrapped by -L) and the first, bounds[-1] =
+    bounds[0] + L (a column on the seam would change owner whenever its displacement
+    changes sign).
     """
     bounds = np.empty(nranks + 1)
     bounds[0] = x_lo
     bounds[-1] = x_hi
     if nranks == 1:
         return bounds
+    if periodic and len(cost_x):
+        xs_all = np.asarray(cost_x, dtype=float)
+        length = x_hi - x_lo
+        bounds[0] = 0.5 * (xs_all.max() - length + xs_all.min())
+        bounds[-1] = bounds[0] + length
     order = np.argsort(cost_x, kind="stable")
     xs = np.asarray(cost_x, dtype=float)[order]
     cs = np.cumsum(np.asarray(cost, dtype=float)[order])
@@ -40,7 +48,7 @@ def strip_bounds(x_lo, x_hi, cost_x, cost, nranks):
         before = cs[i - 1] if i > 0 else 0.0
         if abs(before - target) < abs(cs[i] - target) and i > 0:
             i -= 1
-        right = xs[i + 1] if i + 1 < len(xs) else x_hi
+        right = xs[i + 1] if i + 1 < len(xs) else bounds[-1]
         bounds[r] = 0.5 * (xs[i] + right)
     return np.maximum.accumulate(bounds)
 
@@ -82,3 +90,129 @@ def column_ranges(col_owner, nranks, periodic):
             stop = start + len(mine)
         ranges[r] = (start, stop)
     return ranges
+
+
+class Decomposition:
+    """Who owns what, in one place: strip edges along x and the grid column ranges.
+
+    Parameters
+    ----------
+    bounds : domain (x_lo, x_hi, y_lo, y_hi), m; periodic : whether x is periodic.
+    strip : (size + 1,) strip edges, m (see :func:`strip_bounds`).
+    rank, size : this rank and the number of ranks.
+
+    Automata are owned by the strip holding their centre, except coupled automata, owned by
+    the owner of their interface column (set with :meth:`set_coupled`). Grid columns are
+    owned by contiguous (cyclic for periodic parts) ranges per part (``ranges[p][r]`` =
+    (start, stop) of rank r), first from their reference position, then moved by the column
+    hand-over (:meth:`set_ranges`).
+    """
+
+    def __init__(self, bounds, periodic, strip, rank, size):
+        self.x_lo, self.x_hi = float(bounds[0]), float(bounds[1])
+        self.period = (self.x_hi - self.x_lo) if periodic else None
+        self.strip = np.asarray(strip, dtype=float)
+        self.rank = int(rank)
+        self.size = int(size)
+        self.ranges = []                # per grid part: [(start, stop)] over ranks
+        self._coupled = None            # (gid (n,), part (n,), left column (n,)) sorted by gid
+
+    @classmethod
+    def balanced(cls, bounds, periodic, cost_x, cost, rank, size):
+        """Strips of equal estimated cost (cost_x: item centres, m; cost: per-item cost)."""
+        return cls(bounds, periodic, strip_bounds(bounds[0], bounds[1], cost_x, cost, size,
+                                                  periodic), rank, size)
+
+    # -- strips --------------------------------------------------------------------------------
+    def owner_of(self, x):
+        """Rank of the strip holding each position x (m), wrapped if periodic."""
+        return owner_of(x, self.strip, self.period)
+
+    def neighbours(self):
+        """Sorted ranks of the strips next to this one (periodic aware), without this rank."""
+        r, n = self.rank, self.size
+        if n == 1:
+            return []
+        cand = [r - 1, r + 1]
+        if self.period is not None:
+            cand = [c % n for c in cand]
+        return sorted({c for c in cand if 0 <= c < n and c != r})
+
+    def distance_to_strip(self, x, q):
+        """Distance along x from positions (m) to rank q's strip (periodic aware), m."""
+        lo, hi = self.strip[q], self.strip[q + 1]
+        x = np.asarray(x, dtype=float)
+        if self.period is None:
+            return np.maximum(np.maximum(lo - x, x - hi), 0.0)
+        L = self.period
+        xw = self.strip[0] + np.mod(x - self.strip[0], L)
+        d = np.maximum(np.maximum(lo - xw, xw - hi), 0.0)
+        d = np.minimum(d, np.maximum(np.maximum(lo - (xw - L), (xw - L) - hi), 0.0))
+        d = np.minimum(d, np.maximum(np.maximum(lo - (xw + L), (xw + L) - hi), 0.0))
+        return d
+
+    def narrowest_strip(self):
+        return float(np.diff(self.strip).min())
+
+    # -- grid columns --------------------------------------------------------------------------
+    def column_ranges(self, geom, centre=None):
+        """Owned column range of every rank of part ``geom``: by the column centres
+        ``centre`` (n_node_cols,) m (present positions), or by the reference positions."""
+        cols = np.arange(geom.n_node_cols)
+        x = geom.node_x(cols) if centre is None else centre
+        owners = owner_of(x, self.strip, geom.length_x if geom.periodic else None)
+        return column_ranges(owners, self.size, geom.periodic)
+
+    def set_ranges(self, p, ranges):
+        while len(self.ranges) <= p:
+            self.ranges.append(None)
+        self.ranges[p] = list(ranges)
+
+    def column_owner(self, geom, col):
+        """Rank owning global column ``col`` of part ``geom`` (None for no such column)."""
+        if not geom.column_exists(col):
+            return None
+        col = geom.wrap(col)
+        for r, (a, b) in enumerate(self.ranges[geom.index]):
+            off = (col - a) % geom.n_node_cols if geom.periodic else col - a
+            if b > a and 0 <= off < b - a:
+                return r
+        return None
+
+    def column_neighbours(self, geom):
+        """(left, right) owners of this rank's ghost columns of part ``geom`` (None at a
+        physical edge or when this rank holds none of the part)."""
+        start, stop = self.ranges[geom.index][self.rank]
+        if stop <= start:
+            return None, None
+        return self.column_owner(geom, start - 1), self.column_owner(geom, stop)
+
+    # -- automata ------------------------------------------------------------------------------
+    def set_coupled(self, gid, part, left_col, geoms):
+        """The coupled automata (gid sorted) and their interface column (part, global left
+        column): such an automaton lives on the owner of that column."""
+        gid = np.asarray(gid, dtype=np.int64)
+        part = np.asarray(part, dtype=np.int64)
+        col = np.array([geoms[p].wrap(int(c)) for p, c in zip(part, left_col)], dtype=np.int64)
+        self._coupled = (gid, part, col, geoms) if len(gid) else None
+
+    def automaton_owner(self, x, gid):
+        """Owning rank of automata at x (m) with ids gid."""
+        owner = self.owner_of(x)
+        if self._coupled is None or self.size == 1:
+            return owner
+        t_gid, t_part, t_col, geoms = self._coupled
+        gid = np.asarray(gid, dtype=np.int64)
+        k = np.minimum(np.searchsorted(t_gid, gid), len(t_gid) - 1)
+        hit = t_gid[k] == gid
+        out = owner.copy()
+        for p, ranges in enumerate(self.ranges):
+            sel = np.flatnonzero(hit & (t_part[k] == p))
+            if not len(sel):
+                continue
+            n_cols = geoms[p].n_node_cols
+            col = t_col[k[sel]]
+            for r, (start, stop) in enumerate(ranges):
+                mine = np.mod(col - start, n_cols) < stop - start
+                out[sel[mine]] = r
+        return out

@@ -1,0 +1,617 @@
+"""The run loop: blocks of compiled steps, and around them the schedules of sensors, snapshots,
+checkpoints and energy checks, the stop requests, the blow-up guards and the run's totals.
+
+:class:`Runner` drives a :class:`~hpc_mca.scenes.assemble.Model` with a
+:class:`~hpc_mca.engine.stepper.Stepper`. It owns the run's clock (time, step, step sizes,
+energy bookkeeping: the ``C_*`` entries of :mod:`hpc_mca.engine.stages`), the sensor records
+and the checkpoints; every call that says "collective" must be made on every rank.
+"""
+import math
+import os
+import time as _time
+
+import numpy as np
+
+from hpc_mca import __version__
+from hpc_mca.engine import stages as S
+from hpc_mca.engine.progress import Progress
+from hpc_mca.engine.schedule import Schedule
+from hpc_mca.engine.stepper import Stepper, step_size
+from hpc_mca.grid import layout as L
+from hpc_mca.mca.fields import NEAR
+
+# relative energy created out of nothing above which a run is declared unstable: leapfrog
+# energy oscillates by O((omega dt)^2) << 1 % for resolved waves, a blow-up grows without bound
+ENERGY_GROWTH_LIMIT = 0.1
+ENERGY_INTERVAL = 50            # steps between two energy checks
+FORMAT_VERSION = 1              # of the checkpoint's state (datasets and attributes)
+SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
+
+
+class SimulationError(RuntimeError):
+    """The run stopped because the numerical solution failed (message says where/why)."""
+
+
+class SampleBuffer:
+    """The sensor samples of one block: values (cap, n_sensors, 4), t, step, the friction
+    measures of the one-rank path (friction force, normal force, links broken, links
+    welded), and the QFL thickness (NaN where not evaluated)."""
+
+    def __init__(self, n_sensors, cap=SAMPLE_CAPACITY):
+        self.values = np.zeros((cap, max(n_sensors, 0), 4))
+        self.t = np.zeros(cap)
+        self.step = np.zeros(cap)
+        self.fric = np.full((cap, 4), np.nan)
+        self.qfl = np.full(cap, np.nan)
+        self.terms = []              # per sample of the stages' path: friction pair terms
+        self.n = 0
+        self.runner = None
+
+    def full(self):
+        return self.n >= self.t.shape[0]
+
+    def take_staged(self, stepper, clk):
+        """Sample now (P ranks: the stages' path; collective when a QFL is due)."""
+        k = self.n
+        S.sample_sensors(stepper.GRID, stepper.SENS, stepper.MCA[0], self.values[k])
+        self.t[k] = clk[S.C_T]
+        self.step[k] = clk[S.C_STEP]
+        fr = stepper.m.friction
+        if fr is not None:
+            self.terms.append(fr.terms())
+            if fr.qfl_due(self.runner.sample_index(int(clk[S.C_STEP]))):
+                self.qfl[k] = fr.qfl_thickness()
+        self.n = k + 1
+
+
+class Runner:
+    """A run of a model on this rank.
+
+    Parameters
+    ----------
+    model : the rank's Model (scenes.assemble).
+    out_dir : output directory (created by the caller) or None for no files.
+    max_steps : stop when the step counter reaches this value (also after a restart).
+    restart : path of a checkpoint to continue from, or None.
+    allow_change : job keys (prefixes) that may differ from the checkpointed job.
+    """
+
+    def __init__(self, model, out_dir=None, max_steps=None, log=print, restart=None,
+                 allow_change=()):
+        self.m = model
+        self.job = job = model.job
+        self.world = model.world
+        self.out_dir = out_dir
+        self.log = log if self.world.rank == 0 else (lambda *a, **k: None)
+        self.clk = np.zeros(S.C_N)
+        c = self.clk
+        c[S.C_COURANT] = job.time.courant
+        c[S.C_DT_STABLE] = model.dt_grid0
+        c[S.C_DT_GRID0] = model.dt_grid0
+        c[S.C_DT_MCA] = job.mca.substeps * model.dt_mca
+        c[S.C_DT_PREV] = -1.0
+        c[S.C_END] = job.time.end if job.time.end is not None else math.inf
+        n_steps = job.time.steps
+        if max_steps is not None:
+            n_steps = max_steps if n_steps is None else min(n_steps, max_steps)
+        self.n_steps = n_steps
+        c[S.C_NSTEPS] = n_steps if n_steps is not None else math.inf
+        c[S.C_E_EVERY] = ENERGY_INTERVAL
+        c[S.C_STOP_TIME] = math.inf
+        c[S.C_STOP_STEP] = math.inf
+        if model.mca is not None:
+            c[S.C_MD2_LIMIT] = model.mca.rebuild_threshold2()
+        else:
+            c[S.C_MD2_LIMIT] = math.inf
+        self.energy_interval = ENERGY_INTERVAL
+        self.e0 = None
+        self.e_max = 0.0
+        self.w_max = 0.0
+        self.energy = (0.0, 0.0, 0.0)     # (kinetic, internal, external work) global
+        self.energy_history = []          # (step, t, kinetic, internal, work) at checks
+        self.snapshots = Schedule(every_time=job.output.snapshot_interval,
+                                  at_times=job.output.snapshot_times)
+        self.ckpt = job.checkpoint
+        self.checkpoints = Schedule(every_steps=self.ckpt.every_steps,
+                                    every_time=self.ckpt.every_time,
+                                    every_wall=self.ckpt.every_wall)
+        self.ckpt_dir = self.ckpt.dir or (os.path.join(out_dir, "checkpoints") if out_dir
+                                          else None)
+        self.last_checkpoint = None
+        self.checkpoint_seconds = 1.0
+        self.stop_requested = None       # set by signal handlers / wall-time guard (rank-local)
+        self.wall_checkpoint_due = False  # set by the wall-clock cadence (rank 0)
+        self._fault = _parse_fault(os.environ.get("HPC_MCA_FAULT", ""))
+        self.stepper = Stepper(model)
+        self.samples = SampleBuffer(len(job.sensors))
+        self.samples.runner = self
+        self.recording = bool(job.sensors) or model.friction is not None
+        c[S.C_S_EVERY] = job.output.sensor_interval if self.recording else math.inf
+        n_records = 0
+        if restart is not None:
+            n_records = self._restore(restart, allow_change)
+        self.recorder = None
+        if self.recording:
+            self._open_recorder(restart is not None, n_records)
+
+    # -- bookkeeping ------------------------------------------------------------------------------
+    @property
+    def t(self):
+        return float(self.clk[S.C_T])
+
+    @property
+    def step(self):
+        return int(self.clk[S.C_STEP])
+
+    @property
+    def courant(self):
+        return float(self.clk[S.C_COURANT])
+
+    @courant.setter
+    def courant(self, value):
+        self.clk[S.C_COURANT] = value
+
+    @property
+    def work(self):
+        return float(self.clk[S.C_WORK])
+
+    def sample_index(self, step):
+        """Index (0, 1, ...) of the sensor sample taken at this step."""
+        return step // self.job.output.sensor_interval - 1
+
+    def step_size(self):
+        """The time step of the next step, s (before the end-of-run clipping)."""
+        c = self.clk
+        return step_size(c[S.C_COURANT], c[S.C_DT_STABLE], self.m.dt_mca, self.job.mca.substeps)
+
+    def estimated_steps(self):
+        steps = math.inf if self.n_steps is None else self.n_steps
+        if self.job.time.end is not None:
+            steps = min(steps, self.step + int(np.ceil((self.job.time.end - self.t)
+                                                      / self.step_size())))
+        return int(steps)
+
+    def finished(self):
+        return bool(S.finished(self.clk))
+
+    def automaton_count(self):
+        return self.m.mca.count() if self.m.mca is not None else 0
+
+    def zone_count(self):
+        return self.m.counts.get("zones", 0)
+
+    def _open_recorder(self, resumed, n_records):
+        from hpc_mca.engine.recorder import SensorRecorder
+        from hpc_mca.io.sensors import FRICTION_EXTRAS, SensorWriter
+
+        job = self.job
+        extras = FRICTION_EXTRAS if self.m.friction is not None else ()
+        writer = None
+        if self.world.rank == 0 and self.out_dir is not None:
+            path = os.path.join(self.out_dir, "sensors.nc")
+            if resumed:
+                writer = SensorWriter.resume(path, job.sensors, job, n_records, extras)
+            else:
+                writer = SensorWriter(path, job.sensors, job, extras)
+        self.recorder = SensorRecorder(self.world, writer, len(job.sensors),
+                                       n_extras=len(extras))
+        self.recorder.extra_source = self.m.friction
+
+    # -- the loop -----------------------------------------------------------------------------------
+    def _block_limits(self):
+        """Steps the next block may take and where it must stop (step, simulated time)."""
+        c = self.clk
+        step = self.step
+        stop_step = self.checkpoints.next_step_after(step) if self.ckpt_dir else math.inf
+        if self.m.friction is not None and self.recording:
+            # the next sample that carries a QFL evaluation: a collective Python call
+            every = self.job.output.sensor_interval
+            qfl_every = self.m.friction.qfl_every
+            n_next = self.sample_index(step) + 1
+            n_q = n_next + (-n_next) % qfl_every
+            stop_step = min(stop_step, (n_q + 1) * every)
+        f = self._fault
+        if f is not None and f[0] != "killckpt" and f[1] == self.world.rank and f[2] > step:
+            stop_step = min(stop_step, f[2])
+        c[S.C_STOP_STEP] = stop_step
+        stop_time = math.inf
+        if self.out_dir is not None:
+            stop_time = min(stop_time, self.snapshots.next_event_time())
+        if self.ckpt_dir is not None:
+            stop_time = min(stop_time, self.checkpoints.next_event_time())
+        c[S.C_STOP_TIME] = stop_time
+        return ENERGY_INTERVAL
+
+    def run(self, progress=None, wall_guard=None):
+        """Run to the end or to an agreed stop; returns run statistics (same on all ranks).
+
+        wall_guard : optional callable(runner) -> None, polled on rank 0 between blocks (one
+        rank) or before every step (P ranks); it may set ``stop_requested`` or
+        ``wall_checkpoint_due`` (wall-time limit and wall-clock checkpoint cadence).
+        """
+        total = self.estimated_steps()
+        if progress is None:
+            progress = Progress(total, self.job.output.progress_interval, self.world.rank == 0)
+        self.progress = progress
+        t0 = _time.perf_counter()
+        step0 = self.step
+        progress.start(self)
+        stopped = None
+        st = self.stepper
+        poll = None
+        if wall_guard is not None and self.world.rank == 0:
+            def poll():
+                wall_guard(self)
+                st.stop_flag = self.stop_requested is not None
+                st.wall_checkpoint_flag = st.wall_checkpoint_flag or self.wall_checkpoint_due
+                self.wall_checkpoint_due = False
+        st.poll = poll
+        st.stop_source = lambda: self.stop_requested is not None
+        while not self.finished():
+            if self.world.size == 1:
+                if poll is not None:
+                    poll()
+                st.stop_flag = self.stop_requested is not None
+                if st.stop_flag:
+                    stopped = self.stop_requested
+                    break
+            self._maybe_fault()
+            K = self._block_limits()
+            self.samples.n = 0
+            done = st.block(K, self.clk, self.samples)
+            status = int(st.report[S.R_STATUS])
+            self._drain_samples()
+            if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE):
+                self._fail(status)
+            if status == S.ST_ENERGY:
+                self._check_energy(st.report[S.R_KE], st.report[S.R_IE])
+            progress.update(self)
+            agreed_stop = self.world.size > 1 and st.last is not None and st.last.stop
+            wall_ckpt = self.world.size > 1 and st.last is not None and st.last.wall_checkpoint
+            if self.world.size == 1:
+                wall_ckpt = st.wall_checkpoint_flag
+                st.wall_checkpoint_flag = False
+            if agreed_stop:
+                stopped = self.stop_requested or "a stop request on another rank"
+                break
+            if done == 0:
+                break
+            if self.out_dir is not None and self.snapshots.due(self.step, self.t):
+                self.save_snapshot()
+            if self.ckpt_dir is not None and self.ckpt.enabled and \
+                    self.checkpoints.due(self.step, self.t, wall_ckpt):
+                self.save_checkpoint()
+        ie = S.grid_internal_energy(st.GRID)
+        if self.m.mca is not None:
+            ie += self.m.mca.elastic_energy()
+        self._check_energy(self.clk[S.C_KE_LAST], ie, test=False)
+        if self.ckpt_dir is not None and (self.ckpt.enabled or stopped):
+            if self.last_checkpoint is None or self.last_checkpoint[0] != self.step:
+                self.save_checkpoint()
+        elif self.recorder is not None:
+            self.recorder.flush()
+        wall = _time.perf_counter() - t0
+        progress.finish(self, wall)
+        zones = self.zone_count()
+        automata = self.automaton_count()
+        done = self.step - step0                # steps of this segment
+        grid = self.m.grid
+        moved = int(self.world.sum_array([grid.columns_moved])[0])
+        hand_s = float(self.world.min_array([-grid.handover_seconds])[0])
+        links = self.m.mca.state_attrs() if self.m.mca is not None else \
+            {"links_broken": 0, "links_welded": 0}
+        return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
+                "zones": zones, "automata": automata, "ranks": self.world.size,
+                "steps_per_s": done / wall if wall > 0 else float("nan"),
+                "automaton_steps_per_s": automata * done / wall if wall > 0 else 0.0,
+                "columns_handed_over": moved, "handover_s": -hand_s,
+                **links,
+                "zone_steps_per_s": zones * done / wall if wall > 0 else float("nan"),
+                "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
+                "external_work": self.energy[2], "stopped": stopped,
+                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None}
+
+    def advance(self):
+        """One step (collective); for tests and tools that step by hand."""
+        K_save = self.clk[S.C_STOP_STEP]
+        self.clk[S.C_STOP_STEP] = self.step + 1
+        self.samples.n = 0
+        self.stepper.block(1, self.clk, self.samples)
+        self.clk[S.C_STOP_STEP] = K_save
+        self._drain_samples()
+        status = int(self.stepper.report[S.R_STATUS])
+        if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE):
+            self._fail(status)
+        if status == S.ST_ENERGY:
+            self._check_energy(self.stepper.report[S.R_KE], self.stepper.report[S.R_IE])
+
+    def _drain_samples(self):
+        """Hand the block's samples to the recorder (with the friction measures and, for the
+        sample that closed the block, the QFL thickness when due)."""
+        b = self.samples
+        if b.n == 0 or self.recorder is None:
+            b.n = 0
+            b.terms = []
+            return
+        fr = self.m.friction
+        n_x = self.recorder.n_extras
+        for k in range(b.n):
+            extra = np.full(n_x, np.nan)
+            if fr is not None:
+                if self.stepper.fused:
+                    fr.add_values(b.fric[k, 0], b.fric[k, 1], int(b.fric[k, 2]),
+                                  int(b.fric[k, 3]))
+                    if k == b.n - 1 and fr.qfl_due(self.sample_index(int(b.step[k]))):
+                        b.qfl[k] = fr.qfl_thickness()
+                else:
+                    fr.add_pending(b.terms[k])
+                extra[-1] = b.qfl[k]
+            self.recorder.record(float(b.t[k]), int(b.step[k]), b.values[k].copy(), extra)
+        b.qfl[:b.n] = np.nan
+        b.terms = []
+        b.n = 0
+
+    # -- failures ------------------------------------------------------------------------------------
+    def _fail(self, status):
+        """Stop on a numerical failure with a message naming where (collective)."""
+        st = self.stepper
+        rep = st.report
+        grid = self.m.grid
+        mine = None
+        if status == S.ST_ZONE:
+            if rep[S.R_ZONE_CODE] != 0:
+                p, k, j = int(rep[S.R_ZONE_P]), int(rep[S.R_ZONE_K]), int(rep[S.R_ZONE_J])
+                what = "inverted (non-positive area)" if rep[S.R_ZONE_CODE] == L.ERR_INVERTED \
+                    else "non-finite"
+                mine = (f"{what} zone: {grid.describe_zone(p, k, j)} at step {self.step} "
+                        f"(t = {self.t:.6g} s)")
+            msgs = [m for m in self.world.allgather(mine) if m]
+            raise SimulationError(msgs[0] + "; the time step or the deformation is beyond "
+                                  "what the grid can follow")
+        if status == S.ST_OVERLAP:
+            mca = self.m.mca
+            if rep[S.R_BAD_PAIR] >= 0:
+                mine = _overlap_message(mca, int(rep[S.R_BAD_PAIR]), self.step)
+            elif mca.error is not None:
+                mine = mca.error
+            msgs = [m for m in self.world.allgather(mine) if m]
+            raise SimulationError(f"{msgs[0]} (t = {self.t:.6g} s): automata overlap beyond "
+                                  "the physical limit; the loading or the time step is too "
+                                  "large")
+        dt_local = rep[S.R_DT_LOCAL]
+        dt_stable = self.clk[S.C_DT_STABLE]
+        if dt_local <= dt_stable * (1 + 1e-12) and np.isfinite(dt_local):
+            p, k, j = int(rep[S.R_DTMIN_P]), int(rep[S.R_DTMIN_K]), int(rep[S.R_DTMIN_J])
+            eps = grid.parts[p].zones[L.Z_EPSP, k, j]
+            mine = f"{grid.describe_zone(p, k, j)}, equivalent plastic strain {eps:.3g}"
+        msgs = [m for m in self.world.allgather(mine) if m]
+        raise SimulationError(
+            f"grid too distorted at step {self.step} (t = {self.t:.6g} s): the stable time "
+            f"step fell to {dt_stable / self.clk[S.C_DT_GRID0]:.1%} of the initial one at "
+            f"{msgs[0] if msgs else 'an unknown zone'}; the zones are sheared into needles "
+            "(a Lagrangian grid cannot follow this deformation: model the region with "
+            "automata)")
+
+    def _check_energy(self, ke_local, ie_local, test=True):
+        """Global energies at t^n and the energy-growth blow-up test (collective).
+
+        At a check step (``test``) the energies are those of t^n of the step just taken
+        (recorded with that step's n and t^n); ``test=False`` only records them at the end
+        (the kinetic and internal energies are then half a step apart, so they are no test
+        of the scheme)."""
+        ke, ie, w = self.world.sum_array([ke_local, ie_local, self.work])
+        self.energy = (ke, ie, w)
+        if test:
+            self.energy_history.append((self.step - 1, self.t - self.clk[S.C_DT_PREV], ke,
+                                        ie, w))
+        else:
+            self.energy_history.append((self.step, self.t, ke, ie, w))
+        total = ke + ie
+        if not np.isfinite(total):
+            raise SimulationError(f"non-finite energy at step {self.step} (t = {self.t:.6g} s): "
+                                  "numerical blow-up")
+        self.e_max = max(self.e_max, abs(total))
+        self.w_max = max(self.w_max, abs(w))
+        if self.e0 is None:
+            self.e0 = total - w            # energy present at the start (initial fields)
+        created = total - w - self.e0
+        scale = max(self.e_max, self.w_max)
+        if test and self.step > 1 and scale > 0 and created > ENERGY_GROWTH_LIMIT * scale:
+            raise SimulationError(
+                f"energy growth at step {self.step} (t = {self.t:.6g} s): total energy "
+                f"{total:.4g} J/m exceeds the work done on the body {w:.4g} J/m by "
+                f"{created / scale:.0%}; the explicit scheme is unstable (reduce "
+                "time.courant)")
+
+    def _maybe_fault(self):
+        """Fault injection of the test-suite: HPC_MCA_FAULT = "RANK:STEP" raises on that rank
+        at that step, "kill:RANK:STEP" kills it with SIGKILL, "killckpt:RANK:STEP" kills it in
+        the middle of that step's checkpoint write."""
+        f = self._fault
+        if f is None or f[0] == "killckpt" or (f[1], f[2]) != (self.world.rank, self.step):
+            return
+        if f[0] == "kill":
+            import signal
+            os.kill(os.getpid(), signal.SIGKILL)
+        raise RuntimeError(f"injected fault on rank {self.world.rank} at step {self.step}")
+
+    # -- output ---------------------------------------------------------------------------------------
+    def save_snapshot(self):
+        """Write a field snapshot of the whole domain (collective; rank 0 writes)."""
+        from hpc_mca.io.snapshots import snapshot_path, write_snapshot
+
+        state = self.gather_state()
+        if self.world.rank == 0:
+            meta = {"time": self.t, "step": self.step, "job_name": self.job.name,
+                    "geoms": self.m.grid.geoms}
+            if self.m.friction is not None:
+                meta["contact_side"] = self.m.friction.side
+                meta["anchor"] = self.m.friction.anchor
+            write_snapshot(snapshot_path(self.out_dir, self.step), state, meta)
+
+    def state_attrs(self, n_records):
+        """File attributes that describe the run state (identical on all ranks)."""
+        ke, ie, w = self.energy
+        attrs = {
+            "state_format_version": FORMAT_VERSION,
+            "code_version": __version__,
+            "step": self.step,
+            "time": self.t,
+            "dt_prev": float(self.clk[S.C_DT_PREV]),
+            "dt_stable": float(self.clk[S.C_DT_STABLE]),
+            "e0": float(self.e0 if self.e0 is not None else np.nan),
+            "e_max": float(self.e_max),
+            "w_max": float(self.w_max),
+            "work_total": float(self.world.sum_array([self.work])[0]),
+            "sensor_records": int(n_records),
+            "nprocs": int(self.world.size),
+            "job_name": self.job.name,
+            "job_text": self.job.text,
+            "next_time_checkpoint": float(self.checkpoints.next_time),
+        }
+        if self.m.mca is None:
+            attrs.update({"links_broken": 0, "links_welded": 0})
+        for _, part in self.m.state_parts():
+            attrs.update(part.state_attrs())
+        return attrs
+
+    def save_checkpoint(self):
+        """Write a checkpoint of the present state (collective); keep the newest K."""
+        from hpc_mca.io.checkpoint import checkpoint_name, prune_checkpoints, write_checkpoint
+
+        n_records = 0
+        if self.recorder is not None:
+            self.recorder.flush()
+            n_records = self.recorder.writer.n if self.recorder.writer is not None else 0
+        n_records = self.world.bcast(n_records)
+        if self.world.rank == 0:
+            os.makedirs(self.ckpt_dir, exist_ok=True)
+        self.world.barrier()
+        path = os.path.join(self.ckpt_dir, checkpoint_name(self.step))
+        t0 = _time.perf_counter()
+        datasets = {}
+        for _, part in self.m.state_parts():
+            datasets.update(part.datasets())
+        hook = None
+        f = self._fault
+        if f is not None and f[0] == "killckpt" and (f[1], f[2]) == (self.world.rank,
+                                                                    self.step):
+            import signal
+            hook = lambda: os.kill(os.getpid(), signal.SIGKILL)      # noqa: E731
+        info = write_checkpoint(path, getattr(self.world, "comm", None),
+                                self.state_attrs(n_records), datasets,
+                                method=self.ckpt.method, fault_hook=hook)
+        self.checkpoint_seconds = _time.perf_counter() - t0
+        if self.world.rank == 0:
+            prune_checkpoints(self.ckpt_dir, self.ckpt.keep)
+            method = info.get("method", "?") if isinstance(info, dict) else "?"
+            self.log(f"checkpoint {path} (step {self.step}, t = {self.t:.6e} s, {method}, "
+                     f"{self.checkpoint_seconds:.2f} s)", flush=True)
+        self.last_checkpoint = (self.step, path)
+        return path
+
+    def _restore(self, path, allow_change):
+        """Continue from a checkpoint (collective); returns the sensor records to keep."""
+        from hpc_mca.engine.checkpointing import RestartError, check_compatible
+        from hpc_mca.io.checkpoint import read_checkpoint
+
+        comm = getattr(self.world, "comm", None)
+        attrs, _ = read_checkpoint(path, comm, select={}, verify=True)
+        if int(attrs.get("state_format_version", -1)) != FORMAT_VERSION:
+            raise RestartError(f"{path}: checkpoint format version "
+                               f"{attrs.get('state_format_version')} is not {FORMAT_VERSION}")
+        changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change)
+        if changed:
+            self.log(f"restart: job keys changed since the checkpoint: {', '.join(changed)}")
+
+        def read(select):
+            return read_checkpoint(path, comm, select=select, verify=False)
+
+        self.m.grid.restore(read)
+        if self.m.mca is not None:
+            self.m.mca.restore(read, attrs)
+            self.stepper.rebuild_pending = False
+        self.stepper.bind()
+        c = self.clk
+        c[S.C_STEP] = int(attrs["step"])
+        c[S.C_T] = float(attrs["time"])
+        c[S.C_DT_PREV] = float(attrs["dt_prev"])
+        c[S.C_DT_STABLE] = float(attrs["dt_stable"])
+        e0 = float(attrs["e0"])
+        self.e0 = None if np.isnan(e0) else e0
+        self.e_max = float(attrs["e_max"])
+        self.w_max = float(attrs["w_max"])
+        c[S.C_WORK] = float(attrs["work_total"]) if self.world.rank == 0 else 0.0
+        self.checkpoints.restart_at(self.t, float(attrs["next_time_checkpoint"]))
+        self.snapshots.restart_at(self.t)
+        self.last_checkpoint = (self.step, path)
+        self.log(f"restart from {path}: step {self.step}, t = {self.t:.6e} s "
+                 f"(written on {int(attrs['nprocs'])} rank(s), now {self.world.size})")
+        return int(attrs["sensor_records"])
+
+    def close(self):
+        if self.recorder is not None and self.recorder.writer is not None:
+            self.recorder.writer.close()
+
+    # -- state in global index order ----------------------------------------------------------------
+    def gather_state(self):
+        """Global node and zone arrays of every part on rank 0 (None elsewhere).
+
+        Returns a dict ``{"part<p>_nodes": (n_node_cols, ny+1, NODE_NF),
+        "part<p>_zones": (nxz, ny, ZONE_NF)}`` in global column order, independent of
+        the decomposition (used by dumps, snapshots and the rank-count determinism tests),
+        and the automata and their pairs (``mca_a_*`` by gid, ``mca_p_*`` in (gid_i, gid_j)
+        order, linked and contact pairs only).
+        """
+        out = {}
+        grid = self.m.grid
+        pieces_all = self.world.gather(grid.owned_state(), root=0)
+        if self.world.rank == 0:
+            for p, g in enumerate(grid.geoms):
+                nodes = np.zeros((g.n_node_cols, g.ny + 1, L.NODE_NF))
+                zones = np.zeros((g.n_node_cols, g.ny, L.ZONE_NF))
+                for pieces in pieces_all:
+                    start, nd, zn = pieces[p]
+                    cols = (start + np.arange(len(nd))) % g.n_node_cols
+                    nodes[cols] = nd
+                    zones[cols] = zn
+                out[f"part{p}_nodes"] = nodes
+                out[f"part{p}_zones"] = zones[:g.nxz]
+        mca = self.m.mca
+        if mca is not None:
+            pieces = self.world.gather(mca.owned_state(), root=0)
+            if self.world.rank == 0:
+                a = {k: np.concatenate([pc[0][k] for pc in pieces]) for k in pieces[0][0]}
+                pr = {k: np.concatenate([pc[1][k] for pc in pieces]) for k in pieces[0][1]}
+                oa = np.argsort(a["gid"], kind="stable")
+                op = np.lexsort((pr["gid_j"], pr["gid_i"]))
+                # candidates of the neighbour lists (NEAR: no history) depend on when the
+                # lists were last rebuilt, which depends on the decomposition: bookkeeping,
+                # like xb/yb, not state
+                op = op[pr["state"][op] != NEAR]
+                for k, v in a.items():
+                    if k not in ("xb", "yb"):          # neighbour-list bookkeeping only
+                        out[f"mca_a_{k}"] = v[oa]
+                for k, v in pr.items():
+                    out[f"mca_p_{k}"] = v[op]
+        return out if self.world.rank == 0 else None
+
+
+def _overlap_message(mca, bad, step):
+    """The overlap error of local pair ``bad`` (r at t^n, the smallest (gid_i, gid_j))."""
+    s = mca.sys
+    p, a = s.p, s.a
+    i, j = p["i"][bad], p["j"][bad]
+    lim = 0.5 * (s.mt.overlap_frac[a["mat"][i]] + s.mt.overlap_frac[a["mat"][j]]) \
+        * (p["q0_ij"][bad] + p["q0_ji"][bad])
+    return (f"automata {int(p['gid_i'][bad])} and {int(p['gid_j'][bad])} overlap: "
+            f"r = {float(p['rcur'][bad]):.6g} < {lim:.6g} at step {step - 1}")
+
+
+def _parse_fault(text):
+    if not text:
+        return None
+    parts = text.split(":")
+    kind = parts[0] if parts[0] in ("kill", "killckpt") else "raise"
+    nums = [int(v) for v in parts[-2:]]
+    return (kind, nums[0], nums[1])

@@ -1,0 +1,232 @@
+"""Build a run from a validated job: the decomposition, grid, automata, coupling, damping
+layers, interface band, friction monitor and sensors of one rank, wired through constructors.
+
+:func:`assemble` is the one place where a job becomes a model (``hpc-mca run`` and ``hpc-mca
+check`` both call it), and every error it raises is an input error (:class:`AssemblyError`,
+one line naming the job key): a job that ``run`` refuses, ``check`` refuses the same way.
+:func:`check_ranks` adds the checks that depend on the rank count without building anything.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hpc_mca.engine.histories import HistoryTable
+from hpc_mca.grid.solver import GridError, GridSolver
+from hpc_mca.parallel.decomposition import Decomposition, strip_bounds
+from hpc_mca.scenes.build import (SceneError, column_costs, grid_parts, material_table,
+                                  mca_global_system)
+
+# per-item cost estimates for the strip decomposition, s per step (measured kernel rates:
+# ~1.5e7 zone-steps/s and ~5e6 automaton-steps/s per core, tools/bench_*.py)
+ZONE_COST = 1.0 / 1.5e7
+AUTOMATON_COST = 1.0 / 5.0e6
+
+
+class AssemblyError(ValueError):
+    """The job describes a run that cannot be built (one-line message)."""
+
+
+@dataclass
+class Model:
+    """Everything one rank holds of a run (built by :func:`assemble`)."""
+    job: object
+    world: object
+    decomp: Decomposition
+    histories: HistoryTable
+    grid: GridSolver
+    mca: object = None
+    coupling: object = None
+    absorbers: object = None
+    band: object = None
+    friction: object = None
+    sensors: object = None
+    dt_grid0: float = np.inf        # stable step of the grid at the start (before C), s
+    dt_mca: float = np.inf          # stable step of the automata (before C), s
+    grid_follow: bool = False       # periodic grid parts: columns follow their positions
+    follow_interval: int = 20
+    histories_arrays: tuple = ()
+    empty_mca: tuple = ()
+    empty_band: tuple = ()
+    empty_cpl: tuple = ()
+    empty_abs: tuple = ()
+    counts: dict = field(default_factory=dict)
+
+    def state_parts(self):
+        """The stateful parts, in checkpoint order: (name, part) with the protocol
+        ``state_attrs()``, ``datasets()``, ``restore(read[, attrs])``."""
+        out = [("grid", self.grid)]
+        if self.mca is not None:
+            out.append(("mca", self.mca))
+        return out
+
+
+def _empty_mca():
+    """(MCA, MX, MBC) bundles of a run without automata (typed like real ones)."""
+    from hpc_mca.mca import kernels as K
+    from hpc_mca.mca.fields import AUTOMATON_FIELDS, PAIR_FIELDS
+    from hpc_mca.mca.materials import Material, MaterialTable
+
+    a = {k: np.zeros(0, dtype=v[0]) for k, v in AUTOMATON_FIELDS.items()}
+    p = {k: np.zeros(0, dtype=v[0]) for k, v in PAIR_FIELDS.items()}
+    mt = MaterialTable([Material.from_E_nu(1.0, 0.25, 1.0)])
+    A = tuple(a[k] for k in K.DRIVER_A)
+    P = tuple(p[k] for k in K.DRIVER_P)
+    C = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int8))
+    M = tuple(getattr(mt, k) for k in K.DRIVER_M)
+    B = (np.zeros(12), 0, 0)
+    z = np.zeros(0, np.int64)
+    f = np.zeros(0)
+    MX = (mt.damp, 0, False, 0, False, np.zeros(2, np.int64))
+    MBC = (z, z, z, z, z, z, f, np.zeros((0, 2), np.int8), f, f, f)
+    return (A, P, C, M, B), MX, MBC
+
+
+def _box_b(mca_global):
+    b = mca_global.box
+    return (b.arr, b.px, b.py)
+
+
+def assemble(job, world, ranks_for_check=None):
+    """The model of this rank. Raises AssemblyError for a job that cannot be built."""
+    try:
+        return _assemble(job, world)
+    except (SceneError, GridError) as exc:
+        raise AssemblyError(str(exc)) from None
+    except AssemblyError:
+        raise
+    except Exception as exc:                  # errors of the builders named as such
+        from hpc_mca.coupling.interface import CouplingError
+        from hpc_mca.mca.system import MCAError
+        if isinstance(exc, (MCAError, CouplingError)):
+            raise AssemblyError(str(exc)) from None
+        raise
+
+
+def _assemble(job, world):
+    from hpc_mca.coupling.band import empty_bundle as empty_band
+    from hpc_mca.coupling.interface import empty_bundle as empty_cpl
+    from hpc_mca.engine.absorbers import Absorbers
+    from hpc_mca.engine.sensors import Sensors, nearest_automata
+
+    mats = material_table(job)
+    geoms = grid_parts(job)
+    mca_global, cpl_table = mca_global_system(job, geoms)
+    bounds = job.bounds
+    cx, cost = column_costs(geoms, zone_cost=ZONE_COST)
+    if mca_global is not None:
+        cx = np.concatenate([cx, mca_global.a["x"]])
+        cost = np.concatenate([cost, np.full(mca_global.n, AUTOMATON_COST)])
+    decomp = Decomposition.balanced(bounds, job.periodic_x, cx, cost, world.rank, world.size)
+    histories = HistoryTable()
+    grid = GridSolver(geoms, mats, job.grid, job.boundaries, bounds, world, decomp, histories)
+    model = Model(job=job, world=world, decomp=decomp, histories=histories, grid=grid,
+                  grid_follow=any(g.periodic for g in geoms))
+    model.empty_mca = _empty_mca()
+    model.empty_band = empty_band()
+    model.empty_cpl = empty_cpl(len(geoms))
+    model.empty_abs = Absorbers.empty_args() + (np.zeros((0, 3), np.int64), np.zeros(0),
+                                                np.zeros(0, np.int64), np.zeros((0, 2)))
+    mca_gids = {}
+    if mca_global is not None:
+        _attach_automata(model, job, world, geoms, mca_global, cpl_table)
+        mca_gids = nearest_automata(job.sensors, geoms, mca_global.a)
+        model.counts["automata"] = mca_global.n
+    if job.absorbers:
+        model.absorbers = Absorbers(job.absorbers, bounds, histories)
+    grid.finish_setup()
+    model.sensors = Sensors(job.sensors, geoms, mca_gids)
+    model.dt_grid0 = grid.initial_dt()
+    if model.mca is not None:
+        # fixed for the run: min(d/c_p, dt_rot) over all automata (PHYSICS.md 1.9)
+        local = model.mca.sys.stable_dt(1.0) if model.mca.sys.n else np.inf
+        model.dt_mca = float(world.min_array([local])[0])
+        _check_pair_damping(job, job.time.courant * model.dt_mca)
+    model.histories_arrays = histories.arrays()
+    model.counts["zones"] = grid.zone_count()
+    return model
+
+
+def _attach_automata(model, job, world, geoms, mca_global, cpl_table):
+    from hpc_mca.coupling.interface import Coupling
+    from hpc_mca.engine.friction import FrictionMonitor
+    from hpc_mca.mca.boundary import MCABoundaries, boundary_table
+    from hpc_mca.mca.distributed import DistributedMCA
+
+    coupled = cpl_table is not None and len(cpl_table["gid"])
+    if coupled:
+        model.decomp.set_coupled(cpl_table["gid"], cpl_table["part"], cpl_table["lc"], geoms)
+    h_max = max([g.h for g in geoms] + [0.0])
+    boundaries = MCABoundaries(*boundary_table(job, mca_global.a), model.histories)
+    model.mca = DistributedMCA(mca_global, world, model.decomp, skin=mca_global.skin,
+                               contacts=job.mca.contacts, boundaries=boundaries,
+                               min_ghost_width=h_max if cpl_table is not None else 0.0)
+    if coupled:
+        masses = mca_global.a["mass"][cpl_table["gid"]]
+        model.coupling = Coupling(cpl_table, geoms, masses)
+        model.grid.extra_mass = model.coupling.add_masses
+    side = getattr(mca_global, "contact_side", None)
+    if side is not None:
+        x_lo, x_hi, _, _ = job.bounds
+        model.friction = FrictionMonitor(model.mca, world, side, mca_global.contact_anchor,
+                                         x_hi - x_lo)
+    rate = job.mca.interface_damping
+    if rate > 0.0:
+        if model.coupling is None:
+            raise AssemblyError(f"mca.interface_damping = {rate:g}: the job has no "
+                                "automata coupled to a grid part; allowed only with a "
+                                "grid-automata interface (or 0)")
+        from hpc_mca.coupling.band import InterfaceBand, band_table
+        a = mca_global.a
+        thickness = job.mca.interface_band or 3.0 * float(a["d"][a["coupled"] != 0].max())
+        model.band = InterfaceBand(band_table(a, thickness, rate))
+
+
+def _check_pair_damping(job, dt):
+    """beta dt of every damped material within the stable bound of mca.damping."""
+    from hpc_mca.mca.damping import STABLE_BETA_DT
+
+    for k, m in enumerate(job.materials):
+        if m.pair_damping * dt > STABLE_BETA_DT:
+            raise AssemblyError(
+                f"materials[{k}].pair_damping = {m.pair_damping:g}: beta dt = "
+                f"{m.pair_damping * dt:.3g} at the automata's step dt = {dt:.4g} s; "
+                f"allowed beta dt <= {STABLE_BETA_DT} (pair_damping <= "
+                f"{STABLE_BETA_DT / dt:.4g} 1/s)")
+
+
+def check_ranks(job, ranks):
+    """The checks that depend on the rank count, without building the run: every rank gets
+    grid columns of every periodic part and strips at least as wide as the automata's ghost
+    layer. Raises AssemblyError."""
+    if ranks <= 1:
+        return
+    try:
+        geoms = grid_parts(job)
+    except SceneError as exc:
+        raise AssemblyError(str(exc)) from None
+    for g in geoms:
+        if g.periodic and ranks > g.n_node_cols:
+            raise AssemblyError(f"grid part {g.index}: {g.nxz} columns cannot be split over "
+                                f"{ranks} ranks (each rank needs at least one column)")
+    blocks = job.mca_blocks
+    if not blocks:
+        return
+    cx, cost = column_costs(geoms, zone_cost=ZONE_COST)
+    x_lo, x_hi = job.bounds[0], job.bounds[1]
+    for b in blocks:
+        nx = max(int(round(b.width / b.cell)), 1)
+        xs = b.x0 + (np.arange(nx) + 0.5) * b.cell
+        ny = max(int(round(b.height / b.cell)), 1)
+        cx = np.concatenate([cx, np.repeat(xs, ny)])
+        cost = np.concatenate([cost, np.full(nx * ny, AUTOMATON_COST)])
+    strip = strip_bounds(x_lo, x_hi, cx, cost, ranks, job.periodic_x)
+    d_max = max(b.cell for b in blocks)
+    h_max = max([g.h for g in geoms] + [0.0])
+    touches_grid = bool(geoms)
+    width = max(1.5 * d_max, h_max if touches_grid else 0.0) + job.mca.skin * \
+        min(b.cell for b in blocks)
+    narrowest = float(np.diff(strip).min())
+    if narrowest < width:
+        raise AssemblyError(f"on {ranks} ranks the strips would be {narrowest:.4g} m wide, "
+                            f"narrower than the automata's ghost layer ({width:.4g} m): use "
+                            f"at most {max(int((x_hi - x_lo) / width), 1)} ranks")
