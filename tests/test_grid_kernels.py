@@ -11,18 +11,17 @@ MATS = np.array([[7800.0, 80.8e9, 175e9, np.inf, 0.0, 6020.0]])
 
 def _part(nx, ny, h=1e-3):
     geom = PartGeometry(0, 0.0, 0.0, h, nx, ny, False, np.zeros((nx, ny), dtype=np.int32))
-    part = GridPart(geom, 0, nx + 1, MATS)
-    part.fill_reference_state()
-    return part
+    return GridPart.standalone(geom, MATS)
 
 
 def _node_forces(part):
     """Net force on every owned node (one velocity update from rest with dt = 1, m = 1)."""
-    part.nodes[..., L.N_MASS] = np.where(part.nodes[..., L.N_MASS] > 0, 1.0, 0.0)
-    part.nodes[..., L.N_VX:L.N_VY + 1] = 0.0
+    part.nodes[L.N_MASS] = np.where(part.nodes[L.N_MASS] > 0, 1.0, 0.0)
+    part.nodes[L.N_VX:L.N_VY + 1] = 0.0
     node_update_kernel(part.nodes, part.zones, part.fext, part.bc_flag, part.bc_val,
                        1, 1 + part.n_owned, 1.0, 0.0)
-    return part.nodes[1:1 + part.n_owned, :, L.N_VX:L.N_VY + 1]
+    # (n, ny+1, 2): node column, row, component
+    return np.moveaxis(part.nodes[L.N_VX:L.N_VY + 1, 1:1 + part.n_owned], 0, -1)
 
 
 def test_patch_uniform_stress():
@@ -32,12 +31,12 @@ def test_patch_uniform_stress():
     part = _part(3, 3, h)
     sxx, syy, sxy = 2e8, -1e8, 5e7
     p = -(sxx + syy) / 3                     # choose deviator + pressure for that stress
-    part.zones[..., L.Z_SXX] = sxx + p
-    part.zones[..., L.Z_SYY] = syy + p
-    part.zones[..., L.Z_SZZ] = p
-    part.zones[..., L.Z_SXY] = sxy
-    part.zones[..., L.Z_P] = p
-    part.refresh_derived()
+    part.zones[L.Z_SXX] = sxx + p
+    part.zones[L.Z_SYY] = syy + p
+    part.zones[L.Z_SZZ] = p
+    part.zones[L.Z_SXY] = sxy
+    part.zones[L.Z_P] = p
+    part.refresh_derived(MATS)
     f = _node_forces(part)
     tol = 1e-12 * abs(sxx) * h
     assert np.abs(f[1:3, 1:3]).max() < tol                      # interior
@@ -59,10 +58,10 @@ def _rotate_zone(n_steps, total_angle=np.pi / 2, s0=1e8):
     part = _part(1, 1, h)
     z = part.zones
     k = 1
-    z[k, 0, L.Z_SXX] = 2 * s0 / 3
-    z[k, 0, L.Z_SYY] = -s0 / 3
-    z[k, 0, L.Z_SZZ] = -s0 / 3
-    z[k, 0, L.Z_P] = -s0 / 3
+    z[L.Z_SXX, k, 0] = 2 * s0 / 3
+    z[L.Z_SYY, k, 0] = -s0 / 3
+    z[L.Z_SZZ, k, 0] = -s0 / 3
+    z[L.Z_P, k, 0] = -s0 / 3
     ref = np.array([[0, 0], [h, 0], [0, h], [h, h]], dtype=float) - 0.5 * h
     idx = [(1, 0), (2, 0), (1, 1), (2, 1)]
     dth = total_angle / n_steps
@@ -76,12 +75,12 @@ def _rotate_zone(n_steps, total_angle=np.pi / 2, s0=1e8):
             # velocity on the mid-step geometry has exactly zero strain rate (Cayley)
             x0 = np.array([c0 * X - s0_ * Y_, s0_ * X + c0 * Y_])
             x1 = np.array([c1 * X - s1 * Y_, s1 * X + c1 * Y_])
-            part.nodes[i, j, L.N_VX:L.N_VY + 1] = (x1 - x0) / dt
+            part.nodes[L.N_VX:L.N_VY + 1, i, j] = (x1 - x0) / dt
             # displacement from the node's reference lattice position (local column i-1)
-            part.nodes[i, j, L.N_DX:L.N_DY + 1] = x1 + 0.5 * h - np.array([(i - 1) * h, j * h])
+            part.nodes[L.N_DX:L.N_DY + 1, i, j] = x1 + 0.5 * h - np.array([(i - 1) * h, j * h])
         zone_update_kernel(part.nodes, part.zones, MATS, h, dt, 0.0, 0.0, 0.0, err)
     assert err[0] == 0
-    s = z[k, 0]
+    s = z[:, k, 0]
     p = s[L.Z_P]
     return s[L.Z_SXX] - p, s[L.Z_SYY] - p, s[L.Z_SXY], s[L.Z_AREA]
 
@@ -100,7 +99,7 @@ def test_rigid_rotation_rotates_the_stress():
 
 def test_lumped_mass_is_quarter_of_zone_masses():
     part = _part(3, 2, 1e-3)
-    m = part.nodes[1:5, :, L.N_MASS]
+    m = part.nodes[L.N_MASS, 1:5, :]
     mz = 7800.0 * 1e-6
     assert np.isclose(m[1, 1], mz) and np.isclose(m[0, 0], mz / 4) and np.isclose(m[1, 0], mz / 2)
     assert np.isclose(m.sum(), 6 * mz)

@@ -74,6 +74,6 @@ def test_uniaxial_strain_stress_path(tmp_path):
     assert err.max() < 1e-6 * Y, f"max deviation {err.max() / Y:.2e} of Y"
     # plastic strain accumulated as predicted: d eps_p = 2G |d eps| / (3G + H)
     z = sim.grid.parts[0].zones
-    eps_p = z[1:, :, 7].mean()                 # owned zones (local column 0 is a ghost)
+    eps_p = z[7, 1:, :].mean()                 # owned zones (local column 0 is a ghost)
     expect = 2 * G * (abs(eps.min()) - Y / (2 * G)) / (3 * G + HARD)
     assert abs(eps_p / expect - 1) < 1e-6, (eps_p, expect)     # same argument: round-off

@@ -38,8 +38,8 @@ def _noise_run(courant, nu=0.3, steps=3000, seed=1):
     part = sim.grid.parts[0]
     rng = np.random.default_rng(seed)
     own = part.owned_node_slice()
-    part.nodes[own, :, L.N_VX] = 1e-3 * rng.standard_normal(part.nodes[own].shape[:2])
-    part.nodes[own, :, L.N_VY] = 1e-3 * rng.standard_normal(part.nodes[own].shape[:2])
+    part.nodes[L.N_VX, own] = 1e-3 * rng.standard_normal(part.nodes[L.N_VX, own].shape)
+    part.nodes[L.N_VY, own] = 1e-3 * rng.standard_normal(part.nodes[L.N_VY, own].shape)
     sim.grid.exchange_halos()
     return sim, sim.run(progress=Progress(1, enabled=False))
 

@@ -149,25 +149,21 @@ def load_lengths(text):
         k = round(float(x), 9)
         out[k] = out.get(k, 0.0) + v
 
-    for bc in sim.grid.bcs:
-        part, g = bc.part, bc.part.geom
-        local = {}
-        for c in range(g.n_node_cols):
-            li = part.global_to_local_col(c)
-            if li is not None:
-                local[li] = c
-        i, j, comp, hid, length = bc.trac
-        for li, cc, hh, ln in zip(i, comp, hid, length):
-            if cc == 1:
-                add(g.x0 + local[int(li)] * g.h, ln * _amp_factor(bc.histories[hh]))
+    _, _, trac_tab, trac_hist, trac_len, _, _ = sim.grid.bc
+    histories = sim.m.histories
+    for (p, li, _, comp), hid, ln in zip(trac_tab, trac_hist, trac_len):
+        if comp == 1:
+            part = sim.grid.parts[int(p)]
+            col = part.local_to_global_col(int(li))
+            add(part.geom.x0 + col * part.geom.h, ln * _amp_factor(histories.item(int(hid))))
     if sim.mca is not None:
         a = sim.mca.sys.a
-        for gids, comp, hist, length in sim.mca.bc.trac_table:
+        for gids, comp, hid, length in sim.mca.bc.trac_table:
             if comp != 1:
                 continue
             for gid, ln in zip(gids, length):
                 k = sim.mca.local_index(int(gid))
-                add(a["x"][k], ln * _amp_factor(hist))
+                add(a["x"][k], ln * _amp_factor(histories.item(int(hid))))
     if hasattr(sim, "close"):
         sim.close()
     return out

@@ -62,9 +62,9 @@ def probe(method, courant, n_sub=1, steps=2000, seed=1, nu=0.3):
     rng = np.random.default_rng(seed)
     for part in sim.grid.parts:
         own = part.owned_node_slice()
-        shape = part.nodes[own].shape[:2]
-        part.nodes[own, :, L.N_VX] = 1e-3 * rng.standard_normal(shape)
-        part.nodes[own, :, L.N_VY] = 1e-3 * rng.standard_normal(shape)
+        shape = part.nodes[L.N_VX, own].shape
+        part.nodes[L.N_VX, own] = 1e-3 * rng.standard_normal(shape)
+        part.nodes[L.N_VY, own] = 1e-3 * rng.standard_normal(shape)
     sim.grid.exchange_halos()
     if sim.mca is not None:
         a = sim.mca.sys.a

@@ -99,7 +99,10 @@ def describe_job(job, ranks=1, calibrate_rate=True):
         per_step = max(items, 1) / NOMINAL_STEP_RATE
         src = "nominal"
     wall = per_step * steps
-    text = (f"cost {per_step * 1e3:.3g} ms per step on 1 core ({src}); wall "
+    rate = f", {zones / per_step:.3e} zone-steps/s" if zones else ""
+    if automata:
+        rate += f", {automata / per_step:.3e} automaton-steps/s"
+    text = (f"cost {per_step * 1e3:.3g} ms per step on 1 core ({src}{rate}); wall "
             f"~{_fmt_time(wall)} on 1 core")
     if ranks > 1:
         text += (f", ~{_fmt_time(wall / ranks / PARALLEL_EFFICIENCY)} on {ranks} rank(s) "

@@ -46,6 +46,10 @@ class HistoryTable:
     def __len__(self):
         return len(self._items)
 
+    def item(self, k):
+        """The history (or number) registered with id k."""
+        return self._items[k]
+
     def arrays(self):
         """(kind, par, off, tt, tv, ts): see the module docstring."""
         n = len(self._items)

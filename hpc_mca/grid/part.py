@@ -138,6 +138,25 @@ class GridPart:
         self.fcpl = arrays.fcpl[vec].reshape(2, nl, ny1)
         self.fcpl_ext = arrays.fcpl_ext[vec].reshape(2, nl, ny1)
 
+    @classmethod
+    def standalone(cls, geom, mats, start=0, stop=None):
+        """A part with arrays of its own (no other parts), filled with the reference state
+        and its derived fields: for unit checks of the kernels and for tools."""
+        stop = geom.n_node_cols if stop is None else stop
+        ranges = [(start, stop)]
+        arrays = GridArrays([geom], ranges)
+        part = arrays.parts[0]
+        part.fill_reference_state(mats)
+        part.refresh_derived(mats)
+        return part
+
+    def refresh_derived(self, mats):
+        """Node masses and corner forces from the present zone state."""
+        from hpc_mca.grid.kernels import node_mass_kernel, zone_forces_kernel
+
+        node_mass_kernel(self.nodes, self.zones)
+        zone_forces_kernel(self.nodes, self.zones, mats, self.geom.h)
+
     # -- index helpers --------------------------------------------------------------------
     @property
     def n_owned(self):
