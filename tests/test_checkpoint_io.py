@@ -26,7 +26,8 @@ from hpc_mca.io.checkpoint import (CheckpointError, Distributed, checkpoint_name
 
 TESTS = os.path.dirname(os.path.abspath(__file__))
 MPI_TIMEOUT = 120      # s per mpiexec launch: a hang (missed collective) fails, not stalls
-VOLATILE = ("nprocs", "written_at")   # attributes that legitimately differ between runs
+# attributes that legitimately differ between runs, and the checksum that covers them
+VOLATILE = ("nprocs", "written_at", "attrs_crc32")
 JOB_TEXT = "[time]\nsteps = 100\n# job text with unicode: \u03c3_xx\n"
 
 
@@ -372,6 +373,130 @@ def test_damaged_checkpoint_is_refused_and_previous_used(tmp_path, damage, detai
     skipped = []
     assert find_latest_valid(tmp_path, skipped=skipped) == older
     assert [p for p, _ in skipped] == [newer]
+
+
+def _rewrite_job_text(path):
+    # one byte of the stored job text changed, through h5py (the file stays valid HDF5)
+    with h5py.File(path, "r+") as f:
+        text = f.attrs["job"]
+        f.attrs["job"] = text.replace("steps = 100", "steps = 900")
+
+
+def _flip_job_text_byte(path):
+    # one byte of the job text flipped in place, in the raw file (the HDF5 global heap)
+    data = bytearray(path.read_bytes())
+    where = data.find(JOB_TEXT.encode())
+    assert where > 0 and data.find(JOB_TEXT.encode(), where + 1) < 0
+    data[where + 8] ^= 0x01                                # "[time]\ns" -> "[time]\nr"
+    path.write_bytes(bytes(data))
+
+
+def _rewrite_step(path):
+    with h5py.File(path, "r+") as f:
+        f.attrs["step"] = np.int64(int(f.attrs["step"]) + 1)
+
+
+def _rewrite_dataset_checksum(path):
+    # the data and its own crc32 both changed consistently: only the attribute checksum,
+    # which covers every dataset's crc32, can tell
+    with h5py.File(path, "r+") as f:
+        d = f["mca/real"]
+        d[0, 0] = d[0, 0] + 1.0
+        d.attrs[ck.CHECKSUM_ATTR] = np.int64(ck._crc32(d, ck.CHUNK_BYTES))
+
+
+def _delete_dataset(path):
+    with h5py.File(path, "r+") as f:
+        del f["mca/int"]
+
+
+def _delete_attrs_checksum(path):
+    with h5py.File(path, "r+") as f:
+        del f.attrs[ck.ATTRS_CHECKSUM]
+
+
+def _claim_version_1(path):
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = np.int64(1)
+
+
+def _future_version(path):
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = np.int64(7)
+
+
+@pytest.mark.parametrize("damage, detail", [
+    (_rewrite_job_text, "attribute checksum mismatch"),
+    (_flip_job_text_byte, "corrupt"),
+    (_rewrite_step, "attribute checksum mismatch"),
+    (_rewrite_dataset_checksum, "attribute checksum mismatch"),
+    (_delete_dataset, "missing"),
+    (_delete_attrs_checksum, "no 'attrs_crc32'"),
+    (_claim_version_1, "version attribute was altered"),
+    (_future_version, "format version 7"),
+])
+def test_altered_attributes_are_corrupt_and_latest_falls_back(tmp_path, damage, detail):
+    # the checksum covers everything a restart reads, attributes included: a checkpoint
+    # whose job text, counters or dataset checksums were altered is refused as corrupt,
+    # and --restart latest (find_latest_valid) takes the one before it
+    older, newer = _series(tmp_path, [100, 200])
+    damage(newer)
+    for fn in (lambda: verify_checkpoint(newer), lambda: read_checkpoint(newer, None)):
+        with pytest.raises(CheckpointError, match=detail) as err:
+            fn()
+        msg = str(err.value)
+        assert "corrupt" in msg and str(newer) in msg and "\n" not in msg, msg
+    skipped = []
+    assert find_latest_valid(tmp_path, skipped=skipped) == older
+    assert [p for p, _ in skipped] == [newer]
+
+
+def test_version_1_files_are_still_read(tmp_path):
+    # a checkpoint of the previous format (no attribute checksum) restarts as before
+    (path,) = _series(tmp_path, [100])
+    with h5py.File(path, "r+") as f:
+        del f.attrs[ck.ATTRS_CHECKSUM]
+        f.attrs["format_version"] = np.int64(1)
+    verify_checkpoint(path)
+    attrs, got = read_checkpoint(path, None)
+    assert attrs["step"] == 100 and attrs["format_version"] == 1
+    assert same_bits(got["mca/real"], reference()["mca/real"])
+
+
+def test_stale_temporary_files_removed_on_next_write(tmp_path):
+    # a write killed before its rename leaves ckpt_X.h5.tmp-<uuid>; the next successful
+    # write in that directory removes it (but not a temporary file newer than its start,
+    # which may belong to a write still going on, nor files that merely look similar)
+    (first,) = _series(tmp_path, [100])
+    stale = tmp_path / ("ckpt_000000200.h5" + ck.TMP_MARK + "0123456789abcdef0123456789abcdef")
+    stale.write_bytes(b"half a checkpoint")
+    old = time.time() - 60
+    os.utime(stale, (old, old))
+    keep = [tmp_path / "notes.h5.tmp-old", tmp_path / "ckpt_000000300.h5"]
+    keep[0].write_bytes(b"not ours")
+    keep[1].write_bytes(first.read_bytes())
+    fresh = tmp_path / ("ckpt_000000400.h5" + ck.TMP_MARK + "f" * 32)
+    fresh.write_bytes(b"being written")
+    os.utime(fresh, (time.time() + 60, time.time() + 60))     # "after this write started"
+    _series(tmp_path, [500])
+    assert not stale.exists()
+    assert all(p.exists() for p in keep) and fresh.exists()
+    assert ck.remove_stale_temporaries(tmp_path) == [fresh]  # no age limit: removed too
+
+
+def test_checkpoint_module_has_no_mpi():
+    # the project rule: hpc_mca/parallel/ is the only place that talks MPI; the row
+    # exchanges of the checkpoint writer live in hpc_mca.parallel.rows
+    import ast
+
+    tree = ast.parse(open(ck.__file__).read())
+    imported = {alias.name.split(".")[0] for node in ast.walk(tree)
+                if isinstance(node, ast.Import) for alias in node.names}
+    imported |= {(node.module or "").split(".")[0] for node in ast.walk(tree)
+                 if isinstance(node, ast.ImportFrom)}
+    assert "mpi4py" not in imported
+    from hpc_mca.parallel.rows import RowGroup
+    assert ck._Group is RowGroup
 
 
 def test_prune_keeps_newest_valid(tmp_path):

@@ -1,4 +1,4 @@
-"""Decomposition-independent HDF5 checkpoints (format version 1).
+"""Decomposition-independent HDF5 checkpoints (format version 2; version 1 files are read).
 
 A checkpoint holds named row-distributed arrays ("datasets") and scalar file attributes.
 Every dataset is stored whole, in global row order, so a file written on P ranks can be read
@@ -7,11 +7,20 @@ on any number of ranks, each rank asking for the global rows it wants.
 File layout (``ckpt_000000100.h5``)::
 
     /                       attrs: the caller's (step, time, job text, ...) and
-                                   format = "hpc_mca-checkpoint", format_version = 1,
+                                   format = "hpc_mca-checkpoint", format_version = 2,
                                    datasets = JSON list of dataset names,
+                                   attrs_crc32 = checksum of everything else the reader
+                                   trusts (see below),
                                    complete = 1 (written last: a file without it is refused)
     /<name>                 a contiguous (unchunked, uncompressed) dataset of its global shape
                             and dtype; attr crc32 = zlib.crc32 of its C-order bytes
+
+``attrs_crc32`` is a zlib.crc32 over every file attribute but itself and ``complete`` (name,
+type and bytes of each, in name order: the job text, the format version, the counters, every
+caller attribute) and over each dataset's name, dtype, shape and ``crc32`` attribute. So
+together with the per-dataset checksums it covers everything a restart reads. Version 1
+files (written before the attributes were checksummed) are still read, with their datasets
+checked.
 
 Names may contain "/" (``"grid/part0/nodes"``), which makes HDF5 groups.
 
@@ -25,11 +34,17 @@ Writing (:func:`write_checkpoint`, collective):
 3. the rows are moved in rounds of at most ``chunk_bytes`` per message to the writers:
    ``gather``: rank 0 writes global row blocks; ``mpio``: each rank writes a contiguous slice
    of an even split of the rows with a collective MPI-IO write (h5py ``driver="mpio"``);
-4. rank 0 streams every dataset back to compute its checksum, writes ``complete`` = 1,
-   fsyncs, renames the temporary file to ``path`` and fsyncs the directory.
+4. rank 0 streams every dataset back to compute its checksum, writes ``attrs_crc32`` and
+   then ``complete`` = 1, fsyncs, renames the temporary file to ``path``, fsyncs the
+   directory and removes temporary files that interrupted writes left in it.
 
-Units: sizes in bytes, times in seconds. This module has no numba and imports mpi4py only
-inside the functions that are handed a communicator.
+A file that fails any check (unreadable, wrong format, missing or unreadable attribute,
+missing dataset, checksum) is *corrupt*: :class:`CheckpointError` with ``corrupt`` in its
+one-line message, and :func:`find_latest_valid` passes over it.
+
+Units: sizes in bytes, times in seconds. This module has no numba and no MPI of its own: the
+row exchanges are :class:`hpc_mca.parallel.rows.RowGroup`'s (h5py's ``mpio`` driver is
+handed the communicator for collective writes).
 """
 from __future__ import annotations
 
@@ -47,14 +62,21 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from hpc_mca.parallel.rows import RowGroup, displacements
+
+_Group = RowGroup              # the row-moving collectives (hpc_mca.parallel.rows)
+
 FORMAT = "hpc_mca-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)     # 1: datasets checksummed, attributes not
 CHUNK_BYTES = 64 * 2**20       # most bytes in one message / one I/O block (bounded memory)
 MAX_CHUNK_BYTES = 2**30        # MPI counts are C ints: keep every count and offset < 2**31
 GAP_BYTES = 2**20              # reading: a gap up to this size is read through, not skipped
 CHECKSUM_ATTR = "crc32"
-RESERVED_ATTRS = ("format", "format_version", "datasets", "complete")
+ATTRS_CHECKSUM = "attrs_crc32"
+RESERVED_ATTRS = ("format", "format_version", "datasets", "complete", ATTRS_CHECKSUM)
 TMP_MARK = ".tmp-"
+_STALE_TMP = re.compile(r".+\.h5" + re.escape(TMP_MARK) + r"[0-9a-f]{32}")   # uuid4().hex
 METHODS = ("auto", "mpio", "gather")
 _KINDS = "biufc"               # bool, int, uint, float, complex: bytes round-trip exactly
 
@@ -91,78 +113,6 @@ def checkpoint_name(step: int, prefix: str = "ckpt_") -> str:
     if step < 0:
         raise ValueError(f"checkpoint step must be >= 0, got {step}")
     return f"{prefix}{step:09d}.h5"
-
-
-# ---------------------------------------------------------------------------------------
-# communicator: the few collectives needed, for mpi4py or for one process
-# ---------------------------------------------------------------------------------------
-def _unwrap(comm):
-    """mpi4py communicator from ``comm`` (mpi4py comm, hpc_mca World/SerialWorld or None)."""
-    if comm is None or hasattr(comm, "Get_size"):
-        return comm
-    inner = getattr(comm, "comm", None)
-    if inner is not None and hasattr(inner, "Get_size"):
-        return inner                                 # hpc_mca.parallel.comm.World
-    if getattr(comm, "size", None) == 1:
-        return None                                  # hpc_mca.parallel.comm.SerialWorld
-    raise TypeError(f"not a communicator: {comm!r}")
-
-
-class _Group:
-    """The ranks taking part in one checkpoint operation."""
-
-    def __init__(self, comm):
-        self.comm = _unwrap(comm)
-        self.rank = 0 if self.comm is None else self.comm.Get_rank()
-        self.size = 1 if self.comm is None else self.comm.Get_size()
-        self._buffers = {}
-
-    def _buffer(self, key, nbytes):
-        """A receive buffer of nbytes, reused between rounds (fresh memory would cost page
-        faults on every round); valid until the next call with the same key."""
-        buf = self._buffers.get(key)
-        if buf is None or buf.size < nbytes:
-            buf = self._buffers[key] = np.empty(nbytes, dtype=np.uint8)
-        return buf[:nbytes]
-
-    @property
-    def is_root(self):
-        return self.rank == 0
-
-    def allgather(self, obj):
-        return [obj] if self.comm is None else self.comm.allgather(obj)
-
-    def bcast(self, obj):
-        return obj if self.comm is None else self.comm.bcast(obj, root=0)
-
-    def alltoall(self, counts):
-        """counts[d] (int64) goes to rank d; returns what each rank sent here."""
-        counts = np.ascontiguousarray(counts, dtype=np.int64)
-        if self.comm is None:
-            return counts.copy()
-        out = np.empty_like(counts)
-        self.comm.Alltoall(counts, out)
-        return out
-
-    def alltoallv(self, send, counts, displs, recv_counts, key="data"):
-        """Personalised all-to-all of bytes: ``send[displs[d]:displs[d] + counts[d]]`` (a 1-D
-        uint8 buffer) goes to rank d, ``recv_counts[s]`` bytes come from rank s. Returns the
-        bytes received, in source-rank order. Every count and displacement is < 2**31."""
-        counts = np.asarray(counts, dtype=np.int64)
-        displs = np.asarray(displs, dtype=np.int64)
-        if self.comm is None:
-            return send[displs[0]:displs[0] + counts[0]]
-        from mpi4py import MPI
-
-        recv_counts = np.asarray(recv_counts, dtype=np.int64)
-        recv = self._buffer(key, int(recv_counts.sum()))
-        self.comm.Alltoallv([send, (counts, displs), MPI.BYTE],
-                            [recv, (recv_counts, _displs(recv_counts)), MPI.BYTE])
-        return recv
-
-
-def _displs(counts):
-    return np.concatenate(([0], np.cumsum(counts)[:-1])).astype(np.int64)
 
 
 def _agree(group, error):
@@ -377,12 +327,15 @@ def _reserve_space(tmp):
         os.close(fd)
 
 
-def _seal(tmp, path, specs, chunk_bytes):
-    """Checksums, ``complete`` = 1, fsync, atomic rename, directory fsync. Returns file bytes."""
+def _seal(tmp, path, specs, chunk_bytes, started):
+    """Checksums, ``complete`` = 1, fsync, atomic rename, directory fsync; then remove the
+    temporary files of interrupted writes (older than ``started``, a time.time()) from the
+    directory. Returns the file's size in bytes."""
     with h5py.File(tmp, "r+") as f:
         for spec in specs:
             dset = f[spec.name]
             dset.attrs[CHECKSUM_ATTR] = np.int64(_crc32(dset, chunk_bytes))
+        f.attrs[ATTRS_CHECKSUM] = np.int64(_attrs_crc32(f))
         f.flush()
         os.fsync(f.id.get_vfd_handle())              # data and checksums on disk first
         f.attrs["complete"] = np.int64(1)
@@ -390,7 +343,70 @@ def _seal(tmp, path, specs, chunk_bytes):
         os.fsync(f.id.get_vfd_handle())
     os.replace(tmp, path)
     _fsync_dir(path.parent)
+    remove_stale_temporaries(path.parent, older_than=started)
     return os.path.getsize(path)
+
+
+def remove_stale_temporaries(directory, older_than=None) -> list[Path]:
+    """Delete the temporary files ``*.h5.tmp-<uuid>`` that interrupted checkpoint writes
+    left in ``directory``; with ``older_than`` (a time.time()) only those last modified
+    before it (so a write that is still going on elsewhere keeps its file). Returns the
+    paths removed; a file that cannot be removed is logged and left."""
+    removed = []
+    try:
+        entries = list(Path(directory).iterdir())
+    except OSError as exc:
+        log.warning("cannot list %s for stale temporary checkpoints: %s", directory, exc)
+        return removed
+    for p in entries:
+        if not _STALE_TMP.fullmatch(p.name):
+            continue
+        try:
+            if older_than is not None and p.stat().st_mtime >= older_than:
+                continue
+            p.unlink()
+            removed.append(p)
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            log.warning("could not remove stale temporary checkpoint %s: %s", p, exc)
+    if removed:
+        log.info("removed %d stale temporary checkpoint file(s) in %s", len(removed), directory)
+    return removed
+
+
+def _framed(*pieces):
+    """Length-prefixed concatenation: no two different piece lists give the same bytes."""
+    return b"".join(len(p).to_bytes(8, "little") + p for p in pieces)
+
+
+def _attr_bytes(value):
+    """Canonical bytes of one attribute value as h5py returns it (type tag + content)."""
+    if isinstance(value, str):
+        return b"s" + value.encode("utf-8", "surrogateescape")
+    if isinstance(value, bytes):
+        return b"b" + value
+    arr = np.asarray(value)
+    if arr.dtype.kind not in _KINDS:
+        raise TypeError(f"attribute of unsupported type {arr.dtype}")
+    return b"n" + _framed(arr.dtype.str.encode(), repr(arr.shape).encode(), arr.tobytes())
+
+
+def _attrs_crc32(f):
+    """crc32 of every file attribute except ATTRS_CHECKSUM and ``complete`` (name order)
+    and of each listed dataset's name, dtype, shape and crc32 attribute."""
+    crc = 0
+    for key in sorted(f.attrs.keys()):
+        if key in (ATTRS_CHECKSUM, "complete"):
+            continue
+        crc = zlib.crc32(_framed(key.encode("utf-8", "surrogateescape"),
+                                 _attr_bytes(f.attrs[key])), crc)
+    for name in json.loads(f.attrs["datasets"]):
+        dset = f[name]
+        meta = f"{dset.dtype.str} {dset.shape!r}".encode()
+        crc = zlib.crc32(_framed(name.encode(), meta, _attr_bytes(dset.attrs[CHECKSUM_ATTR])),
+                         crc)
+    return crc
 
 
 def _fsync_dir(directory):
@@ -490,7 +506,7 @@ def _send_buffers(spec, loc, lo, hi):
         if (b - a) * max(spec.row_bytes, 8) < 2**31:         # byte offsets are C ints
             return loc.rows[a:b], loc.data[a:b], np.where(used, first - a, 0)
     take = np.concatenate([np.arange(x, y) for x, y in zip(lo, hi)]).astype(np.int64)
-    return loc.sorted_rows[take], loc.data[loc.order[take]], _displs(counts)
+    return loc.sorted_rows[take], loc.data[loc.order[take]], displacements(counts)
 
 
 def _as_bytes(a, dtype):
@@ -617,6 +633,7 @@ def write_checkpoint(path, comm, attrs: dict, datasets: dict, method: str = "aut
     an existing file at ``path`` is untouched.
     """
     t0 = time.perf_counter()
+    started = time.time()
     group = _Group(comm)
     path = Path(path)
     chunk = min(int(CHUNK_BYTES if chunk_bytes is None else chunk_bytes), MAX_CHUNK_BYTES)
@@ -634,7 +651,7 @@ def write_checkpoint(path, comm, attrs: dict, datasets: dict, method: str = "aut
         if fault_hook is not None:             # test-suite: die with the data half-published
             fault_hook()
         t2 = time.perf_counter()
-        file_bytes = _on_root(group, what, lambda: _seal(tmp, path, specs, chunk))
+        file_bytes = _on_root(group, what, lambda: _seal(tmp, path, specs, chunk, started))
     except BaseException:
         if group.is_root:
             _remove_quietly(tmp)
@@ -678,40 +695,72 @@ def _attr_from_h5(value):
 def _read_attrs(f):
     """The caller's attributes and format_version (the other reserved ones are internal)."""
     return {key: _attr_from_h5(value) for key, value in f.attrs.items()
-            if key not in ("format", "datasets", "complete")}
+            if key not in ("format", "datasets", "complete", ATTRS_CHECKSUM)}
 
 
 # ---------------------------------------------------------------------------------------
 # verification
 # ---------------------------------------------------------------------------------------
+def _one_line(text):
+    return " ".join(str(text).split())
+
+
 def _corrupt(path, detail):
-    return CheckpointError(f"{path}: corrupt/truncated: {detail}")
+    return CheckpointError(f"{path}: corrupt/truncated: {_one_line(detail)}")
 
 
 def _header(f, path):
-    """Check the file attributes; returns the list of dataset names."""
-    if f.attrs.get("format") != FORMAT:
+    """Check the file attributes (format, version, ``complete``, dataset list); returns the
+    dataset names. Any unreadable attribute is corruption."""
+    try:
+        fmt = f.attrs.get("format")
+        version = f.attrs.get("format_version", None)
+        complete = f.attrs.get("complete", None)
+        listed = f.attrs.get("datasets", None)
+    except Exception as exc:                         # noqa: BLE001 - damaged attribute heap
+        raise _corrupt(path, f"unreadable attribute ({type(exc).__name__}: {exc})") from None
+    if fmt != FORMAT:
         raise _corrupt(path, "not an hpc_mca checkpoint (no format attribute)")
-    version = int(f.attrs.get("format_version", -1))
-    if version != FORMAT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint format version {version}, this code reads "
-                              f"version {FORMAT_VERSION}")
-    if int(f.attrs.get("complete", 0)) != 1:
+    if not isinstance(version, (int, np.integer)) or int(version) not in READABLE_VERSIONS:
+        shown = int(version) if isinstance(version, (int, np.integer)) else repr(version)
+        raise _corrupt(path, f"format version {shown} is not one this code reads "
+                             f"({', '.join(map(str, READABLE_VERSIONS))})")
+    if complete is None or not isinstance(complete, (int, np.integer)) or int(complete) != 1:
         raise _corrupt(path, "incomplete (no 'complete' attribute: the writer did not finish)")
-    if "datasets" not in f.attrs:
+    if listed is None:
         raise _corrupt(path, "no 'datasets' attribute")
-    names = json.loads(f.attrs["datasets"])
+    try:
+        names = json.loads(listed)
+    except (TypeError, ValueError) as exc:
+        raise _corrupt(path, f"unreadable 'datasets' attribute ({exc})") from None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise _corrupt(path, "unreadable 'datasets' attribute (not a list of names)")
     missing = [n for n in names if not isinstance(f.get(n), h5py.Dataset)]
     if missing:
         raise _corrupt(path, f"dataset(s) {missing} missing")
+    has_sum = ATTRS_CHECKSUM in f.attrs
+    if int(version) >= 2 and not has_sum:
+        raise _corrupt(path, f"no '{ATTRS_CHECKSUM}' attribute")
+    if int(version) < 2 and has_sum:
+        raise _corrupt(path, f"format version {int(version)} with an '{ATTRS_CHECKSUM}' "
+                             "attribute (the version attribute was altered)")
     return names
 
 
 def _verify_open(f, path, chunk_bytes):
-    for name in _header(f, path):
-        dset = f[name]
-        if CHECKSUM_ATTR not in dset.attrs:
+    names = _header(f, path)
+    for name in names:
+        if CHECKSUM_ATTR not in f[name].attrs:
             raise _corrupt(path, f"dataset {name!r} has no checksum")
+    if ATTRS_CHECKSUM in f.attrs:                    # cheap: before reading the data
+        stored = int(f.attrs[ATTRS_CHECKSUM])
+        actual = _attrs_crc32(f)
+        if stored != actual:
+            raise _corrupt(path, f"attribute checksum mismatch (crc32 stored {stored:#010x}, "
+                                 f"attributes {actual:#010x}): an attribute (job text, step, "
+                                 "counters, ...) was altered")
+    for name in names:
+        dset = f[name]
         stored = int(dset.attrs[CHECKSUM_ATTR])
         actual = _crc32(dset, chunk_bytes)
         if stored != actual:
@@ -730,11 +779,12 @@ def _open_read(path):
 
 
 def verify_checkpoint(path, *, chunk_bytes: int | None = None) -> None:
-    """Check one checkpoint file (serial): format, ``complete`` and every dataset's crc32.
+    """Check one checkpoint file (serial): format, ``complete``, the attribute checksum and
+    every dataset's crc32.
 
     Reads the whole file in blocks of ``chunk_bytes`` (default CHUNK_BYTES). Raises
     CheckpointError("PATH: corrupt/truncated: DETAIL") for a truncated, bit-flipped or
-    incomplete file.
+    incomplete file, an altered attribute, a missing dataset or an unknown format version.
     """
     path = Path(path)
     chunk = int(CHUNK_BYTES if chunk_bytes is None else chunk_bytes)
@@ -794,12 +844,17 @@ def _read_rows(dset, rows, chunk_bytes):
 def _read_local(path, select, chunk_bytes):
     with _open_read(path) as f:
         names = _header(f, path)
+        try:
+            attrs = _read_attrs(f)
+        except Exception as exc:                     # noqa: BLE001 - damaged attribute heap
+            raise _corrupt(path, f"unreadable attribute ({type(exc).__name__}: {exc})") \
+                from None
         unknown = sorted(set(select or {}) - set(names))
         if unknown:
             raise CheckpointError(f"{path}: no dataset(s) {unknown} (it has {names})")
         arrays = {name: _read_rows(f[name], (select or {}).get(name), chunk_bytes)
                   for name in names}
-        return _read_attrs(f), arrays
+        return attrs, arrays
 
 
 def read_checkpoint(path, comm, select: dict | None = None, verify: bool = True, *,
