@@ -32,7 +32,7 @@ from typing import Any, Callable, Mapping
 from .errors import JobError, did_you_mean, type_name
 from .fields import check_range, expect_float, expect_str, fmt_num, join, unknown_key_error
 
-__all__ = ["History", "HISTORY_KINDS", "parse_history"]
+__all__ = ["History", "HISTORY_KINDS", "HISTORY_PARAMS", "parse_history"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,9 @@ _SPECS: dict[str, tuple[_Param, ...]] = {
 
 HISTORY_KINDS: tuple[str, ...] = tuple(_SPECS)
 """The allowed ``type`` values of a history table."""
+HISTORY_PARAMS: dict[str, tuple[str, ...]] = {k: tuple(p.name for p in v)
+                                              for k, v in _SPECS.items()}
+"""Parameter names of each history type (besides ``type``)."""
 
 
 def _number_array(raw: Any, path: str) -> tuple[float, ...]:

@@ -12,18 +12,13 @@ Datasets (format version 1), per grid part p:
 File attributes: step, time, dt_prev, dt_stable, energy bookkeeping, sensor records
 written, job file text, code version, nprocs, format version.
 """
-import tomllib
-
 import numpy as np
 
 from hpc_mca import __version__
+from hpc_mca.config.compat import RestartError, check_compatible, flatten, job_differences  # noqa: F401 (moved to config.compat)
 from hpc_mca.grid import layout as L
 
 FORMAT_VERSION = 1
-
-
-class RestartError(RuntimeError):
-    """A checkpoint that cannot be used for this job (one-line message)."""
 
 
 def grid_datasets(solver):
@@ -48,42 +43,6 @@ def grid_datasets(solver):
         out[f"grid/p{p}/centre"] = Distributed((g.n_node_cols,), rows.astype(np.int64),
                                                np.ascontiguousarray(centre))
     return out
-
-
-def flatten(d, prefix=""):
-    """{'a': {'b': 1}} -> {'a.b': 1}; arrays of tables get [i] indices."""
-    out = {}
-    if isinstance(d, dict):
-        for k, v in d.items():
-            out.update(flatten(v, f"{prefix}.{k}" if prefix else k))
-    elif isinstance(d, list) and d and all(isinstance(v, dict) for v in d):
-        for i, v in enumerate(d):
-            out.update(flatten(v, f"{prefix}[{i}]"))
-    else:
-        out[prefix] = d
-    return out
-
-
-def job_differences(old_text, new_text):
-    """Key paths whose value differs between two job texts (sorted)."""
-    a = flatten(tomllib.loads(old_text))
-    b = flatten(tomllib.loads(new_text))
-    return sorted(k for k in set(a) | set(b) if a.get(k, None) != b.get(k, None))
-
-
-def check_compatible(path, old_text, new_text, allowed):
-    """Raise RestartError unless every changed key starts with one of ``allowed``."""
-    changed = job_differences(old_text, new_text)
-    refused = [k for k in changed
-               if not any(k == a or k.startswith(a + ".") or k.startswith(a + "[")
-                          for a in allowed)]
-    if refused:
-        shown = ", ".join(refused[:4]) + (" ..." if len(refused) > 4 else "")
-        raise RestartError(
-            f"{path}: the job differs from the checkpointed one in {shown}; restart refused "
-            f"(pass --allow-change KEY for each key that may change, e.g. --allow-change "
-            f"time.end)")
-    return changed
 
 
 def state_attrs(sim, n_records):
