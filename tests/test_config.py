@@ -498,3 +498,30 @@ def test_shipped_job_files_are_valid(path):
     # found only when the batch job starts)
     job = parse_job(path.read_text(), source=str(path))
     assert job.blocks
+
+
+# --------------------------------------------------------------------------- extremes
+@pytest.mark.parametrize("old, new, key, needle", [
+    # each gave an OverflowError traceback (int(round(inf))) or a Job with c_p = inf
+    ("cell = 0.01", "cell = 1e-320", "blocks[0].cell", "is not a finite number"),
+    ("x = [0.0, 1.0]", "x = [-1e308, 1e308]", "blocks[0].x", "is not a finite number"),
+    ("density = 7800.0", "density = 5e-324", "materials[0].name", "c_p = inf m/s"),
+    ("young = 210e9", "young = 1.7e308", "materials[0].name", "must be finite"),
+    # 1e6 cells and a half passed as "whole" (the tolerance was 1e-6 of the count)
+    ("x = [0.0, 1.0]", "x = [0.0, 10000.005]", "blocks[0].cell", "1000000.49999"),
+    # a 65-bit integer: TOML integers are 64-bit, numpy / HDF5 would overflow later
+    ("steps = 10", "steps = 99999999999999999999", "time.steps", "64-bit range"),
+])
+def test_extreme_values_are_clean_errors(old, new, key, needle):
+    text = MINIMAL.replace(old, new)
+    assert text != MINIMAL
+    with pytest.raises(JobError) as info:
+        parse_job(text)
+    assert info.value.key == key and needle in str(info.value), str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_large_whole_counts_still_accepted():
+    # 2e8 cells along x: the division's rounding (~1e-8 cell) is within the tolerance
+    job = parse_job(MINIMAL.replace("cell = 0.01", "cell = 5e-9"))
+    assert job.blocks[0].nx == 200_000_000 and job.blocks[0].ny == 100_000_000

@@ -61,10 +61,18 @@ def expect_float(value: Any, path: str, *, allow_inf: bool = False) -> float:
     return out
 
 
+INT64_MAX = 2**63 - 1
+
+
 def expect_int(value: Any, path: str) -> int:
-    """``value`` as an int; floats (even ``10.0``) and bools are errors."""
+    """``value`` as an int; floats (even ``10.0``) and bools are errors, and so are
+    integers outside the 64-bit range (TOML's integers are 64-bit; Python's parser reads
+    longer ones, which would overflow later in numpy and HDF5)."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise JobError(f"expected an integer, got {type_name(value)}", key=path, value=value)
+    if not -INT64_MAX - 1 <= value <= INT64_MAX:
+        raise JobError("integer out of the 64-bit range (at most 2**63 - 1)", key=path,
+                       value=value)
     return int(value)
 
 
@@ -205,6 +213,9 @@ class Table:
         b = expect_float(raw[1], join(path, 1))
         if not b > a:
             raise JobError(f"must be {what} with {b_name} > {a_name}", key=path, value=raw)
+        if not math.isfinite(b - a):
+            raise JobError(f"{b_name} - {a_name} is not a finite number (too large)",
+                           key=path, value=raw)
         return a, b
 
     def number_list(self, name: str, default: Any = MISSING, *, ge: float | None = None):

@@ -4,7 +4,8 @@ one common grid cell size, grid-block edges on the grid lattice.
 Tolerances: overlaps shorter than 1e-9 of the domain span are ignored (shared edges);
 the tiling area check is 1e-9 relative; cell sizes agree to 1e-9 relative; lattice
 positions agree to 1e-6 of a cell (the same tolerance as the "whole number of cells"
-check on each block).
+check on each block, which widens only where the rounding of the cell count itself is
+larger).
 """
 from __future__ import annotations
 
@@ -53,14 +54,15 @@ def check_blocks(blocks: Sequence[Block]) -> None:
             h = min(bi.y1, bj.y1) - max(bi.y0, bj.y0)
             if w > tol_x and h > tol_y:
                 raise JobError(
-                    f"blocks[{j}] '{bj.name}' overlaps blocks[{i}] '{bi.name}' (intersection "
+                    f"'{bj.name}' overlaps blocks[{i}] '{bi.name}' (intersection "
                     f"{_rect(max(bi.x0, bj.x0), min(bi.x1, bj.x1), max(bi.y0, bj.y0), min(bi.y1, bj.y1))})",
                     key=f"blocks[{j}]")
 
     box_area = (X1 - X0) * (Y1 - Y0)
     covered = sum(b.area for b in blocks)
     if abs(covered - box_area) > AREA_RTOL * box_area:
-        raise JobError(f"leave a gap; blocks must tile the rectangle {_rect(X0, X1, Y0, Y1)} "
+        raise JobError(f"the blocks leave a gap; they must tile the rectangle "
+                       f"{_rect(X0, X1, Y0, Y1)} "
                        f"(they cover {100 * covered / box_area:.6g}% of its area)", key="blocks")
 
     grids = [(i, b) for i, b in enumerate(blocks) if b.kind == "grid"]
@@ -75,10 +77,10 @@ def check_blocks(blocks: Sequence[Block]) -> None:
                            key=f"blocks[{i}].cell", value=b.cell)
     for i, b in grids:
         if _off_lattice(b.x0, X0, cell) or _off_lattice(b.x1, X0, cell):
-            raise JobError(f"grid block '{b.name}' edges must lie on the grid lattice "
+            raise JobError(f"the edges of grid block '{b.name}' must lie on the grid lattice "
                            f"x = {fmt_num(X0)} + k*{fmt_num(cell)} (x_min of the domain + k*cell)",
                            key=f"blocks[{i}].x", value=[b.x0, b.x1])
         if _off_lattice(b.y0, Y0, cell) or _off_lattice(b.y1, Y0, cell):
-            raise JobError(f"grid block '{b.name}' edges must lie on the grid lattice "
+            raise JobError(f"the edges of grid block '{b.name}' must lie on the grid lattice "
                            f"y = {fmt_num(Y0)} + k*{fmt_num(cell)} (y_min of the domain + k*cell)",
                            key=f"blocks[{i}].y", value=[b.y0, b.y1])

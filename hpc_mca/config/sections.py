@@ -93,7 +93,19 @@ def parse_materials(root: Table) -> tuple[Material, ...]:
             hardening=t.number("hardening", 0.0, ge=0),
             **_automaton_material(t),
         ))
+        _check_wave_speeds(out[-1], t)
     return tuple(out)
+
+
+def _check_wave_speeds(m: Material, t: Table) -> None:
+    """Moduli and wave speeds must come out finite and positive (a density of 1e-320 or a
+    modulus of 1e308 pass their own range checks and give c_p = inf, then dt = 0)."""
+    derived = (m.bulk_modulus, m.shear_modulus, m.p_modulus, m.cp, m.cs)
+    if all(math.isfinite(v) and v > 0 for v in derived):
+        return
+    raise JobError(f"density = {fmt_num(m.density)} kg/m^3, young = {fmt_num(m.young)} Pa and "
+                   f"poisson = {fmt_num(m.poisson)} give a wave speed c_p = {m.cp:g} m/s; "
+                   "the moduli and c_p must be finite numbers", key=t.key("name"), value=m.name)
 
 
 def _automaton_material(t: Table) -> dict:
@@ -125,10 +137,19 @@ def _automaton_material(t: Table) -> dict:
 
 
 def _whole_cells(t: Table, axis: str, lo: float, hi: float, cell: float) -> None:
+    """The extent is a whole number of cells, to LATTICE_TOL of a cell (or the rounding of
+    the division where the count is so large that it exceeds that)."""
     n = (hi - lo) / cell
+    if not math.isfinite(n):
+        raise JobError(f"({axis}1 - {axis}0)/cell is not a finite number: the cell is too "
+                       f"small for the extent {axis} = [{fmt_num(lo)}, {fmt_num(hi)}]",
+                       key=t.key("cell"), value=t.data["cell"])
     r = round(n)
-    if r < 1 or abs(n - r) > LATTICE_TOL * n:
-        raise JobError(f"({axis}1 - {axis}0)/cell = {n:.6g} must be a whole number of cells "
+    if r < 1 or abs(n - r) > max(LATTICE_TOL, 4.0 * n * 2.0**-52):
+        shown = f"{n:.6g}"
+        if float(shown) == r:                         # "1e+06" for 1000000.5 would look whole
+            shown = repr(n)
+        raise JobError(f"({axis}1 - {axis}0)/cell = {shown} must be a whole number of cells "
                        f"({axis} = [{fmt_num(lo)}, {fmt_num(hi)}])", key=t.key("cell"),
                        value=t.data["cell"])
 
