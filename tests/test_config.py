@@ -525,3 +525,13 @@ def test_large_whole_counts_still_accepted():
     # 2e8 cells along x: the division's rounding (~1e-8 cell) is within the tolerance
     job = parse_job(MINIMAL.replace("cell = 0.01", "cell = 5e-9"))
     assert job.blocks[0].nx == 200_000_000 and job.blocks[0].ny == 100_000_000
+
+
+@pytest.mark.parametrize("history", ['{ type = "ricker", amplitude = 1.0, frequency = 1e300 }',
+                                     '{ type = "gaussian", amplitude = 1.0, width = 1e-300 }'])
+def test_history_constants_that_overflow_are_clean_errors(history):
+    # (pi f)^2 overflowed (OverflowError traceback), 1 / (2 width^2) divided by zero
+    text = MINIMAL + f'\n[[boundaries]]\nside = "top"\ntype = "traction"\nty = {history}\n'
+    with pytest.raises(JobError) as info:
+        parse_job(text)
+    assert info.value.key == "boundaries[0].ty" and "out of the float range" in str(info.value)

@@ -189,7 +189,12 @@ class History:
         except JobError as err:
             raise ValueError(str(err)) from None
         object.__setattr__(self, "params", canon)
-        object.__setattr__(self, "_eval", _make_eval(self.kind, dict(canon)))
+        try:
+            evaluate = _make_eval(self.kind, dict(canon))
+        except (OverflowError, ZeroDivisionError):
+            raise ValueError(f"history: {self.kind} parameters out of the float range "
+                             "(its constants overflow)") from None
+        object.__setattr__(self, "_eval", evaluate)
 
     @classmethod
     def constant(cls, value: float) -> "History":
@@ -245,7 +250,13 @@ def parse_history(raw: Any, path: str) -> History:
             raise JobError(f"unknown history type{hint}; allowed: {', '.join(HISTORY_KINDS)}",
                            key=join(path, "type"), value=kind_raw)
         kind = expect_str(kind_raw, join(path, "type"), choices=HISTORY_KINDS)
-        return History(kind, _validate(kind, raw, path))
+        params = _validate(kind, raw, path)
+        try:
+            return History(kind, params)
+        except ValueError:
+            raise JobError(f"parameters of this {kind} history are out of the float range "
+                           "(e.g. a frequency whose square overflows, a width whose square "
+                           "underflows to 0)", key=path, value=raw) from None
     if isinstance(raw, bool) or not isinstance(raw, (int, float)):
         raise JobError(f"expected a number or a history table {{ type = ... }}, got "
                        f"{type_name(raw)}", key=path, value=raw)

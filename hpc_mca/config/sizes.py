@@ -177,6 +177,13 @@ class JobSizes:
         return sum(b.pairs for b in self.blocks)
 
 
+def _big(n) -> str:
+    """A count in a message, 3 digits; also for integers beyond the float range."""
+    if n < 1e300:
+        return f"{float(n):.3g}"
+    return f"~1e+{int(math.log10(n))}"
+
+
 def _lattice_count(length, spacing, periodic, first):
     """mca.packing.block's count of lattice sites along one direction."""
     if periodic:
@@ -325,7 +332,7 @@ def _count(job) -> JobSizes:
         for what, value in (("automata", bs.automata), ("pairs", bs.pairs + bs.candidates),
                             ("zones", bs.zones)):
             if value > MAX_COUNT:
-                raise JobError(f"block '{bs.name}' would have {value:.3g} {what}: more than "
+                raise JobError(f"block '{bs.name}' would have {_big(value)} {what}: more than "
                                "2**53, the most this code counts exactly (counts are summed "
                                "over ranks in float64); use a larger cell",
                                key=f"blocks[{bs.index}].cell", value=job.blocks[bs.index].cell)
@@ -335,7 +342,7 @@ def _count(job) -> JobSizes:
         domain_cells = int(round((x_hi - x_lo) / h)) * int(round((y_hi - y_lo) / h))
         if domain_cells > MAX_COUNT:
             i = next(k for k, b in enumerate(job.blocks) if b.kind == "grid")
-            raise JobError(f"the grid's cell map would have {domain_cells:.3g} cells over the "
+            raise JobError(f"the grid's cell map would have {_big(domain_cells)} cells over the "
                            "domain: more than 2**53; use a larger cell",
                            key=f"blocks[{i}].cell", value=h)
     dt_max = _dt_max(job)
@@ -349,7 +356,7 @@ def _count(job) -> JobSizes:
         ratio = job.time.end / dt_max
         steps = math.ceil(ratio) if math.isfinite(ratio) else math.inf
         if steps > MAX_STEPS:
-            raise JobError(f"needs at least {float(steps):.3g} steps of dt <= "
+            raise JobError(f"needs at least {_big(steps) if steps != math.inf else 'infinitely many'} steps of dt <= "
                            f"{dt_max:.3g} s: more than 2**52, beyond which t + dt == t in "
                            "float64 and the run could not reach its end; shorten the run "
                            "or coarsen the cells", key="time.end", value=job.time.end)
@@ -569,8 +576,8 @@ def check_fits(job, ranks, force=False, *, ranks_per_node=None, dump_state=False
             f"ranks on this machine" if local > 1 else
             f"~{format_bytes(est.per_rank)} on {ranks} rank(s)")
     if bs is not None:
-        items = (f"{bs.automata:.3g} automata and {bs.pairs + bs.candidates:.3g} pairs"
-                 if bs.kind == "mca" else f"{bs.zones:.3g} zones")
+        items = (f"{_big(bs.automata)} automata and {_big(bs.pairs + bs.candidates)} pairs"
+                 if bs.kind == "mca" else f"{_big(bs.zones)} zones")
         what = (f"block '{b.name}' ({items}) takes "
                 f"{100.0 * est.by_block[est.dominant] / max(est.per_rank, 1):.0f} % of it")
     else:
