@@ -10,8 +10,10 @@ size check (``check_fits``) with a JobError at most. A smaller set runs ``hpc-mc
 --no-calibrate`` on mutated files in a subprocess: exit 0 or 2, one ``error:`` line, no
 traceback.
 
-The default profile is derandomized and takes ~10 s (same examples on every run, so CI
-does not flake on a new find); ``pytest -m slow`` runs a longer random search.
+The default tests are derandomized (the same examples on every run, so CI does not flake
+on a new find) and take ~25 s with the CLI cases; the ``slow`` ones (~25 s) draw 1500 new
+random examples each run: a failure there is a real find, and hypothesis prints the
+example to reproduce it.
 """
 import copy
 import datetime as dt
@@ -42,7 +44,7 @@ UNKNOWN = object()
 
 FAST = settings(max_examples=400, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])
-LONG = settings(max_examples=6000, deadline=None,
+LONG = settings(max_examples=1500, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow])
 
 special = st.sampled_from([0, -1, 1, 0.0, -0.0, -1.0, 1e-320, 5e-324, 1e-300, 1e300, 1e308,

@@ -44,7 +44,9 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
 
 Modules: :mod:`.errors` (JobError), :mod:`.fields` (typed readers), :mod:`.history`
 (time functions), :mod:`.model` (dataclasses), :mod:`.sections` (per-section parsers),
-:mod:`.geometry` (tiling checks), :mod:`.loader` (entry points).
+:mod:`.geometry` (tiling checks), :mod:`.loader` (entry points), :mod:`.schema` (the key
+tree, from the parsers), :mod:`.sizes` (counts and memory before anything is built,
+``check_fits``), :mod:`.compat` (may a job continue from a checkpoint).
 """
 from .errors import JobError
 from .history import HISTORY_KINDS, History
