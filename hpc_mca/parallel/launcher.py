@@ -34,6 +34,11 @@ _LAUNCH_MARKS = (
 )
 
 
+# Start of the RuntimeWarning mpi4py (>= 4) gives when it sees another MPI's launcher
+# variables; :func:`launcher_mismatch` says the same in one line, with the launcher to use.
+MPI4PY_LAUNCHER_WARNING = "suspicious MPI execution environment"
+
+
 @dataclass(frozen=True)
 class Launch:
     """What the environment says about how this process was started.
@@ -193,8 +198,13 @@ def _main(argv=None):
     if args.mpiexec:
         print(own_mpiexec())
         return 0
+    import warnings
+
     from hpc_mca.parallel.comm import init
 
+    # mpi4py warns (several lines) when it sees another MPI's launcher variables; the
+    # message below says the same in one line, with the launcher to use
+    warnings.filterwarnings("ignore", message=MPI4PY_LAUNCHER_WARNING, category=RuntimeWarning)
     world = init()
     problem = rank_count_problem(world.size, args.expect)
     if problem:
