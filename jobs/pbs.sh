@@ -14,7 +14,10 @@
 # OUT/summary.json, and this script submits the next segment with qsub (dependent on this
 # job, so it starts after this one has ended), which resumes from the newest valid
 # checkpoint. A finished run ("stopped": null) is not resubmitted; exit status 2 (bad input)
-# or 3 (numerical failure) stops the chain with hpc-mca's one-line message.
+# or 3 (numerical failure) stops the chain with hpc-mca's one-line message, and so does a
+# stop on SIGTERM (qdel, preemption). Before each segment the script checks that MPI sees
+# as many ranks as PBS gave (see MPIEXEC below). Resources given on the qsub command line
+# (-l) apply to the first segment only: put them in the #PBS lines.
 #
 # Edit the #PBS lines (queue, account, resources) and the set-up lines below. Torque:
 #PBS -N hpc_mca
@@ -120,7 +123,7 @@ case "$state" in
   finished)
     echo "== job finished"
     exit 0 ;;
-  SIGTERM)   # scancel / qdel or preemption: the user or the site wants the chain to stop
+  SIGTERM)   # qdel or preemption: the user or the site wants the chain to stop
     echo "== stopped on SIGTERM: not resubmitting; to go on, submit this script again" \
          "with the same JOB and OUT (it resumes from the newest checkpoint)"
     exit 0 ;;

@@ -8,11 +8,13 @@
 # job's [output] dir. Paths must not contain commas: --export splits on them.)
 #
 # How a segment ends: Slurm sends SIGUSR1 to every task 5 minutes before the time limit
-# (--signal); hpc-mca agrees a stop at the next step boundary on all ranks, writes a
+# (--signal; give more if writing a checkpoint of your job takes longer); hpc-mca agrees a stop at the next step boundary on all ranks, writes a
 # checkpoint, prints "stopped on SIGUSR1 ..." and exits 0 with "stopped" set in
 # OUT/summary.json. This script then submits the next segment, which resumes from the
 # newest valid checkpoint. A finished run ("stopped": null) is not resubmitted; exit status
-# 2 (bad input) or 3 (numerical failure) stops the chain with hpc-mca's one-line message.
+# 2 (bad input) or 3 (numerical failure) stops the chain with hpc-mca's one-line message,
+# and so does a stop on SIGTERM (scancel, preemption). Before each segment the script checks
+# that MPI sees as many ranks as Slurm started tasks (see LAUNCH below).
 #
 # Edit the #SBATCH lines (account, partition, tasks, time) and the set-up lines below.
 #SBATCH --job-name=hpc_mca
@@ -51,7 +53,7 @@ OUT=$(realpath -m -- "${OUT:-output/$(basename "$JOB" .toml)}")
 # that copy, deleted when the job ends), so resubmit the original: its absolute path is
 # passed on from segment to segment; the first segment asks Slurm for it.
 if [ -z "${HPC_MCA_SCRIPT:-}" ]; then
-  HPC_MCA_SCRIPT=$(scontrol show job "$SLURM_JOB_ID" 2>/dev/null | sed -n 's/^ *Command=//p' | head -n 1)
+  HPC_MCA_SCRIPT=$(scontrol show job "$SLURM_JOB_ID" 2>/dev/null | sed -n 's/^ *Command=\([^ ]*\).*/\1/p' | head -n 1)
   case "$HPC_MCA_SCRIPT" in
     "" | "(null)") HPC_MCA_SCRIPT="" ;;
     /*) ;;
@@ -90,7 +92,7 @@ case "$state" in
   finished)
     echo "== job finished"
     exit 0 ;;
-  SIGTERM)   # scancel / qdel or preemption: the user or the site wants the chain to stop
+  SIGTERM)   # scancel or preemption: the user or the site wants the chain to stop
     echo "== stopped on SIGTERM: not resubmitting; to go on, submit this script again" \
          "with the same JOB and OUT (it resumes from the newest checkpoint)"
     exit 0 ;;

@@ -600,3 +600,10 @@ def test_every_job_has_its_own_output_dir():
         out = os.path.normpath(load_job(path).output.dir)
         assert out not in dirs, f"{path} and {dirs[out]} both write {out}"
         dirs[out] = path
+
+
+@pytest.mark.skipif(shutil.which("shellcheck") is None, reason="shellcheck not installed")
+def test_scripts_pass_shellcheck():
+    res = subprocess.run(["shellcheck", SLURM, PBS, SEGMENTS], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr

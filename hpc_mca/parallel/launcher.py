@@ -9,13 +9,16 @@ Slurm's ``srun --mpi=pmi2`` speak the PMI these ranks understand. Another MPI's 
 one-rank world — P copies of the same job writing into one output directory — or aborts
 inside ``MPI_Init`` ("launcher not compatible with PMI1 client", "unsupported PMI version").
 
-The launcher leaves its own marks in the environment (Open MPI's ``OMPI_COMM_WORLD_SIZE``,
-PMI's ``PMI_SIZE``, PMIx's ``PMIX_RANK``, Slurm's ``SLURM_STEP_NUM_TASKS``). When they say
-that several processes were started while MPI reports one rank, :func:`launcher_mismatch`
-returns a one-line message naming the launcher to use instead.
+The launcher leaves its own marks in the environment of every process it starts (Open
+MPI's ``OMPI_COMM_WORLD_SIZE``, PMI's ``PMI_SIZE``, Slurm's ``SLURM_STEP_NUM_TASKS``). When
+they say that several processes were started while MPI reports one rank,
+:func:`launcher_mismatch` returns a one-line message naming the launcher to use instead. (The
+abort inside ``MPI_Init`` happens before any Python code can look; the batch scripts stop on
+it too, see ``jobs/``.)
 
 Nothing here talks to MPI except :func:`mpi_library_version` (for ``--version``) and the
-rank-count check of ``python -m hpc_mca.parallel.launcher`` that the batch scripts run.
+rank-count check ``python -m hpc_mca.parallel.launcher --expect N`` that the batch scripts
+run before each segment (it starts MPI through :mod:`hpc_mca.parallel.comm`).
 """
 import os
 import shlex
@@ -202,8 +205,6 @@ def _main(argv=None):
 
     from hpc_mca.parallel.comm import init
 
-    # mpi4py warns (several lines) when it sees another MPI's launcher variables; the
-    # message below says the same in one line, with the launcher to use
     warnings.filterwarnings("ignore", message=MPI4PY_LAUNCHER_WARNING, category=RuntimeWarning)
     world = init()
     problem = rank_count_problem(world.size, args.expect)
