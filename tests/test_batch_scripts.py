@@ -106,10 +106,12 @@ print(f"JobId={job['id']} JobName={job['name']}\n   UserId=me(1000) GroupId=me(1
 #     --mpi=pmi2; FAKE_SRUN_MODE=independent: SLURM_NTASKS separate processes that do not
 #     know of each other, as with a PMI the ranks do not understand; =pmix: the same with
 #     the PMIx variables srun --mpi=pmix sets.
-#   $FAKE_STATE/usr1_once: send SIGUSR1 to the job step once it has printed "hpc_mca: job"
-#     (what --signal=USR1@300 does before the time limit), then delete the file.
+#   $FAKE_STATE/usr1_once: send SIGUSR1 to the job step once it reports progress (what
+#     --signal=USR1@300 does before the time limit), then delete the file. Progress lines
+#     come from rank 0 inside the time loop, whose every step is collective: all ranks are
+#     past their start-up then (a rank signalled before it installed its handler would die).
 FAKE_SRUN = _RECORD + r'''
-import signal, subprocess, time
+import signal, subprocess
 record("srun")
 args = sys.argv[1:]
 while args and args[0].startswith("-"):
@@ -130,11 +132,12 @@ if not os.path.exists(flag) or "run" not in args:
 os.remove(flag)
 p = subprocess.Popen([mpiexec, "-n", str(n)] + args, env=env, stdout=subprocess.PIPE,
                      text=True)
+sent = False
 for line in p.stdout:
     sys.stdout.write(line); sys.stdout.flush()
-    if line.startswith("hpc_mca: job"):
-        time.sleep(1.0)                      # into the time loop
+    if line.lstrip().startswith("step ") and not sent:
         p.send_signal(signal.SIGUSR1)
+        sent = True
 sys.exit(p.wait())
 '''
 
