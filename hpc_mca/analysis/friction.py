@@ -54,11 +54,12 @@ def _job_text(ds, job):
 def sliding_distance(job, t_end, t_start=0.0):
     """Distance (m) the top boundary slides between ``t_start`` and ``t_end`` (s): the
     integral of its ``vx`` history (ramp included); NaN when the job has no top ``vx``."""
-    from hpc_mca.analysis.spectra import history_function, job_parameters
+    from hpc_mca.analysis.jobinfo import history_function, job_parameters
+    from hpc_mca.config import JobError
 
     try:
         h = job_parameters(job)["vx_history"]
-    except Exception:
+    except (JobError, TypeError):
         return float("nan")
     if h is None or not (np.isfinite(t_end) and t_end > t_start):
         return float("nan")
@@ -103,20 +104,38 @@ def batch_means_stderr(t, ft, fn, period=None, min_batches=4):
     return float(mus.std(ddof=1) / math.sqrt(n)), n
 
 
+def _job_params(ds, job):
+    """job_parameters of the run's job, or None when there is no valid job text."""
+    from hpc_mca.analysis.jobinfo import job_parameters
+    from hpc_mca.config import JobError
+
+    text = _job_text(ds, job)
+    if not text:
+        return None, None
+    try:
+        return text, job_parameters(text)
+    except (JobError, TypeError):
+        return text, None
+
+
 def friction_statistics(ds, discard=0.3, job=None):
     """Statistics of the friction records after the running-in, as a dict of floats.
 
     The first ``discard`` fraction of the record's time span (running-in) is left out.
-    Keys: ``mu_mean``, ``mu_std``, ``mu_min``, ``mu_max`` (friction coefficient, NaN samples
-    ignored; computed from the forces if ``friction_coefficient`` is absent),
+    Keys: ``mu_mean``, ``mu_std`` (standard deviation of the samples), ``mu_min``,
+    ``mu_max`` (friction coefficient, NaN samples ignored; computed from the forces if
+    ``friction_coefficient`` is absent), ``mu_stderr`` (standard error of the mean by
+    batch means, see :func:`batch_means_stderr`) and ``n_batches``,
     ``friction_force_mean``, ``normal_force_mean`` (N/m), ``mu_ratio_of_means`` (=
-    mean friction force / mean normal force), ``qfl_thickness_mean`` (m, nan-aware; NaN if
-    never computed), ``qfl_fraction`` (share of kept samples with a QFL value),
+    mean friction force / mean normal force), ``qfl_thickness_mean`` (m; NaN if never
+    computed), ``qfl_fraction`` (QFL evaluations per kept sample),
     ``sliding_distance`` (m, the top ``vx`` history integrated over the whole record, from
     t = 0), ``sliding_distance_kept`` (m, over the kept window), ``sliding_velocity`` (m/s),
     ``t_start``, ``t_end`` (s, kept window), ``n_samples`` (kept), ``discard``.
-    ``job``: TOML text (default: the ``job_text`` attribute of ``ds``).
+    ``job``: TOML text or Job (default: the ``job_text`` attribute of ``ds``).
     """
+    from hpc_mca.analysis.run import sparse_series
+
     if not 0 <= discard < 1:
         raise ValueError("discard must be in [0, 1)")
     t = _time(ds)
@@ -136,97 +155,146 @@ def friction_statistics(ds, discard=0.3, job=None):
     fn = out["normal_force_mean"]
     out["mu_ratio_of_means"] = (out["friction_force_mean"] / fn
                                 if np.isfinite(fn) and fn != 0 else math.nan)
-    text = _job_text(ds, job)
+    text, params = _job_params(ds, job)
     out["mu_stderr"], out["n_batches"] = math.nan, 0
     if "friction_force" in ds and "normal_force" in ds:
         period = None
-        if text:
-            from hpc_mca.analysis.spectra import job_parameters
-            try:
-                jp = job_parameters(text)
-                period = float(jp["wavelength"]) / float(jp["V"])
-            except Exception:
-                period = None
+        if params is not None and params["V"] and np.isfinite(params["wavelength"]):
+            period = float(params["wavelength"]) / abs(float(params["V"]))
         out["mu_stderr"], out["n_batches"] = batch_means_stderr(
             t[keep], np.asarray(ds["friction_force"].values, dtype=float)[keep],
             np.asarray(ds["normal_force"].values, dtype=float)[keep], period)
-    if "qfl_thickness" in ds:
-        q = np.asarray(ds["qfl_thickness"].values, dtype=float)[keep]
-        ok = np.isfinite(q)
-        out["qfl_thickness_mean"] = float(q[ok].mean()) if ok.any() else math.nan
-        out["qfl_fraction"] = float(ok.mean()) if q.size else math.nan
-    else:
-        out["qfl_thickness_mean"] = math.nan
-        out["qfl_fraction"] = math.nan
+    q = sparse_series(ds, "qfl_thickness")
+    out["qfl_thickness_mean"] = out["qfl_fraction"] = math.nan
+    if q is not None:
+        qk = q[1][q[0] >= t0]
+        out["qfl_thickness_mean"] = float(qk.mean()) if qk.size else math.nan
+        out["qfl_fraction"] = qk.size / max(out["n_samples"], 1)
     out["sliding_velocity"] = math.nan
     out["sliding_distance"] = out["sliding_distance_kept"] = math.nan
-    if text:
-        from hpc_mca.analysis.spectra import job_parameters
-        try:
-            out["sliding_velocity"] = float(job_parameters(text)["V"])
-        except Exception:
-            pass
+    if params is not None:
+        out["sliding_velocity"] = float(params["V"])
         out["sliding_distance"] = sliding_distance(text, float(t[-1]))
         out["sliding_distance_kept"] = sliding_distance(text, float(t[-1]),
                                                         float(out["t_start"]))
     return out
 
 
+def running_mean(x, w):
+    """Centred running mean of ``x`` over ``w`` samples, NaN-aware (same length)."""
+    x = np.asarray(x, dtype=float)
+    good = np.isfinite(x)
+    kern = np.ones(int(w))
+    num = np.convolve(np.where(good, x, 0.0), kern, mode="same")
+    den = np.convolve(good.astype(float), kern, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return num / den
+
+
+def steady_limits(values, steady, pad=0.12, reach=1.5):
+    """y-limits (lo, hi) of a record scaled to its steady part: the 0.5-99.5 % range of
+    ``values[steady]`` padded by ``pad`` of its width, widened to take in the rest of the
+    record only as far as ``reach`` widths beyond it (so that start-up spikes do not stretch
+    the axis; they are clipped)."""
+    v = np.asarray(values, dtype=float)
+    s = v[np.asarray(steady) & np.isfinite(v)]
+    if s.size == 0:
+        s = v[np.isfinite(v)]
+    if s.size == 0:
+        return 0.0, 1.0
+    lo, hi = np.percentile(s, [0.5, 99.5])
+    w = max(hi - lo, 1e-12 * max(abs(hi), 1.0))
+    rest = v[np.isfinite(v)]
+    lo = max(min(lo, rest.min()), lo - reach * w)
+    hi = min(max(hi, rest.max()), hi + reach * w)
+    w = hi - lo
+    return float(lo - pad * w), float(hi + pad * w)
+
+
+def _mark_clipped(ax, t, v, lo, hi, colour):
+    """Markers on the axis edges where ``v`` leaves [lo, hi], and a note saying so."""
+    notes = []
+    for sel, edge, marker, word in ((v > hi, hi, "^", "above"), (v < lo, lo, "v", "below")):
+        if np.any(sel):
+            ax.plot(t[sel], np.full(int(sel.sum()), edge), ls="none", marker=marker, ms=3,
+                    color=colour, clip_on=False, zorder=6)
+            ext = np.nanmax(v[sel]) if word == "above" else np.nanmin(v[sel])
+            notes.append(f"{int(sel.sum())} samples {word} the axis (to {ext:.3g}), clipped")
+    if notes:
+        ax.text(0.995, 0.03, "; ".join(notes), transform=ax.transAxes, ha="right",
+                va="bottom", fontsize=6.5, color=colour,
+                bbox=dict(boxstyle="square,pad=0.1", fc="w", ec="none", alpha=0.8))
+
+
 def plot_friction(ds, discard=0.3, job=None, smooth=None):
-    """Friction coefficient (top) and quasi-fluid-layer thickness in nm (bottom) vs time in
-    ns; the running-in part (first ``discard`` of the span) is shaded and the mean over the
-    rest drawn as a labelled line. ``smooth``: samples of a running mean drawn over the raw
-    coefficient (default ~1 % of the record). Returns a Figure on the Agg canvas."""
-    from hpc_mca.analysis.spectra import NS, _new_figure
+    """Friction coefficient (top) and quasi-fluid-layer thickness (bottom) against time.
+
+    Time in the unit its span calls for (ns for a contact spot), QFL thickness in nm. The
+    running-in part (first ``discard`` of the span) is shaded; the mean over the rest is a
+    labelled line (± the standard deviation of the samples; the standard error of the mean
+    is in the legend too). The μ axis is scaled to the steady part: start-up spikes beyond
+    it are clipped and marked on the axis edge, with a note of how many and how far.
+    ``smooth``: samples of the running mean drawn over the raw coefficient (default ~1 %
+    of the record). Returns a Figure on the Agg canvas.
+    """
+    from hpc_mca.analysis.run import sparse_series
+    from hpc_mca.analysis.spectra import _new_figure
+    from hpc_mca.analysis.units import pick_unit, plain_axis
 
     t = _time(ds)
     mu = _coefficient(ds)
     st = friction_statistics(ds, discard=discard, job=job)
-    has_q = "qfl_thickness" in ds and np.isfinite(
-        np.asarray(ds["qfl_thickness"].values, dtype=float)).any()
+    q = sparse_series(ds, "qfl_thickness")
+    has_q = q is not None and q[0].size > 0
     fig = _new_figure((8.0, 5.6 if has_q else 3.4))
     axes = fig.subplots(2 if has_q else 1, 1, sharex=True, squeeze=False)[:, 0]
     ax = axes[0]
-    tn = t / NS
-    ax.plot(tn, mu, color="0.55", lw=0.5, label=r"$\mu = F_x / F_y$")
+    tname, tfac = pick_unit(t[-1] - t[0], "time")
+    tn = t / tfac
+    ax.plot(tn, mu, color="0.6", lw=0.5, label=r"$\mu = F_x / F_y$ (samples)")
     n = mu.size
     w = int(smooth) if smooth else max(1, n // 100)
+    rm = running_mean(mu, w) if (w > 1 and n > w) else mu
     if w > 1 and n > w:
-        good = np.isfinite(mu)
-        kern = np.ones(w)
-        num = np.convolve(np.where(good, mu, 0.0), kern, mode="same")
-        den = np.convolve(good.astype(float), kern, mode="same")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ax.plot(tn, num / den, color="k", lw=1.0, label=f"running mean ({w} samples)")
-    t_run = st["t_start"] / NS
+        ax.plot(tn, rm, color="k", lw=1.0, label=f"running mean over {w} samples")
+    t_run = st["t_start"] / tfac
     for a in axes:
         a.axvspan(tn[0], t_run, color="tab:orange", alpha=0.12, lw=0)
         a.grid(True, lw=0.3, alpha=0.5)
+        plain_axis(a)
     ax.text(0.5 * (tn[0] + t_run), 0.97, "running-in", transform=ax.get_xaxis_transform(),
             ha="center", va="top", fontsize=7, color="tab:orange")
     if np.isfinite(st["mu_mean"]):
+        se = (f"; s.e. of the mean {st['mu_stderr']:.2g}"
+              if np.isfinite(st.get("mu_stderr", math.nan)) else "")
         ax.hlines(st["mu_mean"], t_run, tn[-1], color="tab:red", lw=1.2,
-                  label=fr"mean $\mu$ = {st['mu_mean']:.3f} ± {st['mu_std']:.3f}")
+                  label=fr"mean $\mu$ = {st['mu_mean']:.3f} ± {st['mu_std']:.3f} (s.d.){se}")
+    steady = t >= st["t_start"]
+    lo, hi = steady_limits(np.where(steady, mu, rm), steady)
+    ax.set_ylim(lo, hi)
+    _mark_clipped(ax, tn, mu, lo, hi, "tab:purple")
     ax.set_ylabel(r"friction coefficient $\mu$")
-    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, fontsize=7,
+    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, fontsize=7,
               frameon=False, borderaxespad=0.2)
     title = "friction"
     if np.isfinite(st["sliding_velocity"]):
         title += f": V = {st['sliding_velocity']:g} m/s"
     if np.isfinite(st["sliding_distance"]):
-        title += f", sliding distance {st['sliding_distance'] / 1e-9:.3g} nm"
+        dname, dfac = pick_unit(st["sliding_distance"], "length")
+        title += f", sliding distance {st['sliding_distance'] / dfac:.3g} {dname}"
     fig.suptitle(title, fontsize=10)
     if has_q:
-        q = np.asarray(ds["qfl_thickness"].values, dtype=float)
-        ok = np.isfinite(q)
+        tq, qv = q
+        qname, qfac = pick_unit(qv.max(), "length") if qv.max() > 0 else ("nm", 1e-9)
         axq = axes[1]
-        axq.plot(tn[ok], q[ok] / 1e-9, color="tab:blue", lw=0.8, marker=".", ms=2)
+        axq.plot(tq / tfac, qv / qfac, color="tab:blue", lw=0.8, marker=".", ms=2,
+                 label="quasi-fluid layer")
         if np.isfinite(st["qfl_thickness_mean"]):
-            axq.hlines(st["qfl_thickness_mean"] / 1e-9, t_run, tn[-1], color="tab:red",
-                       lw=1.2, label=f"mean {st['qfl_thickness_mean'] / 1e-9:.3g} nm")
-            axq.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=7,
-                       frameon=False, borderaxespad=0.2)
-        axq.set_ylabel("QFL thickness (nm)")
-    axes[-1].set_xlabel("time (ns)")
+            axq.hlines(st["qfl_thickness_mean"] / qfac, t_run, tn[-1], color="tab:red",
+                       lw=1.2, label=f"mean {st['qfl_thickness_mean'] / qfac:.3g} {qname}")
+        axq.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=7, ncol=2,
+                   frameon=False, borderaxespad=0.2)
+        axq.set_ylabel(f"QFL thickness ({qname})")
+    axes[-1].set_xlabel(f"time ({tname})")
     axes[-1].set_xlim(tn[0], tn[-1])
     return fig

@@ -28,7 +28,6 @@ aliased and cannot be removed here (record every <= 3 steps, PHYSICS.md 4.6).
 """
 import math
 import re
-import tomllib
 
 import numpy as np
 
@@ -37,7 +36,8 @@ NS = 1e-9
 DEFAULT_WAVELET = "cmor1.5-1.0"
 
 __all__ = [
-    "resample_uniform", "detrend_window", "welch_psd", "find_peaks_labelled",
+    "resample_uniform", "detrend_window", "welch_psd", "find_peaks_labelled", "main_peak",
+    "summary_peaks",
     "cwt_scalogram", "scalogram_ridge", "cone_of_influence", "expected_frequencies",
     "job_parameters", "plane_strain_speeds", "plot_spectra", "plot_scalogram",
     "pretty_unit", "frequency_unit",
@@ -293,6 +293,50 @@ def find_peaks_labelled(psd, n=5, prominence=1.0, fmin=None, fmax=None, min_sepa
     return out
 
 
+def main_peak(psd, fmin=None, fmax=None):
+    """(frequency Hz, value) of the spectrum's maximum, the *main peak* of the summaries.
+
+    The zero and first bins (what is left of the removed trend) are skipped; ``fmin`` /
+    ``fmax`` restrict the search. The frequency is refined like the peaks of
+    :func:`find_peaks_labelled` (a parabola through the log-PSD of the three bins around
+    it). Unlike those it needs no prominence: a broad hump that is the spectrum's maximum
+    is the main peak even where it stands less than a decade above its surroundings.
+    (NaN, NaN) for a spectrum with no positive value.
+    """
+    f = np.asarray(psd["frequency"].values, dtype=float)
+    p = np.asarray(psd.values, dtype=float)
+    sel = np.isfinite(p) & (p > 0) & (np.arange(f.size) >= 2)
+    if fmin is not None:
+        sel &= f >= fmin
+    if fmax is not None:
+        sel &= f <= fmax
+    if not sel.any():
+        return math.nan, math.nan
+    i = int(np.flatnonzero(sel)[np.argmax(p[sel])])
+    fi = f[i]
+    if 0 < i < f.size - 1 and p[i - 1] > 0 and p[i + 1] > 0:
+        a, b, c = np.log10(p[i - 1:i + 2])
+        den = a - 2.0 * b + c
+        if den < 0:
+            fi = f[i] + 0.5 * (a - c) / den * (f[1] - f[0])
+    return float(fi), float(p[i])
+
+
+def summary_peaks(psd, n=3, fmin=None, prominence=1.0):
+    """The peaks a summary names: the main peak (:func:`main_peak`, the spectrum's
+    maximum) first, then the strongest other prominent peaks (:func:`find_peaks_labelled`)
+    more than 4 bins from it; at most ``n``, as [(frequency Hz, value), ...]."""
+    fm, vm = main_peak(psd, fmin=fmin)
+    if not math.isfinite(fm):
+        return []
+    f = np.asarray(psd["frequency"].values, dtype=float)
+    df = f[1] - f[0] if f.size > 1 else 0.0
+    others = [(fp, vp) for fp, vp in find_peaks_labelled(psd, n=n + 1, fmin=fmin,
+                                                          prominence=prominence)
+              if abs(fp - fm) > 4 * df]
+    return [(fm, vm)] + others[:max(n - 1, 0)]
+
+
 # -------------------------------------------------------------------------- scalogram
 
 def _wavelet_bandwidth(wavelet):
@@ -422,152 +466,9 @@ def scalogram_ridge(scal, exclude_coi=True):
 
 
 # ------------------------------------------------------------------ expected frequencies
-
-def plane_strain_speeds(density, young, poisson):
-    """(c_p, c_s) in m/s: c_p = sqrt(E (1-nu) / (rho (1+nu) (1-2 nu))), c_s = sqrt(E /
-    (2 rho (1+nu)))."""
-    rho, e, nu = float(density), float(young), float(poisson)
-    cp = math.sqrt(e * (1 - nu) / (rho * (1 + nu) * (1 - 2 * nu)))
-    cs = math.sqrt(e / (2 * rho * (1 + nu)))
-    return cp, cs
-
-
-def _job_dict(job):
-    if isinstance(job, dict):
-        return job
-    text = job
-    for attr in ("job_text", "text"):
-        if not isinstance(text, str) and hasattr(text, attr):
-            text = getattr(text, attr)
-    if hasattr(job, "attrs") and "job_text" in getattr(job, "attrs", {}):
-        text = job.attrs["job_text"]          # an xarray Dataset (sensors.nc)
-    if not text and getattr(job, "sensors", None) is not None:
-        text = job.sensors.attrs.get("job_text", "")   # a Run without job.toml
-    if not isinstance(text, str):
-        raise TypeError("job must be TOML text, a parsed dict, or have .text/.job_text")
-    return tomllib.loads(text)
-
-
-def _history_final(h):
-    """Final (steady) value of a job-file history: number, constant, ramp, table."""
-    if isinstance(h, (int, float)) and not isinstance(h, bool):
-        return float(h)
-    if isinstance(h, dict):
-        kind = h.get("type")
-        if kind in ("constant", "ramp"):
-            return float(h["value"])
-        if kind == "table":
-            return float(h["value"][-1])
-        if "amplitude" in h:
-            return 0.0
-    return float("nan")
-
-
-def history_function(h):
-    """A callable v(t) of a job-file history (via hpc_mca.config.history when possible)."""
-    if isinstance(h, (int, float)) and not isinstance(h, bool):
-        return lambda t: float(h)
-    try:
-        from hpc_mca.config.history import parse_history
-        return parse_history(h, "history")
-    except Exception:                                   # pragma: no cover - fallback
-        v = _history_final(h)
-        if isinstance(h, dict) and h.get("type") == "ramp":
-            rise = float(h["rise"])
-            return lambda t: v * min(max(t, 0.0) / rise, 1.0)
-        return lambda t: v
-
-
-def job_parameters(job):
-    """What :func:`expected_frequencies` reads from a job: a dict with ``c_p``, ``c_s`` (m/s,
-    plane strain) of the lower body's material, ``H`` (lower body height, m), ``H_upper``,
-    ``V`` (final top-boundary ``vx``, m/s), ``vx_history`` (raw), ``pressure`` (final top
-    ``ty``, Pa), ``wavelength`` (roughness lambda_r, m), ``contact_y`` and ``length``
-    (x extent, m); absent items are NaN/None.
-
-    The contact surface is the ``contact = {y, amplitude, wavelength, ...}`` table of an
-    ``[[blocks]]`` entry (normally the ``kind = "mca"`` one) or of ``[mca]``. The lower body
-    spans from the lowest block bottom up to the contact ``y``; without a contact table it is
-    the lowest block.
-    """
-    job = _job_dict(job)
-    materials = {m.get("name"): m for m in job.get("materials", [])}
-    blocks = list(job.get("blocks", []))
-    contact = None
-    cell = float("nan")
-    for b in sorted(blocks, key=lambda b: b.get("kind") != "mca"):
-        if isinstance(b.get("contact"), dict):
-            contact = b["contact"]
-            if b.get("kind") == "mca" and "cell" in b:
-                cell = float(b["cell"])
-            break
-    if contact is None and isinstance(job.get("mca", {}).get("contact"), dict):
-        contact = job["mca"]["contact"]
-    nan = float("nan")
-    out = {"c_p": nan, "c_s": nan, "H": nan, "H_upper": nan, "V": nan, "vx_history": None,
-           "pressure": nan, "wavelength": nan, "contact_y": nan, "length": nan,
-           "material": None, "d": cell}
-    if blocks:
-        ylo = min(float(b["y"][0]) for b in blocks)
-        yhi = max(float(b["y"][1]) for b in blocks)
-        lowest = min(blocks, key=lambda b: float(b["y"][0]))
-        out["length"] = (max(float(b["x"][1]) for b in blocks)
-                         - min(float(b["x"][0]) for b in blocks))
-        if contact is not None and "y" in contact:
-            cy = float(contact["y"])
-            out["contact_y"] = cy
-            out["H"] = cy - ylo
-            out["H_upper"] = yhi - cy
-        else:
-            out["H"] = float(lowest["y"][1]) - float(lowest["y"][0])
-        mat = materials.get(lowest.get("material"))
-        if mat is not None:
-            out["material"] = mat.get("name")
-            out["c_p"], out["c_s"] = plane_strain_speeds(mat["density"], mat["young"],
-                                                         mat["poisson"])
-    if contact is not None and "wavelength" in contact:
-        out["wavelength"] = float(contact["wavelength"])
-    for bnd in job.get("boundaries", []):
-        if bnd.get("side") != "top":
-            continue
-        if "vx" in bnd and out["vx_history"] is None:
-            out["vx_history"] = bnd["vx"]
-            out["V"] = _history_final(bnd["vx"])
-        if "ty" in bnd and not np.isfinite(out["pressure"]):
-            out["pressure"] = -_history_final(bnd["ty"])
-    return out
-
-
-def expected_frequencies(job):
-    """Frequencies (Hz) a contact-spot record should show, ``{label: f}``.
-
-    * ``c_p/2H``, ``c_s/2H``: fundamental thickness resonances (longitudinal, shear) of the
-      lower body of height H between the fixed bottom and the contact, plane-strain speeds;
-    * ``c_p/H``, ``c_s/H``: their second harmonics (n = 2 of n c / (2H));
-    * ``V/lambda_r``, ``2V/lambda_r``: the roughness (asperity passing) frequency of the
-      sliding velocity V over the roughness wavelength lambda_r, and its first overtone;
-    * ``V/d``: the washboard frequency of one lattice of automata (size d) sliding over
-      another; the records show it with its subharmonic V/2d and their multiples, a comb.
-
-    ``job`` is the TOML text (e.g. ``Run.job_text`` or the ``job_text`` attribute of
-    sensors.nc), a parsed dict, a Run, the sensors Dataset, or an object with ``.text``. Entries whose
-    inputs are missing from the job (no sliding, no contact table) are left out.
-    """
-    p = job_parameters(job)
-    out = {}
-    h = p["H"]
-    if np.isfinite(h) and h > 0 and np.isfinite(p["c_p"]):
-        out["c_p/2H"] = p["c_p"] / (2 * h)
-        out["c_p/H"] = p["c_p"] / h
-        out["c_s/2H"] = p["c_s"] / (2 * h)
-        out["c_s/H"] = p["c_s"] / h
-    v, lam = p["V"], p["wavelength"]
-    if np.isfinite(v) and v != 0 and np.isfinite(lam) and lam > 0:
-        out["V/lambda_r"] = abs(v) / lam
-        out["2V/lambda_r"] = 2 * abs(v) / lam
-    if np.isfinite(v) and v != 0 and np.isfinite(p["d"]) and p["d"] > 0:
-        out["V/d"] = abs(v) / p["d"]
-    return out
+# (in hpc_mca.analysis.jobinfo; imported here for the callers of earlier releases)
+from hpc_mca.analysis.jobinfo import (expected_frequencies, history_function,  # noqa: E402
+                                      job_parameters, plane_strain_speeds)
 
 
 # ----------------------------------------------------------------------------- plotting
@@ -585,13 +486,12 @@ _EXPECTED_LABELS = {
 _EXPECTED_COLORS = {"c_p": "tab:blue", "c_s": "tab:green", "V/": "tab:red", "2V": "tab:red"}
 
 
-def frequency_unit(unit, fmax):
-    """(name, factor) of a frequency unit; ``"auto"`` picks from THz..Hz by ``fmax`` (Hz)."""
+def frequency_unit(unit, typical):
+    """(name, factor) of a frequency unit; ``"auto"`` picks the largest of THz..Hz in which
+    the ``typical`` frequency (Hz: a spectrum's maximum, a map's middle) is at least 1."""
     if unit == "auto":
-        for name, fac in _UNITS:
-            if fmax >= 2 * fac:
-                return name, fac
-        return "Hz", 1.0
+        from hpc_mca.analysis.units import pick_unit
+        return pick_unit(typical, "frequency")
     for name, fac in _UNITS:
         if name == unit:
             return name, fac
@@ -680,9 +580,9 @@ def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence)
     f = psd["frequency"].values
     p = np.asarray(psd.values, dtype=float)
     hi = float(f[-1]) if f.size else 1.0
-    name, fac = frequency_unit(unit, hi)
     pos = f > 0
     good = pos & np.isfinite(p) & (p > 0)
+    name, fac = frequency_unit(unit, main_peak(psd)[0] if good.sum() > 2 else hi)
     rec = psd.attrs.get("record_name", "")
     qlabel = _QUANTITY_LABELS.get(rec, rec)
     ax.set_title(title if title is not None else qlabel, fontsize=10)
@@ -708,11 +608,13 @@ def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence)
         bottom = math.log10(ymin / 3)
         top = bottom + (math.log10(ymax * 4) - bottom) / 0.7
         ax.set_ylim(10 ** bottom, 10 ** top)
+    from hpc_mca.analysis.units import plain_axis
+
+    plain_axis(ax, "x", log_too=True)
     ax.grid(True, which="major", lw=0.4, alpha=0.5)
     ax.grid(True, which="minor", axis="x", lw=0.2, alpha=0.3)
     _draw_expected(ax, expected, fac, lo, hi)
-    peaks = find_peaks_labelled(psd, n=n_peaks, fmin=lo, prominence=prominence) \
-        if n_peaks else []
+    peaks = summary_peaks(psd, n=n_peaks, fmin=lo, prominence=prominence) if n_peaks else []
     placed = []                                  # (axis fraction, height) of labels
     for i, (fp, vp) in enumerate(peaks):
         ax.plot([fp / fac], [vp * 1.6], marker="v", color="tab:orange", ms=5, zorder=4)
@@ -731,14 +633,15 @@ def _psd_axes(ax, psd, expected, n_peaks, unit, xscale, fmin, title, prominence)
     return peaks
 
 
-def plot_spectra(psds, expected=None, n_peaks=3, unit="GHz", xscale="log", fmin=None,
+def plot_spectra(psds, expected=None, n_peaks=3, unit="auto", xscale="log", fmin=None,
                  title=None, ncols=2, prominence=1.0):
     """Welch spectra on log axes (PSD vs frequency in GHz), one panel per spectrum.
 
     ``psds``: a PSD DataArray (from :func:`welch_psd`), a list of them, or a dict
     ``{panel title: psd}``. ``expected`` (``{label: Hz}``, from :func:`expected_frequencies`)
     is drawn as labelled dashed vertical lines; the ``n_peaks`` strongest peaks are marked
-    and labelled with their frequency. ``unit``: "GHz" (default), "MHz", ..., or "auto";
+    and labelled with their frequency. ``unit``: "auto" (default: the unit in which the main
+    peak is at least 1, GHz for a contact spot, kHz for a laboratory wave problem) or a unit;
     ``xscale``: "log" (default; covers the roughness and eigenfrequency decades) or
     "linear". Returns a matplotlib Figure on the Agg canvas (``fig.savefig(path)``).
     """
@@ -763,10 +666,11 @@ def plot_spectra(psds, expected=None, n_peaks=3, unit="GHz", xscale="log", fmin=
     return fig
 
 
-def plot_scalogram(scal, record=None, expected=None, unit="GHz", time_unit="ns",
+def plot_scalogram(scal, record=None, expected=None, unit="auto", time_unit="auto",
                    dynamic_range=1e3, title=None, cmap="jet"):
-    """Time-frequency map of a :func:`cwt_scalogram` result: time in ns (``time_unit``: "ps",
-    "ns", "us", "ms", "s" or "auto"), frequency in GHz (``unit``, see :func:`plot_spectra`) on
+    """Time-frequency map of a :func:`cwt_scalogram` result: time in the unit its span calls
+    for (``time_unit`` "auto", or "ps", "ns", "us", "ms", "s"), frequency likewise (``unit``,
+    see :func:`plot_spectra`) on
     a log axis, wavelet amplitude in a log colour scale spanning ``dynamic_range`` below the
     maximum; the cone of influence is hatched and the ``expected`` frequencies are drawn as
     labelled horizontal lines. With ``record`` (the DataArray transformed) the signal is shown
@@ -777,20 +681,24 @@ def plot_scalogram(scal, record=None, expected=None, unit="GHz", time_unit="ns",
     f = scal["frequency"].values
     t = scal["time"].values
     a = np.asarray(scal.values, dtype=float)
-    name, fac = frequency_unit(unit, float(f[-1]))
-    scales = {"ps": 1e-12, "ns": NS, "us": 1e-6, "ms": 1e-3, "s": 1.0}
+    name, fac = frequency_unit(unit, math.sqrt(float(f[0]) * float(f[-1])))
+    from hpc_mca.analysis.units import pick_unit, plain_axis, unit_factor
+
     if time_unit == "auto":
-        span = float(t[-1] - t[0]) or 1.0
-        time_unit = next((k for k, v in scales.items() if span / v < 2000), "s")
-    tfac = scales[time_unit]
-    tl = time_unit.replace("us", "µs")
+        tl, tfac = pick_unit(float(t[-1] - t[0]), "time")
+    else:
+        tl, tfac = time_unit.replace("us", "µs"), unit_factor(time_unit, "time")
     if record is not None:
         fig = _new_figure((8.0, 6.0))
         ax0, ax = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1, 3]})
+        from hpc_mca.analysis.units import scaled_record
+
         rt, rx = _record(record)
+        rx, ru = scaled_record(rx, record.attrs.get("units", ""))
         ax0.plot(rt / tfac, rx, color="k", lw=0.5)
+        plain_axis(ax0, "y")
         rec = record.name or ""
-        ru = pretty_unit(record.attrs.get("units", ""))
+        ru = pretty_unit(ru)
         ax0.set_ylabel(f"{_QUANTITY_LABELS.get(rec, rec)} ({ru})" if ru else
                        _QUANTITY_LABELS.get(rec, rec))
         ax0.grid(True, lw=0.3, alpha=0.5)
@@ -805,6 +713,7 @@ def plot_scalogram(scal, record=None, expected=None, unit="GHz", time_unit="ns",
     ax.set_yscale("log")
     ax.set_ylim(f[0] / fac, f[-1] / fac)
     ax.set_xlim(t[0] / tfac, t[-1] / tfac)
+    plain_axis(ax, log_too=True)
     coi = scal.attrs.get("coi_factor", 1.0) / f
     left = np.minimum(t[0] + coi, t[-1])
     right = np.maximum(t[-1] - coi, t[0])
