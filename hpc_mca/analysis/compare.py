@@ -83,99 +83,145 @@ def _running_mean(x, w):
         return num / den
 
 
+COMPARED = ("vx", "vy", "stress_intensity")
+_TITLES = {"vx": "$v_x$", "vy": "$v_y$", "stress_intensity": r"stress intensity $\sigma_{int}$",
+           "pressure": "pressure $P$"}
+
+
 def compare_runs(run_dirs, out_dir, sensor="probe", discard=0.3, labels=None, dpi=110,
-                 until=None):
+                 until=None, quantities=None):
     """Compare runs (see module docstring); returns the written paths. ``until`` (s): use
     each record up to that time only, so that runs of different lengths are compared over
-    the same window (``discard`` then applies to that window)."""
+    the same window (``discard`` then applies to that window). ``quantities``: the
+    recorded quantities whose spectra are compared (default v_x, v_y, stress intensity).
+    ValueError (before anything is written) for a missing sensor or too short a window."""
+    from hpc_mca.analysis.run import sparse_series
+    from hpc_mca.analysis.spectra import main_peak
+    from hpc_mca.analysis.units import pick_unit, plain_axis
+
     if len(run_dirs) < 2:
         raise ValueError("compare needs at least two run directories")
+    quantities = tuple(quantities) if quantities else COMPARED
     runs = [open_run(d) for d in run_dirs]
     for d, r in zip(run_dirs, runs):
         if r.sensors is None:
             raise FileNotFoundError(f"{os.path.join(str(d), 'sensors.nc')} does not exist")
         if until is not None:
             r.sensors = r.sensors.sel(time=slice(None, until))
+            if "qfl_time" in r.sensors.dims:
+                r.sensors = r.sensors.sel(qfl_time=slice(None, until))
             if r.sensors.sizes["time"] < 16:
                 raise ValueError(f"{d}: fewer than 16 records up to t = {until:g} s")
         if sensor not in list(r.sensors["sensor"].values):
-            raise ValueError(f"{d}: no sensor named {sensor!r}")
-    labels = list(labels) if labels else [_label(r, d) for r, d in zip(runs, run_dirs)]
+            raise ValueError(f"{d}: no sensor named {sensor!r}; it has "
+                             + ", ".join(str(n) for n in r.sensors["sensor"].values))
+        missing = [q for q in quantities if q not in r.sensors]
+        if missing:
+            raise ValueError(f"{d}: no {missing[0]} in its sensor file")
+    if not labels:
+        labels = [_label(r, d) for r, d in zip(runs, run_dirs)]
+        if len(set(labels)) < len(labels):      # the same job in several directories
+            labels = [f"{lab} ({os.path.basename(os.path.normpath(str(d)))})"
+                      for lab, d in zip(labels, run_dirs)]
+    labels = list(labels)
     os.makedirs(out_dir, exist_ok=True)
     rows = []
-    psds = {"vx": [], "vy": []}
+    psds = {q: [] for q in quantities}
     for label, run in zip(labels, runs):
         ds = run.sensors
         t = np.asarray(ds["time"].values, dtype=float)
         keep = t >= t[0] + discard * (t[-1] - t[0])
         row = {"run": label}
         if has_friction(ds):
-            st = friction_statistics(ds, discard=discard, job=run.job_text)
+            st = friction_statistics(ds, discard=discard, job=run.job_text or None)
             row.update(mu=st["mu_ratio_of_means"], mu_stderr=st["mu_stderr"],
                        qfl_nm=st["qfl_thickness_mean"] / 1e-9)
-        for comp in ("vx", "vy"):
+        for comp in quantities:
             rec = ds[comp].sel(sensor=sensor).isel(time=np.flatnonzero(keep))
             psd = welch_psd(rec)
             psds[comp].append(psd)
-            peaks = find_peaks_labelled(psd, n=3)
-            row[f"{comp}_peaks_GHz"] = " ".join(f"{f / GHZ:.2f}" for f, _ in peaks)
+            units = ds[comp].attrs.get("units", "")
+            fm = main_peak(psd)[0]
+            peaks = [fm] + [f for f, _ in find_peaks_labelled(psd, n=3)
+                            if abs(f - fm) > 4 * psd.attrs["resolution"]][:2]
+            row[f"{comp}_main_peak_GHz"] = fm / GHZ
+            row[f"{comp}_peaks_GHz"] = " ".join(f"{f / GHZ:.2f}" for f in peaks)
             low, high = band_fractions(psd)
             row[f"{comp}_sliding_band"] = low
             row[f"{comp}_elastic_band"] = high
-            row[f"{comp}_rms"] = float(np.std(np.asarray(rec.values, dtype=float)))
+            row[f"{comp}_rms_{units.replace(' ', '')}"] = float(
+                np.std(np.asarray(rec.values, dtype=float)))
             for (lo, hi), r in zip(DECADES, band_rms(psd)):
                 row[f"{comp}_rms_{_band_name(lo, hi)}"] = r
         rows.append(row)
 
-    fig = _new_figure((10.5, 7.0))
-    axes = fig.subplots(2, 2)
     expected = {}
     try:
         expected = expected_frequencies(runs[0].job_text) if runs[0].job_text else {}
-    except Exception:
+    except (TypeError, ValueError):
         expected = {}
-    for ax, comp in zip(axes[0], ("vx", "vy")):
-        for k, (label, psd) in enumerate(zip(labels, psds[comp])):
+    ncol = len(quantities)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.4 * max(ncol, 2), 8.2), dpi=110)   # laid out by hand below
+    FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(2, max(ncol, 2) * 2)
+    spec_axes = [fig.add_subplot(gs[0, 2 * k:2 * k + 2]) for k in range(ncol)]
+    half = max(ncol, 2)
+    ax_mu = fig.add_subplot(gs[1, :half])
+    ax_q = fig.add_subplot(gs[1, half:])
+    colours = [COLORS[k % len(COLORS)] for k in range(len(runs))]
+    for ax, comp in zip(spec_axes, quantities):
+        for k, psd in enumerate(psds[comp]):
             f = np.asarray(psd["frequency"].values) / GHZ
             ok = f > 0
-            ax.loglog(f[ok], np.asarray(psd.values)[ok], color=COLORS[k % len(COLORS)],
-                      lw=0.9, label=label)
+            ax.loglog(f[ok], np.asarray(psd.values)[ok], color=colours[k], lw=0.8,
+                      alpha=0.85)
+        lo_f = ax.get_xlim()[0]
         for name, fe in expected.items():
-            ax.axvline(fe / GHZ, color="0.5", ls="--", lw=0.6)
-            ax.text(fe / GHZ, 0.98, name, rotation=90, va="top", ha="right", fontsize=6,
-                    color="0.35", transform=ax.get_xaxis_transform())
-        ax.axvspan(ax.get_xlim()[0], SLIDING_BAND / GHZ, color="tab:orange", alpha=0.08,
-                   lw=0)
+            ax.axvline(fe / GHZ, color="0.55", ls="--", lw=0.5, zorder=0)
+            ax.text(fe / GHZ, 0.99, _EXPECTED_SHORT.get(name, name), rotation=90, va="top",
+                    ha="right", fontsize=6, color="0.35", transform=ax.get_xaxis_transform())
+        ax.axvspan(lo_f, SLIDING_BAND / GHZ, color="tab:orange", alpha=0.08, lw=0)
+        ax.set_xlim(lo_f, None)
         ax.set_xlabel("frequency (GHz)")
-        ax.set_ylabel(f"PSD of {comp} at '{sensor}' ((m/s)$^2$/Hz)")
-        ax.set_title(f"Welch spectrum of $v_{comp[1]}$ (shaded: sliding band < "
-                     f"{SLIDING_BAND / GHZ:g} GHz)", fontsize=8)
-        ax.legend(fontsize=7)
+        u = _squared(psds[comp][0].attrs.get("record_units", ""))
+        ax.set_ylabel(f"PSD ({u}/Hz)")
+        ax.set_title(f"{_TITLES.get(comp, comp)} at '{sensor}'", fontsize=9)
         ax.grid(True, which="both", lw=0.3, alpha=0.4)
-    ax_mu, ax_q = axes[1]
+        plain_axis(ax, "x", log_too=True)
+    t_span = max(float(r.sensors["time"].values[-1] - r.sensors["time"].values[0])
+                 for r in runs)
+    tname, tfac = pick_unit(t_span, "time")
     for k, (label, run) in enumerate(zip(labels, runs)):
         ds = run.sensors
         if not has_friction(ds):
             continue
-        t = np.asarray(ds["time"].values, dtype=float) / NS
+        t = np.asarray(ds["time"].values, dtype=float)
         ft = np.asarray(ds["friction_force"].values, dtype=float)
         fn = np.asarray(ds["normal_force"].values, dtype=float)
         w = max(1, t.size // 50)
         with np.errstate(invalid="ignore", divide="ignore"):
             mu = _running_mean(ft, w) / _running_mean(fn, w)
-        col = COLORS[k % len(COLORS)]
-        ax_mu.plot(t, mu, color=col, lw=1.0, label=label)
-        if "qfl_thickness" in ds:
-            q = np.asarray(ds["qfl_thickness"].values, dtype=float)
-            ok = np.isfinite(q)
-            ax_q.plot(t[ok], q[ok] / 1e-9, color=col, lw=0.9, label=label)
-    ax_mu.set_xlabel("time (ns)")
-    ax_mu.set_ylabel(r"$\mu$ = running mean $F_x$ / running mean $F_y$")
-    ax_mu.legend(fontsize=7)
-    ax_q.set_xlabel("time (ns)")
+        ax_mu.plot(t / tfac, mu, color=colours[k], lw=1.0)
+        q = sparse_series(ds, "qfl_thickness")
+        if q is not None:
+            ax_q.plot(q[0] / tfac, q[1] / 1e-9, color=colours[k], lw=0.9)
+    ax_mu.set_ylabel(r"$\mu$ (running means of $F_x$ and $F_y$, 2 % of the record)")
     ax_q.set_ylabel("quasi-fluid layer thickness (nm)")
     for ax in (ax_mu, ax_q):
+        ax.set_xlabel(f"time ({tname})")
         ax.grid(True, lw=0.3, alpha=0.4)
+        plain_axis(ax)
+    # one legend for the whole figure, under the title: the runs' names in full
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=c, lw=2) for c in colours]
+    fig.legend(handles, labels, loc="upper center", ncol=min(len(labels), 3), fontsize=9,
+               frameon=False, bbox_to_anchor=(0.5, 1.0))
+    fig.subplots_adjust(top=0.9, bottom=0.07, hspace=0.3, wspace=1.2, left=0.07,
+                        right=0.98)
     written = [os.path.join(out_dir, "compare.png")]
     fig.savefig(written[0], dpi=dpi)
 
@@ -189,11 +235,24 @@ def compare_runs(run_dirs, out_dir, sensor="probe", discard=0.3, labels=None, dp
     path = os.path.join(out_dir, "compare.md")
     with open(path, "w") as f:
         f.write(f"# Runs compared (sensor '{sensor}', first {discard:.0%} of each record "
-                "left out)\n\n| " + " | ".join(keys) + " |\n|" + "---|" * len(keys) + "\n")
+                "left out)\n\nmu: mean friction force / mean normal force, ± (mu_stderr) "
+                "its batch-means standard error; main peak: the maximum of the Welch "
+                "spectrum\n\n| " + " | ".join(keys) + " |\n|" + "---|" * len(keys) + "\n")
         for r in rows:
             f.write("| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |\n")
     written.append(path)
     return written
+
+
+_EXPECTED_SHORT = {"c_p/2H": "$c_p/2H$", "c_p/H": "$c_p/H$", "c_s/2H": "$c_s/2H$",
+                   "c_s/H": "$c_s/H$", "V/lambda_r": r"$V/\lambda_r$",
+                   "2V/lambda_r": r"$2V/\lambda_r$", "V/d": "$V/d$"}
+
+
+def _squared(units):
+    from hpc_mca.analysis.spectra import _squared_unit
+
+    return _squared_unit(units) or "1"
 
 
 def _fmt(v):

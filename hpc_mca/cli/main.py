@@ -13,6 +13,7 @@ from importlib import resources
 
 EXIT_INPUT = 2
 EXIT_NUMERICS = 3
+QUANTITIES = ("vx", "vy", "stress_intensity", "pressure")   # recorded at each sensor
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,18 +51,35 @@ def _parser():
     pl.add_argument("--component", default="vmag", choices=("vmag", "vx", "vy"),
                     help="colour by |v| (default) or a velocity component")
     pl.add_argument("--out", help="where to write the PNGs (default RUN_DIR/plots)")
-    an = sub.add_parser("analyze", help="spectra, wavelet scalograms, friction statistics and "
-                                        "a summary table of a run directory (PNG, CSV, MD)")
+    an = sub.add_parser("analyze", help="spectra, wavelet scalograms and ridges, friction "
+                                        "statistics and a summary table of a run directory "
+                                        "(PNG, CSV, MD)")
     an.add_argument("run_dir", help="output directory of a run")
     an.add_argument("--out", help="where to write (default RUN_DIR/analysis)")
+    an.add_argument("--sensor", action="append", metavar="NAME",
+                    help="sensor to analyse (repeatable; default all)")
+    an.add_argument("--quantity", action="append", choices=QUANTITIES,
+                    help="recorded quantity to analyse (repeatable; default all)")
     an.add_argument("--discard", type=float, default=0.3,
-                    help="running-in fraction left out of the friction statistics")
-    an.add_argument("--unit", default="GHz", help="frequency unit of the plots (or 'auto')")
+                    help="running-in fraction left out of the friction statistics and the "
+                         "correlations")
+    an.add_argument("--unit", default="auto",
+                    help="frequency unit of the plots (default: chosen from the data)")
+    an.add_argument("--band", type=float, nargs=2, metavar=("F_LO", "F_HI"),
+                    help="search band of the scalogram ridge, Hz (default: ±25 %% around "
+                         "each record's main peak)")
+    an.add_argument("--max-lag", type=float, metavar="SECONDS",
+                    help="largest lag of the correlations (default: a quarter of the window)")
+    an.add_argument("--surrogates", type=int, default=199,
+                    help="phase-randomised surrogates of each significance test (default 199)")
     cm = sub.add_parser("compare", help="spectra and friction records of several runs of one "
                                         "contact spot side by side (PNG, CSV, MD)")
     cm.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="two or more run directories")
     cm.add_argument("--out", default="compare", help="where to write (default ./compare)")
     cm.add_argument("--sensor", default="probe", help="sensor whose spectra are compared")
+    cm.add_argument("--quantity", action="append", choices=QUANTITIES,
+                    help="recorded quantity compared (repeatable; default vx, vy, "
+                         "stress_intensity)")
     cm.add_argument("--discard", type=float, default=0.3,
                     help="running-in fraction left out of each record")
     cm.add_argument("--until", type=float, default=None, metavar="SECONDS",
@@ -293,7 +311,21 @@ def main(argv=None):
     return cmd_run(args)
 
 
+def _plot_extra_missing(command):
+    """One-line message if the plot extra (matplotlib, PyWavelets) cannot be imported."""
+    for module, package in (("matplotlib", "matplotlib"), ("pywt", "PyWavelets")):
+        try:
+            __import__(module)
+        except ImportError:
+            return (f"{command}: needs the plot extra ({package} is not installed): "
+                    "pip install 'hpc_mca[plot]'")
+    return None
+
+
 def cmd_compare(args):
+    missing = _plot_extra_missing("compare")
+    if missing:
+        return _fail(0, missing, EXIT_INPUT)
     if len(args.run_dirs) < 2:
         return _fail(0, "compare: needs at least two run directories", EXIT_INPUT)
     for d in args.run_dirs:
@@ -303,14 +335,12 @@ def cmd_compare(args):
         return _fail(0, "compare: --discard must be in [0, 1)", EXIT_INPUT)
     if args.until is not None and not args.until > 0.0:
         return _fail(0, "compare: --until must be a time > 0 s", EXIT_INPUT)
-    try:
-        from hpc_mca.analysis.compare import compare_runs
-    except ImportError as exc:
-        return _fail(0, f"compare: needs matplotlib ({exc}); pip install 'hpc_mca[plot]'",
-                     EXIT_INPUT)
+    from hpc_mca.analysis.compare import compare_runs
+
     try:
         written = compare_runs(args.run_dirs, args.out, sensor=args.sensor,
-                               discard=args.discard, until=args.until)
+                               discard=args.discard, until=args.until,
+                               quantities=args.quantity)
     except ValueError as exc:
         return _fail(0, f"compare: {exc}", EXIT_INPUT)
     for path in written:
@@ -319,29 +349,48 @@ def cmd_compare(args):
 
 
 def cmd_analyze(args):
+    missing = _plot_extra_missing("analyze")
+    if missing:
+        return _fail(0, missing, EXIT_INPUT)
     if not os.path.isdir(args.run_dir):
         return _fail(0, f"analyze: {args.run_dir}: no such run directory", EXIT_INPUT)
+    if not os.path.isfile(os.path.join(args.run_dir, "sensors.nc")):
+        return _fail(0, f"analyze: {args.run_dir}: no sensors.nc in it", EXIT_INPUT)
     if not 0.0 <= args.discard < 1.0:
         return _fail(0, "analyze: --discard must be in [0, 1)", EXIT_INPUT)
+    if args.band is not None and not 0.0 < args.band[0] < args.band[1]:
+        return _fail(0, "analyze: --band F_LO F_HI must satisfy 0 < F_LO < F_HI (Hz)",
+                     EXIT_INPUT)
+    if args.max_lag is not None and not args.max_lag > 0.0:
+        return _fail(0, "analyze: --max-lag must be a time > 0 s", EXIT_INPUT)
+    if args.surrogates < 19:
+        return _fail(0, "analyze: --surrogates must be >= 19 (p-values of 0.05 need them)",
+                     EXIT_INPUT)
+    if args.unit != "auto" and args.unit not in ("THz", "GHz", "MHz", "kHz", "Hz"):
+        return _fail(0, f"analyze: --unit {args.unit!r}: use auto, THz, GHz, MHz, kHz or Hz",
+                     EXIT_INPUT)
+    from hpc_mca.analysis.report import analyze_run
+
     try:
-        from hpc_mca.analysis.report import analyze_run
-    except ImportError as exc:
-        return _fail(0, f"analyze: needs matplotlib and PyWavelets ({exc}); "
-                        "pip install 'hpc_mca[plot]'", EXIT_INPUT)
-    written = analyze_run(args.run_dir, args.out, discard=args.discard, unit=args.unit)
+        written = analyze_run(args.run_dir, args.out, discard=args.discard, unit=args.unit,
+                              sensors=args.sensor, quantities=args.quantity,
+                              n_surrogates=args.surrogates, max_lag=args.max_lag,
+                              band=tuple(args.band) if args.band else None)
+    except ValueError as exc:
+        return _fail(0, f"analyze: {exc}", EXIT_INPUT)
     for path in written:
         print(path)
     return 0
 
 
 def cmd_plot(args):
+    missing = _plot_extra_missing("plot")
+    if missing:
+        return _fail(0, missing, EXIT_INPUT)
     if not os.path.isdir(args.run_dir):
         return _fail(0, f"plot: {args.run_dir}: no such run directory", EXIT_INPUT)
-    try:
-        from hpc_mca.analysis.plots import plot_run
-    except ImportError as exc:
-        return _fail(0, f"plot: needs matplotlib ({exc}); pip install 'hpc_mca[plot]'",
-                     EXIT_INPUT)
+    from hpc_mca.analysis.plots import plot_run
+
     written = plot_run(args.run_dir, args.out or os.path.join(args.run_dir, "plots"),
                        component=args.component)
     for path in written:
