@@ -37,6 +37,7 @@ name = "spot_test"
 
 [time]
 end = 2.0e-8
+courant = 0.5
 
 [[materials]]
 name = "steel"
@@ -73,6 +74,10 @@ cell = 2.5e-9
 side = "top"
 type = "velocity"
 vx = { type = "ramp", value = 5.0, rise = 1.0e-9 }
+
+[[boundaries]]
+side = "top"
+type = "traction"
 ty = -3.0e8
 """
 
@@ -345,8 +350,10 @@ def test_analyze_plain_run(tmp_path):
     write_sensors(str(tmp_path / "sensors.nc"), t, vals, ["surface"], job)
     paths = analyze_run(str(tmp_path), dpi=72)
     names = {os.path.basename(p) for p in paths}
-    assert names == {"psd_surface.png", "scalogram_surface_vx.png", "summary.csv",
-                     "summary.md"}
+    # a scalogram per recorded quantity that varies; the constant and the empty record
+    # are noted, not drawn
+    assert names == {"psd_surface.png", "scalogram_surface_vx.png",
+                     "scalogram_surface_vy.png", "summary.csv", "summary.md"}
     assert all(os.path.dirname(p) == str(tmp_path / "analysis") for p in paths)
     assert _not_blank(str(tmp_path / "analysis" / "psd_surface.png"))
     md = (tmp_path / "analysis" / "summary.md").read_text()

@@ -82,7 +82,8 @@ def lamb_run(tmp_path_factory):
 def test_plot_run_lamb(lamb_run, tmp_path):
     from hpc_mca.analysis.plots import plot_run
 
-    snaps = sorted(os.listdir(os.path.join(lamb_run, "snapshots")))
+    snaps = sorted(f for f in os.listdir(os.path.join(lamb_run, "snapshots"))
+                   if f.endswith(".nc"))
     assert len(snaps) == 2
     for component in ("vmag", "vy"):
         out = tmp_path / component
@@ -183,18 +184,20 @@ def test_combined_map_synthetic(tmp_path):
     vmin, vmax = meshes[0].norm.vmin, meshes[0].norm.vmax
     assert vmin == -vmax and 0.4 < vmax <= 1.0
     assert meshes[0].get_array().mask.sum() == 1           # the absent zone
+    # a 10 mm scene is drawn in mm (units from the data), the time in µs
+    assert ax.get_xlabel() == "x (mm)" and ax.get_ylabel() == "y (mm)"
     lines = [ln for ln in ax.get_lines()
-             if np.allclose(ln.get_xydata(), [[0.0, 0.0], [0.010, 0.0]])]
+             if np.allclose(ln.get_xydata(), [[0.0, 0.0], [10.0, 0.0]])]
     assert len(lines) == 1                                 # the interface segment
-    assert "synthetic" in ax.get_title() and "15.00 µs" in ax.get_title()
+    assert "synthetic" in ax.get_title() and "15 µs" in ax.get_title()
     # automata are drawn at their true size: the colour of the last (vy = +0.5) automaton
     # fills its disc to 0.35 d from the centre, and the colour map gives it
     want = np.asarray(circles[0].cmap(circles[0].norm(0.5)))[:3]
     for dx, dy in ((0, 0), (0.35e-3, 0), (0, -0.35e-3)):
-        got = _pixel(fig, ax, ax_[-1] + dx, ay_[-1] + dy)
+        got = _pixel(fig, ax, (ax_[-1] + dx) / 1e-3, (ay_[-1] + dy) / 1e-3)
         assert np.allclose(got, want, atol=0.02), (dx, dy, got, want)
     # the top-right grid zone is absent: the background shows there
-    assert np.allclose(_pixel(fig, ax, 0.0095, -0.0005), ax.get_facecolor()[:3], atol=0.02)
+    assert np.allclose(_pixel(fig, ax, 9.5, -0.5), ax.get_facecolor()[:3], atol=0.02)
 
     written = plot_run(str(run), str(tmp_path / "plots"), component="vmag")
     assert [os.path.basename(p) for p in written] == ["map_vmag_000000042.png"]

@@ -346,34 +346,11 @@ def summarise(rows):
 
 
 def chart(summary, path, title):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    """The chart of the runs, from the CSV written beside it (hpc_mca.analysis.variants:
+    per-realisation dots, means ± standard errors, readable variant names)."""
+    from hpc_mca.analysis.variants import plot_variants
 
-    fig = Figure(figsize=(10, 3.4))
-    FigureCanvasAgg(fig)
-    names = list(summary)
-    colors = ["tab:gray", "tab:blue", "tab:green", "tab:red", "tab:purple",
-              "tab:orange"][:len(names)]
-    panels = (("mu", "mu_sem", "friction coefficient (± s.e.)"),
-              ("envelope_vx_GHz", None, "probe v_x spectral peak (GHz)"),
-              ("envelope_vy_GHz", None, "probe v_y spectral peak (GHz)"),
-              ("wall_s", None, "wall time per run (s, 1 core)"))
-    for k, (key, err, label) in enumerate(panels):
-        ax = fig.add_subplot(1, 4, k + 1)
-        vals = [summary[n][key] for n in names]
-        ax.bar(names, vals, color=colors,
-               yerr=[summary[n][err] for n in names] if err else None, capsize=4)
-        ref = summary[names[0]][key]
-        for i, v in enumerate(vals[1:], start=1):
-            ax.text(i, v, f"{v / ref - 1:+.1%}" if key != "wall_s" else f"x{ref / v:.1f}",
-                    ha="center", va="bottom", fontsize=7)
-        ax.set_title(label, fontsize=8)
-        ax.tick_params(axis="x", labelsize=7, rotation=35)
-        for lab in ax.get_xticklabels():
-            lab.set_horizontalalignment("right")
-    fig.suptitle(title, fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.9 if "\n" in title else 0.95))
-    fig.savefig(path, dpi=110)
+    plot_variants(os.path.splitext(path)[0] + ".csv", title).savefig(path, dpi=110)
 
 
 def main():

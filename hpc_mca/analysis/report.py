@@ -166,6 +166,10 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
         for q in quantities:
             rec = ds[q].sel(sensor=sensor)
             tag = f"{_safe(sensor)}_{_safe(q)}"
+            vals = np.asarray(rec.values, dtype=float)
+            if np.isfinite(vals).sum() >= 8 and not np.nanstd(vals) > 0:
+                notes.append(f"scalogram of {sensor}/{q}: constant record, skipped")
+                continue
             try:
                 scal = cwt_scalogram(rec, fmax=scalogram_fmax)
             except ValueError as err:
