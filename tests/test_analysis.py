@@ -459,3 +459,118 @@ def test_compare_until_uses_the_same_window(tmp_path):
     assert whole["B"] == pytest.approx(0.3, rel=0.01)      # half the records after 8 ns
     with pytest.raises(ValueError, match="fewer than 16 records"):
         mu(1e-15)
+
+
+# ----------------------------------------------------------------- summaries, units, CLI
+
+def test_main_peak_is_the_spectrum_maximum():
+    """A broad hump holds the maximum (15 GHz) and a narrow weaker line stands a decade
+    above its surroundings (411 GHz): the main peak is the maximum, where the prominence
+    ranking alone named 411 GHz."""
+    import xarray as xr
+
+    from hpc_mca.analysis.spectra import main_peak, summary_peaks
+
+    f = np.arange(0, 1500e9, 1.33e9)
+    p = 1e-9 * np.exp(-0.5 * ((f - 15e9) / 6e9) ** 2) + 1e-16
+    p += 3e-11 * np.exp(-0.5 * ((f - 411e9) / 1.0e9) ** 2)
+    psd = xr.DataArray(p, dims="frequency", coords={"frequency": f})
+    assert find_peaks_labelled(psd, n=3)[0][0] == pytest.approx(411e9, rel=0.01)
+    assert main_peak(psd)[0] == pytest.approx(15e9, rel=0.05)   # bin 1.33 GHz, refined
+    peaks = summary_peaks(psd, n=3)
+    assert peaks[0][0] == pytest.approx(15e9, rel=0.05)
+    assert any(abs(fp - 411e9) < 2e9 for fp, _ in peaks[1:])
+
+
+def test_units_are_chosen_from_the_data():
+    from hpc_mca.analysis.units import pick_unit, scaled_record
+
+    assert pick_unit(3e-9, "time") == ("ns", 1e-9)
+    assert pick_unit(500e-9, "time") == ("ns", 1e-9)
+    assert pick_unit(5.8e-5, "time") == ("µs", 1e-6)
+    assert pick_unit(1e-7, "length") == ("nm", 1e-9)
+    assert pick_unit(0.456, "length") == ("mm", 1e-3)
+    assert pick_unit(8e9, "frequency") == ("GHz", 1e9)
+    assert pick_unit(1.25e5, "frequency") == ("kHz", 1e3)
+    v, u = scaled_record(np.array([1e8, 9e8]), "Pa")
+    assert u == "MPa" and v[1] == pytest.approx(900.0)
+
+
+def test_mu_axis_is_scaled_to_the_steady_part(friction_run):
+    """A start-up spike (mu = 5 in the first 1 % of the record) must not stretch the axis:
+    it is clipped and marked, and the axis spans the steady scatter."""
+    from hpc_mca.analysis.friction import steady_limits
+
+    t = np.linspace(0, 1, 1000)
+    mu = 0.1 + 0.01 * np.sin(40 * t)
+    mu[:10] = 5.0
+    lo, hi = steady_limits(mu, t > 0.3)
+    assert 0.07 < lo < 0.09 and 0.11 < hi < 0.2, (lo, hi)
+    ds = open_run(friction_run).sensors.copy()
+    mu = ds.friction_coefficient.values.copy()
+    mu[:20] = 50.0
+    ds["friction_coefficient"] = ds.friction_coefficient.copy(data=mu)
+    fig = plot_friction(ds)
+    ax = fig.axes[0]
+    assert ax.get_ylim()[1] < 1.0
+    assert any("clipped" in tx.get_text() for tx in ax.texts)
+    assert "(s.d.)" in " ".join(t.get_text() for t in ax.get_legend().get_texts())
+    assert fig.axes[-1].get_xlabel() == "time (ns)"
+
+
+def test_analyze_needs_the_plot_extra(friction_run, tmp_path):
+    """Without matplotlib: one line naming the extra, exit 2, nothing written."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    friction_run = str(friction_run)
+    code = ("import sys; sys.modules['matplotlib'] = None; "
+            "from hpc_mca.cli.main import main; "
+            f"sys.exit(main(['{{cmd}}', {friction_run!r}, {friction_run!r}, '--out', "
+            f"{str(out)!r}]))")
+    for cmd in ("analyze", "compare", "plot"):
+        c = code.replace("{cmd}", cmd)
+        if cmd != "compare":                        # one run directory only
+            c = c.replace(f"{friction_run!r}, {friction_run!r}", f"{friction_run!r}")
+        res = subprocess.run([sys.executable, "-c", c], capture_output=True, text=True)
+        assert res.returncode == 2, (cmd, res.stderr)
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and "pip install 'hpc_mca[plot]'" in lines[0], res.stderr
+        assert lines[0].startswith(f"error: {cmd}: needs the plot extra")
+        assert not out.exists()
+
+
+def test_analyze_selection_and_bad_selection(friction_run, tmp_path):
+    from hpc_mca.cli.main import main
+
+    out = tmp_path / "sel"
+    friction_run = str(friction_run)
+    assert main(["analyze", friction_run, "--out", str(out), "--sensor", "probe",
+                 "--quantity", "vx", "--surrogates", "19"]) == 0
+    names = sorted(os.listdir(out))
+    assert "scalogram_probe_vx.png" in names and "ridge_probe_vx.png" in names
+    assert not any("vy" in n or "floor" in n for n in names if n.startswith("scalogram"))
+    md = (out / "summary.md").read_text()
+    assert "main: the maximum of the Welch spectrum" in md
+    assert "| probe | vx | ridge frequency | QFL thickness |" in md
+    bad = tmp_path / "bad"
+    assert main(["analyze", friction_run, "--out", str(bad), "--sensor", "nope"]) == 2
+    assert not bad.exists()
+
+
+def test_compare_includes_stress_intensity(tmp_path):
+    import csv
+
+    from hpc_mca.analysis.compare import compare_runs
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    _two_tone_run(a, 1.0, 0.1, 0.3)
+    _two_tone_run(b, 0.1, 1.0, 0.1)
+    compare_runs([str(a), str(b)], str(tmp_path / "cmp"))
+    with open(tmp_path / "cmp" / "compare.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert "stress_intensity_main_peak_GHz" in rows[0]
+    assert rows[0]["run"] != rows[1]["run"]           # same job: told apart by directory

@@ -254,3 +254,94 @@ def test_many_automata_render_fast(tmp_path):
     assert elapsed < 10.0, elapsed
     n, _ = _distinct_colours(str(tmp_path / "many.png"))
     assert n > 100
+
+
+# ------------------------------------------------------- wave fronts, contact-spot scenes
+
+def test_wave_front_geometry_of_lamb_hybrid():
+    """The fronts of jobs/lamb_hybrid.toml's load: P and S circles of c t, the head wave
+    from the surface point c_p t to its tangent point on the S circle, Rayleigh at c_R t."""
+    from hpc_mca.analysis.fronts import front_geometry, surface_sources
+    from hpc_mca.analysis.lamb import rayleigh_speed
+    from hpc_mca.config import load_job
+
+    job = load_job(os.path.join(os.path.dirname(__file__), "..", "jobs", "lamb_hybrid.toml"))
+    (xs, ys, t0, mat), = surface_sources(job)
+    assert (xs, ys, t0) == (0.0, 0.0, 1.2e-5)
+    tau = 2e-5
+    g = front_geometry(xs, ys, tau, mat.cp, mat.cs)
+    assert g["P"] == pytest.approx(mat.cp * tau) and g["S"] == pytest.approx(mat.cs * tau)
+    assert g["R"][1] == pytest.approx(rayleigh_speed(mat.cp, mat.cs) * tau)
+    for (a, b) in g["head"]:
+        assert a[1] == 0.0 and abs(a[0]) == pytest.approx(mat.cp * tau)
+        r = np.subtract(b, (xs, ys))
+        assert np.hypot(*r) == pytest.approx(mat.cs * tau)     # on the S circle
+        assert np.dot(r, np.subtract(a, b)) == pytest.approx(0.0, abs=1e-12)  # tangent
+
+
+def _periodic_snapshot(path, shift):
+    """A periodic 4 x 2 zone grid (h = 1 nm) whose nodes all moved by ``shift`` along x,
+    one row of automata above it, written by write_snapshot."""
+    from hpc_mca.grid import layout as L
+    from hpc_mca.grid.part import PartGeometry
+    from hpc_mca.io.snapshots import write_snapshot
+
+    h = 1e-9
+    g = PartGeometry(index=0, x0=0.0, y0=0.0, h=h, nxz=4, ny=2, periodic=True,
+                     zone_material=np.zeros((4, 2), np.int32))
+    nodes = np.zeros((4, 3, L.NODE_NF))
+    nodes[..., L.N_DX] = shift
+    zones = np.zeros((4, 2, L.ZONE_NF))
+    zones[..., L.Z_SXX] = 1e8
+    x = (np.arange(4) + 0.5) * h + shift
+    n = x.size
+    state = {"part0_nodes": nodes, "part0_zones": zones, "mca_a_gid": np.arange(n),
+             "mca_a_x": x, "mca_a_y": np.full(n, 2.5 * h), "mca_a_vx": np.zeros(n),
+             "mca_a_vy": np.zeros(n), "mca_a_d": np.full(n, h), "mca_a_sint": np.ones(n),
+             "mca_a_smean": np.zeros(n), "mca_a_coupled": np.zeros(n, np.int8),
+             "mca_p_gid_i": np.array([0, 1, 2, 3]), "mca_p_gid_j": np.array([1, 2, 3, 0]),
+             "mca_p_state": np.array([1, 1, 0, 1], np.int8)}
+    write_snapshot(str(path), state, {"time": 1e-9, "step": 1, "job_name": "seam",
+                                      "geoms": [g], "domain": (0.0, 4 * h, 0.0, 3 * h)},
+                   paraview=False)
+
+
+@pytest.mark.parametrize("how", ["map", "scene"])
+def test_no_gap_at_the_periodic_seam(tmp_path, how):
+    """A periodic grid that slid by 0.4 h: the strip it left at x < 0.4 h is covered by its
+    periodic image (before, the background showed there)."""
+    import xarray as xr
+
+    from hpc_mca.analysis.plots import plot_snapshot
+    from hpc_mca.analysis.scene import plot_scene
+
+    path = tmp_path / "snap.nc"
+    _periodic_snapshot(path, 0.4e-9)
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    fig = plot_snapshot(ds, component="vmag") if how == "map" else \
+        plot_scene(ds, "stress_intensity")
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    assert ax.get_xlabel() == "x (nm)"
+    bg = np.asarray(ax.get_facecolor()[:3])
+    for x in (0.1, 3.9):                               # nm, both sides of the seam
+        got = _pixel(fig, ax, x, 1.0)
+        assert not np.allclose(got, bg, atol=0.02), (x, got)
+
+
+def test_scene_counts_links_contacts_and_loose_automata(tmp_path):
+    import xarray as xr
+
+    from hpc_mca.analysis.scene import automaton_classes, plot_scene
+
+    path = tmp_path / "snap.nc"
+    _periodic_snapshot(path, 0.0)
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    # no anchors named: the outer rows anchor; one row only, so all of it is anchored
+    cls = automaton_classes(ds)
+    assert cls.size == 4
+    fig = plot_scene(ds, "linked")
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "links (3)" in labels and "contacts (1)" in labels

@@ -170,6 +170,10 @@ def plot_scene(ds, color_by="linked", sensors=None, links=True, ax=None, title=N
                 xj = xi + (xj - xi) - period * np.round((xj - xi) / period)
             segs = np.stack([np.column_stack([xi, ay[i]]), np.column_stack([xj, ay[j]])],
                             axis=1) / fac
+            n_links, n_contacts = int(np.sum(st == 1)), int(np.sum(st == 0))
+            if side is not None:
+                n_broken = int(np.sum((st == 0) & (side[i] == side[j]) & (side[i] >= 0)))
+                n_contacts -= n_broken
             if period:                               # the other half of a seam pair
                 over = (xj > x1) | (xj < x0)
                 segs = np.concatenate([segs, segs[over] - np.sign(xj[over] - x0)[:, None, None]
@@ -186,14 +190,14 @@ def plot_scene(ds, color_by="linked", sensors=None, links=True, ax=None, title=N
             ct = (st == 0) if broken is None else ((st == 0) & ~broken)
             ax.add_collection(LineCollection(segs[ct], colors="tab:red", linewidths=0.6,
                                              zorder=3))
-            legend += [Line2D([], [], color="k", lw=0.6, label=f"links ({int(lk.sum())})"),
+            legend += [Line2D([], [], color="k", lw=0.6, label=f"links ({n_links})"),
                        Line2D([], [], color="tab:red", lw=0.8,
-                              label=f"contacts ({int(ct.sum())})")]
+                              label=f"contacts ({n_contacts})")]
             if broken is not None and broken.any():
                 ax.add_collection(LineCollection(segs[broken], colors="tab:orange",
                                                  linewidths=1.2, zorder=3))
                 legend.append(Line2D([], [], color="tab:orange", lw=1.2,
-                                     label=f"broken links ({int(broken.sum())})"))
+                                     label=f"broken links ({n_broken})"))
     for (sx0, sy0, sx1, sy1) in parse_interfaces(ds.attrs.get("interfaces", "")):
         ax.plot([sx0 / fac, sx1 / fac], [sy0 / fac, sy1 / fac], color="tab:cyan", lw=1.2,
                 ls="--", zorder=5)
