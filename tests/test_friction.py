@@ -137,10 +137,10 @@ def test_all_automata_spot_has_no_qfl_at_start(tmp_path):
     text = variant("all_mca", 1e-9, scene="short").replace("end = 1e-09", "steps = 4000")
     sim = run_inprocess(text, tmp_path)
     ds = read_sensors(sim.out_dir)
-    q = ds.qfl_thickness.values
+    q = ds.qfl_thickness.values             # on its own time coordinate, qfl_time
     # until the first asperity tip breaks off (after 0.45 ns, 4.5 nm of sliding: a free
     # fragment of 1-2 automata) the layer is empty
-    early = np.isfinite(q) & (ds.time.values < 0.4e-9)
+    early = np.isfinite(q) & (ds.qfl_time.values < 0.4e-9)
     assert early.sum() >= 2 and q[early].max() == 0.0
     fn = ds.normal_force.values[ds.time.values > 0.4e-9]
     # 0.5 GPa x 75 nm = 37.5 N/m; the load rings around it (+-50 % at 0.4-0.6 ns)

@@ -50,7 +50,7 @@ TITLES = {"vx": "$v_x$", "vy": "$v_y$", "stress_intensity": r"$\sigma_{int}$",
           "friction_force": "$F_x$", "normal_force": "$F_y$"}
 N_PEAKS = 3
 
-__all__ = ["analyze_run", "main_sensor", "QUANTITIES"]
+__all__ = ["analyze_run", "main_sensor", "check_selection", "SelectionError", "QUANTITIES"]
 
 
 def _safe(name):
@@ -79,9 +79,13 @@ def _psd_row(psd, n):
     return peaks + [(math.nan, math.nan)] * (n - len(peaks))
 
 
+class SelectionError(ValueError):
+    """A sensor or quantity asked for that the sensor file does not have."""
+
+
 def check_selection(ds, sensors=None, quantities=None):
-    """(sensors, quantities) selected in ``ds``; ValueError naming what is unknown and what
-    the file has."""
+    """(sensors, quantities) selected in ``ds``; :class:`SelectionError` naming what is
+    unknown and what the file has."""
     have_s = [str(n) for n in ds["sensor"].values] if "sensor" in ds.dims else []
     have_q = [q for q in QUANTITIES if q in ds and "sensor" in ds[q].dims]
     sensors = list(sensors) if sensors else have_s
@@ -89,7 +93,7 @@ def check_selection(ds, sensors=None, quantities=None):
     for what, got, have in (("sensor", sensors, have_s), ("quantity", quantities, have_q)):
         bad = [g for g in got if g not in have]
         if bad:
-            raise ValueError(f"--{what} {bad[0]!r}: not in the sensor file; it has "
+            raise SelectionError(f"--{what} {bad[0]!r}: not in the sensor file; it has "
                              + (", ".join(have) if have else "none"))
     return sensors, quantities
 
@@ -108,7 +112,7 @@ def analyze_run(run_dir, out_dir=None, nperseg=None, fmax=None, discard=0.3,
     from the data; the tables too). ``n_surrogates``, ``max_lag`` (s), ``band`` (Hz
     pair, the ridge's search band; default ±25 % around each record's main peak) go to
     :func:`~hpc_mca.analysis.layer.layer_analysis`. ValueError for an unknown sensor or
-    quantity (before anything is written).
+    quantity (:class:`SelectionError`, before anything is written).
     """
     from hpc_mca.config import JobError
 

@@ -314,7 +314,8 @@ def main_peak(psd, fmin=None, fmax=None):
         return math.nan, math.nan
     i = int(np.flatnonzero(sel)[np.argmax(p[sel])])
     fi = f[i]
-    if 0 < i < f.size - 1 and p[i - 1] > 0 and p[i + 1] > 0:
+    # refined only at a local maximum (a neighbour left out of the search may be higher)
+    if 0 < i < f.size - 1 and 0 < p[i - 1] <= p[i] and 0 < p[i + 1] <= p[i]:
         a, b, c = np.log10(p[i - 1:i + 2])
         den = a - 2.0 * b + c
         if den < 0:

@@ -369,14 +369,14 @@ def cmd_analyze(args):
     if args.unit != "auto" and args.unit not in ("THz", "GHz", "MHz", "kHz", "Hz"):
         return _fail(0, f"analyze: --unit {args.unit!r}: use auto, THz, GHz, MHz, kHz or Hz",
                      EXIT_INPUT)
-    from hpc_mca.analysis.report import analyze_run
+    from hpc_mca.analysis.report import SelectionError, analyze_run
 
     try:
         written = analyze_run(args.run_dir, args.out, discard=args.discard, unit=args.unit,
                               sensors=args.sensor, quantities=args.quantity,
                               n_surrogates=args.surrogates, max_lag=args.max_lag,
                               band=tuple(args.band) if args.band else None)
-    except ValueError as exc:
+    except SelectionError as exc:
         return _fail(0, f"analyze: {exc}", EXIT_INPUT)
     for path in written:
         print(path)
