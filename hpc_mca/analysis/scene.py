@@ -170,30 +170,27 @@ def plot_scene(ds, color_by="linked", sensors=None, links=True, ax=None, title=N
                 xj = xi + (xj - xi) - period * np.round((xj - xi) / period)
             segs = np.stack([np.column_stack([xi, ay[i]]), np.column_stack([xj, ay[j]])],
                             axis=1) / fac
-            n_links, n_contacts = int(np.sum(st == 1)), int(np.sum(st == 0))
-            if side is not None:
-                n_broken = int(np.sum((st == 0) & (side[i] == side[j]) & (side[i] >= 0)))
-                n_contacts -= n_broken
+            # broken links: contacts between automata that started on the same side
+            broken = ((st == 0) & (side[i] == side[j]) & (side[i] >= 0)) if side is not None \
+                else np.zeros(st.size, dtype=bool)
+            n_links, n_broken = int(np.sum(st == 1)), int(broken.sum())
+            n_contacts = int(np.sum(st == 0)) - n_broken
             if period:                               # the other half of a seam pair
                 over = (xj > x1) | (xj < x0)
                 segs = np.concatenate([segs, segs[over] - np.sign(xj[over] - x0)[:, None, None]
                                        * np.array([period / fac, 0.0])])
                 st = np.concatenate([st, st[over]])
-            broken = None
-            if side is not None:
-                si, sj = side[i], side[j]
-                b = (st == 0) & (si == sj) & (si >= 0)
-                broken = np.concatenate([b, b[over]]) if period else b
+                broken = np.concatenate([broken, broken[over]])
             lk = st == 1
             ax.add_collection(LineCollection(segs[lk], colors="k", linewidths=0.5, alpha=0.8,
                                              zorder=3))
-            ct = (st == 0) if broken is None else ((st == 0) & ~broken)
+            ct = (st == 0) & ~broken
             ax.add_collection(LineCollection(segs[ct], colors="tab:red", linewidths=0.6,
                                              zorder=3))
             legend += [Line2D([], [], color="k", lw=0.6, label=f"links ({n_links})"),
                        Line2D([], [], color="tab:red", lw=0.8,
                               label=f"contacts ({n_contacts})")]
-            if broken is not None and broken.any():
+            if broken.any():
                 ax.add_collection(LineCollection(segs[broken], colors="tab:orange",
                                                  linewidths=1.2, zorder=3))
                 legend.append(Line2D([], [], color="tab:orange", lw=1.2,
