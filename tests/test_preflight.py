@@ -58,7 +58,8 @@ def test_output_path_is_a_file(tmp_path):
                               "directory"
     assert check(tmp_path, out="out/sub") == (f"cannot create output directory "
                                               f"'{tmp_path / 'out' / 'sub'}': "
-                                              f"'{tmp_path / 'out'}' is not a directory")
+                                              f"'{tmp_path / 'out'}' is not a directory "
+                                              "(not writable)")
 
 
 def test_run_file_names_taken_by_directories(tmp_path):
@@ -153,8 +154,6 @@ def test_directory_without_write_permission(tmp_path):
         locked.chmod(0o700)
 
 
-@pytest.mark.xfail(strict=False, reason="the CLI creates the output directory before it "
-                   "resolves --restart; the lead wires check_outputs in before that")
 def test_refused_run_leaves_no_directory(tmp_path):
     # `hpc-mca run --restart latest` with nothing to restart from: exit 2, and no empty
     # output directory behind

@@ -1,8 +1,12 @@
-"""``hpc-mca`` command line: ``run`` a job (alone or under mpiexec), ``check`` a job.
+"""``hpc-mca`` command line: ``run`` a job (alone or under mpiexec), ``check`` a job,
+``plot``, ``analyze`` and ``compare`` run directories.
 
-Exit codes: 0 success, 2 bad input (job file, command line, output directory),
-3 the simulation stopped on a numerical failure (message says where and why).
-Errors are one line on stderr starting with ``error:``, printed once (rank 0).
+Exit codes: 0 success (also a clean stop on a signal or the wall-time limit, after a
+checkpoint), 2 bad input (job file, command line, output paths, a job too large for this
+machine, a checkpoint that is corrupt or of another job), 3 the simulation stopped on a
+numerical failure (message says where and why), 4 an output file could not be written (disk
+full, file system gone; the newest checkpoint stays valid). Errors are one line on stderr
+starting with ``error:``, printed once (rank 0).
 """
 import argparse
 import json
@@ -13,13 +17,8 @@ from importlib import resources
 
 EXIT_INPUT = 2
 EXIT_NUMERICS = 3
+EXIT_OUTPUT = 4
 QUANTITIES = ("vx", "vy", "stress_intensity", "pressure")   # recorded at each sensor
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):          # one line, exit 2, as for any other bad input
-        sys.stderr.write(f"error: {self.prog}: {message}\n")
-        sys.exit(EXIT_INPUT)
 
 
 def default_job_path():
@@ -28,14 +27,25 @@ def default_job_path():
 
 
 def _parser():
-    p = _Parser(prog="hpc-mca", description="2D hybrid Wilkins grid / MCA simulations")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    from hpc_mca.cli.suggest import SuggestingParser, VersionAction
+
+    p = SuggestingParser(prog="hpc-mca", description="2D hybrid Wilkins grid / MCA simulations")
+    p.add_argument("--version", action=VersionAction)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=SuggestingParser)
     r = sub.add_parser("run", help="run a job (use mpiexec -n P for P ranks)")
     r.add_argument("job", nargs="?", help="job file (TOML); default: the embedded default job")
     r.add_argument("--out", help="output directory (overrides output.dir)")
-    r.add_argument("--steps", type=int, help="stop after this many steps")
+    r.add_argument("--steps", type=int, metavar="N",
+                   help="stop when the step counter reaches N (also after a restart); a job "
+                        "stopped before its end writes a checkpoint and is recorded as "
+                        "stopped, so --restart latest continues it")
     r.add_argument("--overwrite", action="store_true",
-                   help="allow writing into an output directory that holds an earlier run")
+                   help="allow writing into an output directory that holds an earlier run "
+                        "(its checkpoints are removed)")
+    r.add_argument("--force", action="store_true",
+                   help="run even if the memory estimate exceeds the available memory")
+    r.add_argument("--log", metavar="FILE",
+                   help="copy of the run's messages (default OUT/run.log)")
     r.add_argument("--dump-state", metavar="FILE.npz",
                    help="write the final state in global index order (for comparisons)")
     r.add_argument("--restart", metavar="PATH|latest",
@@ -90,6 +100,8 @@ def _parser():
     c.add_argument("--ranks", type=int, default=1, help="ranks to estimate the wall time for")
     c.add_argument("--no-calibrate", action="store_true",
                    help="do not measure the kernel rate on this machine (use a nominal rate)")
+    c.add_argument("--force", action="store_true",
+                   help="describe the job even if its memory estimate exceeds this machine")
     return p
 
 
@@ -115,34 +127,83 @@ def _load(path):
 
 def cmd_check(args):
     from hpc_mca.config import JobError
+    from hpc_mca.config.sizes import check_fits, describe_memory, estimate_memory
     from hpc_mca.engine.estimate import describe_job
 
-    try:
-        job = _load(args.job or default_job_path())
-    except JobError as exc:
-        return _fail(0, str(exc), EXIT_INPUT)
     if args.ranks < 1:
         return _fail(0, "check: --ranks must be >= 1", EXIT_INPUT)
+    try:
+        job = _load(args.job or default_job_path())
+        check_fits(job, args.ranks, force=args.force)
+    except JobError as exc:
+        return _fail(0, str(exc), EXIT_INPUT)
     from hpc_mca.scenes.assemble import AssemblyError
     try:
         text = describe_job(job, ranks=args.ranks, calibrate_rate=not args.no_calibrate)
     except AssemblyError as exc:
         return _fail(0, f"{job.source}: {exc}", EXIT_INPUT)
     print(text)
+    print(describe_memory(estimate_memory(job, args.ranks)))
     return 0
+
+
+class _Stops:
+    """Stop requests that arrive before the run exists (signals during start-up)."""
+    reason = None
+    runner = None
+
+
+def _install_stop_signals(stops):
+    """SIGTERM / SIGUSR1 (what batch systems send before a limit): stop at the next step
+    boundary, agreed by all ranks, after writing a checkpoint. Installed first thing, so a
+    signal during start-up is kept for the run instead of killing a rank."""
+    import signal
+
+    def handler(signum, frame):
+        stops.reason = signal.Signals(signum).name
+        if stops.runner is not None:
+            stops.runner.stop_requested = stops.reason
+
+    for sig in (signal.SIGTERM, signal.SIGUSR1):
+        signal.signal(sig, handler)
+
+
+def _preflight(world, args, job, out_dir):
+    """Every check that must pass before anything is written (rank 0 decides)."""
+    problem = None
+    if world.rank == 0:
+        from hpc_mca.config import JobError
+        from hpc_mca.config.compat import check_allow_change
+        from hpc_mca.io.preflight import check_outputs
+        try:
+            check_allow_change(args.allow_change)
+        except JobError as exc:
+            problem = str(exc)
+        if problem is None:
+            problem = check_outputs(out_dir, job.checkpoint.dir or None, args.dump_state,
+                                    job.checkpoint.method, args.overwrite, args.restart)
+    return world.bcast(problem)
 
 
 def cmd_run(args):
     from hpc_mca.config import JobError
     from hpc_mca.parallel.comm import init
+    from hpc_mca.parallel.launcher import launched_rank, launcher_mismatch
 
+    stops = _Stops()
+    _install_stop_signals(stops)
     world = init()
+    problem = launcher_mismatch(world.size)
+    if problem:
+        return _fail(launched_rank(), problem, EXIT_INPUT)
     try:
         job = _load(args.job or default_job_path())
+        if args.steps is not None and args.steps < 1:
+            raise JobError("run: --steps must be >= 1")
+        from hpc_mca.config.sizes import check_fits
+        check_fits(job, world.size, force=args.force, dump_state=bool(args.dump_state))
     except JobError as exc:
         return _fail(world.rank, str(exc), EXIT_INPUT)
-    if args.steps is not None and args.steps < 1:
-        return _fail(world.rank, "run: --steps must be >= 1", EXIT_INPUT)
     walltime = None
     if args.walltime is not None:
         walltime = _parse_hms(args.walltime)
@@ -150,67 +211,149 @@ def cmd_run(args):
             return _fail(world.rank, f"run: --walltime '{args.walltime}': expected HH:MM:SS",
                          EXIT_INPUT)
     out_dir = args.out or job.output.dir
-    problem = None
-    if world.rank == 0:
-        problem = _prepare_output(out_dir, args.overwrite or args.restart is not None)
-    problem = world.bcast(problem)
+    problem = _preflight(world, args, job, out_dir)
     if problem:
         return _fail(world.rank, problem, EXIT_INPUT)
 
     from hpc_mca.engine.checkpointing import RestartError
-    from hpc_mca.engine.simulation import Simulation, SimulationError
+    from hpc_mca.engine.runner import Runner, SimulationError
     from hpc_mca.grid.solver import GridError
+    from hpc_mca.io import OutputError
     from hpc_mca.io.checkpoint import CheckpointError
+    from hpc_mca.scenes.assemble import AssemblyError, assemble
 
     restart = None
     if args.restart is not None:
         restart = _resolve_restart(world, args.restart, job, out_dir)
         if restart.startswith("error:"):
             return _fail(world.rank, restart[len("error: "):], EXIT_INPUT)
-    from hpc_mca.scenes.assemble import AssemblyError
-
-    sim = None
     try:
-        sim = Simulation(job, world, out_dir=out_dir, max_steps=args.steps, restart=restart,
-                         allow_change=tuple(args.allow_change))
-    except (RestartError, CheckpointError, OSError, AssemblyError, GridError,
-            SimulationError) as exc:
+        model = assemble(job, world)              # nothing is written before this passes
+    except (AssemblyError, GridError) as exc:
         return _fail(world.rank, f"{job.source}: {exc}", EXIT_INPUT)
-    _install_stop_signals(sim)
-    guard = _WallGuard(walltime, job.checkpoint.every_wall)
-    n_automata = sim.automaton_count()          # collective
+    problem = None
+    if world.rank == 0:
+        problem = _prepare_output(out_dir, fresh_overwrite=args.overwrite and restart is None,
+                                  checkpoint_dir=job.checkpoint.dir or None)
+    problem = world.bcast(problem)
+    if problem:
+        return _fail(world.rank, problem, EXIT_INPUT)
+    log = _RunLog(world.rank, args.log or os.path.join(out_dir, "run.log"))
     try:
+        runner = Runner(model, out_dir=out_dir, max_steps=args.steps, restart=restart,
+                        allow_change=tuple(args.allow_change), log=log.print)
+    except (RestartError, CheckpointError, AssemblyError, GridError, SimulationError) as exc:
+        log.close()
+        return _fail(world.rank, f"{job.source}: {exc}", EXIT_INPUT)
+    except OutputError as exc:
+        log.close()
+        return _fail(world.rank, str(exc), EXIT_OUTPUT)
+    runner.provenance = _provenance(world, args)
+    runner.log_write = log.write
+    stops.runner = runner
+    if stops.reason is not None:
+        runner.stop_requested = stops.reason
+    guard = _WallGuard(walltime, job.checkpoint.every_wall)
+    n_automata = runner.automaton_count()          # collective
+    try:
+        log.print(f"hpc_mca {runner.provenance['version']}: job '{job.name}' on {world.size} "
+                  f"rank(s): {runner.zone_count()} zones, {n_automata} automata, "
+                  f"dt = {runner.step_size():.4e} s, ~{runner.estimated_steps()} steps, "
+                  f"output in {out_dir}")
         if world.rank == 0:
-            print(f"hpc_mca: job '{job.name}' on {world.size} rank(s): "
-                  f"{sim.zone_count()} zones, {n_automata} automata, "
-                  f"dt = {sim.step_size():.4e} s, "
-                  f"~{sim.estimated_steps()} steps, output in {out_dir}", flush=True)
             with open(os.path.join(out_dir, "job.toml"), "w") as f:
                 f.write(job.text)
-        stats = sim.run(wall_guard=guard)
+        seconds = runner.compile()
+        if seconds > 1.0:
+            log.print(f"compiled the kernels in {seconds:.1f} s (first run only: they are "
+                      "cached for later runs)")
+        stats = runner.run(wall_guard=guard)
     except (SimulationError, GridError) as exc:
-        if sim.recorder is not None:
-            sim.recorder.flush()
-            sim.close()
-        keep = f"; last good checkpoint: {sim.last_checkpoint[1]}" if sim.last_checkpoint else ""
+        try:
+            if runner.recorder is not None:
+                runner.recorder.flush()
+            runner.close()
+        except OutputError:
+            pass
+        keep = f"; last good checkpoint: {runner.last_checkpoint[1]}" \
+            if runner.last_checkpoint else ""
+        log.close()
         return _fail(world.rank, f"simulation stopped: {exc}{keep}", EXIT_NUMERICS)
+    except OutputError as exc:
+        keep = f"; the newest checkpoint {runner.last_checkpoint[1]} is valid" \
+            if runner.last_checkpoint else ""
+        log.close()
+        return _fail(world.rank, f"output failed: {exc}{keep}", EXIT_OUTPUT)
     except CheckpointError as exc:
+        log.close()
         return _fail(world.rank, str(exc), EXIT_INPUT)
-    state = sim.gather_state() if args.dump_state else None
-    sim.close()
+    state = runner.gather_state() if args.dump_state else None
+    try:
+        runner.close()
+    except OutputError as exc:
+        log.close()
+        return _fail(world.rank, f"output failed: {exc}", EXIT_OUTPUT)
+    stats.update(runner.provenance)
     if world.rank == 0:
         with open(os.path.join(out_dir, "summary.json"), "w") as f:
             json.dump(stats, f, indent=2)
         if state is not None:
             import numpy as np
-            np.savez(args.dump_state, time=sim.t, step=sim.step, **state)
-        if stats["stopped"]:
-            job_arg = args.job or default_job_path()
-            print(f"stopped on {stats['stopped']} at step {stats['steps']} "
+            np.savez(args.dump_state, time=runner.t, step=runner.step, **state)
+    if stats["stopped"]:
+        from hpc_mca.parallel.launcher import resume_command
+        job_arg = args.job or default_job_path()
+        log.print(f"stopped on {stats['stopped']} at step {stats['steps']} "
                   f"(t = {stats['time']:.6e} s); checkpoint {stats['last_checkpoint']}\n"
-                  f"resume with: mpiexec -n {world.size} hpc-mca run {job_arg} --out {out_dir} "
-                  f"--restart latest", flush=True)
+                  f"resume with: {resume_command(world.size, job_arg, out_dir)}")
+    log.close()
     return 0
+
+
+def _provenance(world, args):
+    """Who ran what, where and when (summary.json, the netCDF attributes)."""
+    import datetime
+    import socket
+
+    from hpc_mca import __version__
+    return {"version": __version__, "command": " ".join(sys.argv), "ranks": world.size,
+            "host": socket.gethostname(),
+            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(
+                timespec="seconds")}
+
+
+class _RunLog:
+    """Rank 0's messages to stdout and to the run log (start-up lines, progress, warnings,
+    end summary)."""
+
+    def __init__(self, rank, path):
+        self.rank = rank
+        self.file = None
+        if rank == 0 and path:
+            try:
+                self.file = open(path, "a", encoding="utf-8")
+            except OSError:
+                self.file = None
+
+    def print(self, *parts, **kwargs):
+        if self.rank != 0:
+            return
+        text = " ".join(str(p) for p in parts)
+        print(text, flush=True)
+        self.write(text + "\n")
+
+    def write(self, text):
+        if self.file is not None:
+            try:
+                self.file.write(text)
+                self.file.flush()
+            except OSError:
+                self.file = None
+
+    def close(self):
+        if self.file is not None:
+            self.file.close()
+            self.file = None
 
 
 def _parse_hms(text):
@@ -244,18 +387,6 @@ def _resolve_restart(world, spec, job, out_dir):
     return world.bcast(result)
 
 
-def _install_stop_signals(sim):
-    """SIGTERM / SIGUSR1 (what batch systems send before a limit): stop at the next step
-    boundary, agreed by all ranks, after writing a checkpoint."""
-    import signal
-
-    def handler(signum, frame):
-        sim.stop_requested = signal.Signals(signum).name
-
-    for sig in (signal.SIGTERM, signal.SIGUSR1):
-        signal.signal(sig, handler)
-
-
 class _WallGuard:
     """Polled on rank 0 before each step: wall-time limit and wall-clock checkpoints."""
 
@@ -283,21 +414,19 @@ class _WallGuard:
             self.last = now
 
 
-def _prepare_output(out_dir, overwrite):
-    """Create the output directory; return an error message or None."""
-    marker = os.path.join(out_dir, "summary.json")
-    sensors = os.path.join(out_dir, "sensors.nc")
-    if not overwrite and (os.path.exists(marker) or os.path.exists(sensors)):
-        return (f"output.dir '{out_dir}' already holds a run; pass --overwrite or choose "
-                "another directory with --out")
+def _prepare_output(out_dir, fresh_overwrite=False, checkpoint_dir=None):
+    """Create the output directory (the pre-flight has checked it); with a fresh
+    ``--overwrite`` run, remove the earlier run's checkpoints, so that pruning and
+    ``--restart latest`` see this run's only. Returns an error message or None."""
     try:
         os.makedirs(out_dir, exist_ok=True)
-        probe = os.path.join(out_dir, f".write-test-{os.getpid()}-{time.time_ns()}")
-        with open(probe, "w"):
-            pass
-        os.remove(probe)
+        if fresh_overwrite:
+            import glob
+            ckpt_dir = checkpoint_dir or os.path.join(out_dir, "checkpoints")
+            for old in glob.glob(os.path.join(ckpt_dir, "ckpt_*.h5*")):
+                os.remove(old)
     except OSError as exc:
-        return f"output.dir '{out_dir}' is not writable: {exc.strerror}"
+        return f"output.dir '{out_dir}': {exc.strerror}"
     return None
 
 

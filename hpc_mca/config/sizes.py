@@ -390,7 +390,7 @@ class MemoryEstimate:
 def _strip_cuts(job, sizes, ranks):
     """Strip edges (ranks + 1,) at equal cost along x (each block's cost spread evenly over
     its width), the engine's costs per zone and per automaton."""
-    from hpc_mca.engine.simulation import AUTOMATON_COST, ZONE_COST
+    from hpc_mca.scenes.assemble import AUTOMATON_COST, ZONE_COST
 
     x_lo, x_hi, _, _ = job.bounds
     edges = np.unique([x_lo, x_hi] + [e for b in sizes.blocks for e in (b.x0, b.x1)])

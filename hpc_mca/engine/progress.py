@@ -15,9 +15,15 @@ def _hms(seconds):
 
 
 class Progress:
-    def __init__(self, total_steps, interval=0, enabled=True, stream=None):
+    """Progress of a run: ``start``, ``update`` after each block of steps, ``finish``.
+
+    log : optional callable(text) that receives the same lines as a batch log gets (the
+    run log), also when the stream is a terminal."""
+
+    def __init__(self, total_steps, interval=0, enabled=True, stream=None, log=None):
         self.total = max(int(total_steps), 1)
         self.enabled = enabled
+        self.log = log
         self.stream = stream or sys.stdout
         self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
         self.interval = interval
@@ -27,8 +33,8 @@ class Progress:
         self.step_first = 0
 
     def start(self, sim):
-        self.t_start = self.t_last = time.perf_counter()
-        self.step_first = sim.step
+        self.t_start = self.t_last = self.t_logged = time.perf_counter()
+        self.step_first = self.step_logged = sim.step
 
     def _line(self, sim, now):
         done = sim.step - self.step_first
@@ -42,16 +48,21 @@ class Progress:
         if not self.enabled:
             return
         now = time.perf_counter()
-        if self.tty:
-            if now - self.t_last >= 0.5:
-                self.stream.write("\r" + self._line(sim, now))
-                self.stream.flush()
-                self.t_last = now
-            return
-        due = (sim.step % self.interval == 0) if self.interval > 0 else \
-            (sim.step % self.auto_every == 0 or now - self.t_last >= 30.0)
+        due = (sim.step // self.interval > self.step_logged // self.interval) \
+            if self.interval > 0 else \
+            (sim.step // self.auto_every > self.step_logged // self.auto_every
+             or now - self.t_logged >= 30.0)
         if due:
-            self.stream.write(self._line(sim, now) + "\n")
+            line = self._line(sim, now)
+            if self.log is not None:
+                self.log(line + "\n")
+            if not self.tty:
+                self.stream.write(line + "\n")
+                self.stream.flush()
+            self.step_logged = sim.step
+            self.t_logged = now
+        if self.tty and now - self.t_last >= 0.5:
+            self.stream.write("\r" + self._line(sim, now))
             self.stream.flush()
             self.t_last = now
 
@@ -60,5 +71,8 @@ class Progress:
             return
         if self.tty:
             self.stream.write("\r" + self._line(sim, time.perf_counter()) + "\n")
-        self.stream.write(f"done: {sim.step} steps, t = {sim.t:.6e} s, wall {wall:.2f} s\n")
+        done = f"done: {sim.step} steps, t = {sim.t:.6e} s, wall {wall:.2f} s\n"
+        self.stream.write(done)
         self.stream.flush()
+        if self.log is not None:
+            self.log(done)

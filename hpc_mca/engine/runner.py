@@ -92,9 +92,12 @@ class Runner:
         c[S.C_DT_PREV] = -1.0
         c[S.C_END] = job.time.end if job.time.end is not None else math.inf
         n_steps = job.time.steps
+        self.max_steps = max_steps
         if max_steps is not None:
             n_steps = max_steps if n_steps is None else min(n_steps, max_steps)
         self.n_steps = n_steps
+        self.provenance = {}             # version, command, ranks, host, start (the CLI's)
+        self.log_write = None            # callable(text): the run log (the CLI's), or None
         c[S.C_NSTEPS] = n_steps if n_steps is not None else math.inf
         c[S.C_E_EVERY] = ENERGY_INTERVAL
         c[S.C_STOP_TIME] = math.inf
@@ -174,6 +177,32 @@ class Runner:
     def finished(self):
         return bool(S.finished(self.clk))
 
+    def job_finished(self):
+        """Whether the job itself is done (its end time or step count reached), as opposed
+        to a stop at ``--steps``."""
+        c = self.clk
+        if self.job.time.steps is not None and self.step >= self.job.time.steps:
+            return True
+        return self.job.time.end is not None and c[S.C_T] >= self.job.time.end * (1.0 - 1e-12)
+
+    def compile(self):
+        """Compile (or load from numba's cache) the kernels of this run now, so that the
+        progress rate and ETA start after it; returns the seconds it took (collective)."""
+        t0 = _time.perf_counter()
+        st = self.stepper
+        st.bind()
+        b = self.samples
+        S.run_block(0, self.clk.copy(), st.report.copy(), st.err, st.GRID, st.GNUM, st.GBC,
+                    st.H, st.CPL, st.ABS, self.m.mca is not None, st.MCA, st.MX, st.MBC,
+                    st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.fric)
+        if not st.fused:
+            from hpc_mca.mca.distributed import pack_fields, unpack_fields
+            f = (np.zeros(1), np.zeros(1))
+            pack_fields(f, np.zeros(0, np.int64), np.zeros((0, 2)))
+            unpack_fields(np.zeros((0, 2)), f, 0)
+        seconds = _time.perf_counter() - t0
+        return -float(self.world.min_array([-seconds])[0])
+
     def automaton_count(self):
         return self.m.mca.count() if self.m.mca is not None else 0
 
@@ -193,6 +222,7 @@ class Runner:
                 writer = SensorWriter.resume(path, job.sensors, job, n_records, extras)
             else:
                 writer = SensorWriter(path, job.sensors, job, extras)
+            self._writer = writer
         self.recorder = SensorRecorder(self.world, writer, len(job.sensors),
                                        n_extras=len(extras))
         self.recorder.extra_source = self.m.friction
@@ -231,7 +261,8 @@ class Runner:
         """
         total = self.estimated_steps()
         if progress is None:
-            progress = Progress(total, self.job.output.progress_interval, self.world.rank == 0)
+            progress = Progress(total, self.job.output.progress_interval, self.world.rank == 0,
+                                log=self.log_write)
         self.progress = progress
         t0 = _time.perf_counter()
         step0 = self.step
@@ -281,6 +312,8 @@ class Runner:
             if self.ckpt_dir is not None and self.ckpt.enabled and \
                     self.checkpoints.due(self.step, self.t, wall_ckpt):
                 self.save_checkpoint()
+        if stopped is None and self.max_steps is not None and not self.job_finished():
+            stopped = f"--steps {self.max_steps}"
         ie = S.grid_internal_energy(st.GRID)
         if self.m.mca is not None:
             ie += self.m.mca.elastic_energy()
@@ -443,7 +476,7 @@ class Runner:
         state = self.gather_state()
         if self.world.rank == 0:
             meta = {"time": self.t, "step": self.step, "job_name": self.job.name,
-                    "geoms": self.m.grid.geoms}
+                    "geoms": self.m.grid.geoms, "job": self.job}
             if self.m.friction is not None:
                 meta["contact_side"] = self.m.friction.side
                 meta["anchor"] = self.m.friction.anchor
@@ -520,7 +553,11 @@ class Runner:
         if int(attrs.get("state_format_version", -1)) != FORMAT_VERSION:
             raise RestartError(f"{path}: checkpoint format version "
                                f"{attrs.get('state_format_version')} is not {FORMAT_VERSION}")
-        changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change)
+        warnings = []
+        changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change,
+                                   warnings=warnings)
+        for w in warnings:
+            self.log(f"warning: {w}")
         if changed:
             self.log(f"restart: job keys changed since the checkpoint: {', '.join(changed)}")
 
@@ -551,7 +588,11 @@ class Runner:
 
     def close(self):
         if self.recorder is not None and self.recorder.writer is not None:
-            self.recorder.writer.close()
+            w = self.recorder.writer
+            if self.provenance and getattr(w, "ds", None) is not None and w.ds.isopen():
+                for k, v in self.provenance.items():
+                    w.ds.setncattr(f"run_{k}", str(v))
+            w.close()
 
     # -- state in global index order ----------------------------------------------------------------
     def gather_state(self):

@@ -64,7 +64,7 @@ def _directory_problem(what: str, path: str) -> str | None:
         return f"{what} '{path}' is not writable ({reason})" if reason else None
     base = _existing_ancestor(path)
     if not os.path.isdir(base):
-        return f"cannot create {what} '{path}': '{base}' is not a directory"
+        return f"cannot create {what} '{path}': '{base}' is not a directory (not writable)"
     reason = _probe(base)
     if reason:
         return f"cannot create {what} '{path}': '{base}' is not writable ({reason})"
@@ -114,7 +114,7 @@ def check_outputs(out_dir, checkpoint_dir, dump_state_path, checkpoint_method, o
     if os.path.isdir(out_dir):
         held = _holds_run(out_dir)
         if held and not replace_ok:
-            return (f"output directory '{out_dir}' already holds a run ({held}); pass "
+            return (f"output.dir '{out_dir}' already holds a run ({held}); pass "
                     "--overwrite, --restart latest to continue it, or choose another "
                     "directory with --out")
         for name in RUN_FILES:
