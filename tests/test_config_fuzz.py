@@ -213,6 +213,27 @@ def _text(name, old=None, new=None):
     return text
 
 
+CLI_CASES = [
+    ("unchanged", lambda: _text("default.toml"), 0, None),
+    ("string_courant", lambda: _text("lamb_grid.toml", "courant = 0.5", 'courant = "0.5"'), 2,
+     None),
+    ("subnormal_cell", lambda: _text("lamb_grid.toml", "cell = 0.001", "cell = 1e-320"), 2,
+     None),
+    ("tiny_density", lambda: _text("lamb_grid.toml", "density = 7800.0", "density = 5e-324"),
+     2, None),
+    ("int_beyond_64_bits", lambda: _text("lamb_grid.toml", "[time]", "[time]\nsteps = "
+                                         + str(2**70)).replace("end = ", "# end = "), 2, None),
+    ("unknown_key", lambda: _text("friction.toml", "[checkpoint]", "[checkpoint]\nevery_stepz = 1"),
+     2, None),
+    ("empty", lambda: "", 2, None),
+    ("not_utf8", lambda: _text("default.toml").encode() + b"\xff\xfe", 2, None),
+    ("syntax", lambda: _text("default.toml")[:200], 2, None),
+    ("absurd_grid_cell", lambda: _text("lamb_grid.toml", "cell = 0.001", "cell = 1e-7"), 2,
+     None),
+    ("absurd_automata", lambda: _text("lamb_mca.toml", "cell = 0.001", "cell = 1e-6"), 2,
+     None),
+]
+
 
 @pytest.mark.parametrize("name, make, code, xfail", CLI_CASES,
                          ids=[c[0] for c in CLI_CASES])

@@ -1,0 +1,151 @@
+#!/usr/bin/env python
+"""Time per step of whole jobs through the engine, against another version of the code.
+
+    python tools/bench_engine.py --base /path/to/old/checkout         # the issue's ratios
+    python tools/bench_engine.py --curve --out docs/overhead.csv       # time per step vs items
+
+Each case runs ``hpc-mca run JOB --steps N`` (and 3N) as a user would, on 1 or 2 ranks, and
+takes the time per step from the difference of the two runs' ``wall_s`` in ``summary.json``
+(so set-up, compilation and the first sensor flush cancel). With ``--base`` every case is
+run with the base checkout's venv too, interleaved (base, new, base, new, ...), and the
+ratio base/new of the medians is printed with the spread and the load average: absolute
+timings on a shared machine are noisy, ratios from one invocation much less.
+
+Cases (``--cases``): ``default`` (the embedded default job, 1200 zones + 280 automata),
+``friction`` (jobs/friction.toml, 6000 zones + 900 automata), ``hybrid_N3`` and ``mca_core``
+(tools/friction_compare.py's coarse hybrid and automata-bodies variants: their cost per
+step). ``--curve`` times generated jobs of 1e2 to 1e6 items (grid, automata, hybrid) on
+1 and 2 ranks: the per-step overhead of the engine where the kernels are negligible.
+"""
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def job_text(case):
+    """Job file text of a named case (steps set by the caller)."""
+    if case == "default":
+        return open(os.path.join(ROOT, "hpc_mca", "jobs", "default.toml")).read()
+    if case == "friction":
+        return open(os.path.join(ROOT, "jobs", "friction.toml")).read()
+    if case in ("hybrid_N3", "mca_core"):
+        sys.path.insert(0, os.path.join(ROOT, "tools"))
+        import friction_compare as fc
+        return fc.variant(case, 4e-8, "full", 1.5, (0.45, 4e10), 2e11, rules="brittle")
+    m = re.fullmatch(r"(grid|mca|hybrid)_(\d+)", case)
+    if m:
+        return curve_job(m.group(1), int(m.group(2)))
+    raise ValueError(f"unknown case {case!r}")
+
+
+def curve_job(kind, items):
+    """A periodic elastic block of about ``items`` zones / automata (hybrid: half each)."""
+    h = 1e-3
+    ny = max(int(round((items / 4) ** 0.5)), 2)
+    nx = max(items // ny, 4)
+    text = ("[time]\nsteps = 1000000\ncourant = 0.5\n[domain]\nperiodic_x = true\n"
+            '[[materials]]\nname = "steel"\ndensity = 7800.0\nyoung = 210e9\npoisson = 0.3\n'
+            "[grid]\nviscosity_linear = 0.1\nhourglass = 0.05\n")
+    if kind == "hybrid":
+        ny2 = max(ny // 2, 2)
+        blocks = [("grid", 0.0, ny2 * h), ("mca", ny2 * h, 2 * ny2 * h)]
+    else:
+        blocks = [(kind, 0.0, ny * h)]
+    for k, y0, y1 in blocks:
+        text += (f'[[blocks]]\nkind = "{k}"\nmaterial = "steel"\nx = [0.0, {nx * h!r}]\n'
+                 f"y = [{y0!r}, {y1!r}]\ncell = {h!r}\n")
+    text += ('[[boundaries]]\nside = "top"\ntype = "velocity"\n'
+             'vx = { type = "ramp", value = 0.1, rise = 1e-6 }\n[mca]\ncontacts = true\n'
+             "[output]\nsensor_interval = 10\n")
+    return text
+
+
+def set_steps(text, steps):
+    text = re.sub(r"^end = .*$", f"steps = {steps}", text, count=1, flags=re.M)
+    return re.sub(r"^steps = .*$", f"steps = {steps}", text, count=1, flags=re.M)
+
+
+def run_once(tree, text, steps, ranks, work):
+    """wall_s of one run of ``text`` to ``steps`` steps with the code of ``tree``."""
+    job = os.path.join(work, "job.toml")
+    with open(job, "w") as f:
+        f.write(set_steps(text, steps))
+    out = os.path.join(work, "out")
+    py = os.path.join(tree, ".venv", "bin", "python")
+    cmd = [py, "-m", "hpc_mca", "run", job, "--out", out, "--overwrite"]
+    if ranks > 1:
+        cmd = [os.path.join(tree, ".venv", "bin", "mpiexec"), "-n", str(ranks)] + cmd
+    env = dict(os.environ, PYTHONPATH=tree)
+    subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=work, env=env,
+                   timeout=3600)
+    with open(os.path.join(out, "summary.json")) as f:
+        return json.load(f)["wall_s"]
+
+
+def per_step(tree, text, steps, ranks, work):
+    """Seconds per step from runs of N and 3N steps."""
+    w1 = run_once(tree, text, steps, ranks, work)
+    w3 = run_once(tree, text, 3 * steps, ranks, work)
+    return (w3 - w1) / (2 * steps)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", help="checkout of the code to compare with (its own .venv)")
+    ap.add_argument("--cases", nargs="+", default=["default", "friction", "hybrid_N3",
+                                                     "mca_core"])
+    ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds per case")
+    ap.add_argument("--steps", type=int, default=3000, help="N of the N / 3N runs")
+    ap.add_argument("--curve", action="store_true", help="time per step against items")
+    ap.add_argument("--out", help="CSV of the results")
+    args = ap.parse_args()
+    trees = [("new", ROOT)] + ([("base", os.path.abspath(args.base))] if args.base else [])
+    cases = args.cases
+    if args.curve:
+        cases = [f"{k}_{n}" for k in ("grid", "mca", "hybrid")
+                 for n in (100, 1000, 10000, 100000, 1000000)]
+    rows = []
+    with tempfile.TemporaryDirectory() as work:
+        for case in cases:
+            text = job_text(case)
+            items = int(re.search(r"_(\d+)$", case).group(1)) if args.curve else None
+            steps = args.steps if not items else max(20, min(args.steps, 2_000_000 // items))
+            for ranks in args.ranks:
+                times = {name: [] for name, _ in trees}
+                for _ in range(args.rounds):
+                    for name, tree in reversed(trees):          # base first, then new
+                        times[name].append(per_step(tree, text, steps, ranks, work))
+                load = os.getloadavg()[0]
+                new = statistics.median(times["new"])
+                line = (f"{case:>14} {ranks} rank(s): new {new * 1e6:9.1f} us/step "
+                        f"({min(times['new']) * 1e6:.1f}-{max(times['new']) * 1e6:.1f})")
+                row = {"case": case, "ranks": ranks, "new_us": new * 1e6,
+                       "new_min_us": min(times["new"]) * 1e6,
+                       "new_max_us": max(times["new"]) * 1e6, "load": load}
+                if "base" in times:
+                    base = statistics.median(times["base"])
+                    ratios = [b / n for b, n in zip(times["base"], times["new"])]
+                    line += (f"  base {base * 1e6:9.1f} us/step  ratio {base / new:5.2f} "
+                             f"({min(ratios):.2f}-{max(ratios):.2f})")
+                    row.update(base_us=base * 1e6, ratio=base / new, ratio_min=min(ratios),
+                               ratio_max=max(ratios))
+                print(line + f"  load {load:.1f}", flush=True)
+                rows.append(row)
+    if args.out:
+        import csv
+        with open(args.out, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}))
+            w.writeheader()
+            w.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
