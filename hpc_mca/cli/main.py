@@ -113,16 +113,11 @@ def _fail(world_rank, message, code):
 
 
 def _load(path):
-    """Load and fully validate a job (TOML, schema, buildable scene); raise JobError."""
-    from hpc_mca.config import JobError, load_job
-    from hpc_mca.scenes.build import SceneError, grid_parts
+    """Load and validate a job file (TOML, schema); raise JobError. What can only be
+    checked by building the scene is checked by scenes.assemble (after the size check)."""
+    from hpc_mca.config import load_job
 
-    job = load_job(path)
-    try:
-        grid_parts(job)
-    except SceneError as exc:
-        raise JobError(f"{job.source}: {exc}") from None
-    return job
+    return load_job(path)
 
 
 def cmd_check(args):
