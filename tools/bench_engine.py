@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import statistics
 import subprocess
 import sys
@@ -73,7 +74,8 @@ def set_steps(text, steps):
 
 
 def run_once(tree, text, steps, ranks, work):
-    """wall_s of one run of ``text`` to ``steps`` steps with the code of ``tree``."""
+    """(wall_s of the run, CPU seconds of the whole process tree) of one run of ``text`` to
+    ``steps`` steps with the code of ``tree``."""
     job = os.path.join(work, "job.toml")
     with open(job, "w") as f:
         f.write(set_steps(text, steps))
@@ -83,16 +85,23 @@ def run_once(tree, text, steps, ranks, work):
     if ranks > 1:
         cmd = [os.path.join(tree, ".venv", "bin", "mpiexec"), "-n", str(ranks)] + cmd
     env = dict(os.environ, PYTHONPATH=tree)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=work, env=env,
                    timeout=3600)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     with open(os.path.join(out, "summary.json")) as f:
-        return json.load(f)["wall_s"]
+        return json.load(f)["wall_s"], cpu
 
 
-def per_step(tree, text, steps, ranks, work):
-    """Seconds per step from runs of N and 3N steps."""
-    w1 = run_once(tree, text, steps, ranks, work)
-    w3 = run_once(tree, text, 3 * steps, ranks, work)
+def per_step(tree, text, steps, ranks, work, clock="wall"):
+    """Seconds per step from runs of N and 3N steps: wall time of the run, or (``clock =
+    "cpu"``) CPU time of all ranks / ranks (less sensitive to other load on the machine, but
+    on several ranks it counts the busy-polling of MPI while a rank waits)."""
+    w1, c1 = run_once(tree, text, steps, ranks, work)
+    w3, c3 = run_once(tree, text, 3 * steps, ranks, work)
+    if clock == "cpu":
+        return (c3 - c1) / (2 * steps) / ranks
     return (w3 - w1) / (2 * steps)
 
 
@@ -105,6 +114,8 @@ def main():
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds per case")
     ap.add_argument("--steps", type=int, default=3000, help="N of the N / 3N runs")
     ap.add_argument("--curve", action="store_true", help="time per step against items")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="time per step from wall time (default) or CPU time")
     ap.add_argument("--out", help="CSV of the results")
     args = ap.parse_args()
     trees = [("new", ROOT)] + ([("base", os.path.abspath(args.base))] if args.base else [])
@@ -122,7 +133,8 @@ def main():
                 times = {name: [] for name, _ in trees}
                 for _ in range(args.rounds):
                     for name, tree in reversed(trees):          # base first, then new
-                        times[name].append(per_step(tree, text, steps, ranks, work))
+                        times[name].append(per_step(tree, text, steps, ranks, work,
+                                                    args.clock))
                 load = os.getloadavg()[0]
                 new = statistics.median(times["new"])
                 line = (f"{case:>14} {ranks} rank(s): new {new * 1e6:9.1f} us/step "

@@ -89,9 +89,11 @@ class FrictionMonitor:
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        a, p = self.mca.owned_state()
-        linked = p["state"] == 1
-        mine = (a["gid"], a["vol"], p["gid_i"][linked], p["gid_j"][linked])
+        a, p = self.mca.sys.a, self.mca.sys.p
+        n = self.mca.n_owned
+        linked = (p["state"] == 1) & (p["i"] < n)      # the pairs this rank owns
+        mine = (a["gid"][:n].copy(), a["vol"][:n].copy(), p["gid_i"][linked],
+                p["gid_j"][linked])
         parts = self.world.gather(mine, root=0)
         if self.world.rank != 0:
             return np.nan

@@ -64,7 +64,8 @@ class Stepper:
     def bind(self):
         """(Re)build the kernel arguments whose parts' arrays changed."""
         m = self.m
-        keys = (m.grid.version, m.mca.version if m.mca is not None else None)
+        keys = (m.grid.version, m.mca.version if m.mca is not None else None,
+                m.mca.pairs_version if m.mca is not None else None)
         if keys == self._keys:
             return
         self._keys = keys
@@ -103,7 +104,7 @@ class Stepper:
         """Up to K steps (collective). samples: the SampleBuffer of the block (fused path)
         or None. Returns the number of steps taken; self.report holds why it returned."""
         if self.rebuild_pending:
-            self.m.mca.redistribute()
+            self.m.mca.refresh_neighbours()
             self.rebuild_pending = False
         self.bind()
         if not self.fused:
@@ -125,7 +126,7 @@ class Stepper:
         done = 0
         while done < K and not S.finished(clk):
             if self.rebuild_pending:
-                self.m.mca.redistribute()
+                self.m.mca.refresh_neighbours()
                 self.rebuild_pending = False
                 self.bind()
             if self.poll is not None:

@@ -151,7 +151,8 @@ class DistributedMCA:
         pmask = np.isin(p["gid_i"], aa["gid"]) | np.isin(p["gid_j"], aa["gid"])
         pp = {k: p[k][pmask] for k in p}
         self.nstep = 0
-        self.version = 0
+        self.version = 0                # bumped when the local automata change (index maps)
+        self.pairs_version = 0          # bumped when only the pair list changes
         self.error = None
         # links broken / welded since the start of the run, counted once over all ranks
         # (the engine sums them; a checkpoint carries the totals on rank 0)
@@ -297,6 +298,22 @@ class DistributedMCA:
 
     def rebuild_threshold2(self):
         return (0.5 * self.skin) ** 2
+
+    def refresh_neighbours(self):
+        """New neighbour lists where no automaton can change hands (one rank, or no
+        neighbours): the automata keep their local indices, only the pair list changes, so
+        nothing that maps automata (coupling, band, sensors) is rebuilt. The pairs are those
+        the full rebuild makes (linked and contact pairs in their order, then the fresh
+        candidates), so the result is the same bit for bit."""
+        if self.neighbours:
+            self.redistribute()
+            return
+        self.sys.rebuild_neighbours()
+        self._bundles = None
+        for plan in self._exchanges.values():
+            plan.plan.free()
+        self._exchanges = {}
+        self.pairs_version += 1
 
     def redistribute(self):
         """Migrate automata that left the strip (with their pairs); rebuild ghosts and
