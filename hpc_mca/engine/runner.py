@@ -333,6 +333,7 @@ class Runner:
         hand_s = float(self.world.min_array([-grid.handover_seconds])[0])
         links = self.m.mca.state_attrs() if self.m.mca is not None else \
             {"links_broken": 0, "links_welded": 0}
+        comm = self._traffic_summary(done)
         return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
                 "zones": zones, "automata": automata, "ranks": self.world.size,
                 "steps_per_s": done / wall if wall > 0 else float("nan"),
@@ -342,7 +343,25 @@ class Runner:
                 "zone_steps_per_s": zones * done / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
                 "external_work": self.energy[2], "stopped": stopped,
-                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None}
+                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None,
+                **comm}
+
+    def _traffic_summary(self, steps):
+        """Messages and bytes per step by kind (the busiest rank's, and the mean over ranks)
+        and the time in communication calls (collective)."""
+        counts = self.world.allgather(self.world.traffic.snapshot())
+        secs = self.world.allgather(self.world.traffic.seconds)
+        steps = max(steps, 1)
+        kinds = sorted({k for c in counts for k in c})
+        out = {}
+        for k in kinds:
+            msgs = [c.get(k, [0, 0])[0] / steps for c in counts]
+            nbytes = [c.get(k, [0, 0])[1] / steps for c in counts]
+            out[k] = {"messages_per_step_max": max(msgs),
+                      "messages_per_step_mean": sum(msgs) / len(msgs),
+                      "bytes_per_step_max": max(nbytes),
+                      "bytes_per_step_mean": sum(nbytes) / len(nbytes)}
+        return {"traffic": out, "comm_s_per_rank": secs}
 
     def advance(self):
         """One step (collective); for tests and tools that step by hand."""
@@ -587,6 +606,7 @@ class Runner:
         return int(attrs["sensor_records"])
 
     def close(self):
+        self.m.release()
         if self.recorder is not None and self.recorder.writer is not None:
             w = self.recorder.writer
             if self.provenance and getattr(w, "ds", None) is not None and w.ds.isopen():

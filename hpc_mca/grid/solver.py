@@ -139,9 +139,7 @@ class GridSolver:
     def _plan_halo(self):
         """One packed message per neighbour rank and direction, items in a fixed order."""
         world, d = self.world, self.decomp
-        if getattr(self, "_halo", None) is not None:
-            self._halo.free()
-        self._halo = None
+        self.release()
         if world.size == 1:
             return
         send, recv = {}, {}
@@ -178,6 +176,11 @@ class GridSolver:
             if len(r_items):
                 recvs.append((q, tags.GRID_HALO, r_buf))
         self._halo = world.persistent(sends, recvs) if ranks else None
+
+    def release(self):
+        if getattr(self, "_halo", None) is not None:
+            self._halo.free()
+            self._halo = None
 
     def exchange_halos(self):
         """Fill ghost node columns from their owners (collective among neighbours)."""

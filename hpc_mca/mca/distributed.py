@@ -280,6 +280,12 @@ class DistributedMCA:
             plan = self._exchanges[what] = _StageExchange(self, names, tag)
         plan.run()
 
+    def release(self):
+        """Free the persistent requests of the stage exchanges (they are remade on use)."""
+        for plan in self._exchanges.values():
+            plan.plan.free()
+        self._exchanges = {}
+
     @property
     def links_broken(self):
         return int(self._events[0])

@@ -9,6 +9,7 @@ below (halo exchange of column blocks, column hand-over between neighbours, redu
 """
 import sys
 import traceback
+from time import perf_counter
 
 import numpy as np
 
@@ -50,6 +51,25 @@ def init():
     return _WORLD
 
 
+class Traffic:
+    """Messages and bytes this rank sent, by kind (halo, stages, migration, handover,
+    reductions, collectives, other): ``counts[kind] = [messages, bytes]``; and the wall
+    seconds this rank spent in communication calls (``seconds``: waiting for the others
+    included), so that a step's compute time is its wall time less this."""
+
+    def __init__(self):
+        self.counts = {}
+        self.seconds = 0.0
+
+    def add(self, kind, messages, nbytes):
+        c = self.counts.setdefault(kind, [0, 0])
+        c[0] += messages
+        c[1] += nbytes
+
+    def snapshot(self):
+        return {k: list(v) for k, v in self.counts.items()}
+
+
 class World:
     """Thin wrapper of an mpi4py communicator with the operations the solvers use."""
 
@@ -60,29 +80,43 @@ class World:
         self.comm = comm
         self.rank = comm.Get_rank()
         self.size = comm.Get_size()
+        self.traffic = Traffic()
+        self._red_in = {}
+        self._red_out = {}
 
     # -- collectives ----------------------------------------------------------------------
+    def _reduce(self, values, op):
+        n = len(values)
+        buf = self._red_in.get(n)
+        if buf is None:
+            buf = self._red_in[n] = np.empty(n)
+            self._red_out[n] = np.empty(n)
+        buf[:] = values
+        out = self._red_out[n]
+        t0 = perf_counter()
+        self.comm.Allreduce(buf, out, op=op)
+        self.traffic.seconds += perf_counter() - t0
+        self.traffic.add("reductions", 1, buf.nbytes)
+        return out.copy()
+
     def min_array(self, values):
         """Element-wise global minimum of a small float64 array (exact, order free)."""
-        values = np.ascontiguousarray(values, dtype=np.float64)
-        out = np.empty_like(values)
-        self.comm.Allreduce(values, out, op=self._mpi.MIN)
-        return out
+        return self._reduce(values, self._mpi.MIN)
 
     def sum_array(self, values):
         """Element-wise global sum of a small float64 array (diagnostics only)."""
-        values = np.ascontiguousarray(values, dtype=np.float64)
-        out = np.empty_like(values)
-        self.comm.Allreduce(values, out, op=self._mpi.SUM)
-        return out
+        return self._reduce(values, self._mpi.SUM)
 
     def allgather(self, obj):
+        self.traffic.add("collectives", 1, 0)
         return self.comm.allgather(obj)
 
     def gather(self, obj, root=0):
+        self.traffic.add("collectives", 1, 0)
         return self.comm.gather(obj, root=root)
 
     def bcast(self, obj, root=0):
+        self.traffic.add("collectives", 1, 0)
         return self.comm.bcast(obj, root=root)
 
     def barrier(self):
@@ -106,13 +140,16 @@ class World:
                 local[tag] = buf
             else:
                 requests.append(self.comm.Isend(buf, dest=dest, tag=tag_base + tag))
+                self.traffic.add(tags.kind_of(tag), 1, buf.nbytes)
         for src, tag, buf in recvs:
             if src == self.rank:
                 buf[...] = local[tag]
             else:
                 requests.append(self.comm.Irecv(buf, source=src, tag=tag_base + tag))
         if requests:
+            t0 = perf_counter()
             self._mpi.Request.Waitall(requests)
+            self.traffic.seconds += perf_counter() - t0
 
     def exchange_objects(self, sends, recvs_from):
         """Neighbour exchange of small picklable objects (counts, metadata).
@@ -124,6 +161,7 @@ class World:
         for dest, obj in sends.items():
             if dest != self.rank:
                 requests.append(self.comm.isend(obj, dest=dest, tag=tags.OBJECTS))
+                self.traffic.add("other", 1, 0)
         out = {}
         for src in recvs_from:
             out[src] = sends[src] if src == self.rank else \
@@ -148,11 +186,17 @@ class PersistentExchange:
         self._copies = []
         local = {}
         self._requests = []
+        self._traffic = world.traffic
+        self._sent = {}
         for dest, tag, buf in sends:
             if dest == world.rank:
                 local[tag] = buf
             else:
                 self._requests.append(world.comm.Send_init(buf, dest=dest, tag=tag))
+                c = self._sent.setdefault(tags.kind_of(tag), [0, 0])
+                c[0] += 1
+                c[1] += buf.nbytes
+        self._sent = [(k, m, b) for k, (m, b) in self._sent.items()]
         for src, tag, buf in recvs:
             if src == world.rank:
                 self._copies.append((local[tag], buf))
@@ -163,8 +207,12 @@ class PersistentExchange:
         for src, dst in self._copies:
             dst[...] = src
         if self._requests:
+            t0 = perf_counter()
             self._mpi.Prequest.Startall(self._requests)
             self._mpi.Request.Waitall(self._requests)
+            self._traffic.seconds += perf_counter() - t0
+            for kind, m, b in self._sent:
+                self._traffic.add(kind, m, b)
 
     def free(self):
         for r in self._requests:
@@ -177,6 +225,9 @@ class SerialWorld:
 
     rank = 0
     size = 1
+
+    def __init__(self):
+        self.traffic = Traffic()
 
     def min_array(self, values):
         return np.array(values, dtype=np.float64)

@@ -16,3 +16,16 @@ MCA_STRESS = 502
 MCA_FORCES = 503
 MCA_VELOCITIES = 504
 OBJECTS = 7007               # small pickled objects (counts, metadata)
+
+
+def kind_of(tag):
+    """The traffic class of a message tag (for the per-step message and byte counts)."""
+    if GRID_HALO <= tag < GRID_HANDOVER:
+        return "halo"
+    if GRID_HANDOVER <= tag < MCA_MIGRATE:
+        return "handover"
+    if MCA_MIGRATE <= tag < MCA_KINEMATICS:
+        return "migration"
+    if MCA_KINEMATICS <= tag < MCA_KINEMATICS + 100:
+        return "stages"
+    return "other"

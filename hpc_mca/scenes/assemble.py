@@ -51,6 +51,12 @@ class Model:
     empty_abs: tuple = ()
     counts: dict = field(default_factory=dict)
 
+    def release(self):
+        """Free the persistent communication requests of the parts (before MPI ends)."""
+        self.grid.release()
+        if self.mca is not None:
+            self.mca.release()
+
     def state_parts(self):
         """The stateful parts, in checkpoint order: (name, part) with the protocol
         ``state_attrs()``, ``datasets()``, ``restore(read[, attrs])``."""
