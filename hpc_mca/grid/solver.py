@@ -180,7 +180,7 @@ class GridSolver:
     def release(self):
         if getattr(self, "_halo", None) is not None:
             self._halo.free()
-            self._halo = None
+        self._halo = None
 
     def exchange_halos(self):
         """Fill ghost node columns from their owners (collective among neighbours)."""
