@@ -73,7 +73,7 @@ def describe_job(job, ranks=1, calibrate_rate=True):
                      f"nu = {m.poisson:g}, c_p = {m.cp:.1f} m/s, c_s = {m.cs:.1f} m/s")
     zones = 0
     for g in model.grid.geoms:
-        nz = int((g.zone_material >= 0).sum())
+        nz = g.n_active()
         zones += nz
         lines.append(f"grid part {g.index}: {g.nxz} x {g.ny} zones of h = {g.h:g} m "
                      f"({nz} active){' periodic in x' if g.periodic else ''}")

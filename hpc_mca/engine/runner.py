@@ -568,7 +568,7 @@ class Runner:
         from hpc_mca.io.checkpoint import read_checkpoint
 
         comm = getattr(self.world, "comm", None)
-        attrs, _ = read_checkpoint(path, comm, select={}, verify=True)
+        attrs, _ = read_checkpoint(path, comm, select={}, verify=True, others=False)
         if int(attrs.get("state_format_version", -1)) != FORMAT_VERSION:
             raise RestartError(f"{path}: checkpoint format version "
                                f"{attrs.get('state_format_version')} is not {FORMAT_VERSION}")
@@ -581,7 +581,7 @@ class Runner:
             self.log(f"restart: job keys changed since the checkpoint: {', '.join(changed)}")
 
         def read(select):
-            return read_checkpoint(path, comm, select=select, verify=False)
+            return read_checkpoint(path, comm, select=select, verify=False, others=False)
 
         self.m.grid.restore(read)
         if self.m.mca is not None:

@@ -28,9 +28,12 @@ from hpc_mca.grid import layout as L
 
 @dataclass
 class PartGeometry:
-    """Global description of a grid part (identical on every rank).
+    """Global description of a grid part (identical on every rank), without arrays of the
+    part's size: the zones' materials are the rectangles ``rects`` of the job's grid blocks.
 
-    zone_material : (nxz, ny) int32, material index of each zone (-1: no zone).
+    rects : tuple of (i0, i1, j0, j1, material) zone-index ranges of the part (i along x,
+        j along y, half-open), which tile it; or give ``zone_material`` ((nxz, ny) int32,
+        -1: no zone) for a small hand-made part (tests, tools).
     """
     index: int
     x0: float
@@ -39,7 +42,14 @@ class PartGeometry:
     nxz: int
     ny: int
     periodic: bool
-    zone_material: np.ndarray
+    zone_material: np.ndarray = None
+    rects: tuple = None
+
+    def __post_init__(self):
+        if self.rects is None:
+            if self.zone_material is None:
+                raise ValueError("PartGeometry needs rects or zone_material")
+            self.zone_material = np.ascontiguousarray(self.zone_material, dtype=np.int32)
 
     @property
     def n_node_cols(self):
@@ -65,6 +75,41 @@ class PartGeometry:
 
     def zone_exists(self, col):
         return self.periodic or 0 <= col < self.nxz
+
+    # -- materials of the zones, by column range ------------------------------------------
+    def material_columns(self, c0, c1):
+        """(c1 - c0, ny) int32 material index of the zones of columns c0 <= c < c1 (in
+        [0, nxz)), -1 where there is no zone."""
+        if self.rects is None:
+            return self.zone_material[c0:c1]
+        out = np.full((c1 - c0, self.ny), -1, dtype=np.int32)
+        for i0, i1, j0, j1, mat in self.rects:
+            a, b = max(i0, c0), min(i1, c1)
+            if a < b:
+                out[a - c0:b - c0, j0:j1] = mat
+        return out
+
+    def material_at(self, k, j):
+        """Material index of zone (k, j), -1 for none."""
+        return int(self.material_columns(k, k + 1)[0, j])
+
+    def active_per_column(self):
+        """(nxz,) number of zones in each column."""
+        if self.rects is None:
+            return (self.zone_material >= 0).sum(axis=1)
+        out = np.zeros(self.nxz, dtype=np.int64)
+        for i0, i1, j0, j1, _ in self.rects:
+            out[i0:i1] += j1 - j0
+        return out
+
+    def n_active(self):
+        return int(self.active_per_column().sum())
+
+    def materials(self):
+        """Material indices present in the part."""
+        if self.rects is None:
+            return sorted(int(m) for m in np.unique(self.zone_material) if m >= 0)
+        return sorted({int(r[4]) for r in self.rects})
 
 
 class GridArrays:
@@ -195,7 +240,8 @@ class GridPart:
             col = self.start - 1 + k
             if not g.zone_exists(col):
                 continue
-            mat_col = g.zone_material[g.wrap(col) % g.nxz]
+            c = g.wrap(col) % g.nxz
+            mat_col = g.material_columns(c, c + 1)[0]
             active = mat_col >= 0
             self.zones[L.Z_MAT, k] = np.where(active, mat_col, -1).astype(float)
             rho = mats[np.maximum(mat_col, 0), L.M_RHO]

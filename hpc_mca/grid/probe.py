@@ -28,7 +28,7 @@ def locate(geoms, x, y):
         j = int(round(fj))
         k = min(max(int(math.floor(fi)), 0), g.nxz - 1)
         l = min(max(int(math.floor(fj)), 0), g.ny - 1)
-        if g.zone_material[k, l] < 0:
+        if g.material_at(k, l) < 0:
             continue
         return g.index, g.wrap(i), j, k, l
     return None

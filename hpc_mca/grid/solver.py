@@ -234,7 +234,7 @@ class GridSolver:
         return f"grid part {p} zone (i={col}, j={j}) at x={x:.4g} m, y={y:.4g} m"
 
     def zone_count(self):
-        return int(sum((g.zone_material >= 0).sum() for g in self.geoms))
+        return int(sum(g.n_active() for g in self.geoms))
 
     # -- ownership follows position -------------------------------------------------------
     def follow_positions(self):

@@ -841,7 +841,7 @@ def _read_rows(dset, rows, chunk_bytes):
     return out[inverse.reshape(-1)]
 
 
-def _read_local(path, select, chunk_bytes):
+def _read_local(path, select, chunk_bytes, others=True):
     with _open_read(path) as f:
         names = _header(f, path)
         try:
@@ -852,17 +852,19 @@ def _read_local(path, select, chunk_bytes):
         unknown = sorted(set(select or {}) - set(names))
         if unknown:
             raise CheckpointError(f"{path}: no dataset(s) {unknown} (it has {names})")
+        wanted = names if others or select is None else [n for n in names if n in select]
         arrays = {name: _read_rows(f[name], (select or {}).get(name), chunk_bytes)
-                  for name in names}
+                  for name in wanted}
         return attrs, arrays
 
 
 def read_checkpoint(path, comm, select: dict | None = None, verify: bool = True, *,
-                    chunk_bytes: int | None = None) -> tuple[dict, dict]:
+                    chunk_bytes: int | None = None, others: bool = True) -> tuple[dict, dict]:
     """Read a checkpoint (COLLECTIVE when ``comm`` is given; every rank reads on its own).
 
-    select : {name: int64 global row indices wanted here}; a name absent (or select None)
-             means all rows of that dataset
+    select : {name: int64 global row indices wanted here, or None for all rows}; a name
+             absent from select (or select None) means all rows of that dataset, unless
+             ``others`` is False: then only the datasets named in select are read
     verify : True: rank 0 first checks ``complete`` and every checksum (whole-file read) and
              a bad file raises CheckpointError on all ranks. The format and ``complete``
              attributes are checked in any case.
@@ -879,7 +881,7 @@ def read_checkpoint(path, comm, select: dict | None = None, verify: bool = True,
                  lambda: verify_checkpoint(path, chunk_bytes=chunk))
     result, error = None, None
     try:
-        result = _read_local(path, select, chunk)
+        result = _read_local(path, select, chunk, others)
     except CheckpointError as exc:
         error = str(exc)
     except Exception as exc:                         # noqa: BLE001 - reported on all ranks

@@ -77,6 +77,9 @@ def unpack_fields(buf, fields, first):
             f[first + k] = buf[k, c]
 
 
+READ_CHUNK = 1 << 20          # rows read at a time where a restart scans a dataset
+
+
 def _pair_key(p):
     return p["gid_i"].astype(np.int64), p["gid_j"].astype(np.int64)
 
@@ -400,18 +403,27 @@ class DistributedMCA:
 
     # -- state protocol ---------------------------------------------------------------------
     def state_attrs(self):
-        """Link-event totals over all ranks (collective; the same on every rank)."""
-        b, w = self.world.sum_array([float(self.links_broken), float(self.links_welded)])
-        return {"links_broken": int(b), "links_welded": int(w)}
+        """Link-event totals and the numbers of automata and owned pairs over all ranks
+        (collective; the same on every rank)."""
+        p = self.sys.p
+        n_pairs = int(np.count_nonzero(p["i"] < self.n_owned))
+        b, w, na, npairs = self.world.sum_array([float(self.links_broken),
+                                                 float(self.links_welded),
+                                                 float(self.n_owned), float(n_pairs)])
+        return {"links_broken": int(b), "links_welded": int(w), "mca_automata": int(na),
+                "mca_pairs": int(npairs)}
 
     def datasets(self):
         """Dict name -> Distributed of the automata (rows = gid) and the pairs this rank owns.
 
         Pairs are stored in global (gid_i, gid_j) order: the row of a pair is the number of
-        pairs of all smaller gid_i (an all-reduce of per-automaton pair counts) plus its rank
-        among the pairs of its gid_i, so the file does not depend on the decomposition.
+        pairs of all smaller gid_i (a chunked global prefix sum, parallel.prefix) plus its
+        rank among the pairs of its gid_i (all of which this rank owns), so the file does not
+        depend on the decomposition; ``mca/automata/pair_start`` is the first pair row of
+        each automaton, so that a restart reads only the pairs it needs.
         """
         from hpc_mca.io.checkpoint import Distributed
+        from hpc_mca.parallel.prefix import exclusive_offsets
 
         world = self.world
         a, p = self.owned_state()
@@ -422,40 +434,80 @@ class DistributedMCA:
             if k in ("xb", "yb"):
                 continue
             out[f"mca/automata/{k}"] = Distributed((n_total,), rows, np.ascontiguousarray(a[k]))
-        counts = np.zeros(n_total)
-        np.add.at(counts, p["gid_i"], 1.0)
-        counts = world.sum_array(counts).astype(np.int64)
-        offset = np.concatenate([[0], np.cumsum(counts)[:-1]])
         order = np.lexsort((p["gid_j"], p["gid_i"]))
-        gi = p["gid_i"][order]
+        gi = p["gid_i"][order].astype(np.int64)
+        own_g = np.sort(rows)
+        counts = np.searchsorted(gi, own_g, side="right") - np.searchsorted(gi, own_g)
+        start, n_pairs = exclusive_offsets(world, own_g, counts, n_total)
+        out["mca/automata/pair_start"] = Distributed((n_total,), own_g, start)
         first = np.searchsorted(gi, gi, side="left")          # start of each gid_i group
-        prow = offset[gi] + (np.arange(len(gi)) - first)
-        n_pairs = int(counts.sum())
+        prow = start[np.searchsorted(own_g, gi)] + (np.arange(len(gi)) - first)
         for k in STATE_P:
             out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow.astype(np.int64),
                                                 np.ascontiguousarray(p[k][order]))
         return out
 
     def restore(self, read, attrs):
-        """Replace the automata by the checkpointed ones (collective)."""
-        _, xs = read({"mca/automata/x": None})
-        x = xs["mca/automata/x"]
-        mine = np.flatnonzero(self.decomp.automaton_owner(x, np.arange(len(x)))
-                              == self.world.rank).astype(np.int64)
+        """Replace the automata by the checkpointed ones (collective). Reads the positions in
+        bounded chunks to find the automata this rank owns, then only their rows and the
+        rows of their pairs; a pair whose other member another rank owns travels to it."""
+        n_total = int(attrs.get("mca_automata", -1))
+        if n_total < 0:                                 # written before the counts were
+            n_total = self._dataset_rows(read, "mca/automata/x")
+        mine = []
+        for c0 in range(0, n_total, READ_CHUNK):
+            rows = np.arange(c0, min(c0 + READ_CHUNK, n_total), dtype=np.int64)
+            _, xs = read({"mca/automata/x": rows})
+            own = self.decomp.automaton_owner(xs["mca/automata/x"], rows) == self.world.rank
+            mine.append(rows[own])
+        mine = np.concatenate(mine) if mine else np.zeros(0, np.int64)
         names = [k for k in STATE_A if k not in ("xb", "yb")]
         _, av = read({f"mca/automata/{k}": mine for k in names})
         owned = {k: av[f"mca/automata/{k}"] for k in names}
         owned["xb"] = owned["x"].copy()
         owned["yb"] = owned["y"].copy()
-        _, keys = read({"mca/pairs/gid_i": None, "mca/pairs/gid_j": None})
-        gi, gj = keys["mca/pairs/gid_i"], keys["mca/pairs/gid_j"]
-        gids = owned["gid"]
-        rows = np.flatnonzero(np.isin(gi, gids) | np.isin(gj, gids)).astype(np.int64)
-        _, pv = read({f"mca/pairs/{k}": rows for k in STATE_P})
-        pairs = {k: pv[f"mca/pairs/{k}"] for k in STATE_P}
+        pairs = self._read_pairs(read, attrs, mine, n_total)
         self.nstep = int(attrs["step"])
         self._rebuild_local(owned, pairs)
         # totals on rank 0 (an older checkpoint carries none: counted from here)
         first = self.world.rank == 0
         self.links_broken = int(attrs.get("links_broken", 0)) if first else 0
         self.links_welded = int(attrs.get("links_welded", 0)) if first else 0
+
+    @staticmethod
+    def _dataset_rows(read, name):
+        _, arr = read({name: None})                     # old checkpoints: a 1-D dataset
+        return len(arr[name])
+
+    def _read_pairs(self, read, attrs, mine, n_total):
+        """Every pair with a member among ``mine`` (sorted gids): the pairs whose first
+        member is mine from their rows (``pair_start``), and from the neighbours those whose
+        second member is mine (collective)."""
+        n_pairs = int(attrs.get("mca_pairs", -1))
+        if n_pairs < 0:                                 # written before pair_start was
+            _, kv = read({"mca/pairs/gid_i": None, "mca/pairs/gid_j": None})
+            gi, gj = kv["mca/pairs/gid_i"], kv["mca/pairs/gid_j"]
+            rows = np.flatnonzero(np.isin(gi, mine) | np.isin(gj, mine)).astype(np.int64)
+            _, pv = read({f"mca/pairs/{k}": rows for k in STATE_P})
+            return {k: pv[f"mca/pairs/{k}"] for k in STATE_P}
+        nxt = np.minimum(mine + 1, max(n_total - 1, 0))
+        _, st = read({"mca/automata/pair_start": np.concatenate([mine, nxt])})
+        start = st["mca/automata/pair_start"][:len(mine)]
+        stop = np.where(mine + 1 < n_total, st["mca/automata/pair_start"][len(mine):], n_pairs)
+        rows = np.concatenate([np.arange(a, b, dtype=np.int64) for a, b in zip(start, stop)]) \
+            if len(mine) else np.zeros(0, np.int64)
+        _, pv = read({f"mca/pairs/{k}": rows for k in STATE_P})
+        pairs = {k: pv[f"mca/pairs/{k}"] for k in STATE_P}
+        # pairs whose second member this rank does not own go to the neighbours, which
+        # keep those whose second member they own
+        other = ~np.isin(pairs["gid_j"], mine)
+        out = _pack(pairs, STATE_P, np.flatnonzero(other))
+        nbrs = self.neighbours
+        counts = self.world.exchange_objects({q: len(out) for q in nbrs}, nbrs)
+        recvs = [(q, tags.MCA_MIGRATE + 2, np.empty((counts[q], len(STATE_P)))) for q in nbrs]
+        self.world.exchange([(q, tags.MCA_MIGRATE + 2, out) for q in nbrs], recvs)
+        for _, _, buf in recvs:
+            keep = np.isin(buf[:, STATE_P.index("gid_j")].astype(np.int64), mine)
+            for c, k in enumerate(STATE_P):
+                pairs[k] = np.concatenate([pairs[k], buf[keep, c].astype(pairs[k].dtype)])
+        return pairs

@@ -5,7 +5,6 @@
   split into connected components, each of which must be a rectangle (a part).
 """
 import numpy as np
-from scipy import ndimage
 
 from hpc_mca.grid import layout as L
 from hpc_mca.grid.part import PartGeometry
@@ -29,28 +28,54 @@ def material_table(job):
 
 
 def grid_parts(job):
-    """Grid parts of the job as a list of :class:`PartGeometry` (may be empty)."""
+    """Grid parts of the job as a list of :class:`PartGeometry` (may be empty).
+
+    The grid blocks lie on one lattice of the common cell size; blocks that share an edge
+    (of positive length) belong to one part, and each part must be a rectangle. Works on
+    the blocks' index rectangles only (no array of the domain's size), parts ordered by
+    their lower-left zone (x first).
+    """
     h = job.grid_cell
     if h is None:
         return []
     x_lo, x_hi, y_lo, y_hi = job.bounds
     nx = int(round((x_hi - x_lo) / h))
-    ny = int(round((y_hi - y_lo) / h))
-    mat = np.full((nx, ny), -1, dtype=np.int32)
+    rects = []
     for b in job.blocks:
         if b.kind != "grid":
             continue
         i0 = int(round((b.x0 - x_lo) / h))
         j0 = int(round((b.y0 - y_lo) / h))
-        mat[i0:i0 + b.nx, j0:j0 + b.ny] = job.material_index(b.material)
-    labels, count = ndimage.label(mat >= 0)      # 4-connected components
+        rects.append((i0, i0 + b.nx, j0, j0 + b.ny, job.material_index(b.material)))
+    # union-find of blocks sharing an edge
+    parent = list(range(len(rects)))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, (ai0, ai1, aj0, aj1, _) in enumerate(rects):
+        for b, (bi0, bi1, bj0, bj1, _) in enumerate(rects[:a]):
+            side_x = (ai1 == bi0 or bi1 == ai0) and min(aj1, bj1) > max(aj0, bj0)
+            side_y = (aj1 == bj0 or bj1 == aj0) and min(ai1, bi1) > max(ai0, bi0)
+            if side_x or side_y:
+                parent[find(a)] = find(b)
+    groups = {}
+    for a in range(len(rects)):
+        groups.setdefault(find(a), []).append(rects[a])
+    comps = []
+    for members in groups.values():
+        i0 = min(r[0] for r in members)
+        i1 = max(r[1] for r in members)
+        j0 = min(r[2] for r in members)
+        j1 = max(r[3] for r in members)
+        comps.append((i0, j0, i1, j1, members))
     parts = []
-    for lab in range(1, count + 1):
-        comp = labels == lab
-        ii = np.flatnonzero(comp.any(axis=1))
-        jj = np.flatnonzero(comp.any(axis=0))
-        i0, i1, j0, j1 = ii[0], ii[-1] + 1, jj[0], jj[-1] + 1
-        if comp.sum() != (i1 - i0) * (j1 - j0):
+    for i0, j0, i1, j1, members in sorted(comps, key=lambda c: (c[0], c[1])):
+        cells = sum((r[1] - r[0]) * (r[3] - r[2]) for r in members)
+        if cells != (i1 - i0) * (j1 - j0):
             raise SceneError(
                 f"blocks: the grid blocks around x={x_lo + i0 * h:.4g} m, "
                 f"y={y_lo + j0 * h:.4g} m form a non-rectangular region; grid blocks "
@@ -60,10 +85,10 @@ def grid_parts(job):
             raise SceneError(
                 f"blocks: with domain.periodic_x every grid region must span the whole "
                 f"width; the one at y={y_lo + j0 * h:.4g} m does not")
+        local = tuple((r[0] - i0, r[1] - i0, r[2] - j0, r[3] - j0, r[4]) for r in members)
         parts.append(PartGeometry(index=len(parts), x0=x_lo + i0 * h, y0=y_lo + j0 * h,
                                   h=h, nxz=int(i1 - i0), ny=int(j1 - j0),
-                                  periodic=periodic,
-                                  zone_material=np.ascontiguousarray(mat[i0:i1, j0:j1])))
+                                  periodic=periodic, rects=local))
     return parts
 
 
@@ -73,7 +98,7 @@ def column_costs(parts, zone_cost=1.0):
     for g in parts:
         cols = np.arange(g.nxz)
         xs.append(g.node_x(cols))
-        cs.append(zone_cost * (g.zone_material >= 0).sum(axis=1))
+        cs.append(zone_cost * g.active_per_column())
     if not xs:
         return np.zeros(0), np.zeros(0)
     return np.concatenate(xs), np.concatenate(cs).astype(float)
