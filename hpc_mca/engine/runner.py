@@ -26,6 +26,8 @@ ENERGY_GROWTH_LIMIT = 0.1
 ENERGY_INTERVAL = 50            # steps between two energy checks
 FORMAT_VERSION = 1              # of the checkpoint's state (datasets and attributes)
 SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
+BALANCE_EVERY = 200             # steps between two load-balance measurements (P > 1)
+BALANCE_RECORDS = 400           # at most this many in summary.json (older ones thinned)
 
 
 class SimulationError(RuntimeError):
@@ -126,6 +128,9 @@ class Runner:
         self.wall_checkpoint_due = False  # set by the wall-clock cadence (rank 0)
         self._fault = _parse_fault(os.environ.get("HPC_MCA_FAULT", ""))
         self.stepper = Stepper(model)
+        self.balance = []               # (step, max/mean compute time over the ranks)
+        self._balance_last = 0.0
+        self._balance_step = 0
         self.samples = SampleBuffer(len(job.sensors))
         self.samples.runner = self
         self.recording = bool(job.sensors) or model.friction is not None
@@ -307,6 +312,8 @@ class Runner:
                 break
             if done == 0:
                 break
+            if self.world.size > 1 and self.step - self._balance_step >= BALANCE_EVERY:
+                self._measure_balance()
             if self.out_dir is not None and self.snapshots.due(self.step, self.t):
                 self.save_snapshot()
             if self.ckpt_dir is not None and self.ckpt.enabled and \
@@ -334,6 +341,9 @@ class Runner:
         links = self.m.mca.state_attrs() if self.m.mca is not None else \
             {"links_broken": 0, "links_welded": 0}
         comm = self._traffic_summary(done)
+        comm["load_balance"] = {"every_steps": BALANCE_EVERY, "imbalance": self.balance,
+                                "compute_s_per_rank": self.world.allgather(
+                                    self.stepper.compute_s)}
         return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
                 "zones": zones, "automata": automata, "ranks": self.world.size,
                 "steps_per_s": done / wall if wall > 0 else float("nan"),
@@ -345,6 +355,19 @@ class Runner:
                 "external_work": self.energy[2], "stopped": stopped,
                 "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None,
                 **comm}
+
+    def _measure_balance(self):
+        """Record the load imbalance since the last measurement: the largest rank's compute
+        time (step wall time outside communication) over the mean (collective)."""
+        mine = self.stepper.compute_s - self._balance_last
+        self._balance_last = self.stepper.compute_s
+        self._balance_step = self.step
+        times = self.world.allgather(mine)
+        mean = sum(times) / len(times)
+        if mean > 0:
+            self.balance.append((self.step, max(times) / mean))
+        if len(self.balance) > BALANCE_RECORDS:
+            self.balance = self.balance[::2]
 
     def _traffic_summary(self, steps):
         """Messages and bytes per step by kind (the busiest rank's, and the mean over ranks)

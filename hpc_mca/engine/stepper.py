@@ -14,6 +14,7 @@ any number of ranks. The loop around it (schedules, output, checkpoints) is
 :mod:`hpc_mca.engine.runner`.
 """
 from dataclasses import dataclass
+from time import perf_counter
 
 import numpy as np
 
@@ -56,6 +57,7 @@ class Stepper:
         self.poll = None                # callable polled before every staged step (rank 0)
         self.stop_source = None         # callable: whether this rank was asked to stop
         self.last = None                # StepReport of the last staged step
+        self.compute_s = 0.0            # wall seconds of staged steps outside communication
         self._collapsed = False
         self._checked = False
         self.bind()
@@ -133,7 +135,9 @@ class Stepper:
                 self.poll()
             if self.stop_source is not None and self.stop_source():
                 self.stop_flag = True
+            t0, c0 = perf_counter(), self.world.traffic.seconds
             rep = self.step(clk)
+            self.compute_s += (perf_counter() - t0) - (self.world.traffic.seconds - c0)
             done += 1
             st = self._after_step(clk, rep, samples)
             if st != S.ST_DONE:
