@@ -41,11 +41,17 @@ from hpc_mca.coupling.kernels import drive_kernel, gather_forces_kernel
 from hpc_mca.engine.absorbers import damp_automata_kernel, damp_nodes_kernel
 from hpc_mca.engine.histories import history_value
 from hpc_mca.grid import layout as L
+from hpc_mca.grid.halo import pack_halo, unpack_halo
 from hpc_mca.grid.kernels import (load_interface_nodes_kernel, node_update_kernel,
                                   sample_part_kernel, unload_interface_nodes_kernel,
                                   zone_energy_kernel, zone_update_kernel)
 from hpc_mca.mca import kernels as MK
 from hpc_mca.mca.damping import pair_damping_kernel, set_relaxed_velocity
+
+# the automaton fields the compiled exchanges pack, by their place in mca.kernels.DRIVER_A
+assert MK.DRIVER_A[1:7] == ("x", "y", "vx", "vy", "theta", "omega")
+assert MK.DRIVER_A[11:17] == ("sxx", "syy", "sxy", "szz", "smean", "sint")
+assert MK.DRIVER_A[22:28] == ("dsm", "wsum", "rsm", "rM", "fx", "fy")
 
 # --- the clock ---------------------------------------------------------------------------------
 C_T, C_STEP, C_DT_PREV, C_DT_STABLE, C_COURANT, C_DT_MCA, C_END, C_NSTEPS = 0, 1, 2, 3, 4, 5, 6, 7
@@ -582,3 +588,122 @@ def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, M
             report[R_STATUS] = ST_STOP
             break
     return done
+
+
+# --- the stages on several ranks: unpack + stage + pack in one call per exchange ------------------
+# An exchange descriptor X = (idx, sendbuf, recvbuf, first): the local indices of the
+# automata to send (all neighbours, in order), the packed buffers of the persistent messages,
+# and the first ghost index (ghosts are stored contiguously after the owned automata, in
+# neighbour order). Empty arrays when the rank has no neighbours.
+@njit(cache=True)
+def _kin_fields(A):
+    return (A[1], A[2], A[3], A[4], A[6], A[5])          # x, y, vx, vy, omega, theta
+
+
+@njit(cache=True)
+def _dsm_fields(A):
+    return (A[22], A[23])                                 # dsm, wsum
+
+
+@njit(cache=True)
+def _stress_fields(A):
+    return (A[11], A[12], A[13], A[14], A[15], A[16], A[24], A[25])   # sxx .. smean sint rsm rM
+
+
+@njit(cache=True)
+def _force_fields(A):
+    return (A[26], A[27])                                 # fx, fy
+
+
+@njit(cache=True)
+def _vel_fields(A):
+    return (A[3], A[4])                                   # vx, vy
+
+
+@njit(cache=True)
+def _pack(fields, X):
+    idx, buf = X[0], X[1]
+    for c in range(len(fields)):
+        f = fields[c]
+        for k in range(idx.shape[0]):
+            buf[k, c] = f[idx[k]]
+
+
+@njit(cache=True)
+def _unpack(fields, X):
+    buf, first = X[2], X[3]
+    for c in range(len(fields)):
+        f = fields[c]
+        for k in range(buf.shape[0]):
+            f[first + k] = buf[k, c]
+
+
+@njit(cache=True)
+def pack_kinematics(MCA, XK):
+    _pack(_kin_fields(MCA[0]), XK)
+
+
+@njit(cache=True)
+def staged_damping(MCA, MX, XK, XV, dt):
+    """Unpack the ghosts' kinematics, pair damping, pack the damped velocities."""
+    _unpack(_kin_fields(MCA[0]), XK)
+    pair_damping(MCA, MX, dt)
+    _pack(_vel_fields(MCA[0]), XV)
+
+
+@njit(cache=True)
+def staged_kinematics(MCA, MX, MBC, H, XIN, XD, dt, t, damped):
+    """Unpack the ghosts' kinematics (or damped velocities), boundary forces, stages (a)
+    and (b), pack dsm and wsum. Returns the overlapping pair or -1."""
+    A, P, C, M, B = MCA
+    if damped:
+        _unpack(_vel_fields(A), XIN)
+    else:
+        _unpack(_kin_fields(A), XIN)
+    mca_boundary_forces(MBC, H, A, t)
+    bad = MK.stage_kinematics_mean(A, P, C, M, B, dt, MX[1])
+    _pack(_dsm_fields(A), XD)
+    return bad
+
+
+@njit(cache=True)
+def staged_pair_stress(MCA, MX, XD, XS):
+    """Unpack dsm and wsum, stages (c) and (d), pack the stresses."""
+    A, P, C, M, B = MCA
+    _unpack(_dsm_fields(A), XD)
+    MK.stage_pair_stress(A, P, C, M, MX[1])
+    _pack(_stress_fields(A), XS)
+
+
+@njit(cache=True)
+def staged_finish(MCA, MX, MBC, ABS, BAND, H, XS, XF, dt, t):
+    """Unpack the stresses, stages (d') (e) (f), the leapfrog with layers and boundaries,
+    pack the forces. Returns (ke, work, md2) as mca_integrate."""
+    A, P, C, M, B = MCA
+    _unpack(_stress_fields(A), XS)
+    MK.stage_fracture_forces(A, P, C, M, dt, MX[1], MX[2], MX[5])
+    _pack(_force_fields(A), XF)
+    return mca_integrate(MCA, MX, MBC, ABS, BAND, H, dt, t)
+
+
+@njit(cache=True)
+def staged_nodes(GRID, GBC, H, CPL, ABS, MCA, XF, XH, t, dt_v, dt, coupled):
+    """Unpack the ghosts' forces, the coupling forces, the node update, pack the ghost node
+    columns. Returns (ke, work) as grid_nodes."""
+    nodes, ptab, off = GRID[0], GRID[7], GRID[9]
+    if coupled:
+        A = MCA[0]
+        _unpack(_force_fields(A), XF)
+        coupling_forces(GRID, CPL, A)
+    ke, work = grid_nodes(GRID, GBC, H, CPL, ABS, t, dt_v, dt)
+    pack_halo(nodes, ptab, off, XH[0], XH[1])
+    return ke, work
+
+
+@njit(cache=True)
+def staged_zones(GRID, GNUM, XH, dt, err, report):
+    """Unpack the ghost node columns (and copy the periodic seams held here), the zones."""
+    nodes, ptab, off = GRID[0], GRID[7], GRID[9]
+    unpack_halo(XH[3], ptab, off, XH[2], nodes)
+    halo_self(GRID)
+    return grid_zones(GRID, GNUM, dt, err, report)

@@ -99,6 +99,9 @@ class Stepper:
         else:
             self.ABS = m.empty_abs
         self.SENS = m.sensors.bundle(m.grid, m.mca)
+        self.XH = m.grid.halo_bundle()
+        self._XF = (m.mca.descriptor("forces") if m.mca is not None
+                    else (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), 0))
         self.FR = m.friction.side if m.friction is not None else np.zeros(0, np.int8)
 
     # -- one rank: K steps compiled ----------------------------------------------------------------
@@ -176,23 +179,29 @@ class Stepper:
         return S.ST_DONE
 
     def _mca_stages(self, dt, t):
-        """S1-S4 with the exchanges between them (ghost fields fresh for every stage)."""
+        """S1-S4 with the exchanges between them (ghost fields fresh for every stage): each
+        compiled call unpacks the exchange before it and packs the one after it. Leaves the
+        forces packed for the grid coupling (``forces`` exchange). Returns (ke, work, md2)."""
         mca = self.m.mca
-        A, P, C, M, B = self.MCA
-        n = mca.n_owned
-        mca.exchange("kinematics")
-        if self.MX[4]:
-            S.pair_damping(self.MCA, self.MX, dt)
-            mca.exchange("velocities")
-        S.mca_boundary_forces(self.MBC, self.H, A, t)
-        bad = MK.stage_kinematics_mean(A, P, C, M, B, dt, n)
+        MCA, MX = self.MCA, self.MX
+        XK, XD, XS, XF = (mca.descriptor(w) for w in ("kinematics", "mean_stress", "stress",
+                                                       "forces"))
+        S.pack_kinematics(MCA, XK)
+        mca.transfer("kinematics")
+        xin = XK
+        if MX[4]:
+            XV = mca.descriptor("velocities")
+            S.staged_damping(MCA, MX, XK, XV, dt)
+            mca.transfer("velocities")
+            xin = XV
+        bad = S.staged_kinematics(MCA, MX, self.MBC, self.H, xin, XD, dt, t, MX[4])
         if bad >= 0 and self.report[S.R_BAD_PAIR] < 0:
             self.report[S.R_BAD_PAIR] = bad
-        mca.exchange("mean_stress")
-        MK.stage_pair_stress(A, P, C, M, n)
-        mca.exchange("stress")
-        MK.stage_fracture_forces(A, P, C, M, dt, n, self.MX[2], self.MX[5])
-        return S.mca_integrate(self.MCA, self.MX, self.MBC, self.ABS, self.BAND, self.H, dt, t)
+        mca.transfer("mean_stress")
+        S.staged_pair_stress(MCA, MX, XD, XS)
+        mca.transfer("stress")
+        self._XF = XF
+        return S.staged_finish(MCA, MX, self.MBC, self.ABS, self.BAND, self.H, XS, XF, dt, t)
 
     def _mca_substeps(self, dt, t):
         """``substeps`` MCA steps of dt/n_sub (collective). Coupled automata start at the
@@ -252,16 +261,23 @@ class Stepper:
             clk[S.C_WORK] += w_m
             if check:
                 ie += S.mca_elastic_energy(self.MCA, m.mca.n_owned)
-            if m.coupling is not None:
-                m.mca.exchange("forces")
-                S.coupling_forces(self.GRID, self.CPL, A)
-        ke_g, w_g = S.grid_nodes(self.GRID, self.GBC, self.H, self.CPL, self.ABS, t, dt_v, dt)
+            coupled = m.coupling is not None
+            if coupled:
+                if self.substeps > 1:
+                    # the averaged forces were set after the sub-steps: pack them now
+                    S._pack(S._force_fields(self.MCA[0]), self._XF)
+                m.mca.transfer("forces")
+        else:
+            coupled = False
+        XH = self.XH
+        ke_g, w_g = S.staged_nodes(self.GRID, self.GBC, self.H, self.CPL, self.ABS, self.MCA,
+                                   self._XF, XH, t, dt_v, dt, coupled)
         clk[S.C_WORK] += w_g
         clk[S.C_KE_LAST] = ke_g + ke_m
         if check:
             ie += S.grid_internal_energy(self.GRID)
-        m.grid.exchange_halos()
-        dt_local = S.grid_zones(self.GRID, self.GNUM, dt, self.err, self.report)
+        m.grid.halo_run()
+        dt_local = S.staged_zones(self.GRID, self.GNUM, XH, dt, self.err, self.report)
         mca_err = float(self.report[S.R_BAD_PAIR] >= 0 or
                         (m.mca is not None and m.mca.error is not None))
         red = self.world.min_array([dt_local, -self.report[S.R_ZONE_CODE],

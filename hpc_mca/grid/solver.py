@@ -7,10 +7,11 @@ neighbour when a sliding block carries them into its strip. It asks the ``world`
 (:mod:`hpc_mca.parallel.comm`) to move buffers; it never calls MPI itself.
 """
 import numpy as np
-from numba import njit
 
 from hpc_mca.grid import layout as L
 from hpc_mca.grid.boundary import boundary_tables
+from hpc_mca.grid.halo import pack_halo as _pack_halo
+from hpc_mca.grid.halo import unpack_halo as _unpack_halo
 from hpc_mca.grid.kernels import node_mass_kernel, stable_dt_kernel, zone_forces_kernel
 from hpc_mca.grid.part import GridArrays
 from hpc_mca.parallel import tags
@@ -24,35 +25,6 @@ FOLLOW_INTERVAL = 20            # steps between two hand-over checks
 
 class GridError(RuntimeError):
     """Numerical failure in the grid (inverted zone, non-finite state)."""
-
-
-@njit(cache=True)
-def _pack_halo(nodes, ptab, off, items, buf):
-    """buf[items[c, 2]:] <- node column items[c, 1] of part items[c, 0] (all fields)."""
-    for c in range(items.shape[0]):
-        p, col, o = items[c, 0], items[c, 1], items[c, 2]
-        nl = ptab[p, L.P_NOWN] + 2
-        ny1 = ptab[p, L.P_NY] + 1
-        v = nodes[off[p, 0]:off[p, 0] + L.NODE_NF * nl * ny1].reshape((L.NODE_NF, nl, ny1))
-        k = o
-        for f in range(L.NODE_NF):
-            for j in range(ny1):
-                buf[k] = v[f, col, j]
-                k += 1
-
-
-@njit(cache=True)
-def _unpack_halo(buf, ptab, off, items, nodes):
-    for c in range(items.shape[0]):
-        p, col, o = items[c, 0], items[c, 1], items[c, 2]
-        nl = ptab[p, L.P_NOWN] + 2
-        ny1 = ptab[p, L.P_NY] + 1
-        v = nodes[off[p, 0]:off[p, 0] + L.NODE_NF * nl * ny1].reshape((L.NODE_NF, nl, ny1))
-        k = o
-        for f in range(L.NODE_NF):
-            for j in range(ny1):
-                v[f, col, j] = buf[k]
-                k += 1
 
 
 class GridSolver:
@@ -157,30 +129,51 @@ class GridSolver:
                 if q is not None and q != world.rank:
                     recv.setdefault(q, []).append((p, col, size))
         ranks = sorted(set(send) | set(recv))
-        self._halo_items = []
-        sends, recvs = [], []
-
-        def table(entries):
-            rows, o = [], 0
-            for p, col, size in entries:
-                rows.append((p, col, o))
-                o += size
-            return np.array(rows, dtype=np.int64).reshape(-1, 3), np.empty(o)
-
+        # one flat table and buffer per direction for all neighbours (the compiled step packs
+        # and unpacks them in one call); each neighbour's message is a slice of the buffer
+        s_rows, r_rows, sends, recvs = [], [], [], []
+        so = ro = 0
+        s_cuts, r_cuts = [], []
         for q in ranks:
-            s_items, s_buf = table(send.get(q, []))
-            r_items, r_buf = table(recv.get(q, []))
-            self._halo_items.append((s_items, s_buf, r_items, r_buf))
-            if len(s_items):
-                sends.append((q, tags.GRID_HALO, s_buf))
-            if len(r_items):
-                recvs.append((q, tags.GRID_HALO, r_buf))
+            a0 = so
+            for p, col, size in send.get(q, []):
+                s_rows.append((p, col, so))
+                so += size
+            s_cuts.append((q, a0, so))
+            b0 = ro
+            for p, col, size in recv.get(q, []):
+                r_rows.append((p, col, ro))
+                ro += size
+            r_cuts.append((q, b0, ro))
+        s_buf, r_buf = np.empty(so), np.empty(ro)
+        for q, a0, a1 in s_cuts:
+            if a1 > a0:
+                sends.append((q, tags.GRID_HALO, s_buf[a0:a1]))
+        for q, b0, b1 in r_cuts:
+            if b1 > b0:
+                recvs.append((q, tags.GRID_HALO, r_buf[b0:b1]))
+        self._halo_tables = (np.array(s_rows, dtype=np.int64).reshape(-1, 3), s_buf,
+                             np.array(r_rows, dtype=np.int64).reshape(-1, 3), r_buf)
         self._halo = world.persistent(sends, recvs) if ranks else None
 
     def release(self):
+        """Free the persistent requests of the ghost-column exchange."""
         if getattr(self, "_halo", None) is not None:
             self._halo.free()
         self._halo = None
+
+    def halo_bundle(self):
+        """XH = (send rows (n, 3): part, local column, buffer offset; send buffer; receive
+        rows; receive buffer) of the ghost-column exchange (empty on one rank)."""
+        if self._halo is None:
+            z = np.zeros((0, 3), np.int64)
+            return (z, np.zeros(0), z, np.zeros(0))
+        return self._halo_tables
+
+    def halo_run(self):
+        """Move the packed ghost columns (collective among neighbours)."""
+        if self._halo is not None:
+            self._halo.run()
 
     def exchange_halos(self):
         """Fill ghost node columns from their owners (collective among neighbours)."""
@@ -189,11 +182,10 @@ class GridSolver:
         halo_self(a.bundle())
         if self._halo is None:
             return
-        for s_items, s_buf, _, _ in self._halo_items:
-            _pack_halo(a.nodes, a.ptab, a.off, s_items, s_buf)
+        s_items, s_buf, r_items, r_buf = self._halo_tables
+        _pack_halo(a.nodes, a.ptab, a.off, s_items, s_buf)
         self._halo.run()
-        for _, _, r_items, r_buf in self._halo_items:
-            _unpack_halo(r_buf, a.ptab, a.off, r_items, a.nodes)
+        _unpack_halo(r_buf, a.ptab, a.off, r_items, a.nodes)
 
     def exchange_ghost_zones(self):
         """Ghost zone column (local 0) from the left neighbour (after a hand-over)."""

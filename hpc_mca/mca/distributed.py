@@ -272,16 +272,35 @@ class DistributedMCA:
         return (self.mt.damp, self.n_owned, self._links_change, int(advance_coupled),
                 self._damped, self._events)
 
+    def _plan(self, what):
+        plan = self._exchanges.get(what)
+        if plan is None:
+            names, tag = STAGE_EXCHANGES[what]
+            plan = self._exchanges[what] = _StageExchange(self, names, tag)
+        return plan
+
     def exchange(self, what):
         """Run the per-step exchange ``what`` (a key of STAGE_EXCHANGES), if there are
         neighbours (collective among them)."""
         if not self.neighbours:
             return
-        plan = self._exchanges.get(what)
-        if plan is None:
-            names, tag = STAGE_EXCHANGES[what]
-            plan = self._exchanges[what] = _StageExchange(self, names, tag)
-        plan.run()
+        self._plan(what).run()
+
+    def descriptor(self, what):
+        """X = (send indices, send buffer, receive buffer, first ghost) of the exchange
+        ``what`` for the compiled stages (engine.stages: they pack and unpack; the fields
+        are packed in the order of STAGE_EXCHANGES). Empty without neighbours."""
+        names, _ = STAGE_EXCHANGES[what]
+        if not self.neighbours:
+            return (np.zeros(0, np.int64), np.zeros((0, len(names))),
+                    np.zeros((0, len(names))), self.n_owned)
+        plan = self._plan(what)
+        return (plan.idx, plan.sendbuf, plan.recvbuf, plan.first)
+
+    def transfer(self, what):
+        """Move the packed buffers of ``what`` (after the compiled stage packed them)."""
+        if self.neighbours:
+            self._plan(what).plan.run()
 
     def release(self):
         """Free the persistent requests of the stage exchanges (they are remade on use)."""
