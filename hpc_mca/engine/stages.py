@@ -37,6 +37,7 @@ import math
 import numpy as np
 from numba import njit
 
+from hpc_mca.coupling.band import damp_band_kernel
 from hpc_mca.coupling.kernels import drive_kernel, gather_forces_kernel
 from hpc_mca.engine.absorbers import damp_automata_kernel, damp_nodes_kernel
 from hpc_mca.engine.histories import history_value
@@ -46,7 +47,7 @@ from hpc_mca.grid.kernels import (load_interface_nodes_kernel, node_update_kerne
                                   sample_part_kernel, unload_interface_nodes_kernel,
                                   zone_energy_kernel, zone_update_kernel)
 from hpc_mca.mca import kernels as MK
-from hpc_mca.mca.damping import pair_damping_kernel, set_relaxed_velocity
+from hpc_mca.mca.damping import pair_damping_kernel
 
 # the automaton fields the compiled exchanges pack, by their place in mca.kernels.DRIVER_A
 assert MK.DRIVER_A[1:7] == ("x", "y", "vx", "vy", "theta", "omega")
@@ -255,14 +256,9 @@ def mca_integrate(MCA, MX, MBC, ABS, BAND, H, dt, t):
         work += damp_automata_kernel(n, x, y, vx, vy, vmca[:, 0], vmca[:, 1], mass, coupled,
                                      prescribed, ABS[0], ABS[1], ABS[2], ABS[3], ABS[4], vref,
                                      dt)
-    for k in range(b_idx.shape[0]):
-        i = b_idx[k]
-        c = b_foot[k]
-        adt = b_alpha[k] * dt
-        vx1 = (vx[i] + adt * vx[c]) / (1.0 + adt)
-        vy1 = (vy[i] + adt * vy[c]) / (1.0 + adt)
-        work += set_relaxed_velocity(i, vx1, vy1, b_vold[k, 0], b_vold[k, 1], x, y, vx, vy,
-                                     mass, prescribed, dt)
+    if b_idx.shape[0]:
+        work += damp_band_kernel(b_idx, b_foot, b_alpha, x, y, vx, vy, b_vold[:, 0],
+                                 b_vold[:, 1], mass, prescribed, dt)
     work += mca_boundary_velocities(MBC, H, A, t + 0.5 * dt, dt)
     md2 = MK.stage_max_disp2(A, n)
     return ke, work, md2
