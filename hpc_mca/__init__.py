@@ -2,4 +2,4 @@
 
 Importing the package does not start MPI; only :mod:`hpc_mca.parallel` imports mpi4py.
 """
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"

@@ -1,0 +1,166 @@
+#!/usr/bin/env python
+"""Memory and set-up time per rank against the rank count: does each rank hold only its strip?
+
+    python tools/bench_scale.py                        # P = 1 2 4 8, ~4e6 items, grid + automata
+    python tools/bench_scale.py --zones 4e6 --automata 0 --ranks 1 2 4 8 --out docs/scale
+    python tools/bench_scale.py --worker JOB.toml      # (internal) one measurement, under mpiexec
+
+For each P the job is assembled (``hpc_mca.scenes.assemble``, what ``hpc-mca run`` does before
+its first step) on P ranks launched with the venv's ``mpiexec``, and every rank reports
+
+* the peak resident memory of the process (``ru_maxrss``) before the job is read — the fixed
+  cost of one process (Python, numpy, numba, mpi4py, h5py and the compiled kernels' caches)
+  — and after the assembly;
+* the wall time of the assembly (set-up), and the rank's share of zones and automata.
+
+Oversubscribing the cores is fine: memory does not depend on timing (set-up times are then
+only indicative). Printed next to each P: the largest rank's peak, the bar of the issue,
+1.2 x (peak at P = 1 - fixed) / P + fixed, and what ``hpc-mca check --ranks P`` predicts
+(``hpc_mca.config.sizes.estimate_memory``). ``--out PREFIX`` writes PREFIX.csv and PREFIX.png.
+
+The job: a grid block with an automata layer on top (square packing, d = h, coupled), the
+automata fraction set by ``--automata``; periodic along x, elastic steel, so the strips are
+cut along x like a wide contact spot's.
+"""
+import argparse
+import csv
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MiB = 1024.0 ** 2
+
+
+def job_text(zones, automata, h=1e-3):
+    """A periodic grid block of ~``zones`` zones under an automata layer of ~``automata``."""
+    total_rows_ratio = 8                       # width : height of the whole stack
+    items = zones + automata
+    nx = max(int(round((items * total_rows_ratio) ** 0.5)), 8)
+    ny_grid = max(int(round(zones / nx)), 2) if zones else 0
+    ny_mca = max(int(round(automata / nx)), 2) if automata else 0
+    text = ("[job]\nname = \"bench_scale\"\n[time]\nsteps = 10\ncourant = 0.5\n"
+            "[domain]\nperiodic_x = true\n"
+            '[[materials]]\nname = "steel"\ndensity = 7800.0\nyoung = 210e9\npoisson = 0.3\n')
+    y = 0.0
+    if ny_grid:
+        text += (f'[[blocks]]\nkind = "grid"\nmaterial = "steel"\nx = [0.0, {nx * h!r}]\n'
+                 f"y = [0.0, {ny_grid * h!r}]\ncell = {h!r}\n")
+        y = ny_grid * h
+    if ny_mca:
+        text += (f'[[blocks]]\nkind = "mca"\nmaterial = "steel"\nx = [0.0, {nx * h!r}]\n'
+                 f"y = [{y!r}, {y + ny_mca * h!r}]\ncell = {h!r}\n")
+    text += "[output]\nsensor_interval = 10\n"
+    return text
+
+
+def peak_rss():
+    """Peak resident set size of this process so far, bytes (Linux: ru_maxrss in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def worker(path):
+    """One measurement on the ranks of this MPI world; rank 0 prints a JSON line."""
+    fixed = peak_rss()
+    from hpc_mca.config import load_job
+    from hpc_mca.parallel.comm import init
+    from hpc_mca.scenes.assemble import assemble
+    from hpc_mca.engine.stages import run_block              # noqa: F401 (kernels loaded)
+    world = init()
+    fixed = max(fixed, peak_rss())
+    job = load_job(path)
+    world.barrier()
+    t0 = time.perf_counter()
+    model = assemble(job, world)
+    setup = time.perf_counter() - t0
+    # automata in this rank's arrays after the set-up (owned + ghosts)
+    automata = int(model.mca.sys.n) if model.mca is not None else 0
+    mine = {"rank": world.rank, "fixed_B": fixed, "peak_B": peak_rss(), "setup_s": setup,
+            "automata_held": automata}
+    rows = world.allgather(mine)
+    if world.rank == 0:
+        print("RESULT " + json.dumps(rows), flush=True)
+
+
+def measure(job_path, ranks):
+    """Per-rank rows of one P (runs the worker under the venv's mpiexec)."""
+    mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+    cmd = ([mpiexec, "-n", str(ranks)] if ranks > 1 else []) + \
+        [sys.executable, os.path.abspath(__file__), "--worker", job_path]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    line = next(l for l in out.splitlines() if l.startswith("RESULT "))
+    return json.loads(line[len("RESULT "):])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--zones", type=float, default=2e6)
+    ap.add_argument("--automata", type=float, default=2e6)
+    ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--out", help="PREFIX of PREFIX.csv and PREFIX.png")
+    args = ap.parse_args()
+    if args.worker:
+        return worker(args.worker)
+    from hpc_mca.config import load_job
+    from hpc_mca.config.sizes import estimate_memory
+    rows = []
+    with tempfile.TemporaryDirectory() as work:
+        path = os.path.join(work, "job.toml")
+        with open(path, "w") as f:
+            f.write(job_text(int(args.zones), int(args.automata)))
+        job = load_job(path)
+        base = None
+        for P in args.ranks:
+            per = measure(path, P)
+            peak = max(r["peak_B"] for r in per)
+            fixed = max(r["fixed_B"] for r in per)
+            setup = max(r["setup_s"] for r in per)
+            if base is None:
+                base = (peak, fixed, P)
+            bar = 1.2 * (base[0] - base[1]) * base[2] / P + fixed
+            est = estimate_memory(job, P).per_rank
+            row = {"ranks": P, "peak_MiB": peak / MiB, "fixed_MiB": fixed / MiB,
+                   "bar_MiB": bar / MiB, "estimate_MiB": est / MiB, "setup_s": setup,
+                   "automata_held_max": max(r["automata_held"] for r in per),
+                   "load": os.getloadavg()[0]}
+            rows.append(row)
+            print(f"P = {P:3d}: peak {peak / MiB:8.1f} MiB per rank (fixed {fixed / MiB:6.1f}), "
+                  f"bar {bar / MiB:8.1f}, check's estimate {est / MiB:8.1f} "
+                  f"({(est - peak) / peak:+.0%}), set-up {setup:6.2f} s, automata held "
+                  f"{row['automata_held_max']}, load {row['load']:.1f}", flush=True)
+    if args.out:
+        with open(args.out + ".csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        P = [r["ranks"] for r in rows]
+        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+        a.plot(P, [r["peak_MiB"] for r in rows], "o-", label="measured peak, largest rank")
+        a.plot(P, [r["bar_MiB"] for r in rows], "k--", label="1.2 x strip share + fixed")
+        a.plot(P, [r["estimate_MiB"] for r in rows], "s:", label="hpc-mca check estimate")
+        a.plot(P, [r["fixed_MiB"] for r in rows], "g-", lw=0.8, label="fixed cost of a process")
+        a.set_xscale("log", base=2)
+        a.set_yscale("log")
+        a.set_xlabel("ranks P")
+        a.set_ylabel("peak resident memory per rank (MiB)")
+        a.legend(fontsize=8)
+        b.plot(P, [r["setup_s"] for r in rows], "o-")
+        b.set_xscale("log", base=2)
+        b.set_xlabel("ranks P")
+        b.set_ylabel("set-up time, largest rank (s)")
+        fig.suptitle(f"{args.zones:.0e} zones + {args.automata:.0e} automata")
+        fig.tight_layout()
+        fig.savefig(args.out + ".png", dpi=110)
+        print("wrote", args.out + ".csv", args.out + ".png")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
