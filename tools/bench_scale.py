@@ -3,19 +3,20 @@
 
     python tools/bench_scale.py                        # P = 1 2 4 8, ~4e6 items, grid + automata
     python tools/bench_scale.py --zones 4e6 --automata 0 --ranks 1 2 4 8 --out docs/scale
-    python tools/bench_scale.py --worker JOB.toml      # (internal) one measurement, under mpiexec
+    python tools/bench_scale.py --worker JOB.toml OUT  # (internal) one measurement, under mpiexec
 
-For each P the job is assembled (``hpc_mca.scenes.assemble``, what ``hpc-mca run`` does before
-its first step) on P ranks launched with the venv's ``mpiexec``, and every rank reports
+For each P the job runs on P ranks launched with the venv's ``mpiexec``, and every rank reports
 
 * the peak resident memory of the process (``ru_maxrss``) before the job is read — the fixed
-  cost of one process (Python, numpy, numba, mpi4py, h5py and the compiled kernels' caches)
-  — and after the assembly;
-* the wall time of the assembly (set-up), and the rank's share of zones and automata.
+  cost of one process (Python, numpy, numba, mpi4py) — and after ``hpc-mca run JOB --steps
+  10`` in the same process (set-up, kernel loading and ten steps: every page of the state
+  touched);
+* the time of that run outside its time loop (set-up, kernel loading, outputs).
 
 Oversubscribing the cores is fine: memory does not depend on timing (set-up times are then
-only indicative). Printed next to each P: the largest rank's peak, the bar of the issue,
-1.2 x (peak at P = 1 - fixed) / P + fixed, and what ``hpc-mca check --ranks P`` predicts
+only indicative). Printed next to each P: the largest rank's peak, the bar
+1.2 x (peak at P = 1 - fixed) / P + fixed (fixed: the peak of the same run of a ~100-item job
+of the same kinds: interpreter, libraries, MPI, the loaded kernels), and what ``hpc-mca check --ranks P`` predicts
 (``hpc_mca.config.sizes.estimate_memory``). ``--out PREFIX`` writes PREFIX.csv and PREFIX.png.
 
 The job: a grid block with an automata layer on top (square packing, d = h, coupled), the
@@ -63,24 +64,30 @@ def peak_rss():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def worker(path):
-    """One measurement on the ranks of this MPI world; rank 0 prints a JSON line."""
+def worker(path, out):
+    """One measurement on the ranks of this MPI world; rank 0 prints a JSON line.
+
+    The job runs as ``hpc-mca run JOB --steps 10`` in this process, so the peak includes the
+    set-up (assembly), the first steps (every page of the state touched) and the final
+    checkpoint-free exit; the set-up time is the assembly, timed on its own first."""
     fixed = peak_rss()
-    from hpc_mca.config import load_job
+    from hpc_mca.cli.main import main as cli_main
     from hpc_mca.parallel.comm import init
-    from hpc_mca.scenes.assemble import assemble
-    from hpc_mca.engine.stages import run_block              # noqa: F401 (kernels loaded)
+    import hpc_mca.engine.stages                               # noqa: F401
     world = init()
     fixed = max(fixed, peak_rss())
-    job = load_job(path)
     world.barrier()
     t0 = time.perf_counter()
-    model = assemble(job, world)
-    setup = time.perf_counter() - t0
-    # automata in this rank's arrays after the set-up (owned + ghosts)
-    automata = int(model.mca.sys.n) if model.mca is not None else 0
-    mine = {"rank": world.rank, "fixed_B": fixed, "peak_B": peak_rss(), "setup_s": setup,
-            "automata_held": automata}
+    rc = cli_main(["run", path, "--out", out, "--steps", "10", "--overwrite"])
+    elapsed = time.perf_counter() - t0
+    summary = {}
+    if world.rank == 0 and rc == 0:
+        with open(os.path.join(out, "summary.json")) as f:
+            summary = json.load(f)
+    wall = world.bcast(summary.get("wall_s", float("nan")))
+    mine = {"rank": world.rank, "fixed_B": fixed, "peak_B": peak_rss(),
+            # the run's time outside its time loop: assembly, kernel loading, outputs
+            "setup_s": elapsed - wall, "rc": rc}
     rows = world.allgather(mine)
     if world.rank == 0:
         print("RESULT " + json.dumps(rows), flush=True)
@@ -89,8 +96,9 @@ def worker(path):
 def measure(job_path, ranks):
     """Per-rank rows of one P (runs the worker under the venv's mpiexec)."""
     mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+    out = os.path.join(os.path.dirname(job_path), f"out{ranks}")
     cmd = ([mpiexec, "-n", str(ranks)] if ranks > 1 else []) + \
-        [sys.executable, os.path.abspath(__file__), "--worker", job_path]
+        [sys.executable, os.path.abspath(__file__), "--worker", job_path, out]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     line = next(l for l in out.splitlines() if l.startswith("RESULT "))
     return json.loads(line[len("RESULT "):])
@@ -98,14 +106,14 @@ def measure(job_path, ranks):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--worker", nargs=2, help=argparse.SUPPRESS)
     ap.add_argument("--zones", type=float, default=2e6)
     ap.add_argument("--automata", type=float, default=2e6)
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--out", help="PREFIX of PREFIX.csv and PREFIX.png")
     args = ap.parse_args()
     if args.worker:
-        return worker(args.worker)
+        return worker(*args.worker)
     from hpc_mca.config import load_job
     from hpc_mca.config.sizes import estimate_memory
     rows = []
@@ -114,25 +122,30 @@ def main():
         with open(path, "w") as f:
             f.write(job_text(int(args.zones), int(args.automata)))
         job = load_job(path)
+        # the fixed cost of one process: the peak of the same run on a job of ~100 items of
+        # the same kinds (interpreter, libraries, MPI, the loaded kernels)
+        tiny = os.path.join(work, "tiny.toml")
+        with open(tiny, "w") as f:
+            f.write(job_text(100 if args.zones else 0, 100 if args.automata else 0))
+        fixed = measure(tiny, 1)[0]["peak_B"]
+        print(f"fixed cost of one process (a ~100-item job of the same kinds): "
+              f"{fixed / MiB:.1f} MiB", flush=True)
         base = None
         for P in args.ranks:
             per = measure(path, P)
             peak = max(r["peak_B"] for r in per)
-            fixed = max(r["fixed_B"] for r in per)
             setup = max(r["setup_s"] for r in per)
             if base is None:
-                base = (peak, fixed, P)
-            bar = 1.2 * (base[0] - base[1]) * base[2] / P + fixed
+                base = (peak, P)
+            bar = 1.2 * (base[0] - fixed) * base[1] / P + fixed
             est = estimate_memory(job, P).per_rank
             row = {"ranks": P, "peak_MiB": peak / MiB, "fixed_MiB": fixed / MiB,
                    "bar_MiB": bar / MiB, "estimate_MiB": est / MiB, "setup_s": setup,
-                   "automata_held_max": max(r["automata_held"] for r in per),
                    "load": os.getloadavg()[0]}
             rows.append(row)
             print(f"P = {P:3d}: peak {peak / MiB:8.1f} MiB per rank (fixed {fixed / MiB:6.1f}), "
                   f"bar {bar / MiB:8.1f}, check's estimate {est / MiB:8.1f} "
-                  f"({(est - peak) / peak:+.0%}), set-up {setup:6.2f} s, automata held "
-                  f"{row['automata_held_max']}, load {row['load']:.1f}", flush=True)
+                  f"({(est - peak) / peak:+.0%}), set-up {setup:6.2f} s, load {row['load']:.1f}", flush=True)
     if args.out:
         with open(args.out + ".csv", "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))

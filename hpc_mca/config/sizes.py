@@ -84,7 +84,7 @@ def _item_bytes():
     return {
         # GridPart: nodes + fext, bc_val, fcpl, fcpl_ext (2 float64 each) + bc_flag (2 int8)
         "node": 8 * L.NODE_NF + 4 * 2 * 8 + 2,
-        "zone": 8 * L.ZONE_NF,
+        "zone": 8 * L.ZONE_NW,          # state fields + the stable-step scratch
         # every registry field + row_ptr + the neighbour search's candidate buffers
         # (2 int64 arrays of 8 n)
         "automaton": _registry_bytes(AUTOMATON_FIELDS) + 8 + 2 * 8 * 8,
@@ -94,9 +94,10 @@ def _item_bytes():
         # meshgrid indices
         "setup_automaton": _registry_bytes(AUTOMATON_FIELDS) + 8 + 9 * 8 + 2 * 4 * 8 + 2 * 8,
         "setup_pair": _registry_bytes(PAIR_FIELDS) + adjacency + 2 * 8,
-        # scenes.build.grid_parts: int32 material map, int32 labels, bool component mask
-        "domain_cell": 4 + 4 + 1,
-        "part_zone": 4,                # PartGeometry.zone_material (int32), kept
+        # scenes.build.grid_parts joins block rectangles (no map of the domain's cells), and a
+        # part's materials are looked up per strip from its rectangles
+        "domain_cell": 0,
+        "part_zone": 0,
         # engine.checkpointing.mca_datasets: float64 pair counts, int64 offsets, cumsum
         "checkpoint_automaton_global": 3 * 8,
         "state_automaton": _registry_bytes({k: v for k, v in AUTOMATON_FIELDS.items()
