@@ -1,7 +1,7 @@
 """Numba kernels of the Wilkins (HEMP-type) Lagrangian grid, plane strain.
 
 Pure functions over the local arrays described in :mod:`hpc_mca.grid.layout`; they know
-nothing of MPI, files or job descriptions. ``../shared/PHYSICS.md`` §2 has the equations.
+nothing of MPI, files or job descriptions.
 
 One time step is two kernels:
 
@@ -14,8 +14,29 @@ One time step is two kernels:
   forces (stress + Flanagan–Belytschko hourglass viscosity) that the next step gathers.
 
 Gathering (not scattering) the force of each node makes its sum order independent of the
-decomposition, so a run is bitwise identical on any number of ranks. No ``fastmath``: that
-would allow reassociation that differs between vectorised and remainder loops.
+decomposition, so a run is bitwise identical on any number of ranks.
+
+How the two step kernels are written for the compiler. Their results are bitwise those of
+the plain per-zone loops (the same floating-point operations on the same operands in the
+same order; no ``fastmath``, so no reassociation and no FMA contraction; sums accumulated in
+the same order):
+
+* A column is processed in chunks of up to ``CHUNK`` rows through one scratch buffer
+  (float64; slot ``s`` of row ``t`` of the chunk is ``buf[s * SLOT + t]``). The slots lie at
+  constant distances in one allocation, so LLVM proves that a loop over the rows carries no
+  dependence and vectorises it (4 rows per AVX2 instruction) with no run-time alias check;
+  loops over the field arrays themselves would need more run-time checks than LLVM makes.
+* A chunk is three kinds of loops: copies of field rows into slots (unit stride), one
+  compute loop over the rows (slots in, slots out; each branch of the per-zone code is a
+  select between values both sides compute, exact per lane), and copies of the results back.
+  A chunk is cut into runs of zones of one material, whose constants (and the products of
+  them that the formulas form first, such as ``2 G``) are loop invariants.
+* What does not vectorise runs over the chunk's results afterwards: the smallest stable
+  step and its zone (strict ``<`` in row order), the in-order energy sums of the node
+  update, and, only when the compute loop counted a failing zone, the search for the first.
+* Buffer indices are ``uint64`` (numba then emits no negative-index wraparound), and
+  ``error_model="numpy"`` makes a float division one instruction (no zero test; every
+  divisor is positive in a valid state, and an invalid state is flagged, not raised).
 """
 import math
 
@@ -28,7 +49,62 @@ from hpc_mca.grid.layout import (
     Z_SZZ,
 )
 
+CHUNK = 256                  # rows of a column per chunk
+SLOT = 264             # buffer elements per slot
+_U1 = np.uint64(1)
 
+
+def _at(slot):
+    """Offset of a buffer slot, uint64 (a compile-time constant in the kernels)."""
+    return np.uint64(slot * SLOT)
+
+
+# --- zone update: buffer slots ---------------------------------------------------------------
+# node rows j0 .. j0+m of node column k (left, "L") and k+1 (right, "R")
+ZN_LDX, ZN_LDY, ZN_LVX, ZN_LVY, ZN_RDX, ZN_RDY, ZN_RVX, ZN_RVY = range(8)
+# zone rows j0 .. j0+m-1: slot ZS_STATE + f holds zone field f (fields Z_SXX .. Z_F0+7), the
+# state in place (inputs overwritten by the results), then the step and the error code
+ZS_STATE = 8
+ZS_DT = ZS_STATE + Z_F0 + 8
+ZS_CODE = ZS_DT + 1
+ZONE_SLOTS = ZS_CODE + 1
+_LDX, _LDY, _LVX, _LVY = _at(ZN_LDX), _at(ZN_LDY), _at(ZN_LVX), _at(ZN_LVY)
+_RDX, _RDY, _RVX, _RVY = _at(ZN_RDX), _at(ZN_RDY), _at(ZN_RVX), _at(ZN_RVY)
+_SXX, _SYY, _SXY, _SZZ = (_at(ZS_STATE + f) for f in (Z_SXX, Z_SYY, Z_SXY, Z_SZZ))
+_P, _Q, _AREA, _EPSP = (_at(ZS_STATE + f) for f in (Z_P, Z_Q, Z_AREA, Z_EPSP))
+_EINT, _ZMASS = _at(ZS_STATE + Z_EINT), _at(ZS_STATE + Z_MASS)
+_F1X, _F1Y, _F2X, _F2Y, _F3X, _F3Y, _F4X, _F4Y = (_at(ZS_STATE + Z_F0 + c) for c in range(8))
+_DT, _CODE = _at(ZS_DT), _at(ZS_CODE)
+# zone fields read into the buffer, and written back (eps_p only where plasticity can act)
+ZONE_IN = np.array([Z_SXX, Z_SYY, Z_SXY, Z_SZZ, Z_P, Z_Q, Z_AREA, Z_EPSP, Z_EINT, Z_MASS])
+ZONE_OUT = np.array([Z_SXX, Z_SYY, Z_SXY, Z_SZZ, Z_P, Z_Q, Z_AREA, Z_EINT]
+                    + [Z_F0 + c for c in range(8)])
+# error codes in the code slot: 0 none; -ERR_*: the zone's area test failed (nothing of the
+# zone is stored); +ERR_NONFINITE: a non-finite result (the zone is stored, as before)
+
+
+# --------------------------------------------------------------------------------------------
+# row copies between field columns of the (F, columns, rows) arrays and buffer slots
+@njit(cache=True, error_model="numpy")
+def _load(buf, slot, t0, src, f, k, lo, m):
+    """buf[slot*SLOT + t0 + t] = src[f, k, lo + t], t < m."""
+    o = np.uint64(slot * SLOT + t0)
+    ulo = np.uint64(lo)
+    for t in range(np.uint64(m)):
+        buf[o + t] = src[f, k, ulo + t]
+
+
+@njit(cache=True, error_model="numpy")
+def _store(buf, slot, dst, f, k, lo, a, b):
+    """dst[f, k, lo + t] = buf[slot*SLOT + t], a <= t < b."""
+    o = np.uint64(slot * SLOT)
+    ulo = np.uint64(lo)
+    for t in range(np.uint64(a), np.uint64(b)):
+        dst[f, k, ulo + t] = buf[o + t]
+
+
+# --------------------------------------------------------------------------------------------
+# node masses (set-up)
 @njit(cache=True)
 def node_mass_kernel(nodes, zones):
     """Lumped node masses: a quarter of the mass of each active zone around the node.
@@ -54,6 +130,8 @@ def node_mass_kernel(nodes, zones):
             nodes[N_MASS, i, j] = m
 
 
+# --------------------------------------------------------------------------------------------
+# node update (a scalar loop: see node_update_kernel)
 @njit(cache=True)
 def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt_x):
     """Advance the owned nodes (local columns i_lo <= i < i_hi) by one leapfrog step.
@@ -124,10 +202,13 @@ def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt
     return ke, work
 
 
+# --------------------------------------------------------------------------------------------
+# zone update
 @njit(cache=True)
 def _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4, sxx, syy, sxy, area,
                    vx1, vy1, vx2, vy2, vx3, vy3, vx4, vy4, hg_coef):
-    """Corner forces of zone (k, j) from its total stress and hourglass viscosity.
+    """Corner forces of zone (k, j) from its total stress and hourglass viscosity (the
+    scalar form, used at start-up by :func:`zone_forces_kernel`).
 
     Node 1 is the origin of the local coordinates (x1 = y1 = 0). ``hg_coef`` is
     (kappa/4) rho c sqrt(A); returns the hourglass dissipation rate, W/m.
@@ -181,7 +262,220 @@ def _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4, sxx, syy, sxy, area,
     return dissip
 
 
-@njit(cache=True)
+@njit(inline="always", error_model="numpy")
+def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
+    """Compute loop of the zone update over the rows a <= t < b of a chunk, all of one
+    material (shear modulus g, bulk modulus, P-wave speed c, yield stress y0 and hardening
+    modulus hard, Pa and m/s); ``plastic``: whether the yield stress is finite (a constant
+    in the two compiled forms below, so that the elastic one has no radial return).
+
+    Reads the node and zone slots, writes the new zone state in place, the corner forces,
+    the zone's stable step (+inf for a zone whose area test failed) and its error code.
+    Returns the number of zones with a non-zero error code."""
+    half_dt = 0.5 * dt
+    # products of run constants, formed here exactly as the per-zone formulas form them first
+    two_g = 2.0 * g
+    g3h = 3.0 * g + hard
+    cc = c * c
+    clc = cl * c
+    cq2 = cq * cq
+    cq2x = 2.0 * cq * cq
+    k4 = 0.25 * kappa
+    visc = cq > 0.0 or cl > 0.0
+    hg = kappa > 0.0
+    nbad = 0
+    for t in range(np.uint64(a), np.uint64(b)):
+        t1 = t + _U1
+        # node displacements and velocities, corners 1..4 counter-clockwise: node rows j and
+        # j + 1 of the left (corners 1, 4) and right (2, 3) node columns
+        dx1 = buf[_LDX + t]
+        dy1 = buf[_LDY + t]
+        vx1 = buf[_LVX + t]
+        vy1 = buf[_LVY + t]
+        vx2 = buf[_RVX + t]
+        vy2 = buf[_RVY + t]
+        vx3 = buf[_RVX + t1]
+        vy3 = buf[_RVY + t1]
+        vx4 = buf[_LVX + t1]
+        vy4 = buf[_LVY + t1]
+        # positions at t^{n+1} relative to node 1 (reference offsets + displacement
+        # differences), so the result is independent of the periodic image
+        x2 = h + (buf[_RDX + t] - dx1)
+        y2 = buf[_RDY + t] - dy1
+        x3 = h + (buf[_RDX + t1] - dx1)
+        y3 = h + (buf[_RDY + t1] - dy1)
+        x4 = buf[_LDX + t1] - dx1
+        y4 = h + (buf[_LDY + t1] - dy1)
+        # mid-step positions x^{n+1/2} = x^{n+1} - dt/2 v^{n+1/2} (relative to node 1)
+        hx2 = x2 - half_dt * (vx2 - vx1)
+        hy2 = y2 - half_dt * (vy2 - vy1)
+        hx3 = x3 - half_dt * (vx3 - vx1)
+        hy3 = y3 - half_dt * (vy3 - vy1)
+        hx4 = x4 - half_dt * (vx4 - vx1)
+        hy4 = y4 - half_dt * (vy4 - vy1)
+        a_new = 0.5 * (x3 * (y4 - y2) - (x4 - x2) * y3)
+        a_half = 0.5 * (hx3 * (hy4 - hy2) - (hx4 - hx2) * hy3)
+        a_old = buf[_AREA + t]
+        ok = (a_new > 0.0) & (a_half > 0.0)
+        inv2a = 0.5 / a_half
+        # Wilkins' contour-integral strain rates on the mid-step geometry
+        dudx = ((vx2 - vx4) * hy3 - (vx3 - vx1) * (hy2 - hy4)) * inv2a
+        dudy = -((vx2 - vx4) * hx3 - (vx3 - vx1) * (hx2 - hx4)) * inv2a
+        dvdx = ((vy2 - vy4) * hy3 - (vy3 - vy1) * (hy2 - hy4)) * inv2a
+        dvdy = -((vy2 - vy4) * hx3 - (vy3 - vy1) * (hx2 - hx4)) * inv2a
+        vrate = (a_new - a_old) / (dt * a_half)          # (dV/dt)/V
+        exy = 0.5 * (dudy + dvdx)
+        w = 0.5 * (dvdx - dudy)
+        third = vrate / 3.0
+        # old total stress (for the mid-step work)
+        sxx = buf[_SXX + t]
+        syy = buf[_SYY + t]
+        sxy = buf[_SXY + t]
+        szz = buf[_SZZ + t]
+        p = buf[_P + t]
+        q = buf[_Q + t]
+        oxx = sxx - (p + q)
+        oyy = syy - (p + q)
+        oxy = sxy
+        # hypoelastic deviator with the Jaumann rotation correction
+        nxx = sxx + two_g * (dudx - third) * dt - 2.0 * w * sxy * dt
+        nyy = syy + two_g * (dvdy - third) * dt + 2.0 * w * sxy * dt
+        nxy = sxy + two_g * exy * dt + w * (sxx - syy) * dt
+        nzz = szz - two_g * third * dt
+        p_new = p - bulk * (a_new - a_old) / a_half
+        eps_p = buf[_EPSP + t]
+        if plastic:
+            # von Mises radial return with linear hardening
+            j2 = 0.5 * (nxx * nxx + nyy * nyy + nzz * nzz) + nxy * nxy
+            seq = math.sqrt(3.0 * j2)
+            yld = y0 + hard * eps_p
+            deps = (seq - yld) / g3h
+            scale = (yld + hard * deps) / seq
+            yielded = seq > yld
+            nxx = nxx * scale if yielded else nxx
+            nyy = nyy * scale if yielded else nyy
+            nxy = nxy * scale if yielded else nxy
+            nzz = nzz * scale if yielded else nzz
+            buf[_EPSP + t] = eps_p + deps if yielded else eps_p
+        # artificial viscosity (compression only)
+        rho = buf[_ZMASS + t] / a_new
+        sqa = math.sqrt(a_new)
+        compress = vrate < 0.0
+        q_new = rho * (cq2 * a_new * vrate * vrate + clc * sqa * (-vrate)) \
+            if compress and visc else 0.0
+        txx = nxx - (p_new + q_new)
+        tyy = nyy - (p_new + q_new)
+        # internal energy: mid-step stress times strain rate (plane strain: no zz work)
+        power = (0.5 * (oxx + txx) * dudx + 0.5 * (oyy + tyy) * dvdy
+                 + (oxy + nxy) * exy)
+        e_int = buf[_EINT + t] + power * a_half * dt
+        hg_coef = k4 * rho * c * sqa if hg else 0.0
+        # corner forces: B_a = dA/dx_a = 1/2 (y_{a+1} - y_{a-1}, x_{a-1} - x_{a+1})
+        b1x = 0.5 * (y2 - y4)
+        b1y = 0.5 * (x4 - x2)
+        b2x = 0.5 * (y3 - 0.0)
+        b2y = 0.5 * (0.0 - x3)
+        b3x = 0.5 * (y4 - y2)
+        b3y = 0.5 * (x2 - x4)
+        b4x = 0.5 * (0.0 - y3)
+        b4y = 0.5 * (x3 - 0.0)
+        f1x = -(txx * b1x + nxy * b1y)
+        f1y = -(nxy * b1x + tyy * b1y)
+        f2x = -(txx * b2x + nxy * b2y)
+        f2y = -(nxy * b2x + tyy * b2y)
+        f3x = -(txx * b3x + nxy * b3y)
+        f3y = -(nxy * b3x + tyy * b3y)
+        f4x = -(txx * b4x + nxy * b4y)
+        f4y = -(nxy * b4x + tyy * b4y)
+        dissip = 0.0
+        if hg:
+            # Flanagan-Belytschko hourglass viscosity, where hg_coef > 0:
+            # gamma_a = Gamma_a - (1/A)[(sum Gamma_b x_b) B_ax + (..y..) B_ay]
+            hx = 0.0 - x2 + x3 - x4
+            hy = 0.0 - y2 + y3 - y4
+            inv_a = 1.0 / a_new
+            g1 = 1.0 - (hx * b1x + hy * b1y) * inv_a
+            g2 = -1.0 - (hx * b2x + hy * b2y) * inv_a
+            g3 = 1.0 - (hx * b3x + hy * b3y) * inv_a
+            g4 = -1.0 - (hx * b4x + hy * b4y) * inv_a
+            gdx = g1 * vx1 + g2 * vx2 + g3 * vx3 + g4 * vx4
+            gdy = g1 * vy1 + g2 * vy2 + g3 * vy3 + g4 * vy4
+            use = hg_coef > 0.0
+            f1x = f1x - hg_coef * gdx * g1 if use else f1x
+            f1y = f1y - hg_coef * gdy * g1 if use else f1y
+            f2x = f2x - hg_coef * gdx * g2 if use else f2x
+            f2y = f2y - hg_coef * gdy * g2 if use else f2y
+            f3x = f3x - hg_coef * gdx * g3 if use else f3x
+            f3y = f3y - hg_coef * gdy * g3 if use else f3y
+            f4x = f4x - hg_coef * gdx * g4 if use else f4x
+            f4y = f4y - hg_coef * gdy * g4 if use else f4y
+            dissip = hg_coef * (gdx * gdx + gdy * gdy) if use else 0.0
+        nonfinite = (e_int != e_int) | (txx != txx) | (tyy != tyy) | (nxy != nxy)
+        # Courant-limited step: L = A / longest side
+        s1 = x2 * x2 + y2 * y2
+        s2 = (x3 - x2) * (x3 - x2) + (y3 - y2) * (y3 - y2)
+        s3 = (x4 - x3) * (x4 - x3) + (y4 - y3) * (y4 - y3)
+        s4 = x4 * x4 + y4 * y4
+        smax = max(max(s1, s2), max(s3, s4))
+        lz = a_new / math.sqrt(smax)
+        bq = clc + cq2x * lz * (-vrate) if compress else 0.0
+        dtz = lz / (math.sqrt(cc + bq * bq) + bq)
+        buf[_SXX + t] = nxx
+        buf[_SYY + t] = nyy
+        buf[_SXY + t] = nxy
+        buf[_SZZ + t] = nzz
+        buf[_P + t] = p_new
+        buf[_Q + t] = q_new
+        buf[_AREA + t] = a_new
+        buf[_EINT + t] = e_int + dissip * dt
+        buf[_F1X + t] = f1x
+        buf[_F1Y + t] = f1y
+        buf[_F2X + t] = f2x
+        buf[_F2Y + t] = f2y
+        buf[_F3X + t] = f3x
+        buf[_F3Y + t] = f3y
+        buf[_F4X + t] = f4x
+        buf[_F4Y + t] = f4y
+        buf[_DT + t] = dtz if ok else np.inf
+        area_code = -float(ERR_INVERTED) if a_new == a_new else -float(ERR_NONFINITE)
+        code = (float(ERR_NONFINITE) if nonfinite else 0.0) if ok else area_code
+        buf[_CODE + t] = code
+        nbad += 0 if code == 0.0 else 1
+    return nbad
+
+
+@njit(cache=True, error_model="numpy")
+def _zone_rows_elastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa):
+    return _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _zone_rows_plastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa):
+    return _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, True)
+
+
+@njit(cache=True, error_model="numpy")
+def _store_zone_rows(buf, zones, k, j0, a, b, plastic, masked):
+    """Zone fields of rows a <= t < b of the chunk back from the buffer; ``masked``: skip
+    the zones whose area test failed (error code < 0), as the scalar update did."""
+    if not masked:
+        for e in range(ZONE_OUT.shape[0]):
+            f = ZONE_OUT[e]
+            _store(buf, ZS_STATE + f, zones, f, k, j0, a, b)
+        if plastic:
+            _store(buf, ZS_STATE + Z_EPSP, zones, Z_EPSP, k, j0, a, b)
+        return
+    for t in range(a, b):
+        if buf[ZS_CODE * SLOT + t] < 0.0:
+            continue
+        for e in range(ZONE_OUT.shape[0]):
+            f = ZONE_OUT[e]
+            zones[f, k, j0 + t] = buf[(ZS_STATE + f) * SLOT + t]
+        if plastic:
+            zones[Z_EPSP, k, j0 + t] = buf[(ZS_STATE + Z_EPSP) * SLOT + t]
+
+
+@njit(cache=True, error_model="numpy")
 def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
     """Update every active local zone from t^n to t^{n+1}; return the stable step.
 
@@ -193,148 +487,73 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
     h : reference zone size, m.   dt : step t^n -> t^{n+1}, s.
     cq, cl : quadratic and linear artificial-viscosity coefficients (C_Q, C_L).
     kappa : hourglass viscosity coefficient.
-    err : int64 array of length 5, set to (code, k, j) for the first bad zone found;
-        err[3], err[4] receive (k, j) of the zone with the smallest stable step.
+    err : int64 array of length 5, set to (code, k, j) for the first bad zone found (in
+        column-major (k, j) order, if err[0] is ERR_NONE on entry); err[3], err[4] receive
+        (k, j) of the zone with the smallest stable step. The short form (3) is accepted.
 
     Returns
     -------
     Smallest Courant-limited step L/(sqrt(c^2+b^2)+b) over the zones (before the Courant
-    factor), s; +inf when there are no active zones.
+    factor), s; +inf when there are no active zones. A zone whose area turned non-positive
+    (or non-finite) is left as it was and does not count in the step.
     """
     nzl, ny = zones.shape[1], zones.shape[2]
     dt_min = np.inf
-    half_dt = 0.5 * dt
+    buf = np.empty(ZONE_SLOTS * SLOT)
     for k in range(nzl):
-        for j in range(ny):
-            mf = zones[Z_MAT, k, j]
-            if mf < 0.0:
-                continue
-            mi = int(mf)
-            g = mats[mi, M_G]
-            bulk = mats[mi, M_K]
-            c = mats[mi, M_CP]
-            # node displacements and velocities, corners 1..4 counter-clockwise
-            dx1 = nodes[N_DX, k, j]
-            dy1 = nodes[N_DY, k, j]
-            vx1 = nodes[N_VX, k, j]
-            vy1 = nodes[N_VY, k, j]
-            vx2 = nodes[N_VX, k + 1, j]
-            vy2 = nodes[N_VY, k + 1, j]
-            vx3 = nodes[N_VX, k + 1, j + 1]
-            vy3 = nodes[N_VY, k + 1, j + 1]
-            vx4 = nodes[N_VX, k, j + 1]
-            vy4 = nodes[N_VY, k, j + 1]
-            # positions at t^{n+1} relative to node 1 (reference offsets + displacement
-            # differences), so the result is independent of the periodic image
-            x2 = h + (nodes[N_DX, k + 1, j] - dx1)
-            y2 = nodes[N_DY, k + 1, j] - dy1
-            x3 = h + (nodes[N_DX, k + 1, j + 1] - dx1)
-            y3 = h + (nodes[N_DY, k + 1, j + 1] - dy1)
-            x4 = nodes[N_DX, k, j + 1] - dx1
-            y4 = h + (nodes[N_DY, k, j + 1] - dy1)
-            # mid-step positions x^{n+1/2} = x^{n+1} - dt/2 v^{n+1/2} (relative to node 1)
-            hx2 = x2 - half_dt * (vx2 - vx1)
-            hy2 = y2 - half_dt * (vy2 - vy1)
-            hx3 = x3 - half_dt * (vx3 - vx1)
-            hy3 = y3 - half_dt * (vy3 - vy1)
-            hx4 = x4 - half_dt * (vx4 - vx1)
-            hy4 = y4 - half_dt * (vy4 - vy1)
-            a_new = 0.5 * (x3 * (y4 - y2) - (x4 - x2) * y3)
-            a_half = 0.5 * (hx3 * (hy4 - hy2) - (hx4 - hx2) * hy3)
-            a_old = zones[Z_AREA, k, j]
-            if not (a_new > 0.0 and a_half > 0.0):
-                if err[0] == ERR_NONE:
-                    err[0] = ERR_INVERTED if a_new == a_new else ERR_NONFINITE
-                    err[1] = k
-                    err[2] = j
-                continue
-            inv2a = 0.5 / a_half
-            # Wilkins' contour-integral strain rates on the mid-step geometry
-            dudx = ((vx2 - vx4) * hy3 - (vx3 - vx1) * (hy2 - hy4)) * inv2a
-            dudy = -((vx2 - vx4) * hx3 - (vx3 - vx1) * (hx2 - hx4)) * inv2a
-            dvdx = ((vy2 - vy4) * hy3 - (vy3 - vy1) * (hy2 - hy4)) * inv2a
-            dvdy = -((vy2 - vy4) * hx3 - (vy3 - vy1) * (hx2 - hx4)) * inv2a
-            vrate = (a_new - a_old) / (dt * a_half)          # (dV/dt)/V
-            exy = 0.5 * (dudy + dvdx)
-            w = 0.5 * (dvdx - dudy)
-            third = vrate / 3.0
-            # old total stress (for the mid-step work)
-            sxx = zones[Z_SXX, k, j]
-            syy = zones[Z_SYY, k, j]
-            sxy = zones[Z_SXY, k, j]
-            szz = zones[Z_SZZ, k, j]
-            p = zones[Z_P, k, j]
-            q = zones[Z_Q, k, j]
-            oxx = sxx - (p + q)
-            oyy = syy - (p + q)
-            oxy = sxy
-            # hypoelastic deviator with the Jaumann rotation correction
-            nxx = sxx + 2.0 * g * (dudx - third) * dt - 2.0 * w * sxy * dt
-            nyy = syy + 2.0 * g * (dvdy - third) * dt + 2.0 * w * sxy * dt
-            nxy = sxy + 2.0 * g * exy * dt + w * (sxx - syy) * dt
-            nzz = szz - 2.0 * g * third * dt
-            p_new = p - bulk * (a_new - a_old) / a_half
-            # von Mises radial return with linear hardening
-            j2 = 0.5 * (nxx * nxx + nyy * nyy + nzz * nzz) + nxy * nxy
-            seq = math.sqrt(3.0 * j2)
-            eps_p = zones[Z_EPSP, k, j]
-            y0 = mats[mi, M_Y0]
-            hard = mats[mi, M_H]
-            yld = y0 + hard * eps_p
-            if seq > yld:
-                deps = (seq - yld) / (3.0 * g + hard)
-                scale = (yld + hard * deps) / seq
-                nxx *= scale
-                nyy *= scale
-                nxy *= scale
-                nzz *= scale
-                zones[Z_EPSP, k, j] = eps_p + deps
-            # artificial viscosity (compression only)
-            q_new = 0.0
-            rho = zones[Z_MASS, k, j] / a_new
-            if vrate < 0.0 and (cq > 0.0 or cl > 0.0):
-                q_new = rho * (cq * cq * a_new * vrate * vrate
-                               + cl * c * math.sqrt(a_new) * (-vrate))
-            txx = nxx - (p_new + q_new)
-            tyy = nyy - (p_new + q_new)
-            # internal energy: mid-step stress times strain rate (plane strain: no zz work)
-            power = (0.5 * (oxx + txx) * dudx + 0.5 * (oyy + tyy) * dvdy
-                     + (oxy + nxy) * exy)
-            e_int = zones[Z_EINT, k, j] + power * a_half * dt
-            zones[Z_SXX, k, j] = nxx
-            zones[Z_SYY, k, j] = nyy
-            zones[Z_SXY, k, j] = nxy
-            zones[Z_SZZ, k, j] = nzz
-            zones[Z_P, k, j] = p_new
-            zones[Z_Q, k, j] = q_new
-            zones[Z_AREA, k, j] = a_new
-            hg_coef = 0.0
-            if kappa > 0.0:
-                hg_coef = 0.25 * kappa * rho * c * math.sqrt(a_new)
-            dissip = _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4, txx, tyy, nxy,
-                                    a_new, vx1, vy1, vx2, vy2, vx3, vy3, vx4, vy4, hg_coef)
-            zones[Z_EINT, k, j] = e_int + dissip * dt
-            if not (e_int == e_int and txx == txx and tyy == tyy and nxy == nxy):
-                if err[0] == ERR_NONE:
-                    err[0] = ERR_NONFINITE
-                    err[1] = k
-                    err[2] = j
-            # Courant-limited step: L = A / longest side
-            s1 = x2 * x2 + y2 * y2
-            s2 = (x3 - x2) * (x3 - x2) + (y3 - y2) * (y3 - y2)
-            s3 = (x4 - x3) * (x4 - x3) + (y4 - y3) * (y4 - y3)
-            s4 = x4 * x4 + y4 * y4
-            smax = max(max(s1, s2), max(s3, s4))
-            lz = a_new / math.sqrt(smax)
-            b = 0.0
-            if vrate < 0.0:
-                b = cl * c + 2.0 * cq * cq * lz * (-vrate)
-            dtz = lz / (math.sqrt(c * c + b * b) + b)
-            if dtz < dt_min:
-                dt_min = dtz
-                if err.shape[0] >= 5:          # callers may pass the short (3) form
-                    err[3] = k
-                    err[4] = j
+        for j0 in range(0, ny, CHUNK):
+            m = min(CHUNK, ny - j0)
+            loaded = False
+            a = 0
+            while a < m:
+                mf = zones[Z_MAT, k, j0 + a]
+                if mf < 0.0:                  # no zone here
+                    a += 1
+                    continue
+                b = a + 1
+                while b < m and zones[Z_MAT, k, j0 + b] == mf:
+                    b += 1
+                if not loaded:
+                    for f in range(4):        # dx, dy, vx, vy of node rows j0 .. j0+m
+                        _load(buf, ZN_LDX + f, 0, nodes, N_DX + f, k, j0, m + 1)
+                        _load(buf, ZN_RDX + f, 0, nodes, N_DX + f, k + 1, j0, m + 1)
+                    for e in range(ZONE_IN.shape[0]):
+                        f = ZONE_IN[e]
+                        _load(buf, ZS_STATE + f, 0, zones, f, k, j0, m)
+                    loaded = True
+                mi = int(mf)
+                y0 = mats[mi, M_Y0]
+                # a zone can yield only below an infinite yield stress (seq > inf is false
+                # for every seq, NaN included): the radial return is skipped exactly
+                plastic = not (y0 == np.inf)
+                g = mats[mi, M_G]
+                bulk = mats[mi, M_K]
+                c = mats[mi, M_CP]
+                hard = mats[mi, M_H]
+                if plastic:
+                    nbad = _zone_rows_plastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl,
+                                              kappa)
+                else:
+                    nbad = _zone_rows_elastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl,
+                                              kappa)
+                _store_zone_rows(buf, zones, k, j0, a, b, plastic, nbad > 0)
+                # smallest stable step, first zone of the smallest in (k, j) order
+                for t in range(a, b):
+                    d = buf[ZS_DT * SLOT + t]
+                    if d < dt_min:
+                        dt_min = d
+                        if err.shape[0] >= 5:
+                            err[3] = k
+                            err[4] = j0 + t
+                if nbad > 0 and err[0] == ERR_NONE:
+                    for t in range(a, b):
+                        code = buf[ZS_CODE * SLOT + t]
+                        if code != 0.0:
+                            err[0] = int(abs(code))
+                            err[1] = k
+                            err[2] = j0 + t
+                            break
+                a = b
     return dt_min
 
 
