@@ -67,14 +67,16 @@ ZN_LDX, ZN_LDY, ZN_LVX, ZN_LVY, ZN_RDX, ZN_RDY, ZN_RVX, ZN_RVY = range(8)
 ZS_STATE = 8
 ZS_DT = ZS_STATE + Z_F0 + 8
 ZS_CODE = ZS_DT + 1
-ZONE_SLOTS = ZS_CODE + 1
+ZS_HGC = ZS_CODE + 1          # scratch between the two compute loops: hourglass coefficient
+ZS_VRATE = ZS_HGC + 1         # ... and volumetric strain rate
+ZONE_SLOTS = ZS_VRATE + 1
 _LDX, _LDY, _LVX, _LVY = _at(ZN_LDX), _at(ZN_LDY), _at(ZN_LVX), _at(ZN_LVY)
 _RDX, _RDY, _RVX, _RVY = _at(ZN_RDX), _at(ZN_RDY), _at(ZN_RVX), _at(ZN_RVY)
 _SXX, _SYY, _SXY, _SZZ = (_at(ZS_STATE + f) for f in (Z_SXX, Z_SYY, Z_SXY, Z_SZZ))
 _P, _Q, _AREA, _EPSP = (_at(ZS_STATE + f) for f in (Z_P, Z_Q, Z_AREA, Z_EPSP))
 _EINT, _ZMASS = _at(ZS_STATE + Z_EINT), _at(ZS_STATE + Z_MASS)
 _F1X, _F1Y, _F2X, _F2Y, _F3X, _F3Y, _F4X, _F4Y = (_at(ZS_STATE + Z_F0 + c) for c in range(8))
-_DT, _CODE = _at(ZS_DT), _at(ZS_CODE)
+_DT, _CODE, _HGC, _VRATE = _at(ZS_DT), _at(ZS_CODE), _at(ZS_HGC), _at(ZS_VRATE)
 # zone fields read into the buffer, and written back (eps_p only where plasticity can act)
 ZONE_IN = np.array([Z_SXX, Z_SYY, Z_SXY, Z_SZZ, Z_P, Z_Q, Z_AREA, Z_EPSP, Z_EINT, Z_MASS])
 ZONE_OUT = np.array([Z_SXX, Z_SYY, Z_SXY, Z_SZZ, Z_P, Z_Q, Z_AREA, Z_EINT]
@@ -263,27 +265,23 @@ def _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4, sxx, syy, sxy, area,
 
 
 @njit(inline="always", error_model="numpy")
-def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
-    """Compute loop of the zone update over the rows a <= t < b of a chunk, all of one
-    material (shear modulus g, bulk modulus, P-wave speed c, yield stress y0 and hardening
-    modulus hard, Pa and m/s); ``plastic``: whether the yield stress is finite (a constant
-    in the two compiled forms below, so that the elastic one has no radial return).
-
-    Reads the node and zone slots, writes the new zone state in place, the corner forces,
-    the zone's stable step (+inf for a zone whose area test failed) and its error code.
-    Returns the number of zones with a non-zero error code."""
+def _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
+    """First compute loop of the zone update, rows a <= t < b of a chunk of one material
+    (shear modulus g, bulk modulus, P-wave speed c, yield stress y0, hardening modulus
+    hard; Pa, m/s): strain rates, area, stress, pressure, viscosity, internal energy (before
+    the hourglass dissipation) into the state slots; the hourglass coefficient, the
+    volumetric rate and the area test into scratch slots. ``plastic`` (whether the yield
+    stress is finite) is a constant in the compiled forms below: the elastic one has no
+    radial return."""
     half_dt = 0.5 * dt
-    # products of run constants, formed here exactly as the per-zone formulas form them first
+    # products of run constants, formed as the per-zone formulas form them first
     two_g = 2.0 * g
     g3h = 3.0 * g + hard
-    cc = c * c
     clc = cl * c
     cq2 = cq * cq
-    cq2x = 2.0 * cq * cq
     k4 = 0.25 * kappa
     visc = cq > 0.0 or cl > 0.0
     hg = kappa > 0.0
-    nbad = 0
     for t in range(np.uint64(a), np.uint64(b)):
         t1 = t + _U1
         # node displacements and velocities, corners 1..4 counter-clockwise: node rows j and
@@ -316,7 +314,6 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
         a_new = 0.5 * (x3 * (y4 - y2) - (x4 - x2) * y3)
         a_half = 0.5 * (hx3 * (hy4 - hy2) - (hx4 - hx2) * hy3)
         a_old = buf[_AREA + t]
-        ok = (a_new > 0.0) & (a_half > 0.0)
         inv2a = 0.5 / a_half
         # Wilkins' contour-integral strain rates on the mid-step geometry
         dudx = ((vx2 - vx4) * hy3 - (vx3 - vx1) * (hy2 - hy4)) * inv2a
@@ -343,9 +340,9 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
         nxy = sxy + two_g * exy * dt + w * (sxx - syy) * dt
         nzz = szz - two_g * third * dt
         p_new = p - bulk * (a_new - a_old) / a_half
-        eps_p = buf[_EPSP + t]
         if plastic:
             # von Mises radial return with linear hardening
+            eps_p = buf[_EPSP + t]
             j2 = 0.5 * (nxx * nxx + nyy * nyy + nzz * nzz) + nxy * nxy
             seq = math.sqrt(3.0 * j2)
             yld = y0 + hard * eps_p
@@ -360,16 +357,56 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
         # artificial viscosity (compression only)
         rho = buf[_ZMASS + t] / a_new
         sqa = math.sqrt(a_new)
-        compress = vrate < 0.0
         q_new = rho * (cq2 * a_new * vrate * vrate + clc * sqa * (-vrate)) \
-            if compress and visc else 0.0
+            if (vrate < 0.0) & visc else 0.0
         txx = nxx - (p_new + q_new)
         tyy = nyy - (p_new + q_new)
         # internal energy: mid-step stress times strain rate (plane strain: no zz work)
         power = (0.5 * (oxx + txx) * dudx + 0.5 * (oyy + tyy) * dvdy
                  + (oxy + nxy) * exy)
-        e_int = buf[_EINT + t] + power * a_half * dt
-        hg_coef = k4 * rho * c * sqa if hg else 0.0
+        buf[_SXX + t] = nxx
+        buf[_SYY + t] = nyy
+        buf[_SXY + t] = nxy
+        buf[_SZZ + t] = nzz
+        buf[_P + t] = p_new
+        buf[_Q + t] = q_new
+        buf[_AREA + t] = a_new
+        buf[_EINT + t] = buf[_EINT + t] + power * a_half * dt
+        buf[_HGC + t] = k4 * rho * c * sqa if hg else 0.0
+        buf[_VRATE + t] = vrate
+        # the area test: a failed zone is left as it was (no state stored, no step)
+        ok = (a_new > 0.0) & (a_half > 0.0)
+        buf[_CODE + t] = 0.0 if ok else (-float(ERR_INVERTED) if a_new == a_new
+                                         else -float(ERR_NONFINITE))
+
+
+@njit(inline="always", error_model="numpy")
+def _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa):
+    """Second compute loop of the zone update (rows a <= t < b, P-wave speed c): corner
+    forces (stress + hourglass viscosity), the hourglass dissipation added to the internal
+    energy, the stable step (+inf for a zone that failed the area test) and the error code.
+    Returns the number of zones with a non-zero error code."""
+    cc = c * c
+    clc = cl * c
+    cq2x = 2.0 * cq * cq
+    hg = kappa > 0.0
+    nbad = 0
+    for t in range(np.uint64(a), np.uint64(b)):
+        t1 = t + _U1
+        dx1 = buf[_LDX + t]
+        dy1 = buf[_LDY + t]
+        x2 = h + (buf[_RDX + t] - dx1)
+        y2 = buf[_RDY + t] - dy1
+        x3 = h + (buf[_RDX + t1] - dx1)
+        y3 = h + (buf[_RDY + t1] - dy1)
+        x4 = buf[_LDX + t1] - dx1
+        y4 = h + (buf[_LDY + t1] - dy1)
+        nxy = buf[_SXY + t]
+        pq = buf[_P + t] + buf[_Q + t]
+        txx = buf[_SXX + t] - pq
+        tyy = buf[_SYY + t] - pq
+        a_new = buf[_AREA + t]
+        e_int = buf[_EINT + t]
         # corner forces: B_a = dA/dx_a = 1/2 (y_{a+1} - y_{a-1}, x_{a-1} - x_{a+1})
         b1x = 0.5 * (y2 - y4)
         b1y = 0.5 * (x4 - x2)
@@ -391,6 +428,7 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
         if hg:
             # Flanagan-Belytschko hourglass viscosity, where hg_coef > 0:
             # gamma_a = Gamma_a - (1/A)[(sum Gamma_b x_b) B_ax + (..y..) B_ay]
+            hg_coef = buf[_HGC + t]
             hx = 0.0 - x2 + x3 - x4
             hy = 0.0 - y2 + y3 - y4
             inv_a = 1.0 / a_new
@@ -398,8 +436,10 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
             g2 = -1.0 - (hx * b2x + hy * b2y) * inv_a
             g3 = 1.0 - (hx * b3x + hy * b3y) * inv_a
             g4 = -1.0 - (hx * b4x + hy * b4y) * inv_a
-            gdx = g1 * vx1 + g2 * vx2 + g3 * vx3 + g4 * vx4
-            gdy = g1 * vy1 + g2 * vy2 + g3 * vy3 + g4 * vy4
+            gdx = (g1 * buf[_LVX + t] + g2 * buf[_RVX + t] + g3 * buf[_RVX + t1]
+                   + g4 * buf[_LVX + t1])
+            gdy = (g1 * buf[_LVY + t] + g2 * buf[_RVY + t] + g3 * buf[_RVY + t1]
+                   + g4 * buf[_LVY + t1])
             use = hg_coef > 0.0
             f1x = f1x - hg_coef * gdx * g1 if use else f1x
             f1y = f1y - hg_coef * gdy * g1 if use else f1y
@@ -410,24 +450,6 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
             f4x = f4x - hg_coef * gdx * g4 if use else f4x
             f4y = f4y - hg_coef * gdy * g4 if use else f4y
             dissip = hg_coef * (gdx * gdx + gdy * gdy) if use else 0.0
-        nonfinite = (e_int != e_int) | (txx != txx) | (tyy != tyy) | (nxy != nxy)
-        # Courant-limited step: L = A / longest side
-        s1 = x2 * x2 + y2 * y2
-        s2 = (x3 - x2) * (x3 - x2) + (y3 - y2) * (y3 - y2)
-        s3 = (x4 - x3) * (x4 - x3) + (y4 - y3) * (y4 - y3)
-        s4 = x4 * x4 + y4 * y4
-        smax = max(max(s1, s2), max(s3, s4))
-        lz = a_new / math.sqrt(smax)
-        bq = clc + cq2x * lz * (-vrate) if compress else 0.0
-        dtz = lz / (math.sqrt(cc + bq * bq) + bq)
-        buf[_SXX + t] = nxx
-        buf[_SYY + t] = nyy
-        buf[_SXY + t] = nxy
-        buf[_SZZ + t] = nzz
-        buf[_P + t] = p_new
-        buf[_Q + t] = q_new
-        buf[_AREA + t] = a_new
-        buf[_EINT + t] = e_int + dissip * dt
         buf[_F1X + t] = f1x
         buf[_F1Y + t] = f1y
         buf[_F2X + t] = f2x
@@ -436,9 +458,22 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
         buf[_F3Y + t] = f3y
         buf[_F4X + t] = f4x
         buf[_F4Y + t] = f4y
+        buf[_EINT + t] = e_int + dissip * dt
+        # Courant-limited step: L = A / longest side
+        s1 = x2 * x2 + y2 * y2
+        s2 = (x3 - x2) * (x3 - x2) + (y3 - y2) * (y3 - y2)
+        s3 = (x4 - x3) * (x4 - x3) + (y4 - y3) * (y4 - y3)
+        s4 = x4 * x4 + y4 * y4
+        smax = max(max(s1, s2), max(s3, s4))
+        lz = a_new / math.sqrt(smax)
+        vrate = buf[_VRATE + t]
+        bq = clc + cq2x * lz * (-vrate) if vrate < 0.0 else 0.0
+        dtz = lz / (math.sqrt(cc + bq * bq) + bq)
+        code = buf[_CODE + t]
+        ok = code == 0.0
         buf[_DT + t] = dtz if ok else np.inf
-        area_code = -float(ERR_INVERTED) if a_new == a_new else -float(ERR_NONFINITE)
-        code = (float(ERR_NONFINITE) if nonfinite else 0.0) if ok else area_code
+        nonfinite = (e_int != e_int) | (txx != txx) | (tyy != tyy) | (nxy != nxy)
+        code = (float(ERR_NONFINITE) if nonfinite else 0.0) if ok else code
         buf[_CODE + t] = code
         nbad += 0 if code == 0.0 else 1
     return nbad
@@ -446,12 +481,16 @@ def _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
 
 @njit(cache=True, error_model="numpy")
 def _zone_rows_elastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa):
-    return _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, False)
+    """The two compute loops of the zone update for a material without yield."""
+    _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, False)
+    return _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa)
 
 
 @njit(cache=True, error_model="numpy")
 def _zone_rows_plastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa):
-    return _zone_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, True)
+    """The two compute loops of the zone update for a material with a finite yield stress."""
+    _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, True)
+    return _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa)
 
 
 @njit(cache=True, error_model="numpy")
@@ -473,6 +512,66 @@ def _store_zone_rows(buf, zones, k, j0, a, b, plastic, masked):
             zones[f, k, j0 + t] = buf[(ZS_STATE + f) * SLOT + t]
         if plastic:
             zones[Z_EPSP, k, j0 + t] = buf[(ZS_STATE + Z_EPSP) * SLOT + t]
+
+
+@njit(cache=True)
+def _can_yield(y0):
+    """Whether a material with yield stress y0 can yield: seq > y0 + H eps_p is false for
+    every seq (NaN included) when y0 = +inf, so the radial return is skipped exactly."""
+    return not (y0 == np.inf)
+
+
+@njit(cache=True, error_model="numpy")
+def _zone_chunk(nodes, zones, mats, h, dt, cq, cl, kappa, err, buf, k, j0, m, any_plastic,
+                dt_min):
+    """Zone update of rows j0 .. j0+m-1 of zone column k (see zone_update_kernel); returns
+    the smallest stable step so far (dt_min: the one before this chunk)."""
+    loaded = False
+    a = 0
+    while a < m:
+        mf = zones[Z_MAT, k, j0 + a]
+        if mf < 0.0:                      # no zone here
+            a += 1
+            continue
+        b = a + 1                         # a run of zones of one material: rows a .. b-1
+        while b < m and zones[Z_MAT, k, j0 + b] == mf:
+            b += 1
+        if not loaded:
+            for f in range(4):            # dx, dy, vx, vy of node rows j0 .. j0+m
+                _load(buf, ZN_LDX + f, 0, nodes, N_DX + f, k, j0, m + 1)
+                _load(buf, ZN_RDX + f, 0, nodes, N_DX + f, k + 1, j0, m + 1)
+            for e in range(ZONE_IN.shape[0]):
+                f = ZONE_IN[e]
+                if f != Z_EPSP or any_plastic:
+                    _load(buf, ZS_STATE + f, 0, zones, f, k, j0, m)
+            loaded = True
+        mi = int(mf)
+        g, bulk, c = mats[mi, M_G], mats[mi, M_K], mats[mi, M_CP]
+        y0, hard = mats[mi, M_Y0], mats[mi, M_H]
+        plastic = _can_yield(y0)
+        if plastic:
+            nbad = _zone_rows_plastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa)
+        else:
+            nbad = _zone_rows_elastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa)
+        _store_zone_rows(buf, zones, k, j0, a, b, plastic, nbad > 0)
+        # the smallest stable step and its zone: the first smallest in (k, j) order
+        for t in range(a, b):
+            d = buf[ZS_DT * SLOT + t]
+            if d < dt_min:
+                dt_min = d
+                if err.shape[0] >= 5:
+                    err[3] = k
+                    err[4] = j0 + t
+        if nbad > 0 and err[0] == ERR_NONE:
+            for t in range(a, b):
+                code = buf[ZS_CODE * SLOT + t]
+                if code != 0.0:
+                    err[0] = int(abs(code))
+                    err[1] = k
+                    err[2] = j0 + t
+                    break
+        a = b
+    return dt_min
 
 
 @njit(cache=True, error_model="numpy")
@@ -498,62 +597,17 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
     (or non-finite) is left as it was and does not count in the step.
     """
     nzl, ny = zones.shape[1], zones.shape[2]
-    dt_min = np.inf
     buf = np.empty(ZONE_SLOTS * SLOT)
+    any_plastic = False                   # eps_p is read only if some material can yield
+    for mi in range(mats.shape[0]):
+        any_plastic = any_plastic or _can_yield(mats[mi, M_Y0])
+    n_chunks = (ny + CHUNK - 1) // CHUNK  # chunks of (nearly) equal size
+    dt_min = np.inf
     for k in range(nzl):
-        for j0 in range(0, ny, CHUNK):
-            m = min(CHUNK, ny - j0)
-            loaded = False
-            a = 0
-            while a < m:
-                mf = zones[Z_MAT, k, j0 + a]
-                if mf < 0.0:                  # no zone here
-                    a += 1
-                    continue
-                b = a + 1
-                while b < m and zones[Z_MAT, k, j0 + b] == mf:
-                    b += 1
-                if not loaded:
-                    for f in range(4):        # dx, dy, vx, vy of node rows j0 .. j0+m
-                        _load(buf, ZN_LDX + f, 0, nodes, N_DX + f, k, j0, m + 1)
-                        _load(buf, ZN_RDX + f, 0, nodes, N_DX + f, k + 1, j0, m + 1)
-                    for e in range(ZONE_IN.shape[0]):
-                        f = ZONE_IN[e]
-                        _load(buf, ZS_STATE + f, 0, zones, f, k, j0, m)
-                    loaded = True
-                mi = int(mf)
-                y0 = mats[mi, M_Y0]
-                # a zone can yield only below an infinite yield stress (seq > inf is false
-                # for every seq, NaN included): the radial return is skipped exactly
-                plastic = not (y0 == np.inf)
-                g = mats[mi, M_G]
-                bulk = mats[mi, M_K]
-                c = mats[mi, M_CP]
-                hard = mats[mi, M_H]
-                if plastic:
-                    nbad = _zone_rows_plastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl,
-                                              kappa)
-                else:
-                    nbad = _zone_rows_elastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl,
-                                              kappa)
-                _store_zone_rows(buf, zones, k, j0, a, b, plastic, nbad > 0)
-                # smallest stable step, first zone of the smallest in (k, j) order
-                for t in range(a, b):
-                    d = buf[ZS_DT * SLOT + t]
-                    if d < dt_min:
-                        dt_min = d
-                        if err.shape[0] >= 5:
-                            err[3] = k
-                            err[4] = j0 + t
-                if nbad > 0 and err[0] == ERR_NONE:
-                    for t in range(a, b):
-                        code = buf[ZS_CODE * SLOT + t]
-                        if code != 0.0:
-                            err[0] = int(abs(code))
-                            err[1] = k
-                            err[2] = j0 + t
-                            break
-                a = b
+        for c in range(n_chunks):
+            j0 = c * ny // n_chunks
+            dt_min = _zone_chunk(nodes, zones, mats, h, dt, cq, cl, kappa, err, buf, k, j0,
+                                 (c + 1) * ny // n_chunks - j0, any_plastic, dt_min)
     return dt_min
 
 
