@@ -55,6 +55,21 @@ def _unpack_halo(buf, ptab, off, items, nodes):
                 k += 1
 
 
+def _fill_strip(part, old_part, in_l, keep, in_r):
+    """Owned columns of a part's new (freshly allocated) arrays after a hand-over: the
+    columns received from the left neighbour, the columns kept from the old arrays (slice
+    ``keep`` of their local columns), the columns received from the right; each is copied
+    once, straight into place. in_l, in_r: (nodes, zones) column blocks."""
+    a = in_l[0].shape[1]
+    b = a + (keep.stop - keep.start)
+    n = part.n_owned
+    for new, old, left, right in ((part.nodes, old_part.nodes, in_l[0], in_r[0]),
+                                  (part.zones, old_part.zones, in_l[1], in_r[1])):
+        new[:, 1:1 + a] = left
+        new[:, 1 + a:1 + b] = old[:, keep]
+        new[:, 1 + b:1 + n] = right
+
+
 class GridSolver:
     """All grid parts of a job, as held by one rank.
 
@@ -308,15 +323,12 @@ class GridSolver:
                           ((me + 1) % world.size, base + 1, in_r[1])]
             world.exchange(sends, recvs)
             self.columns_moved += n_left + n_right
-            keep = slice(1 + n_left, n + 1 - n_right)
-            received.append((np.concatenate([in_l[0], part.nodes[:, keep], in_r[0]], axis=1),
-                             np.concatenate([in_l[1], part.zones[:, keep], in_r[1]], axis=1)))
+            # the new strip: columns from the left, the kept ones, columns from the right
+            received.append((in_l, slice(1 + n_left, n + 1 - n_right), in_r))
             d.set_ranges(p, new_ranges)
         self._allocate()
-        for part, (nodes, zones) in zip(self.parts, received):
-            n = part.n_owned
-            part.nodes[:, 1:n + 1] = nodes
-            part.zones[:, 1:n + 1] = zones
+        for part, old_part, pieces in zip(self.parts, old.parts, received):
+            _fill_strip(part, old_part, *pieces)
         # node masses travel with their columns (they include coupled-automata mass), so
         # they are not recomputed here: only the boundary tables and the exchange plans
         self.bc = boundary_tables(self.parts, self.boundaries, self.bounds, self.histories)
