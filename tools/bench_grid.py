@@ -17,8 +17,10 @@ both alike; the ratio this/baseline is the median of the per-repeat ratios.
 
 Reported per case: median rate per core over the repeats and the spread (min-max), the
 parallel efficiency (median rate per core relative to 1 rank of the same tree, measured in
-the same invocation), the columns handed over and the time spent in hand-overs, and the
-load average (1 min) before and after the case. On a shared 2-core machine the timings are
+the same invocation), the median rate per CPU-second of the busiest rank (CPU time instead
+of wall time: less sensitive to other jobs taking the cores, not to their sharing of the
+caches), the columns handed over and the time spent in hand-overs, and the load average
+(1 min) before and after the case. On a shared 2-core machine the timings are
 noisy, and 2 ranks on 2 cores compete with whatever else runs: compare ratios from one run,
 and read them with the load average.
 """
@@ -32,7 +34,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchlib import run_case  # noqa: E402
+from benchlib import run_case  # noqa: E402  (runs a case under mpiexec)
 
 JOB = """
 [time]
@@ -61,7 +63,8 @@ hourglass = 0.05
 def worker(zones, steps, repeat, tree):
     """One case on this rank: time ``repeat`` batches of ``steps`` steps (JSON on rank 0)."""
     sys.path.insert(0, tree)
-    from benchlib import time_steps
+    import time
+
     from hpc_mca.config import parse_job
     from hpc_mca.engine.simulation import Simulation
     from hpc_mca.grid import layout as L
@@ -76,20 +79,32 @@ def worker(zones, steps, repeat, tree):
         cols = part.start + np.arange(part.n_owned)
         part.nodes[L.N_VX, own, :] = 1e-2 * np.sin(2 * np.pi * cols / n)[:, None]
     sim.grid.exchange_halos()
-    times = time_steps(sim, world, steps, repeat)
+    sim.energy_interval = 10 ** 9       # diagnostics off: time the step itself
+    sim.advance()                       # warm-up: compile / load the numba cache
+    times, cpu = [], []
+    for _ in range(repeat):
+        world.barrier()
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            sim.advance()
+        c1 = time.process_time()
+        world.barrier()
+        times.append(time.perf_counter() - t0)
+        cpu.append(float(world.min_array([-(c1 - c0)])[0]) * -1.0)   # the busiest rank
     grid = sim.grid
     moved = int(world.sum_array([grid.columns_moved])[0])
     hand_s = float(world.sum_array([grid.handover_seconds])[0])
     import hpc_mca
     if world.rank == 0:
         print(json.dumps({"zones": n * n, "steps": steps, "ranks": world.size,
-                          "times": times, "columns_moved": moved, "handover_s": hand_s,
+                          "times": times, "cpu_times": cpu, "columns_moved": moved,
+                          "handover_s": hand_s,
                           "package": os.path.dirname(hpc_mca.__file__)}))
 
 
 def run_repeats(zones, ranks, repeat, steps, trees):
     """Per tree: the rates per core of ``repeat`` one-batch runs, interleaved over trees."""
-    out = {t: {"rates": [], "moved": 0, "handover_s": 0.0} for t in trees}
+    out = {t: {"rates": [], "cpu_rates": [], "moved": 0, "handover_s": 0.0} for t in trees}
     for _ in range(repeat):
         for tree in trees:
             r = run_case(__file__, zones, ranks, 1, steps, ("--tree", tree))
@@ -98,6 +113,8 @@ def run_repeats(zones, ranks, repeat, steps, trees):
                                  f"not the package of {tree}")
             out[tree]["zones"] = r["zones"]
             out[tree]["rates"] += [r["zones"] * r["steps"] / t / ranks for t in r["times"]]
+            out[tree]["cpu_rates"] += [r["zones"] * r["steps"] / t / ranks
+                                       for t in r["cpu_times"]]
             out[tree]["moved"] += r["columns_moved"]
             out[tree]["handover_s"] += r["handover_s"]
     return out
@@ -133,7 +150,8 @@ def main():
         trees.append(base)
     label = {ROOT: "this", trees[-1]: "baseline"} if len(trees) > 1 else {ROOT: "this"}
     print(f"{'zones':>9} {'ranks':>5} {'tree':>8} {'zone-steps/s/core':>17} "
-          f"{'spread':>21} {'eff.':>5} {'moved':>5} {'handover_s':>10} {'load':>11}")
+          f"{'spread':>21} {'eff.':>5} {'per CPU-s':>9} {'moved':>5} {'handover_s':>10} "
+          f"{'load':>11}")
     record = []
     for zones in args.zones:
         steps = args.steps or max(5, int(2e7 / zones))
@@ -147,12 +165,14 @@ def main():
                 rates = np.array(r["rates"])
                 med = float(np.median(rates))
                 first.setdefault(tree, med)
+                cpu = float(np.median(r["cpu_rates"]))
                 print(f"{r['zones']:>9d} {ranks:>5d} {label[tree]:>8} {med:>17.3e} "
                       f"{rates.min():>10.3e}-{rates.max():.3e} {med / first[tree]:>5.0%} "
-                      f"{r['moved']:>5d} {r['handover_s']:>10.3f} "
+                      f"{cpu:>9.3e} {r['moved']:>5d} {r['handover_s']:>10.3f} "
                       f"{load0:>5.2f}-{load1:.2f}", flush=True)
                 record.append({"zones": r["zones"], "ranks": ranks, "tree": tree,
                                "steps": steps, "rates": r["rates"], "median": med,
+                               "cpu_rates": r["cpu_rates"], "cpu_median": cpu,
                                "efficiency": med / first[tree], "columns_moved": r["moved"],
                                "handover_s": r["handover_s"], "load": [load0, load1]})
             if len(trees) > 1:

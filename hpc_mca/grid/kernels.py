@@ -67,9 +67,11 @@ ZN_LDX, ZN_LDY, ZN_LVX, ZN_LVY, ZN_RDX, ZN_RDY, ZN_RVX, ZN_RVY = range(8)
 ZS_STATE = 8
 ZS_DT = ZS_STATE + Z_F0 + 8
 ZS_CODE = ZS_DT + 1
-ZS_HGC = ZS_CODE + 1          # scratch between the two compute loops: hourglass coefficient
-ZS_VRATE = ZS_HGC + 1         # ... and volumetric strain rate
-ZONE_SLOTS = ZS_VRATE + 1
+# scratch between the compute loops: hourglass coefficient, volumetric strain rate, areas
+# at t^{n+1} and t^{n+1/2}, velocity gradient
+ZS_HGC, ZS_VRATE, ZS_ANEW, ZS_AHALF, ZS_DUDX, ZS_DUDY, ZS_DVDX, ZS_DVDY = \
+    range(ZS_CODE + 1, ZS_CODE + 9)
+ZONE_SLOTS = ZS_DVDY + 1
 _LDX, _LDY, _LVX, _LVY = _at(ZN_LDX), _at(ZN_LDY), _at(ZN_LVX), _at(ZN_LVY)
 _RDX, _RDY, _RVX, _RVY = _at(ZN_RDX), _at(ZN_RDY), _at(ZN_RVX), _at(ZN_RVY)
 _SXX, _SYY, _SXY, _SZZ = (_at(ZS_STATE + f) for f in (Z_SXX, Z_SYY, Z_SXY, Z_SZZ))
@@ -77,6 +79,8 @@ _P, _Q, _AREA, _EPSP = (_at(ZS_STATE + f) for f in (Z_P, Z_Q, Z_AREA, Z_EPSP))
 _EINT, _ZMASS = _at(ZS_STATE + Z_EINT), _at(ZS_STATE + Z_MASS)
 _F1X, _F1Y, _F2X, _F2Y, _F3X, _F3Y, _F4X, _F4Y = (_at(ZS_STATE + Z_F0 + c) for c in range(8))
 _DT, _CODE, _HGC, _VRATE = _at(ZS_DT), _at(ZS_CODE), _at(ZS_HGC), _at(ZS_VRATE)
+_ANEW, _AHALF = _at(ZS_ANEW), _at(ZS_AHALF)
+_DUDX, _DUDY, _DVDX, _DVDY = _at(ZS_DUDX), _at(ZS_DUDY), _at(ZS_DVDX), _at(ZS_DVDY)
 # zone fields read into the buffer, and written back (eps_p only where plasticity can act)
 ZONE_IN = np.array([Z_SXX, Z_SYY, Z_SXY, Z_SZZ, Z_P, Z_Q, Z_AREA, Z_EPSP, Z_EINT, Z_MASS])
 ZONE_OUT = np.array([Z_SXX, Z_SYY, Z_SXY, Z_SZZ, Z_P, Z_Q, Z_AREA, Z_EINT]
@@ -264,16 +268,68 @@ def _corner_forces(zones, k, j, x2, y2, x3, y3, x4, y4, sxx, syy, sxy, area,
     return dissip
 
 
+# The per-zone arithmetic runs in four loops over the rows of a run. Each loop body is short
+# enough for the core to overlap several iterations (one long body with divides and square
+# roots on its critical path left the core waiting on their latency); what a later loop needs
+# is either kept in a scratch slot or recomputed from the same operands by the same
+# operations (the geometry from the node slots), which gives the same bits.
 @njit(inline="always", error_model="numpy")
-def _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
-    """First compute loop of the zone update, rows a <= t < b of a chunk of one material
-    (shear modulus g, bulk modulus, P-wave speed c, yield stress y0, hardening modulus
-    hard; Pa, m/s): strain rates, area, stress, pressure, viscosity, internal energy (before
-    the hourglass dissipation) into the state slots; the hourglass coefficient, the
-    volumetric rate and the area test into scratch slots. ``plastic`` (whether the yield
-    stress is finite) is a constant in the compiled forms below: the elastic one has no
-    radial return."""
+def _geometry(buf, t, h):
+    """Positions at t^{n+1} of corners 2..4 relative to corner 1 (reference offsets plus
+    displacement differences, so the result does not depend on the periodic image)."""
+    t1 = t + _U1
+    dx1 = buf[_LDX + t]
+    dy1 = buf[_LDY + t]
+    x2 = h + (buf[_RDX + t] - dx1)
+    y2 = buf[_RDY + t] - dy1
+    x3 = h + (buf[_RDX + t1] - dx1)
+    y3 = h + (buf[_RDY + t1] - dy1)
+    x4 = buf[_LDX + t1] - dx1
+    y4 = h + (buf[_LDY + t1] - dy1)
+    return x2, y2, x3, y3, x4, y4
+
+
+@njit(inline="always", error_model="numpy")
+def _strain_rate_rows(buf, a, b, h, dt):
+    """Loop 1: areas at t^{n+1} and t^{n+1/2} and the velocity gradient on the mid-step
+    geometry (Wilkins' contour integral), into scratch slots."""
     half_dt = 0.5 * dt
+    for t in range(np.uint64(a), np.uint64(b)):
+        t1 = t + _U1
+        # velocities of corners 1..4 (counter-clockwise): node rows j and j + 1 of the left
+        # (corners 1, 4) and the right (2, 3) node column
+        vx1 = buf[_LVX + t]
+        vy1 = buf[_LVY + t]
+        vx2 = buf[_RVX + t]
+        vy2 = buf[_RVY + t]
+        vx3 = buf[_RVX + t1]
+        vy3 = buf[_RVY + t1]
+        vx4 = buf[_LVX + t1]
+        vy4 = buf[_LVY + t1]
+        x2, y2, x3, y3, x4, y4 = _geometry(buf, t, h)
+        # mid-step positions x^{n+1/2} = x^{n+1} - dt/2 v^{n+1/2} (relative to node 1)
+        hx2 = x2 - half_dt * (vx2 - vx1)
+        hy2 = y2 - half_dt * (vy2 - vy1)
+        hx3 = x3 - half_dt * (vx3 - vx1)
+        hy3 = y3 - half_dt * (vy3 - vy1)
+        hx4 = x4 - half_dt * (vx4 - vx1)
+        hy4 = y4 - half_dt * (vy4 - vy1)
+        a_half = 0.5 * (hx3 * (hy4 - hy2) - (hx4 - hx2) * hy3)
+        inv2a = 0.5 / a_half
+        buf[_ANEW + t] = 0.5 * (x3 * (y4 - y2) - (x4 - x2) * y3)
+        buf[_AHALF + t] = a_half
+        buf[_DUDX + t] = ((vx2 - vx4) * hy3 - (vx3 - vx1) * (hy2 - hy4)) * inv2a
+        buf[_DUDY + t] = -((vx2 - vx4) * hx3 - (vx3 - vx1) * (hx2 - hx4)) * inv2a
+        buf[_DVDX + t] = ((vy2 - vy4) * hy3 - (vy3 - vy1) * (hy2 - hy4)) * inv2a
+        buf[_DVDY + t] = -((vy2 - vy4) * hx3 - (vy3 - vy1) * (hx2 - hx4)) * inv2a
+
+
+@njit(inline="always", error_model="numpy")
+def _stress_rows(buf, a, b, dt, g, bulk, c, y0, hard, cq, cl, kappa, plastic):
+    """Loop 2: stress deviator (hypoelastic, Jaumann rotation), pressure, radial return
+    (only where ``plastic``, a constant of the compiled form), artificial viscosity and
+    internal energy (before the hourglass dissipation) into the state slots; the hourglass
+    coefficient, the volumetric rate and the area test into scratch slots."""
     # products of run constants, formed as the per-zone formulas form them first
     two_g = 2.0 * g
     g3h = 3.0 * g + hard
@@ -283,43 +339,13 @@ def _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, pla
     visc = cq > 0.0 or cl > 0.0
     hg = kappa > 0.0
     for t in range(np.uint64(a), np.uint64(b)):
-        t1 = t + _U1
-        # node displacements and velocities, corners 1..4 counter-clockwise: node rows j and
-        # j + 1 of the left (corners 1, 4) and right (2, 3) node columns
-        dx1 = buf[_LDX + t]
-        dy1 = buf[_LDY + t]
-        vx1 = buf[_LVX + t]
-        vy1 = buf[_LVY + t]
-        vx2 = buf[_RVX + t]
-        vy2 = buf[_RVY + t]
-        vx3 = buf[_RVX + t1]
-        vy3 = buf[_RVY + t1]
-        vx4 = buf[_LVX + t1]
-        vy4 = buf[_LVY + t1]
-        # positions at t^{n+1} relative to node 1 (reference offsets + displacement
-        # differences), so the result is independent of the periodic image
-        x2 = h + (buf[_RDX + t] - dx1)
-        y2 = buf[_RDY + t] - dy1
-        x3 = h + (buf[_RDX + t1] - dx1)
-        y3 = h + (buf[_RDY + t1] - dy1)
-        x4 = buf[_LDX + t1] - dx1
-        y4 = h + (buf[_LDY + t1] - dy1)
-        # mid-step positions x^{n+1/2} = x^{n+1} - dt/2 v^{n+1/2} (relative to node 1)
-        hx2 = x2 - half_dt * (vx2 - vx1)
-        hy2 = y2 - half_dt * (vy2 - vy1)
-        hx3 = x3 - half_dt * (vx3 - vx1)
-        hy3 = y3 - half_dt * (vy3 - vy1)
-        hx4 = x4 - half_dt * (vx4 - vx1)
-        hy4 = y4 - half_dt * (vy4 - vy1)
-        a_new = 0.5 * (x3 * (y4 - y2) - (x4 - x2) * y3)
-        a_half = 0.5 * (hx3 * (hy4 - hy2) - (hx4 - hx2) * hy3)
+        a_new = buf[_ANEW + t]
+        a_half = buf[_AHALF + t]
+        dudx = buf[_DUDX + t]
+        dudy = buf[_DUDY + t]
+        dvdx = buf[_DVDX + t]
+        dvdy = buf[_DVDY + t]
         a_old = buf[_AREA + t]
-        inv2a = 0.5 / a_half
-        # Wilkins' contour-integral strain rates on the mid-step geometry
-        dudx = ((vx2 - vx4) * hy3 - (vx3 - vx1) * (hy2 - hy4)) * inv2a
-        dudy = -((vx2 - vx4) * hx3 - (vx3 - vx1) * (hx2 - hx4)) * inv2a
-        dvdx = ((vy2 - vy4) * hy3 - (vy3 - vy1) * (hy2 - hy4)) * inv2a
-        dvdy = -((vy2 - vy4) * hx3 - (vy3 - vy1) * (hx2 - hx4)) * inv2a
         vrate = (a_new - a_old) / (dt * a_half)          # (dV/dt)/V
         exy = 0.5 * (dudy + dvdx)
         w = 0.5 * (dvdx - dudy)
@@ -334,7 +360,6 @@ def _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, pla
         oxx = sxx - (p + q)
         oyy = syy - (p + q)
         oxy = sxy
-        # hypoelastic deviator with the Jaumann rotation correction
         nxx = sxx + two_g * (dudx - third) * dt - 2.0 * w * sxy * dt
         nyy = syy + two_g * (dvdy - third) * dt + 2.0 * w * sxy * dt
         nxy = sxy + two_g * exy * dt + w * (sxx - syy) * dt
@@ -374,40 +399,26 @@ def _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, pla
         buf[_EINT + t] = buf[_EINT + t] + power * a_half * dt
         buf[_HGC + t] = k4 * rho * c * sqa if hg else 0.0
         buf[_VRATE + t] = vrate
-        # the area test: a failed zone is left as it was (no state stored, no step)
+        # the area test: a zone that fails it is left as it was (no state stored, no step)
         ok = (a_new > 0.0) & (a_half > 0.0)
         buf[_CODE + t] = 0.0 if ok else (-float(ERR_INVERTED) if a_new == a_new
                                          else -float(ERR_NONFINITE))
 
 
 @njit(inline="always", error_model="numpy")
-def _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa):
-    """Second compute loop of the zone update (rows a <= t < b, P-wave speed c): corner
-    forces (stress + hourglass viscosity), the hourglass dissipation added to the internal
-    energy, the stable step (+inf for a zone that failed the area test) and the error code.
-    Returns the number of zones with a non-zero error code."""
-    cc = c * c
-    clc = cl * c
-    cq2x = 2.0 * cq * cq
+def _force_rows(buf, a, b, h, dt, kappa):
+    """Loop 3: corner forces (stress and Flanagan-Belytschko hourglass viscosity), the
+    hourglass dissipation added to the internal energy, and the non-finite test."""
     hg = kappa > 0.0
-    nbad = 0
     for t in range(np.uint64(a), np.uint64(b)):
         t1 = t + _U1
-        dx1 = buf[_LDX + t]
-        dy1 = buf[_LDY + t]
-        x2 = h + (buf[_RDX + t] - dx1)
-        y2 = buf[_RDY + t] - dy1
-        x3 = h + (buf[_RDX + t1] - dx1)
-        y3 = h + (buf[_RDY + t1] - dy1)
-        x4 = buf[_LDX + t1] - dx1
-        y4 = h + (buf[_LDY + t1] - dy1)
+        x2, y2, x3, y3, x4, y4 = _geometry(buf, t, h)
         nxy = buf[_SXY + t]
         pq = buf[_P + t] + buf[_Q + t]
         txx = buf[_SXX + t] - pq
         tyy = buf[_SYY + t] - pq
-        a_new = buf[_AREA + t]
         e_int = buf[_EINT + t]
-        # corner forces: B_a = dA/dx_a = 1/2 (y_{a+1} - y_{a-1}, x_{a-1} - x_{a+1})
+        # B_a = dA/dx_a = 1/2 (y_{a+1} - y_{a-1}, x_{a-1} - x_{a+1})
         b1x = 0.5 * (y2 - y4)
         b1y = 0.5 * (x4 - x2)
         b2x = 0.5 * (y3 - 0.0)
@@ -426,12 +437,11 @@ def _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa):
         f4y = -(nxy * b4x + tyy * b4y)
         dissip = 0.0
         if hg:
-            # Flanagan-Belytschko hourglass viscosity, where hg_coef > 0:
-            # gamma_a = Gamma_a - (1/A)[(sum Gamma_b x_b) B_ax + (..y..) B_ay]
+            # where hg_coef > 0: gamma_a = Gamma_a - (1/A)[(sum Gamma_b x_b) B_ax + (..y..) B_ay]
             hg_coef = buf[_HGC + t]
             hx = 0.0 - x2 + x3 - x4
             hy = 0.0 - y2 + y3 - y4
-            inv_a = 1.0 / a_new
+            inv_a = 1.0 / buf[_AREA + t]
             g1 = 1.0 - (hx * b1x + hy * b1y) * inv_a
             g2 = -1.0 - (hx * b2x + hy * b2y) * inv_a
             g3 = 1.0 - (hx * b3x + hy * b3y) * inv_a
@@ -459,38 +469,53 @@ def _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa):
         buf[_F4X + t] = f4x
         buf[_F4Y + t] = f4y
         buf[_EINT + t] = e_int + dissip * dt
-        # Courant-limited step: L = A / longest side
+        nonfinite = (e_int != e_int) | (txx != txx) | (tyy != tyy) | (nxy != nxy)
+        code = buf[_CODE + t]
+        buf[_CODE + t] = float(ERR_NONFINITE) if (code == 0.0) & nonfinite else code
+
+
+@njit(inline="always", error_model="numpy")
+def _step_rows(buf, a, b, h, c, cq, cl):
+    """Loop 4: the Courant-limited step L/(sqrt(c^2+b^2)+b), L = A / longest side (+inf for
+    a zone that failed the area test). Returns the number of zones with an error code."""
+    cc = c * c
+    clc = cl * c
+    cq2x = 2.0 * cq * cq
+    nbad = 0
+    for t in range(np.uint64(a), np.uint64(b)):
+        x2, y2, x3, y3, x4, y4 = _geometry(buf, t, h)
         s1 = x2 * x2 + y2 * y2
         s2 = (x3 - x2) * (x3 - x2) + (y3 - y2) * (y3 - y2)
         s3 = (x4 - x3) * (x4 - x3) + (y4 - y3) * (y4 - y3)
         s4 = x4 * x4 + y4 * y4
         smax = max(max(s1, s2), max(s3, s4))
-        lz = a_new / math.sqrt(smax)
+        lz = buf[_AREA + t] / math.sqrt(smax)
         vrate = buf[_VRATE + t]
         bq = clc + cq2x * lz * (-vrate) if vrate < 0.0 else 0.0
         dtz = lz / (math.sqrt(cc + bq * bq) + bq)
         code = buf[_CODE + t]
-        ok = code == 0.0
-        buf[_DT + t] = dtz if ok else np.inf
-        nonfinite = (e_int != e_int) | (txx != txx) | (tyy != tyy) | (nxy != nxy)
-        code = (float(ERR_NONFINITE) if nonfinite else 0.0) if ok else code
-        buf[_CODE + t] = code
+        buf[_DT + t] = dtz if code >= 0.0 else np.inf
         nbad += 0 if code == 0.0 else 1
     return nbad
 
 
 @njit(cache=True, error_model="numpy")
 def _zone_rows_elastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa):
-    """The two compute loops of the zone update for a material without yield."""
-    _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, False)
-    return _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa)
+    """The compute loops of the zone update for a material without yield (rows a..b-1);
+    returns the number of zones with an error code."""
+    _strain_rate_rows(buf, a, b, h, dt)
+    _stress_rows(buf, a, b, dt, g, bulk, c, y0, hard, cq, cl, kappa, False)
+    _force_rows(buf, a, b, h, dt, kappa)
+    return _step_rows(buf, a, b, h, c, cq, cl)
 
 
 @njit(cache=True, error_model="numpy")
 def _zone_rows_plastic(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa):
-    """The two compute loops of the zone update for a material with a finite yield stress."""
-    _zone_stress_rows(buf, a, b, h, dt, g, bulk, c, y0, hard, cq, cl, kappa, True)
-    return _zone_force_rows(buf, a, b, h, dt, c, cq, cl, kappa)
+    """As _zone_rows_elastic, for a material with a finite yield stress."""
+    _strain_rate_rows(buf, a, b, h, dt)
+    _stress_rows(buf, a, b, dt, g, bulk, c, y0, hard, cq, cl, kappa, True)
+    _force_rows(buf, a, b, h, dt, kappa)
+    return _step_rows(buf, a, b, h, c, cq, cl)
 
 
 @njit(cache=True, error_model="numpy")
