@@ -111,14 +111,32 @@ class _FlopCounter(ast.NodeVisitor):
         f = node.func
         if isinstance(f, ast.Attribute) and f.attr == "sqrt":
             self.n["sqrt"] += 1
+        elif isinstance(f, ast.Name) and hasattr(getattr(K, f.id, None), "py_func"):
+            # a helper kernel inlined into the loop (e.g. the corner geometry): its flops
+            for k, v in body_flops(getattr(K, f.id)).items():
+                if k != "total":
+                    self.n[k] += v
         for a in node.args:
             self.visit(a)
 
 
+def _tree(fn):
+    return ast.parse(textwrap.dedent(inspect.getsource(getattr(fn, "py_func", fn))))
+
+
+def body_flops(fn):
+    """Flops of a whole (helper) function body."""
+    c = _FlopCounter((), ("t1",))
+    for stmt in _tree(fn).body[0].body:
+        c.visit(stmt)
+    out = dict(c.n)
+    out["total"] = sum(out.values())
+    return out
+
+
 def loop_flops(fn, loop_var, skip_if=(), int_names=()):
     """Flops of one iteration of the innermost loop over ``loop_var`` in ``fn``'s source."""
-    src = textwrap.dedent(inspect.getsource(getattr(fn, "py_func", fn)))
-    tree = ast.parse(src)
+    tree = _tree(fn)
     loops = [n for n in ast.walk(tree) if isinstance(n, ast.For)
              and isinstance(n.target, ast.Name) and n.target.id == loop_var]
     body = loops[-1].body
@@ -131,11 +149,13 @@ def loop_flops(fn, loop_var, skip_if=(), int_names=()):
 
 
 def flops_per_zone_step(plastic=False):
-    """{kernel: counts} of the zone update (two compute loops) and the node update."""
+    """{kernel: counts} of the zone update (its four compute loops) and the node update."""
     skip = () if plastic else ("plastic",)
-    a = loop_flops(K._zone_stress_rows, "t", skip, ("t1",))
-    b = loop_flops(K._zone_force_rows, "t", (), ("t1", "nbad", "code"))
-    zone = {k: a[k] + b[k] for k in a}
+    loops = [loop_flops(K._strain_rate_rows, "t", (), ("t1",)),
+             loop_flops(K._stress_rows, "t", skip, ("t1",)),
+             loop_flops(K._force_rows, "t", (), ("t1", "code")),
+             loop_flops(K._step_rows, "t", (), ("nbad", "code"))]
+    zone = {k: sum(c[k] for c in loops) for k in loops[0]}
     node = loop_flops(K.node_update_kernel, "j", ("bc_flag",))
     return {"zone_update": zone, "node_update": node}
 

@@ -16,27 +16,36 @@ One time step is two kernels:
 Gathering (not scattering) the force of each node makes its sum order independent of the
 decomposition, so a run is bitwise identical on any number of ranks.
 
-How the two step kernels are written for the compiler. Their results are bitwise those of
-the plain per-zone loops (the same floating-point operations on the same operands in the
-same order; no ``fastmath``, so no reassociation and no FMA contraction; sums accumulated in
-the same order):
+How the zone update is written for the compiler. Its results are bitwise those of the plain
+per-zone loop it replaced (the same floating-point operations on the same operands in the
+same order; no ``fastmath``, so no reassociation and no FMA contraction; the smallest step
+and the first failing zone found in the same (k, j) order):
 
-* A column is processed in chunks of up to ``CHUNK`` rows through one scratch buffer
+* A zone column is processed in chunks of up to ``CHUNK`` rows through one scratch buffer
   (float64; slot ``s`` of row ``t`` of the chunk is ``buf[s * SLOT + t]``). The slots lie at
   constant distances in one allocation, so LLVM proves that a loop over the rows carries no
   dependence and vectorises it (4 rows per AVX2 instruction) with no run-time alias check;
-  loops over the field arrays themselves would need more run-time checks than LLVM makes.
-* A chunk is three kinds of loops: copies of field rows into slots (unit stride), one
-  compute loop over the rows (slots in, slots out; each branch of the per-zone code is a
-  select between values both sides compute, exact per lane), and copies of the results back.
-  A chunk is cut into runs of zones of one material, whose constants (and the products of
-  them that the formulas form first, such as ``2 G``) are loop invariants.
+  a loop over the many field rows of the arrays themselves would need more run-time checks
+  than LLVM makes, and would stay scalar.
+* A chunk is three kinds of loops: copies of field rows into slots (unit stride); four
+  compute loops over the rows (strain rates, stress, corner forces, stable step: slots in,
+  slots out, each branch of the per-zone code a select between values both sides compute,
+  which is exact per lane; four short loops rather than one long one, so that the core
+  overlaps iterations instead of waiting on the latency of the divides and square roots);
+  and copies of the results back. A chunk is cut into runs of zones of one material whose
+  constants (and the products of them that the formulas form first, such as ``2 G``) are
+  loop invariants, with a compiled form without the radial return for materials that
+  cannot yield.
 * What does not vectorise runs over the chunk's results afterwards: the smallest stable
-  step and its zone (strict ``<`` in row order), the in-order energy sums of the node
-  update, and, only when the compute loop counted a failing zone, the search for the first.
+  step and its zone (strict ``<`` in row order) and, only when the compute loops counted a
+  failing zone, the search for the first one.
 * Buffer indices are ``uint64`` (numba then emits no negative-index wraparound), and
   ``error_model="numpy"`` makes a float division one instruction (no zero test; every
   divisor is positive in a valid state, and an invalid state is flagged, not raised).
+
+The node update stays a scalar loop: it does about 35 flops per node against some 25 loads,
+and the vectorised forms tried (through the buffer, or reading the arrays in several short
+loops) moved more data than they saved and ran slower.
 """
 import math
 
@@ -49,8 +58,12 @@ from hpc_mca.grid.layout import (
     Z_SZZ,
 )
 
-CHUNK = 256                  # rows of a column per chunk
-SLOT = 264             # buffer elements per slot
+CHUNK = 256        # rows of a column per chunk (the chunks of a column are of equal size)
+# elements per buffer slot: at least CHUNK + 1 rows (node slots), and at least 256 apart:
+# LLVM limits the vector width to 2 when a store and a later load of the loop lie less than
+# 64 vectors apart at a distance that is not a multiple of the vector (store-to-load
+# forwarding), as slot s at row t and slot s' at row t + 1 always are
+SLOT = 264
 _U1 = np.uint64(1)
 
 
@@ -101,6 +114,61 @@ def _load(buf, slot, t0, src, f, k, lo, m):
 
 
 @njit(cache=True, error_model="numpy")
+def _load_nodes(buf, nodes, k, lo, m):
+    """The eight node slots: dx, dy, vx, vy of node rows lo .. lo+m-1 of node columns k and
+    k + 1 (one loop over eight rows of the array: within the eight run-time overlap checks
+    that LLVM makes, and eight streams in flight instead of one)."""
+    ulo = np.uint64(lo)
+    for t in range(np.uint64(m)):
+        j = ulo + t
+        buf[_LDX + t] = nodes[N_DX, k, j]
+        buf[_LDY + t] = nodes[N_DY, k, j]
+        buf[_LVX + t] = nodes[N_VX, k, j]
+        buf[_LVY + t] = nodes[N_VY, k, j]
+        buf[_RDX + t] = nodes[N_DX, k + 1, j]
+        buf[_RDY + t] = nodes[N_DY, k + 1, j]
+        buf[_RVX + t] = nodes[N_VX, k + 1, j]
+        buf[_RVY + t] = nodes[N_VY, k + 1, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _load_zone_state(buf, zones, k, lo, m, eps_p):
+    """The zone-state slots of zone rows lo .. lo+m-1 of column k (eps_p only if asked), in
+    two loops of at most five array rows."""
+    ulo = np.uint64(lo)
+    for t in range(np.uint64(m)):
+        j = ulo + t
+        buf[_SXX + t] = zones[Z_SXX, k, j]
+        buf[_SYY + t] = zones[Z_SYY, k, j]
+        buf[_SXY + t] = zones[Z_SXY, k, j]
+        buf[_SZZ + t] = zones[Z_SZZ, k, j]
+        buf[_P + t] = zones[Z_P, k, j]
+    for t in range(np.uint64(m)):
+        j = ulo + t
+        buf[_Q + t] = zones[Z_Q, k, j]
+        buf[_AREA + t] = zones[Z_AREA, k, j]
+        buf[_EINT + t] = zones[Z_EINT, k, j]
+        buf[_ZMASS + t] = zones[Z_MASS, k, j]
+    if eps_p:
+        _load(buf, ZS_STATE + Z_EPSP, 0, zones, Z_EPSP, k, lo, m)
+
+
+@njit(cache=True, error_model="numpy")
+def _store3(buf, zones, f0, f1, f2, k, lo, a, b):
+    """zones[f, k, lo + t] = slot ZS_STATE + f, a <= t < b, for three fields in one loop
+    (three written array rows need six run-time overlap checks; four would need ten)."""
+    o0 = np.uint64((ZS_STATE + f0) * SLOT)
+    o1 = np.uint64((ZS_STATE + f1) * SLOT)
+    o2 = np.uint64((ZS_STATE + f2) * SLOT)
+    ulo = np.uint64(lo)
+    for t in range(np.uint64(a), np.uint64(b)):
+        j = ulo + t
+        zones[f0, k, j] = buf[o0 + t]
+        zones[f1, k, j] = buf[o1 + t]
+        zones[f2, k, j] = buf[o2 + t]
+
+
+@njit(cache=True, error_model="numpy")
 def _store(buf, slot, dst, f, k, lo, a, b):
     """dst[f, k, lo + t] = buf[slot*SLOT + t], a <= t < b."""
     o = np.uint64(slot * SLOT)
@@ -137,7 +205,7 @@ def node_mass_kernel(nodes, zones):
 
 
 # --------------------------------------------------------------------------------------------
-# node update (a scalar loop: see node_update_kernel)
+# node update (a scalar loop: see the module docstring)
 @njit(cache=True)
 def node_update_kernel(nodes, zones, fext, bc_flag, bc_val, i_lo, i_hi, dt_v, dt_x):
     """Advance the owned nodes (local columns i_lo <= i < i_hi) by one leapfrog step.
@@ -523,9 +591,12 @@ def _store_zone_rows(buf, zones, k, j0, a, b, plastic, masked):
     """Zone fields of rows a <= t < b of the chunk back from the buffer; ``masked``: skip
     the zones whose area test failed (error code < 0), as the scalar update did."""
     if not masked:
-        for e in range(ZONE_OUT.shape[0]):
-            f = ZONE_OUT[e]
-            _store(buf, ZS_STATE + f, zones, f, k, j0, a, b)
+        _store3(buf, zones, Z_SXX, Z_SYY, Z_SXY, k, j0, a, b)
+        _store3(buf, zones, Z_SZZ, Z_P, Z_Q, k, j0, a, b)
+        _store3(buf, zones, Z_AREA, Z_EINT, Z_F0, k, j0, a, b)
+        _store3(buf, zones, Z_F0 + 1, Z_F0 + 2, Z_F0 + 3, k, j0, a, b)
+        _store3(buf, zones, Z_F0 + 4, Z_F0 + 5, Z_F0 + 6, k, j0, a, b)
+        _store(buf, ZS_STATE + Z_F0 + 7, zones, Z_F0 + 7, k, j0, a, b)
         if plastic:
             _store(buf, ZS_STATE + Z_EPSP, zones, Z_EPSP, k, j0, a, b)
         return
@@ -562,13 +633,8 @@ def _zone_chunk(nodes, zones, mats, h, dt, cq, cl, kappa, err, buf, k, j0, m, an
         while b < m and zones[Z_MAT, k, j0 + b] == mf:
             b += 1
         if not loaded:
-            for f in range(4):            # dx, dy, vx, vy of node rows j0 .. j0+m
-                _load(buf, ZN_LDX + f, 0, nodes, N_DX + f, k, j0, m + 1)
-                _load(buf, ZN_RDX + f, 0, nodes, N_DX + f, k + 1, j0, m + 1)
-            for e in range(ZONE_IN.shape[0]):
-                f = ZONE_IN[e]
-                if f != Z_EPSP or any_plastic:
-                    _load(buf, ZS_STATE + f, 0, zones, f, k, j0, m)
+            _load_nodes(buf, nodes, k, j0, m + 1)       # node rows j0 .. j0+m
+            _load_zone_state(buf, zones, k, j0, m, any_plastic)
             loaded = True
         mi = int(mf)
         g, bulk, c = mats[mi, M_G], mats[mi, M_K], mats[mi, M_CP]
