@@ -26,6 +26,8 @@ ENERGY_GROWTH_LIMIT = 0.1
 ENERGY_INTERVAL = 50            # steps between two energy checks
 FORMAT_VERSION = 1              # of the checkpoint's state (datasets and attributes)
 SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
+BALANCE_EVERY = 200             # steps between two load-balance measurements (P > 1)
+BALANCE_RECORDS = 400           # at most this many in summary.json (older ones thinned)
 
 
 class SimulationError(RuntimeError):
@@ -92,9 +94,12 @@ class Runner:
         c[S.C_DT_PREV] = -1.0
         c[S.C_END] = job.time.end if job.time.end is not None else math.inf
         n_steps = job.time.steps
+        self.max_steps = max_steps
         if max_steps is not None:
             n_steps = max_steps if n_steps is None else min(n_steps, max_steps)
         self.n_steps = n_steps
+        self.provenance = {}             # version, command, ranks, host, start (the CLI's)
+        self.log_write = None            # callable(text): the run log (the CLI's), or None
         c[S.C_NSTEPS] = n_steps if n_steps is not None else math.inf
         c[S.C_E_EVERY] = ENERGY_INTERVAL
         c[S.C_STOP_TIME] = math.inf
@@ -123,6 +128,9 @@ class Runner:
         self.wall_checkpoint_due = False  # set by the wall-clock cadence (rank 0)
         self._fault = _parse_fault(os.environ.get("HPC_MCA_FAULT", ""))
         self.stepper = Stepper(model)
+        self.balance = []               # (step, max/mean compute time over the ranks)
+        self._balance_last = 0.0
+        self._balance_step = 0
         self.samples = SampleBuffer(len(job.sensors))
         self.samples.runner = self
         self.recording = bool(job.sensors) or model.friction is not None
@@ -174,6 +182,32 @@ class Runner:
     def finished(self):
         return bool(S.finished(self.clk))
 
+    def job_finished(self):
+        """Whether the job itself is done (its end time or step count reached), as opposed
+        to a stop at ``--steps``."""
+        c = self.clk
+        if self.job.time.steps is not None and self.step >= self.job.time.steps:
+            return True
+        return self.job.time.end is not None and c[S.C_T] >= self.job.time.end * (1.0 - 1e-12)
+
+    def compile(self):
+        """Compile (or load from numba's cache) the kernels of this run now, so that the
+        progress rate and ETA start after it; returns the seconds it took (collective)."""
+        t0 = _time.perf_counter()
+        st = self.stepper
+        st.bind()
+        b = self.samples
+        S.run_block(0, self.clk.copy(), st.report.copy(), st.err, st.GRID, st.GNUM, st.GBC,
+                    st.H, st.CPL, st.ABS, self.m.mca is not None, st.MCA, st.MX, st.MBC,
+                    st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.fric)
+        if not st.fused:
+            from hpc_mca.mca.distributed import pack_fields, unpack_fields
+            f = (np.zeros(1), np.zeros(1))
+            pack_fields(f, np.zeros(0, np.int64), np.zeros((0, 2)))
+            unpack_fields(np.zeros((0, 2)), f, 0)
+        seconds = _time.perf_counter() - t0
+        return -float(self.world.min_array([-seconds])[0])
+
     def automaton_count(self):
         return self.m.mca.count() if self.m.mca is not None else 0
 
@@ -193,6 +227,7 @@ class Runner:
                 writer = SensorWriter.resume(path, job.sensors, job, n_records, extras)
             else:
                 writer = SensorWriter(path, job.sensors, job, extras)
+            self._writer = writer
         self.recorder = SensorRecorder(self.world, writer, len(job.sensors),
                                        n_extras=len(extras))
         self.recorder.extra_source = self.m.friction
@@ -231,7 +266,8 @@ class Runner:
         """
         total = self.estimated_steps()
         if progress is None:
-            progress = Progress(total, self.job.output.progress_interval, self.world.rank == 0)
+            progress = Progress(total, self.job.output.progress_interval, self.world.rank == 0,
+                                log=self.log_write)
         self.progress = progress
         t0 = _time.perf_counter()
         step0 = self.step
@@ -276,11 +312,15 @@ class Runner:
                 break
             if done == 0:
                 break
+            if self.world.size > 1 and self.step - self._balance_step >= BALANCE_EVERY:
+                self._measure_balance()
             if self.out_dir is not None and self.snapshots.due(self.step, self.t):
                 self.save_snapshot()
             if self.ckpt_dir is not None and self.ckpt.enabled and \
                     self.checkpoints.due(self.step, self.t, wall_ckpt):
                 self.save_checkpoint()
+        if stopped is None and self.max_steps is not None and not self.job_finished():
+            stopped = f"--steps {self.max_steps}"
         ie = S.grid_internal_energy(st.GRID)
         if self.m.mca is not None:
             ie += self.m.mca.elastic_energy()
@@ -300,6 +340,10 @@ class Runner:
         hand_s = float(self.world.min_array([-grid.handover_seconds])[0])
         links = self.m.mca.state_attrs() if self.m.mca is not None else \
             {"links_broken": 0, "links_welded": 0}
+        comm = self._traffic_summary(done)
+        comm["load_balance"] = {"every_steps": BALANCE_EVERY, "imbalance": self.balance,
+                                "compute_s_per_rank": self.world.allgather(
+                                    self.stepper.compute_s)}
         return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
                 "zones": zones, "automata": automata, "ranks": self.world.size,
                 "steps_per_s": done / wall if wall > 0 else float("nan"),
@@ -309,7 +353,38 @@ class Runner:
                 "zone_steps_per_s": zones * done / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
                 "external_work": self.energy[2], "stopped": stopped,
-                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None}
+                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None,
+                **comm}
+
+    def _measure_balance(self):
+        """Record the load imbalance since the last measurement: the largest rank's compute
+        time (step wall time outside communication) over the mean (collective)."""
+        mine = self.stepper.compute_s - self._balance_last
+        self._balance_last = self.stepper.compute_s
+        self._balance_step = self.step
+        times = self.world.allgather(mine)
+        mean = sum(times) / len(times)
+        if mean > 0:
+            self.balance.append((self.step, max(times) / mean))
+        if len(self.balance) > BALANCE_RECORDS:
+            self.balance = self.balance[::2]
+
+    def _traffic_summary(self, steps):
+        """Messages and bytes per step by kind (the busiest rank's, and the mean over ranks)
+        and the time in communication calls (collective)."""
+        counts = self.world.allgather(self.world.traffic.snapshot())
+        secs = self.world.allgather(self.world.traffic.seconds)
+        steps = max(steps, 1)
+        kinds = sorted({k for c in counts for k in c})
+        out = {}
+        for k in kinds:
+            msgs = [c.get(k, [0, 0])[0] / steps for c in counts]
+            nbytes = [c.get(k, [0, 0])[1] / steps for c in counts]
+            out[k] = {"messages_per_step_max": max(msgs),
+                      "messages_per_step_mean": sum(msgs) / len(msgs),
+                      "bytes_per_step_max": max(nbytes),
+                      "bytes_per_step_mean": sum(nbytes) / len(nbytes)}
+        return {"traffic": out, "comm_s_per_rank": secs}
 
     def advance(self):
         """One step (collective); for tests and tools that step by hand."""
@@ -443,7 +518,7 @@ class Runner:
         state = self.gather_state()
         if self.world.rank == 0:
             meta = {"time": self.t, "step": self.step, "job_name": self.job.name,
-                    "geoms": self.m.grid.geoms}
+                    "geoms": self.m.grid.geoms, "job": self.job}
             if self.m.friction is not None:
                 meta["contact_side"] = self.m.friction.side
                 meta["anchor"] = self.m.friction.anchor
@@ -516,16 +591,20 @@ class Runner:
         from hpc_mca.io.checkpoint import read_checkpoint
 
         comm = getattr(self.world, "comm", None)
-        attrs, _ = read_checkpoint(path, comm, select={}, verify=True)
+        attrs, _ = read_checkpoint(path, comm, select={}, verify=True, others=False)
         if int(attrs.get("state_format_version", -1)) != FORMAT_VERSION:
             raise RestartError(f"{path}: checkpoint format version "
                                f"{attrs.get('state_format_version')} is not {FORMAT_VERSION}")
-        changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change)
+        warnings = []
+        changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change,
+                                   warnings=warnings)
+        for w in warnings:
+            self.log(f"warning: {w}")
         if changed:
             self.log(f"restart: job keys changed since the checkpoint: {', '.join(changed)}")
 
         def read(select):
-            return read_checkpoint(path, comm, select=select, verify=False)
+            return read_checkpoint(path, comm, select=select, verify=False, others=False)
 
         self.m.grid.restore(read)
         if self.m.mca is not None:
@@ -550,8 +629,13 @@ class Runner:
         return int(attrs["sensor_records"])
 
     def close(self):
+        self.m.release()
         if self.recorder is not None and self.recorder.writer is not None:
-            self.recorder.writer.close()
+            w = self.recorder.writer
+            if self.provenance and getattr(w, "ds", None) is not None and w.ds.isopen():
+                for k, v in self.provenance.items():
+                    w.ds.setncattr(f"run_{k}", str(v))
+            w.close()
 
     # -- state in global index order ----------------------------------------------------------------
     def gather_state(self):
