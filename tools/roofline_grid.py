@@ -24,7 +24,9 @@ What it reports, and how each number is obtained:
 * **measured rates** of the two kernels on the benchmark's state (tools/bench_grid.py's
   block, 1e5 and 1e6 zones, one thread, best of ``--repeat`` by thread CPU time), next to
   the scalar kernels they replaced (tests/grid_reference_kernels.py), interleaved; and, with
-  ``--bench``, the full step's median rate from a bench_grid.py JSON file.
+  ``--bench``, the full step's median rate from a bench_grid.py JSON file: the rate per
+  CPU-second of the busiest rank (charted; on a shared machine the wall-clock rate mostly
+  measures the other jobs) and the wall-clock rate next to it.
 * **ceilings**: the memory bandwidth (the write-allocate triad of tools/stream_triad.py's
   JSON, ``--ceilings``), its clock and float64 peaks without FMA (scalar and AVX2), and the
   divide/square-root unit, measured here: packed ``vdivpd``/``vsqrtpd`` throughput in
@@ -294,7 +296,11 @@ def roofline(ceilings, bench, sizes, repeat):
             if r["ranks"] == 1:
                 key = "this" if os.path.realpath(r["tree"]) == os.path.realpath(ROOT) \
                     else "baseline"
-                res["step"].setdefault(str(r["zones"]), {})[key] = r["median"]
+                # the rate per CPU-second of the busiest rank: on a shared machine the
+                # wall-clock rate mostly measures the other jobs (both are printed)
+                res["step"].setdefault(str(r["zones"]), {})[key] = r["cpu_median"]
+                res.setdefault("step_wall", {}).setdefault(str(r["zones"]), {})[key] = \
+                    r["median"]
     return res
 
 
@@ -326,8 +332,9 @@ def print_report(res):
                   f"{r['best'] * f / 1e9:>6.2f} {r['best'] * b / 1e9:>6.2f}")
     for n, s in res["step"].items():
         for key, rate in s.items():
-            print(f"{n:>8} {'step_' + key:>16} {rate:>10.3e} (bench_grid median, 1 rank): "
-                  f"{rate * res['step_flops'] / 1e9:.2f} GF/s, "
+            wall = res["step_wall"][n][key]
+            print(f"{n:>8} {'step_' + key:>16} {rate:>10.3e} (bench_grid median per CPU-s, "
+                  f"1 rank; wall {wall:.3e}): {rate * res['step_flops'] / 1e9:.2f} GF/s, "
                   f"{rate * res['step_bytes'] / 1e9:.2f} GB/s")
     print(f"load average {res['loadavg'][0]:.2f} (2 cores: > 1 means another job shared "
           f"the machine)")
@@ -342,7 +349,7 @@ def plot(res, path):
     fz, fn = res["flops"]["zone_update"]["total"], res["flops"]["node_update"]["total"]
     bz, bn = res["bytes"]["zone_update"], res["bytes"]["node_update"]
     ai = np.logspace(-2, 1.5, 200)
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, ax = plt.subplots(figsize=(10, 5))
     bw = c["bandwidth_Bs"]
     for peak, label, style in ((c["peak_simd_flops"], "AVX2 peak, no FMA", "-"),
                                (c["peak_scalar_flops"], "scalar peak, no FMA", "--")):
@@ -362,24 +369,25 @@ def plot(res, path):
             f, b = (fz, bz) if kern == "zone" else (fn, bn)
             ax.plot(f / b, r["best"] * f / 1e9, marks[which], color=colours[kern],
                     mfc=colours[kern] if big else "none",
-                    label=f"{kern} update, {'vectorised' if which == 'present' else 'scalar'}"
-                          f" kernel, {int(n):.0e} zones")
+                    label=f"{kern} update, "
+                          f"{'this tree' if which == 'present' else 'reference loop'}, "
+                          f"{int(n):.0e} zones")
     for n, s in res["step"].items():
         for key, rate in s.items():
             ax.plot(res["step_flops"] / res["step_bytes"], rate * res["step_flops"] / 1e9,
                     "^" if key == "this" else "v", color="tab:green",
                     mfc="tab:green" if int(n) >= 5e5 else "none",
-                    label=f"full step ({'this tree' if key == 'this' else 'base commit'}), "
-                          f"{int(n):.0e} zones")
+                    label=f"full step per CPU-s ({'this tree' if key == 'this' else 'baseline'}"
+                          f"), {int(n):.0e} zones")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("arithmetic intensity, flop per byte of memory traffic")
     ax.set_ylabel("float64 rate, GF/s (one core)")
     ax.set_title("Grid step kernels on one core (filled: 1e6 zones, open: 1e5)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
 
 
 def main(argv=None):
