@@ -301,6 +301,10 @@ def bench_esys(pk, kind, steps, repeat, disp_per_step, workdir, variant="bonds+f
 
 
 # ---------------------------------------------------------------------------------- bitwise
+# scratch fields that the kernels no longer write (a dump of an older version holds them)
+NOT_COMPARED = {"rcur": "scratch no longer written (stage (a) stores r^n in r_prev)"}
+
+
 def bitwise_scenes(M, steps=200):
     """States after ``steps`` steps of scenes with contacts, plasticity, fracture and bonding
     (run() and step(), permuted storage orders), as a dict of arrays."""
@@ -423,14 +427,19 @@ def main(argv=None):
             print(f"wrote {len(out)} arrays to {args.bitwise_dump}")
             return 0
         ref = np.load(args.bitwise_compare)
-        bad = [k for k in ref.files if k not in out or out[k].dtype != ref[k].dtype
-               or out[k].tobytes() != ref[k].tobytes()]
+        skip = [k for k in ref.files if k.rsplit("/", 1)[-1] in NOT_COMPARED]
+        bad = [k for k in ref.files if k not in skip and (
+            k not in out or out[k].dtype != ref[k].dtype
+            or out[k].tobytes() != ref[k].tobytes())]
         bad += [k for k in out if k not in ref.files]
+        if skip:
+            print(f"not compared ({len(skip)} arrays): " + "; ".join(
+                f"{f}: {why}" for f, why in NOT_COMPARED.items()))
         if bad:
             print(f"DIFFERENT: {len(bad)} of {len(ref.files)} arrays: {', '.join(bad[:20])}")
             return 1
-        print(f"BITWISE IDENTICAL: {len(ref.files)} arrays (every automaton and pair field, "
-              f"CSR, counters, energy traces)")
+        print(f"BITWISE IDENTICAL: {len(ref.files) - len(skip)} arrays (every automaton and "
+              f"pair field, CSR, counters, energy traces)")
         return 0
 
     unsupported = [r for r in args.ranks if r != 1]

@@ -260,25 +260,88 @@ def max_disp2_kernel(x, y, xb, yb):
 
 
 # --------------------------------------------------------------------------------------------
-# (a) pair kinematics
-@njit(cache=True)
-def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
-                           sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij,
-                           gam_ji, strength, x, y, vx, vy, omega, mat, mat_G, mat_overlap,
-                           box, px, py, dt,
-                           nx, ny, rcur, dh, dl, de0_ij, de0_ji):
-    """Stage (a). Reads positions R^n, velocities V^{n-1/2}, omega^{n-1/2} of both members.
+# chunked pair loops
+#
+# The pair stages run over chunks of CHUNK pairs in three kinds of loops, so that the
+# arithmetic runs in loops LLVM vectorises (4 pairs per AVX2 instruction) while the exact
+# operations of the scalar formulation are kept:
+#   1. a gather loop (scalar): the values reached through an index (automaton fields, material
+#      table) are copied into the chunk buffer ``buf`` (one float64 array, slot s of pair k at
+#      s * CHUNK + k; one allocation, so LLVM sees constant distances between the slots);
+#   2. compute loops over the chunk (vectorised): contiguous pair arrays and buffer slots in,
+#      buffer slots out; every branch of the scalar code is a select between the values both
+#      branches compute, which is the same arithmetic (IEEE operations are exact per lane);
+#   3. store loops (vectorised) and, only where a compute loop counted one, a scalar loop
+#      over the chunk for the rare events (contacts opening or closing, overlaps).
+# Each loop touches few arrays: LLVM gives up vectorising when too many runtime alias checks
+# would be needed. Indices are uint64 (numba then emits no negative-index wraparound, which
+# would also stop the vectoriser).
+CHUNK = 256
 
-    Writes n, r, dh = r^n - r^{n-1}, dl (1.3 kinematics, rotation included), the elastic
-    partition de0 (scheme E step 1); switches NEAR -> CONTACT on touch (h < 0; q set to q0 and
-    r_prev to q0_ij + q0_ji so the first increment is the overlap) and CONTACT -> NEAR on
-    separation (sigma = tau = 0). A new contact starts without history (accumulated pair
-    strains and work zeroed, strength 1), so nothing depends on when a NEAR candidate was
-    created by a neighbour rebuild. Returns the index of the overlapping pair with the smallest
-    (gid_i, gid_j), or -1.
-    """
-    npair = pi.shape[0]
-    bad = -1
+# stage (a) buffer slots: gathered ...
+_A_DX, _A_DY, _A_DVX, _A_DVY, _A_WI, _A_WJ, _A_GI, _A_GJ, _A_OV = 0, 1, 2, 3, 4, 5, 6, 7, 8
+# ... and computed
+_A_R, _A_EX, _A_EY, _A_H, _A_LIM, _A_K0, _A_K1, _A_DH, _A_DL, _A_E0, _A_E1 = (
+    9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19)
+_A_SLOTS = 20
+
+
+@njit(cache=True, error_model="numpy")
+def _store1(lo, m, buf, s0, out0):
+    """out0[lo + k] = slot s0 of pair k (k < m)."""
+    ulo = np.uint64(lo)
+    o0 = np.uint64(s0 * CHUNK)
+    for k in range(np.uint64(m)):
+        out0[ulo + k] = buf[o0 + k]
+
+
+@njit(cache=True, error_model="numpy")
+def _store2(lo, m, buf, s0, out0, s1, out1):
+    """out0[lo + k] = slot s0 of pair k, out1[lo + k] = slot s1 (k < m)."""
+    ulo = np.uint64(lo)
+    o0 = np.uint64(s0 * CHUNK)
+    o1 = np.uint64(s1 * CHUNK)
+    for k in range(np.uint64(m)):
+        out0[ulo + k] = buf[o0 + k]
+        out1[ulo + k] = buf[o1 + k]
+
+
+@njit(cache=True, error_model="numpy")
+def _kinematics_gather(lo, m, pi, pj, x, y, vx, vy, omega, mat, mat_G, mat_overlap, buf):
+    """Stage (a), gather: member differences, spins and material values of pairs lo..lo+m."""
+    ulo = np.uint64(lo)
+    one = mat_G.shape[0] == 1         # one material: no material lookups
+    g0 = mat_G[0]
+    ov0 = mat_overlap[0] + mat_overlap[0]
+    for k in range(np.uint64(m)):
+        p = ulo + k
+        i = np.uint64(pi[p])
+        j = np.uint64(pj[p])
+        buf[_A_DX * CHUNK + k] = x[j] - x[i]
+        buf[_A_DY * CHUNK + k] = y[j] - y[i]
+        buf[_A_DVX * CHUNK + k] = vx[j] - vx[i]
+        buf[_A_DVY * CHUNK + k] = vy[j] - vy[i]
+        buf[_A_WI * CHUNK + k] = omega[i]
+        buf[_A_WJ * CHUNK + k] = omega[j]
+        if one:
+            buf[_A_GI * CHUNK + k] = g0
+            buf[_A_GJ * CHUNK + k] = g0
+            buf[_A_OV * CHUNK + k] = ov0
+        else:
+            mi = np.uint64(mat[i])
+            mj = np.uint64(mat[j])
+            buf[_A_GI * CHUNK + k] = mat_G[mi]
+            buf[_A_GJ * CHUNK + k] = mat_G[mj]
+            buf[_A_OV * CHUNK + k] = mat_overlap[mi] + mat_overlap[mj]
+
+
+@njit(cache=True, error_model="numpy")
+def _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
+                        buf):
+    """Stage (a), vectorised: minimum image, r, n, h, the overlap limit, dh, dl, de0 of the
+    pairs lo..lo+m as if no contact opens or closes (dh, dl, de0 = 0 for pairs that carry
+    nothing). Returns how many pairs need the scalar event loop (overlap, NEAR -> CONTACT,
+    CONTACT -> NEAR)."""
     H0 = box[0]
     H1 = box[1]
     H2 = box[2]
@@ -291,100 +354,167 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     D1 = box[9]
     D2 = box[10]
     D3 = box[11]
-    per = px != 0 or py != 0
-    for p in range(npair):
-        i = np.uint64(pi[p])
-        j = np.uint64(pj[p])
-        st = state[p]
-        q0i = q0_ij[p]
-        q0j = q0_ji[p]
-        mi = np.uint64(mat[i])
-        mj = np.uint64(mat[j])
-        dx = x[j] - x[i]
-        dy = y[j] - y[i]
+    ux = px != 0
+    uy = py != 0
+    per = ux or uy
+    ulo = np.uint64(lo)
+    nev = 0
+    for k in range(np.uint64(m)):
+        p = ulo + k
+        dx = buf[_A_DX * CHUNK + k]
+        dy = buf[_A_DY * CHUNK + k]
         # minimum image, the arithmetic of min_image()
-        k0 = 0.0
-        k1 = 0.0
-        if per:
-            s0 = I0 * dx + I1 * dy
-            s1 = I2 * dx + I3 * dy
-            if px != 0:
-                k0 = np.floor(s0 + 0.5)
-            if py != 0:
-                k1 = np.floor(s1 + 0.5)
-            dx = dx - (H0 * k0 + H1 * k1)
-            dy = dy - (H2 * k0 + H3 * k1)
+        f0 = np.floor((I0 * dx + I1 * dy) + 0.5)
+        f1 = np.floor((I2 * dx + I3 * dy) + 0.5)
+        k0 = f0 if ux else 0.0
+        k1 = f1 if uy else 0.0
+        mx = dx - (H0 * k0 + H1 * k1)
+        my = dy - (H2 * k0 + H3 * k1)
+        dx = mx if per else dx
+        dy = my if per else dy
         r = np.sqrt(dx * dx + dy * dy)
-        if r > 0.0:
-            ex = dx / r
-            ey = dy / r
-        else:
-            ex = 1.0
-            ey = 0.0
-        r0 = q0i + q0j
-        lim = 0.5 * (mat_overlap[mi] + mat_overlap[mj]) * r0
+        pos = r > 0.0
+        ex = dx / r if pos else 1.0
+        ey = dy / r if pos else 0.0
+        r0 = q0_ij[p] + q0_ji[p]
         h = r - r0
-        nx[p] = ex
-        ny[p] = ey
-        rcur[p] = r
-        if r < lim:
+        lim = 0.5 * buf[_A_OV * CHUNK + k] * r0
+        st = state[p]
+        carries = (st == 1) | ((st == 0) & (h < 0.0))
+        event = (r < lim) | ((st == -1) & (h < 0.0)) | ((st == 0) & (h >= 0.0))
+        nev += np.int64(event)
+        qi = q_ij[p]
+        qj = q_ji[p]
+        gi = buf[_A_GI * CHUNK + k]
+        gj = buf[_A_GJ * CHUNK + k]
+        dhp = r - r_prev[p]
+        dvx = buf[_A_DVX * CHUNK + k] - (D0 * k0 + D1 * k1)
+        dvy = buf[_A_DVY * CHUNK + k] - (D2 * k0 + D3 * k1)
+        # t = e_z x n = (-n_y, n_x)
+        dlp = ((dvx * (-ey) + dvy * ex)
+               - (buf[_A_WI * CHUNK + k] * qi + buf[_A_WJ * CHUNK + k] * qj)) * dt
+        e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
+        e1 = (dhp - qi * e0) / qj
+        buf[_A_R * CHUNK + k] = r
+        buf[_A_EX * CHUNK + k] = ex
+        buf[_A_EY * CHUNK + k] = ey
+        buf[_A_H * CHUNK + k] = h
+        buf[_A_LIM * CHUNK + k] = lim
+        buf[_A_K0 * CHUNK + k] = k0
+        buf[_A_K1 * CHUNK + k] = k1
+        buf[_A_DH * CHUNK + k] = dhp if carries else 0.0
+        buf[_A_DL * CHUNK + k] = dlp if carries else 0.0
+        buf[_A_E0 * CHUNK + k] = e0 if carries else 0.0
+        buf[_A_E1 * CHUNK + k] = e1 if carries else 0.0
+    return nev
+
+
+@njit(cache=True, error_model="numpy")
+def _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, sig_ij,
+                       sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji,
+                       strength, box, dt, dh, dl, de0_ij, de0_ji, buf):
+    """Stage (a), scalar: overlaps and contacts opening/closing among pairs lo..lo+m (after
+    the store loops). Returns the updated overlapping pair ``bad``."""
+    D0 = box[8]
+    D1 = box[9]
+    D2 = box[10]
+    D3 = box[11]
+    for k in range(m):
+        p = lo + k
+        st = state[p]
+        r = buf[_A_R * CHUNK + k]
+        h = buf[_A_H * CHUNK + k]
+        if r < buf[_A_LIM * CHUNK + k]:
             if bad < 0:
                 bad = p
             else:
                 gb = gid[pi[bad]]
-                if gid[i] < gb or (gid[i] == gb and gid[j] < gid[pj[bad]]):
+                gi_ = gid[pi[p]]
+                if gi_ < gb or (gi_ == gb and gid[pj[p]] < gid[pj[bad]]):
                     bad = p
-        if st == -1:
-            if h < 0.0:
-                # NEAR -> CONTACT: the new contact starts without history
-                state[p] = 0
-                sig_ij[p] = 0.0
-                sig_ji[p] = 0.0
-                tau_ij[p] = 0.0
-                tau_ji[p] = 0.0
-                work[p] = 0.0
-                eps_ij[p] = 0.0
-                eps_ji[p] = 0.0
-                gam_ij[p] = 0.0
-                gam_ji[p] = 0.0
-                strength[p] = 1.0
-                q_ij[p] = q0i
-                q_ji[p] = q0j
-                r_prev[p] = r0
-            else:
-                dh[p] = 0.0
-                dl[p] = 0.0
-                de0_ij[p] = 0.0
-                de0_ji[p] = 0.0
-                continue
+        if st == -1 and h < 0.0:
+            # NEAR -> CONTACT: the new contact starts without history, q = q0 and
+            # r_prev = q0_ij + q0_ji, so the first increment is the overlap
+            q0i = q0_ij[p]
+            q0j = q0_ji[p]
+            r0 = q0i + q0j
+            state[p] = 0
+            sig_ij[p] = 0.0
+            sig_ji[p] = 0.0
+            tau_ij[p] = 0.0
+            tau_ji[p] = 0.0
+            work[p] = 0.0
+            eps_ij[p] = 0.0
+            eps_ji[p] = 0.0
+            gam_ij[p] = 0.0
+            gam_ji[p] = 0.0
+            strength[p] = 1.0
+            q_ij[p] = q0i
+            q_ji[p] = q0j
+            ex = buf[_A_EX * CHUNK + k]
+            ey = buf[_A_EY * CHUNK + k]
+            k0 = buf[_A_K0 * CHUNK + k]
+            k1 = buf[_A_K1 * CHUNK + k]
+            gi = buf[_A_GI * CHUNK + k]
+            gj = buf[_A_GJ * CHUNK + k]
+            dhp = r - r0
+            dvx = buf[_A_DVX * CHUNK + k] - (D0 * k0 + D1 * k1)
+            dvy = buf[_A_DVY * CHUNK + k] - (D2 * k0 + D3 * k1)
+            dlp = ((dvx * (-ey) + dvy * ex)
+                   - (buf[_A_WI * CHUNK + k] * q0i + buf[_A_WJ * CHUNK + k] * q0j)) * dt
+            e0 = 2.0 * gj * dhp / (2.0 * gi * q0j + 2.0 * gj * q0i)
+            dh[p] = dhp
+            dl[p] = dlp
+            de0_ij[p] = e0
+            de0_ji[p] = (dhp - q0i * e0) / q0j
         elif st == 0 and h >= 0.0:
-            # CONTACT -> NEAR
+            # CONTACT -> NEAR (dh, dl, de0 are already 0)
             state[p] = -1
             sig_ij[p] = 0.0
             sig_ji[p] = 0.0
             tau_ij[p] = 0.0
             tau_ji[p] = 0.0
             work[p] = 0.0
-            dh[p] = 0.0
-            dl[p] = 0.0
-            de0_ij[p] = 0.0
-            de0_ji[p] = 0.0
-            continue
-        qi = q_ij[p]
-        qj = q_ji[p]
-        dhp = r - r_prev[p]
-        dvx = vx[j] - vx[i] - (D0 * k0 + D1 * k1)
-        dvy = vy[j] - vy[i] - (D2 * k0 + D3 * k1)
-        # t = e_z x n = (-n_y, n_x)
-        dlp = ((dvx * (-ey) + dvy * ex) - (omega[i] * qi + omega[j] * qj)) * dt
-        gi = mat_G[mi]
-        gj = mat_G[mj]
-        e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
-        e1 = (dhp - qi * e0) / qj
-        dh[p] = dhp
-        dl[p] = dlp
-        de0_ij[p] = e0
-        de0_ji[p] = e1
+    return bad
+
+
+# --------------------------------------------------------------------------------------------
+# (a) pair kinematics
+@njit(cache=True, error_model="numpy")
+def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
+                           sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij,
+                           gam_ji, strength, x, y, vx, vy, omega, mat, mat_G, mat_overlap,
+                           box, px, py, dt,
+                           nx, ny, dh, dl, de0_ij, de0_ji):
+    """Stage (a). Reads positions R^n, velocities V^{n-1/2}, omega^{n-1/2} of both members.
+
+    Writes n, dh = r^n - r^{n-1}, dl (1.3 kinematics, rotation included), the elastic
+    partition de0 (scheme E step 1), and r_prev <- r^n (the centre distance of this step:
+    dh has been taken from the previous one; stage (e) reads it as the current distance).
+    Switches NEAR -> CONTACT on touch (h < 0; q set to q0 and the increment taken from
+    q0_ij + q0_ji, so the first increment is the overlap) and CONTACT -> NEAR on separation
+    (sigma = tau = 0). A new contact starts without history (accumulated pair strains and work
+    zeroed, strength 1), so nothing depends on when a NEAR candidate was created by a neighbour
+    rebuild. Pairs that carry nothing (NEAR) get dh = dl = de0 = 0. Returns the index of the
+    overlapping pair with the smallest (gid_i, gid_j), or -1.
+    """
+    npair = pi.shape[0]
+    bad = -1
+    buf = np.empty(_A_SLOTS * CHUNK)
+    for lo in range(0, npair, CHUNK):
+        m = min(CHUNK, npair - lo)
+        _kinematics_gather(lo, m, pi, pj, x, y, vx, vy, omega, mat, mat_G, mat_overlap, buf)
+        nev = _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji,
+                                  r_prev, buf)
+        _store2(lo, m, buf, _A_EX, nx, _A_EY, ny)
+        _store2(lo, m, buf, _A_R, r_prev, _A_DH, dh)
+        _store2(lo, m, buf, _A_DL, dl, _A_E0, de0_ij)
+        _store1(lo, m, buf, _A_E1, de0_ji)
+        if nev > 0:
+            bad = _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij,
+                                     q0_ji, sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij,
+                                     eps_ji, gam_ij, gam_ji, strength, box, dt, dh, dl,
+                                     de0_ij, de0_ji, buf)
     return bad
 
 
@@ -419,100 +549,192 @@ def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, d
 
 # --------------------------------------------------------------------------------------------
 # (c) split and pair update
-@njit(cache=True)
-def pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
-                       sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji,
-                       work, S, mat, mat_G, mat_D, mat_mu, dsm):
-    """Stage (c). Equal-force split (1.3) with this step's d(sigma_mean) of both members,
-    incremental Hooke law (1.2), q update, contact rules for unlinked contacts (sigma <= 0,
-    |tau| <= mu |sigma| on both halves), trapezoidal work of the pair force, r_prev <- r.
-    """
-    npair = pi.shape[0]
-    for p in range(npair):
-        st = state[p]
-        rc = rcur[p]
-        if st >= 0:
-            i = np.uint64(pi[p])
-            j = np.uint64(pj[p])
+# buffer slots: gathered ...
+_C_GI, _C_GJ, _C_DI, _C_DJ, _C_MU = 0, 1, 2, 3, 4
+# ... and computed
+_C_DEI, _C_DEJ, _C_DGI, _C_DGJ, _C_SIJ, _C_SJI, _C_TIJ, _C_TJI, _C_SO, _C_TO = (
+    5, 6, 7, 8, 9, 10, 11, 12, 13, 14)
+_C_SLOTS = 15
+
+
+@njit(cache=True, error_model="numpy")
+def _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf):
+    """Stage (c), gather: G, D * d(sigma_mean) of both members and the mean friction."""
+    ulo = np.uint64(lo)
+    one = mat_G.shape[0] == 1
+    g0 = mat_G[0]
+    d0 = mat_D[0]
+    mu0 = 0.5 * (mat_mu[0] + mat_mu[0])
+    for k in range(np.uint64(m)):
+        p = ulo + k
+        i = np.uint64(pi[p])
+        j = np.uint64(pj[p])
+        if one:
+            buf[_C_GI * CHUNK + k] = g0
+            buf[_C_GJ * CHUNK + k] = g0
+            buf[_C_DI * CHUNK + k] = d0 * dsm[i]
+            buf[_C_DJ * CHUNK + k] = d0 * dsm[j]
+            buf[_C_MU * CHUNK + k] = mu0
+        else:
             mi = np.uint64(mat[i])
             mj = np.uint64(mat[j])
-            gi = mat_G[mi]
-            gj = mat_G[mj]
-            di = mat_D[mi] * dsm[i]
-            dj = mat_D[mj] * dsm[j]
-            qi = q_ij[p]
-            qj = q_ji[p]
-            dhp = dh[p]
-            dlp = dl[p]
-            sij0 = sig_ij[p]
-            sji0 = sig_ji[p]
-            tij0 = tau_ij[p]
-            tji0 = tau_ji[p]
-            ei = eps_ij[p]
-            ej = eps_ji[p]
-            ggi = gam_ij[p]
-            ggj = gam_ji[p]
-            wk = work[p]
-            sp = S[p]
-            den = 2.0 * gi * qj + 2.0 * gj * qi
-            s_old = 0.5 * (sij0 + sji0)
-            t_old = 0.5 * (tij0 + tji0)
-            dei = (2.0 * gj * dhp + qj * (sji0 - sij0 + dj - di)) / den
-            dej = (dhp - qi * dei) / qj
-            dgi = (2.0 * gj * dlp + qj * (tji0 - tij0)) / den
-            dgj = (dlp - qi * dgi) / qj
-            sij = sij0 + 2.0 * gi * dei + di
-            sji = sji0 + 2.0 * gj * dej + dj
-            tij = tij0 + 2.0 * gi * dgi
-            tji = tji0 + 2.0 * gj * dgj
-            if st == 0:
-                mu = 0.5 * (mat_mu[mi] + mat_mu[mj])
-                if sij > 0.0:
-                    sij = 0.0
-                if sji > 0.0:
-                    sji = 0.0
-                lim = -mu * sij
-                if tij > lim:
-                    tij = lim
-                elif tij < -lim:
-                    tij = -lim
-                lim = -mu * sji
-                if tji > lim:
-                    tji = lim
-                elif tji < -lim:
-                    tji = -lim
-            q_ij[p] = qi * (1.0 + dei)
-            q_ji[p] = qj * (1.0 + dej)
-            eps_ij[p] = ei + dei
-            eps_ji[p] = ej + dej
-            gam_ij[p] = ggi + dgi
-            gam_ji[p] = ggj + dgj
-            sig_ij[p] = sij
-            sig_ji[p] = sji
-            tau_ij[p] = tij
-            tau_ji[p] = tji
-            work[p] = wk + sp * (0.5 * (s_old + 0.5 * (sij + sji)) * dhp
-                                 + 0.5 * (t_old + 0.5 * (tij + tji)) * dlp)
-        r_prev[p] = rc
+            buf[_C_GI * CHUNK + k] = mat_G[mi]
+            buf[_C_GJ * CHUNK + k] = mat_G[mj]
+            buf[_C_DI * CHUNK + k] = mat_D[mi] * dsm[i]
+            buf[_C_DJ * CHUNK + k] = mat_D[mj] * dsm[j]
+            buf[_C_MU * CHUNK + k] = 0.5 * (mat_mu[mi] + mat_mu[mj])
+
+
+@njit(cache=True, error_model="numpy")
+def _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, buf):
+    """Stage (c), vectorised: split (1.3), Hooke increments (1.2) and the contact rules
+    (selects: the contact values where the pair is a contact)."""
+    ulo = np.uint64(lo)
+    for k in range(np.uint64(m)):
+        p = ulo + k
+        contact = state[p] == 0
+        gi = buf[_C_GI * CHUNK + k]
+        gj = buf[_C_GJ * CHUNK + k]
+        di = buf[_C_DI * CHUNK + k]
+        dj = buf[_C_DJ * CHUNK + k]
+        qi = q_ij[p]
+        qj = q_ji[p]
+        dhp = dh[p]
+        dlp = dl[p]
+        sij0 = sig_ij[p]
+        sji0 = sig_ji[p]
+        tij0 = tau_ij[p]
+        tji0 = tau_ji[p]
+        den = 2.0 * gi * qj + 2.0 * gj * qi
+        dei = (2.0 * gj * dhp + qj * (sji0 - sij0 + dj - di)) / den
+        dej = (dhp - qi * dei) / qj
+        dgi = (2.0 * gj * dlp + qj * (tji0 - tij0)) / den
+        dgj = (dlp - qi * dgi) / qj
+        sij = sij0 + 2.0 * gi * dei + di
+        sji = sji0 + 2.0 * gj * dej + dj
+        tij = tij0 + 2.0 * gi * dgi
+        tji = tji0 + 2.0 * gj * dgj
+        # contacts: no tension, Coulomb on both halves
+        mu = buf[_C_MU * CHUNK + k]
+        cij = 0.0 if sij > 0.0 else sij
+        cji = 0.0 if sji > 0.0 else sji
+        lim = -mu * cij
+        uij = lim if tij > lim else (-lim if tij < -lim else tij)
+        lim = -mu * cji
+        uji = lim if tji > lim else (-lim if tji < -lim else tji)
+        buf[_C_DEI * CHUNK + k] = dei
+        buf[_C_DEJ * CHUNK + k] = dej
+        buf[_C_DGI * CHUNK + k] = dgi
+        buf[_C_DGJ * CHUNK + k] = dgj
+        buf[_C_SIJ * CHUNK + k] = cij if contact else sij
+        buf[_C_SJI * CHUNK + k] = cji if contact else sji
+        buf[_C_TIJ * CHUNK + k] = uij if contact else tij
+        buf[_C_TJI * CHUNK + k] = uji if contact else tji
+        buf[_C_SO * CHUNK + k] = 0.5 * (sij0 + sji0)
+        buf[_C_TO * CHUNK + k] = 0.5 * (tij0 + tji0)
+
+
+@njit(cache=True, error_model="numpy")
+def _update_store_q(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf):
+    """Stage (c): q and the pair strains of the pairs that carry force (NEAR: unchanged)."""
+    ulo = np.uint64(lo)
+    for k in range(np.uint64(m)):
+        p = ulo + k
+        act = state[p] >= 0
+        dei = buf[_C_DEI * CHUNK + k]
+        dej = buf[_C_DEJ * CHUNK + k]
+        qi = q_ij[p]
+        qj = q_ji[p]
+        ei = eps_ij[p]
+        ej = eps_ji[p]
+        q_ij[p] = qi * (1.0 + dei) if act else qi
+        q_ji[p] = qj * (1.0 + dej) if act else qj
+        eps_ij[p] = ei + dei if act else ei
+        eps_ji[p] = ej + dej if act else ej
+
+
+@njit(cache=True, error_model="numpy")
+def _update_store_sig(lo, m, state, gam_ij, gam_ji, sig_ij, sig_ji, buf):
+    """Stage (c): shear strains and normal stresses (NEAR: unchanged)."""
+    ulo = np.uint64(lo)
+    for k in range(np.uint64(m)):
+        p = ulo + k
+        act = state[p] >= 0
+        gi = gam_ij[p]
+        gj = gam_ji[p]
+        si = sig_ij[p]
+        sj = sig_ji[p]
+        gam_ij[p] = gi + buf[_C_DGI * CHUNK + k] if act else gi
+        gam_ji[p] = gj + buf[_C_DGJ * CHUNK + k] if act else gj
+        sig_ij[p] = buf[_C_SIJ * CHUNK + k] if act else si
+        sig_ji[p] = buf[_C_SJI * CHUNK + k] if act else sj
+
+
+@njit(cache=True, error_model="numpy")
+def _update_store_tau(lo, m, state, tau_ij, tau_ji, work, S, dh, dl, buf):
+    """Stage (c): shear stresses and the trapezoidal work of the pair force (NEAR:
+    unchanged)."""
+    ulo = np.uint64(lo)
+    for k in range(np.uint64(m)):
+        p = ulo + k
+        act = state[p] >= 0
+        sij = buf[_C_SIJ * CHUNK + k]
+        sji = buf[_C_SJI * CHUNK + k]
+        tij = buf[_C_TIJ * CHUNK + k]
+        tji = buf[_C_TJI * CHUNK + k]
+        ti = tau_ij[p]
+        tj = tau_ji[p]
+        wk = work[p]
+        wn = wk + S[p] * (0.5 * (buf[_C_SO * CHUNK + k] + 0.5 * (sij + sji)) * dh[p]
+                          + 0.5 * (buf[_C_TO * CHUNK + k] + 0.5 * (tij + tji)) * dl[p])
+        tau_ij[p] = tij if act else ti
+        tau_ji[p] = tji if act else tj
+        work[p] = wn if act else wk
+
+
+@njit(cache=True, error_model="numpy")
+def pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji,
+                       eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mat_G, mat_D, mat_mu,
+                       dsm):
+    """Stage (c). Equal-force split (1.3) with this step's d(sigma_mean) of both members,
+    incremental Hooke law (1.2), q update, contact rules for unlinked contacts (sigma <= 0,
+    |tau| <= mu |sigma| on both halves), trapezoidal work of the pair force. NEAR pairs are
+    left unchanged (their r_prev was set by stage (a)).
+    """
+    npair = pi.shape[0]
+    buf = np.empty(_C_SLOTS * CHUNK)
+    for lo in range(0, npair, CHUNK):
+        m = min(CHUNK, npair - lo)
+        _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf)
+        _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, buf)
+        _update_store_tau(lo, m, state, tau_ij, tau_ji, work, S, dh, dl, buf)
+        _update_store_q(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf)
+        _update_store_sig(lo, m, state, gam_ij, gam_ji, sig_ij, sig_ji, buf)
 
 
 # --------------------------------------------------------------------------------------------
 # (d) averaged stress, sigma_zz, plasticity
-@njit(cache=True)
-def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
-                            sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H,
-                            dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM):
-    """Stage (d). Love stress (1.5) with reference weights from i's own half values,
-    symmetrised; sigma_zz += D d(sigma_mean); von Mises radial return (1.11) on
-    (sxx, syy, sxy, szz) mapped back to i's halves: sigma_ic <- s_m + M(sigma_ic - s_m),
-    tau_ic <- M tau_ic. Writes only i's own pair halves (no race between automata), and the
-    return parameters rsm (s_m used) and rM (M, 1 if elastic) so that a rank holding i as a
-    ghost can apply the same correction to i's halves (``ghost_return_kernel``).
-    """
-    n = row_ptr.shape[0] - 1
-    for a in range(n):
-        lo = np.uint64(row_ptr[a])
-        hi = np.uint64(row_ptr[a + 1])
+# Chunks of STRESS_CHUNK automata: the Love sums of each automaton (scalar, along its row),
+# then the rest of the stage for the whole chunk in vectorised loops, then the plastic return
+# (scalar) of the automata that yield. Buffer slots (automaton k of the chunk at
+# s * STRESS_CHUNK + k):
+STRESS_CHUNK = 128
+(_D_XX, _D_YY, _D_XY, _D_YX, _D_FXX, _D_FYY, _D_FXY, _D_D, _D_Y0, _D_H, _D_DSM, _D_SZZ,
+ _D_ACC, _D_EPS, _D_BXY, _D_ZZ, _D_SM, _D_SI, _D_Y, _D_ONE) = range(20)
+_D_SLOTS = 20
+
+
+@njit(cache=True, error_model="numpy")
+def _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
+                 sig_ji, tau_ij, tau_ji, mat, mat_D, mat_Y0, mat_H, dsm, szz, smean_acc,
+                 eps_p, buf):
+    """Stage (d), scalar: Love sums of automata a0..a0+na along their rows (1.5) and their
+    inputs of the rest of the stage, into the chunk buffer."""
+    C = STRESS_CHUNK
+    ua = np.uint64(a0)
+    one = mat_D.shape[0] == 1
+    for k in range(np.uint64(na)):
+        a = ua + k
         axx = 0.0
         ayy = 0.0
         axy = 0.0
@@ -520,8 +742,8 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
         fxx = 0.0
         fyy = 0.0
         fxy = 0.0
-        for k in range(lo, hi):
-            p = np.uint64(col_pair[k])
+        for e in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+            p = np.uint64(col_pair[e])
             if state[p] < 0:
                 continue
             ex = nx[p]
@@ -529,7 +751,7 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
             # n_ji = -n_ij and t_ji = -t_ij: n n and n t products are side independent
             tx = -ey
             ty = ex
-            if col_side[k] == 0:
+            if col_side[e] == 0:
                 w = w_ij[p]
                 s = sig_ij[p]
                 t = tau_ij[p]
@@ -544,45 +766,142 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
             fxx += w * ex * ex
             fyy += w * ey * ey
             fxy += w * ex * ey
-        m = np.uint64(mat[a])
-        da = dsm[a]
-        bxy = 0.5 * (axy + ayx)
-        zz = szz[a] + mat_D[m] * da
-        smean_acc[a] += da
+        m = np.uint64(0) if one else np.uint64(mat[a])
+        buf[_D_XX * C + k] = axx
+        buf[_D_YY * C + k] = ayy
+        buf[_D_XY * C + k] = axy
+        buf[_D_YX * C + k] = ayx
+        buf[_D_FXX * C + k] = fxx
+        buf[_D_FYY * C + k] = fyy
+        buf[_D_FXY * C + k] = fxy
+        buf[_D_D * C + k] = mat_D[m]
+        buf[_D_Y0 * C + k] = mat_Y0[m]
+        buf[_D_H * C + k] = mat_H[m]
+        buf[_D_DSM * C + k] = dsm[a]
+        buf[_D_SZZ * C + k] = szz[a]
+        buf[_D_ACC * C + k] = smean_acc[a]
+        buf[_D_EPS * C + k] = eps_p[a]
+
+
+@njit(cache=True, error_model="numpy")
+def _stress_elastic(na, buf):
+    """Stage (d), vectorised: symmetrised Love stress, sigma_zz += D d(sigma_mean), mean
+    stress, stress intensity and yield stress of the chunk's automata. Returns how many
+    yield."""
+    C = STRESS_CHUNK
+    nyield = 0
+    for k in range(np.uint64(na)):
+        axx = buf[_D_XX * C + k]
+        ayy = buf[_D_YY * C + k]
+        da = buf[_D_DSM * C + k]
+        bxy = 0.5 * (buf[_D_XY * C + k] + buf[_D_YX * C + k])
+        zz = buf[_D_SZZ * C + k] + buf[_D_D * C + k] * da
         sm = (axx + ayy + zz) / 3.0
-        si = von_mises(axx, ayy, zz, bxy)
-        Y = mat_Y0[m] + mat_H[m] * eps_p[a]
-        rsm[a] = sm
-        rM[a] = 1.0
-        if si > Y:
-            Hm = mat_H[m]
-            dep = (si - Y) / (3.0 * mat_G[m] + Hm)
-            M = (Y + Hm * dep) / si
-            rM[a] = M
-            for k in range(lo, hi):
-                p = np.uint64(col_pair[k])
-                if state[p] < 0:
-                    continue
-                if col_side[k] == 0:
-                    sig_ij[p] = sm + M * (sig_ij[p] - sm)
-                    tau_ij[p] = M * tau_ij[p]
-                else:
-                    sig_ji[p] = sm + M * (sig_ji[p] - sm)
-                    tau_ji[p] = M * tau_ji[p]
-            # Love sum of the corrected halves: s_m A + M (sigma - s_m A), A = sum w n n
-            axx = sm * fxx + M * (axx - sm * fxx)
-            ayy = sm * fyy + M * (ayy - sm * fyy)
-            bxy = sm * fxy + M * (bxy - sm * fxy)
-            zz = sm + M * (zz - sm)
-            eps_p[a] += dep
-            sm = (axx + ayy + zz) / 3.0
-            si = von_mises(axx, ayy, zz, bxy)
+        # von_mises(axx, ayy, zz, bxy)
+        b1 = axx - ayy
+        b2 = ayy - zz
+        b3 = zz - axx
+        si = np.sqrt(0.5 * (b1 * b1 + b2 * b2 + b3 * b3) + 3.0 * bxy * bxy)
+        Y = buf[_D_Y0 * C + k] + buf[_D_H * C + k] * buf[_D_EPS * C + k]
+        buf[_D_ACC * C + k] += da
+        buf[_D_BXY * C + k] = bxy
+        buf[_D_ZZ * C + k] = zz
+        buf[_D_SM * C + k] = sm
+        buf[_D_SI * C + k] = si
+        buf[_D_Y * C + k] = Y
+        buf[_D_ONE * C + k] = 1.0
+        nyield += np.int64(si > Y)
+    return nyield
+
+
+@njit(cache=True, error_model="numpy")
+def _stress_store3(a0, na, buf, s0, out0, s1, out1, s2, out2):
+    """out*[a0 + k] = slot s* of automaton k of the chunk (k < na)."""
+    ua = np.uint64(a0)
+    o0 = np.uint64(s0 * STRESS_CHUNK)
+    o1 = np.uint64(s1 * STRESS_CHUNK)
+    o2 = np.uint64(s2 * STRESS_CHUNK)
+    for k in range(np.uint64(na)):
+        out0[ua + k] = buf[o0 + k]
+        out1[ua + k] = buf[o1 + k]
+        out2[ua + k] = buf[o2 + k]
+
+
+@njit(cache=True, error_model="numpy")
+def _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji, tau_ij,
+                    tau_ji, mat, mat_G, mat_H, sxx, syy, sxy, szz, smean, sint, eps_p, rM,
+                    buf):
+    """Stage (d), scalar: von Mises radial return (1.11) of the chunk's automata that yield,
+    mapped back to their own pair halves; overwrites their elastic results."""
+    C = STRESS_CHUNK
+    for k in range(na):
+        si = buf[_D_SI * C + k]
+        Y = buf[_D_Y * C + k]
+        if not si > Y:
+            continue
+        a = a0 + k
+        lo = np.uint64(row_ptr[a])
+        hi = np.uint64(row_ptr[a + 1])
+        m = np.uint64(mat[a])
+        sm = buf[_D_SM * C + k]
+        Hm = mat_H[m]
+        dep = (si - Y) / (3.0 * mat_G[m] + Hm)
+        M = (Y + Hm * dep) / si
+        rM[a] = M
+        for e in range(lo, hi):
+            p = np.uint64(col_pair[e])
+            if state[p] < 0:
+                continue
+            if col_side[e] == 0:
+                sig_ij[p] = sm + M * (sig_ij[p] - sm)
+                tau_ij[p] = M * tau_ij[p]
+            else:
+                sig_ji[p] = sm + M * (sig_ji[p] - sm)
+                tau_ji[p] = M * tau_ji[p]
+        # Love sum of the corrected halves: s_m A + M (sigma - s_m A), A = sum w n n
+        fxx = buf[_D_FXX * C + k]
+        fyy = buf[_D_FYY * C + k]
+        fxy = buf[_D_FXY * C + k]
+        axx = sm * fxx + M * (buf[_D_XX * C + k] - sm * fxx)
+        ayy = sm * fyy + M * (buf[_D_YY * C + k] - sm * fyy)
+        bxy = sm * fxy + M * (buf[_D_BXY * C + k] - sm * fxy)
+        zz = sm + M * (buf[_D_ZZ * C + k] - sm)
+        eps_p[a] += dep
+        sm = (axx + ayy + zz) / 3.0
         sxx[a] = axx
         syy[a] = ayy
         sxy[a] = bxy
         szz[a] = zz
         smean[a] = sm
-        sint[a] = si
+        sint[a] = von_mises(axx, ayy, zz, bxy)
+
+
+@njit(cache=True, error_model="numpy")
+def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
+                            sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H,
+                            dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM):
+    """Stage (d). Love stress (1.5) with reference weights from i's own half values,
+    symmetrised; sigma_zz += D d(sigma_mean); von Mises radial return (1.11) on
+    (sxx, syy, sxy, szz) mapped back to i's halves: sigma_ic <- s_m + M(sigma_ic - s_m),
+    tau_ic <- M tau_ic. Writes only i's own pair halves (no race between automata), and the
+    return parameters rsm (s_m used) and rM (M, 1 if elastic) so that a rank holding i as a
+    ghost can apply the same correction to i's halves (``ghost_return_kernel``).
+    """
+    n = row_ptr.shape[0] - 1
+    buf = np.empty(_D_SLOTS * STRESS_CHUNK)
+    for a0 in range(0, n, STRESS_CHUNK):
+        na = min(STRESS_CHUNK, n - a0)
+        _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
+                     sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_D, mat_Y0, mat_H, dsm, szz,
+                     smean_acc, eps_p, buf)
+        nyield = _stress_elastic(na, buf)
+        _stress_store3(a0, na, buf, _D_XX, sxx, _D_YY, syy, _D_BXY, sxy)
+        _stress_store3(a0, na, buf, _D_ZZ, szz, _D_SM, smean, _D_SI, sint)
+        _stress_store3(a0, na, buf, _D_ACC, smean_acc, _D_SM, rsm, _D_ONE, rM)
+        if nyield > 0:
+            _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji,
+                            tau_ij, tau_ji, mat, mat_G, mat_H, sxx, syy, sxy, szz, smean,
+                            sint, eps_p, rM, buf)
 
 
 @njit(cache=True)
@@ -627,7 +946,7 @@ def _breaks(c, f, sm, si, h, sc, st, scrit, hbreak):
 
 
 @njit(cache=True)
-def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_ji,
+def fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji,
                             tau_ij, tau_ji, strength, work, mat,
                             mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu,
                             mat_bond, mat_sbond, mat_hbond, mat_vbond, mat_weld,
@@ -661,7 +980,7 @@ def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_j
             cj = mat_fcrit[mj]
             if ci == 0 and cj == 0:
                 continue            # no criterion: the pair cannot break
-            h = rcur[p] - (q0_ij[p] + q0_ji[p])
+            h = r_prev[p] - (q0_ij[p] + q0_ji[p])
             sm = 0.0
             si = 0.0
             if ci == 1 or ci == 2 or cj == 1 or cj == 2:
@@ -701,7 +1020,7 @@ def fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij, sig_j
                     tau_ij[p] = tij
                     tau_ji[p] = tji
         elif mat_bond[mi] != 0 and mat_bond[mj] != 0:
-            h = rcur[p] - (q0_ij[p] + q0_ji[p])
+            h = r_prev[p] - (q0_ij[p] + q0_ji[p])
             sb = 0.5 * (mat_sbond[mi] + mat_sbond[mj])
             hb = 0.5 * (mat_hbond[mi] + mat_hbond[mj])
             vb = 0.5 * (mat_vbond[mi] + mat_vbond[mj])
@@ -937,7 +1256,7 @@ DRIVER_A = ("gid", "x", "y", "vx", "vy", "theta", "omega", "mass", "inertia", "m
             "yb")
 DRIVER_P = ("i", "j", "state", "q_ij", "q_ji", "q0_ij", "q0_ji", "r_prev", "sig_ij",
             "sig_ji", "tau_ij", "tau_ji", "S", "w_ij", "w_ji", "eps_ij", "eps_ji", "gam_ij",
-            "gam_ji", "strength", "work", "nx", "ny", "rcur", "dh", "dl", "de0_ij", "de0_ji")
+            "gam_ji", "strength", "work", "nx", "ny", "dh", "dl", "de0_ij", "de0_ji")
 DRIVER_M = ("G", "D", "Y0", "H", "fcrit", "sigma_c", "sigma_t", "sigma_crit", "h_break",
             "mu", "bondable", "sigma_bond", "h_bond", "v_bond", "weld_factor", "overlap_frac")
 
@@ -956,7 +1275,7 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
      smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
      xb, yb) = A
     (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
     (mG, mD, mY0, mH, mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd, mvb, mweld,
@@ -979,19 +1298,18 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
         bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
                                      sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
                                      gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, mG, movl, box, px, py, dt,
-                                     nx, ny, rcur, dh, dl, de0_ij, de0_ji)
+                                     nx, ny, dh, dl, de0_ij, de0_ji)
         if bad >= 0:
             return n, 2, bad, nbt, nwt, ke
         mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
                            mat, mG, mD, dsm, wsum)
-        pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl,
-                           sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji,
-                           work, S, mat, mG, mD, mmu, dsm)
+        pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji,
+                           eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mG, mD, mmu, dsm)
         automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
                                 sig_ij, sig_ji, tau_ij, tau_ji, mat, mG, mD, mY0, mH,
                                 dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
                                 rsm, rM)
-        nb, nw = fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij,
+        nb, nw = fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
                                          sig_ji, tau_ij, tau_ji, strength, work, mat,
                                          mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd,
                                          mvb, mweld, sxx, syy, sxy, szz, dt)
@@ -1028,14 +1346,14 @@ def stage_kinematics_mean(A, P, C, M, B, dt, n_owned):
      smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
      xb, yb) = A
     (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
     box, px, py = B
     bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
                                  sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
                                  gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, M[0],
-                                 M[15], box, px, py, dt, nx, ny, rcur, dh, dl, de0_ij, de0_ji)
+                                 M[15], box, px, py, dt, nx, ny, dh, dl, de0_ij, de0_ji)
     mean_stress_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, w_ij, w_ji, de0_ij,
                        de0_ji, mat, M[0], M[1], dsm, wsum)
     return bad
@@ -1048,12 +1366,11 @@ def stage_pair_stress(A, P, C, M, n_owned):
      smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
      xb, yb) = A
     (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
-    pair_update_kernel(pi, pj, state, q_ij, q_ji, r_prev, rcur, dh, dl, sig_ij, sig_ji,
-                       tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, M[0],
-                       M[1], M[9], dsm)
+    pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji,
+                       eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, M[0], M[1], M[9], dsm)
     automaton_stress_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, nx, ny, w_ij,
                             w_ji, sig_ij, sig_ji, tau_ij, tau_ji, mat, M[0], M[1], M[2], M[3],
                             dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM)
@@ -1071,7 +1388,7 @@ def stage_fracture_forces(A, P, C, M, dt, n_owned, links_change, events):
      smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
      xb, yb) = A
     (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, rcur, dh, dl,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
     if n_owned < x.shape[0]:
@@ -1080,7 +1397,7 @@ def stage_fracture_forces(A, P, C, M, dt, n_owned, links_change, events):
     nw = 0
     if links_change:
         before = state.copy()
-        nb, nw = fracture_bonding_kernel(pi, pj, state, rcur, q0_ij, q0_ji, dl, sig_ij,
+        nb, nw = fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
                                          sig_ji, tau_ij, tau_ji, strength, work, mat, M[4],
                                          M[5], M[6], M[7], M[8], M[9], M[10], M[11], M[12],
                                          M[13], M[14], sxx, syy, sxy, szz, dt)

@@ -261,7 +261,8 @@ class MCASystem:
         return self.row_ptr if n_owned is None else self.row_ptr[:n_owned + 1]
 
     def stage_kinematics(self, dt):
-        """(a) per pair: r, n, dh, dl, contact switching, de0. Raises MCAError on overlap."""
+        """(a) per pair: n, dh, dl, contact switching, de0, r_prev <- r. Raises MCAError on
+        overlap."""
         a, p, mt, b = self.a, self.p, self.mt, self.box
         bad = K.pair_kinematics_kernel(
             p["i"], p["j"], a["gid"], p["state"], p["q_ij"], p["q_ji"], p["q0_ij"], p["q0_ji"],
@@ -269,7 +270,7 @@ class MCASystem:
             p["eps_ij"], p["eps_ji"], p["gam_ij"], p["gam_ji"], p["strength"], a["x"], a["y"],
             a["vx"], a["vy"], a["omega"], a["mat"], mt.G, mt.overlap_frac,
             b.arr, b.px, b.py, dt,
-            p["nx"], p["ny"], p["rcur"], p["dh"], p["dl"], p["de0_ij"], p["de0_ji"])
+            p["nx"], p["ny"], p["dh"], p["dl"], p["de0_ij"], p["de0_ji"])
         if bad >= 0:
             raise self._overlap_error(bad)
 
@@ -284,10 +285,9 @@ class MCASystem:
         """(c) per pair: split (1.3), pair stresses, q, contact rules, work."""
         a, p, mt = self.a, self.p, self.mt
         K.pair_update_kernel(
-            p["i"], p["j"], p["state"], p["q_ij"], p["q_ji"], p["r_prev"], p["rcur"], p["dh"],
-            p["dl"], p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"], p["eps_ij"],
-            p["eps_ji"], p["gam_ij"], p["gam_ji"], p["work"], p["S"], a["mat"], mt.G, mt.D,
-            mt.mu, a["dsm"])
+            p["i"], p["j"], p["state"], p["q_ij"], p["q_ji"], p["dh"], p["dl"], p["sig_ij"],
+            p["sig_ji"], p["tau_ij"], p["tau_ji"], p["eps_ij"], p["eps_ji"], p["gam_ij"],
+            p["gam_ji"], p["work"], p["S"], a["mat"], mt.G, mt.D, mt.mu, a["dsm"])
 
     def stage_automaton_stress(self, n_owned=None):
         """(d) per automaton: Love stress, sigma_zz, von Mises return on own pair halves."""
@@ -308,7 +308,7 @@ class MCASystem:
         """(e) per pair: fracture of linked pairs, bonding of contacts."""
         a, p, mt = self.a, self.p, self.mt
         nb, nw = K.fracture_bonding_kernel(
-            p["i"], p["j"], p["state"], p["rcur"], p["q0_ij"], p["q0_ji"], p["dl"],
+            p["i"], p["j"], p["state"], p["r_prev"], p["q0_ij"], p["q0_ji"], p["dl"],
             p["sig_ij"], p["sig_ji"], p["tau_ij"], p["tau_ji"], p["strength"], p["work"],
             a["mat"], mt.fcrit, mt.sigma_c, mt.sigma_t, mt.sigma_crit, mt.h_break, mt.mu,
             mt.bondable, mt.sigma_bond, mt.h_bond, mt.v_bond, mt.weld_factor,
