@@ -86,7 +86,8 @@ def _import_mca(root):
 
 # ---------------------------------------------------------------------------------- lattice
 def lattice_dims(kind: str, n: float):
-    """nx, ny (ny even for hex_x periodic) giving about n automata in a near-square box."""
+    """nx, ny (ny even for hex_x, nx even for hex_y: periodic) giving about n automata in a
+    near-square box."""
     if kind == "square":
         nx = int(round(math.sqrt(n)))
         return nx, nx
@@ -94,6 +95,8 @@ def lattice_dims(kind: str, n: float):
     ny = int(round(math.sqrt(n / (math.sqrt(3) / 2)) * math.sqrt(3) / 2))
     ny += ny % 2
     nx = int(round(n / ny))
+    if kind == "hex_y":           # the same lattice turned by 90 degrees
+        return ny, nx
     return nx, ny
 
 
@@ -384,6 +387,88 @@ def bitwise_scenes(M, steps=200):
     return out
 
 
+# ---------------------------------------------------------------------------------- compare
+def worker(args):
+    """--worker: build one system (not timed), warm up, then time ``run(steps)`` each time a
+    line "run" arrives on stdin; one JSON line per answer on stdout."""
+    M = _import_mca(args.root)
+    s, mat, _ = make_system(M, args.kinds[0], args.sizes[0], args.physics, args.vel)
+    dt = s.stable_dt(0.5)
+    s.run(2, dt)                                   # warm-up: load the numba cache
+    print(json.dumps({"n": s.n, "pairs": s.npairs, "steps": args.steps,
+                      "bytes_per_automaton": memory_per_automaton(s)}), flush=True)
+    for line in sys.stdin:
+        if line.strip() != "run":
+            break
+        r0 = s.n_rebuilds
+        t = time.perf_counter()
+        s.run(args.steps, dt)
+        t = time.perf_counter() - t
+        print(json.dumps({"time": t, "rebuilds": s.n_rebuilds - r0}), flush=True)
+    return 0
+
+
+def compare(args):
+    """Interleaved runs of the code under --compare (base) and under --root (new), one
+    worker process each holding its system: base, new, base, new, ... ``--repeat`` times.
+    Returns the list of per-case records."""
+    roots = {"base": os.path.abspath(args.compare), "new": os.path.abspath(args.root)}
+    print(f"base: {roots['base']}\nnew:  {roots['new']}\nphysics {args.physics}, rms "
+          f"velocity {args.vel:g} c_p, {args.repeat} interleaved pairs of runs, 1 rank")
+    print(f"{'packing':7s} {'automata':>9s} {'steps':>5s} {'base /s/core (min-max)':>26s} "
+          f"{'new /s/core (min-max)':>26s} {'new/base (min-max)':>20s} {'load avg':>12s}")
+    out = []
+    for n in args.sizes:
+        for kind in args.kinds:
+            steps = args.steps or max(20, int(2e7 / n))
+            procs, info = {}, {}
+            for label, root in roots.items():
+                cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--root", root,
+                       "--kinds", kind, "--sizes", repr(n), "--steps", str(steps),
+                       "--physics", args.physics, "--vel", repr(args.vel)]
+                procs[label] = subprocess.Popen(cmd, stdin=subprocess.PIPE,
+                                                stdout=subprocess.PIPE, text=True)
+            for label, p in procs.items():
+                info[label] = json.loads(p.stdout.readline())
+            if info["base"]["n"] != info["new"]["n"] or \
+                    info["base"]["pairs"] != info["new"]["pairs"]:
+                raise RuntimeError(f"base and new built different systems: {info}")
+            load0 = os.getloadavg()[0]
+            times = {"base": [], "new": []}
+            for _ in range(args.repeat):
+                for label in ("base", "new"):
+                    procs[label].stdin.write("run\n")
+                    procs[label].stdin.flush()
+                    times[label].append(json.loads(procs[label].stdout.readline())["time"])
+            load1 = os.getloadavg()[0]
+            for p in procs.values():
+                p.stdin.write("quit\n")
+                p.stdin.close()
+                p.wait()
+            nn = info["new"]["n"]
+            rate = {k: np.array([nn * steps / t for t in v]) for k, v in times.items()}
+            ratio = rate["new"] / rate["base"]       # run k of new over run k of base
+            rec = {"kind": kind, "n": nn, "pairs": info["new"]["pairs"], "steps": steps,
+                   "times": times, "loadavg": [load0, load1],
+                   "bytes_per_automaton": {k: v["bytes_per_automaton"] for k, v in info.items()}}
+            for k in rate:
+                rec[k] = {"median": float(np.median(rate[k])), "min": float(rate[k].min()),
+                          "max": float(rate[k].max())}
+            rec["ratio"] = {"median": float(np.median(ratio)), "min": float(ratio.min()),
+                            "max": float(ratio.max())}
+            out.append(rec)
+            b, w, q = rec["base"], rec["new"], rec["ratio"]
+            print(f"{kind:7s} {nn:9d} {steps:5d} {b['median']:10.3g} ({b['min']:.3g}-"
+                  f"{b['max']:.3g}) {w['median']:10.3g} ({w['min']:.3g}-{w['max']:.3g}) "
+                  f"{q['median']:8.3f} ({q['min']:.3f}-{q['max']:.3f}) "
+                  f"{load0:5.2f}-{load1:5.2f}", flush=True)
+    print("rates: automaton-steps per second per core, median of the runs (min-max); "
+          "new/base: median of the ratios of run k of new to run k of base (min-max); load "
+          "average (1 min) before and after the case (2 cores: above 1 another job shared "
+          "the machine)")
+    return out
+
+
 # ---------------------------------------------------------------------------------- main
 def fmt_rate(r):
     return f"{r['median']:.3g} ({r['min']:.3g}-{r['max']:.3g})"
@@ -416,7 +501,28 @@ def main(argv=None):
     ap.add_argument("--workdir", help="directory for LAMMPS/ESyS inputs (default: temp)")
     ap.add_argument("--bitwise-dump", metavar="NPZ")
     ap.add_argument("--bitwise-compare", metavar="NPZ")
+    ap.add_argument("--compare", metavar="BASE_ROOT",
+                    help="ratio against the code of another checkout (e.g. a git worktree of "
+                         "the previous commit), runs interleaved: base, new, base, new, ...")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    bad_kind = [k for k in args.kinds if k not in ("square", "hex_x", "hex_y")]
+    if bad_kind or args.repeat < 1 or args.steps < 0 or min(args.sizes) < 4:
+        print(f"bench_mca: --kinds must be square, hex_x or hex_y (got {bad_kind}), --repeat "
+              f">= 1, --steps >= 0, --sizes >= 4", file=sys.stderr)
+        return 2
+    if args.worker:
+        return worker(args)
+    if args.compare:
+        if not os.path.isdir(os.path.join(args.compare, "hpc_mca")):
+            print(f"bench_mca: --compare {args.compare}: no hpc_mca package there",
+                  file=sys.stderr)
+            return 2
+        res = compare(args)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"compare": res}, f, indent=1)
+        return 0
 
     M = _import_mca(args.root)
     if args.bitwise_dump or args.bitwise_compare:

@@ -635,8 +635,9 @@ def _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji
 
 
 @njit(cache=True, error_model="numpy")
-def _update_store_q(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf):
-    """Stage (c): q and the pair strains of the pairs that carry force (NEAR: unchanged)."""
+def _update_store_strain(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf):
+    """Stage (c): q and the normal pair strains of the pairs that carry force (NEAR:
+    unchanged)."""
     ulo = np.uint64(lo)
     for k in range(np.uint64(m)):
         p = ulo + k
@@ -654,26 +655,10 @@ def _update_store_q(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf):
 
 
 @njit(cache=True, error_model="numpy")
-def _update_store_sig(lo, m, state, gam_ij, gam_ji, sig_ij, sig_ji, buf):
-    """Stage (c): shear strains and normal stresses (NEAR: unchanged)."""
-    ulo = np.uint64(lo)
-    for k in range(np.uint64(m)):
-        p = ulo + k
-        act = state[p] >= 0
-        gi = gam_ij[p]
-        gj = gam_ji[p]
-        si = sig_ij[p]
-        sj = sig_ji[p]
-        gam_ij[p] = gi + buf[_C_DGI * CHUNK + k] if act else gi
-        gam_ji[p] = gj + buf[_C_DGJ * CHUNK + k] if act else gj
-        sig_ij[p] = buf[_C_SIJ * CHUNK + k] if act else si
-        sig_ji[p] = buf[_C_SJI * CHUNK + k] if act else sj
-
-
-@njit(cache=True, error_model="numpy")
-def _update_store_tau(lo, m, state, tau_ij, tau_ji, work, S, dh, dl, buf):
-    """Stage (c): shear stresses and the trapezoidal work of the pair force (NEAR:
-    unchanged)."""
+def _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, gam_ji,
+                         work, S, dh, dl, buf):
+    """Stage (c): pair stresses, shear strains and the trapezoidal work of the pair force
+    (NEAR: unchanged)."""
     ulo = np.uint64(lo)
     for k in range(np.uint64(m)):
         p = ulo + k
@@ -682,13 +667,21 @@ def _update_store_tau(lo, m, state, tau_ij, tau_ji, work, S, dh, dl, buf):
         sji = buf[_C_SJI * CHUNK + k]
         tij = buf[_C_TIJ * CHUNK + k]
         tji = buf[_C_TJI * CHUNK + k]
+        si = sig_ij[p]
+        sj = sig_ji[p]
         ti = tau_ij[p]
         tj = tau_ji[p]
+        gi = gam_ij[p]
+        gj = gam_ji[p]
         wk = work[p]
         wn = wk + S[p] * (0.5 * (buf[_C_SO * CHUNK + k] + 0.5 * (sij + sji)) * dh[p]
                           + 0.5 * (buf[_C_TO * CHUNK + k] + 0.5 * (tij + tji)) * dl[p])
+        sig_ij[p] = sij if act else si
+        sig_ji[p] = sji if act else sj
         tau_ij[p] = tij if act else ti
         tau_ji[p] = tji if act else tj
+        gam_ij[p] = gi + buf[_C_DGI * CHUNK + k] if act else gi
+        gam_ji[p] = gj + buf[_C_DGJ * CHUNK + k] if act else gj
         work[p] = wn if act else wk
 
 
@@ -707,9 +700,9 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij
         m = min(CHUNK, npair - lo)
         _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf)
         _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, buf)
-        _update_store_tau(lo, m, state, tau_ij, tau_ji, work, S, dh, dl, buf)
-        _update_store_q(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf)
-        _update_store_sig(lo, m, state, gam_ij, gam_ji, sig_ij, sig_ji, buf)
+        _update_store_strain(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf)
+        _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, gam_ji,
+                             work, S, dh, dl, buf)
 
 
 # --------------------------------------------------------------------------------------------
