@@ -260,14 +260,14 @@ def max_disp2_kernel(x, y, xb, yb):
 
 
 # --------------------------------------------------------------------------------------------
-# chunked pair loops
+# chunked loops
 #
 # The pair stages run over chunks of CHUNK pairs in three kinds of loops, so that the
-# arithmetic runs in loops LLVM vectorises (4 pairs per AVX2 instruction) while the exact
-# operations of the scalar formulation are kept:
+# arithmetic runs in loops LLVM vectorises (4 pairs per AVX2 instruction) while the
+# operations of the scalar formulation are kept exactly:
 #   1. a gather loop (scalar): the values reached through an index (automaton fields, material
-#      table) are copied into the chunk buffer ``buf`` (one float64 array, slot s of pair k at
-#      s * CHUNK + k; one allocation, so LLVM sees constant distances between the slots);
+#      table) are copied into the chunk buffer ``buf`` (one float64 array; slot s of pair k at
+#      s * _SLOT + k: one allocation, so LLVM sees constant distances between the slots);
 #   2. compute loops over the chunk (vectorised): contiguous pair arrays and buffer slots in,
 #      buffer slots out; every branch of the scalar code is a select between the values both
 #      branches compute, which is the same arithmetic (IEEE operations are exact per lane);
@@ -275,22 +275,21 @@ def max_disp2_kernel(x, y, xb, yb):
 #      over the chunk for the rare events (contacts opening or closing, overlaps).
 # Each loop touches few arrays: LLVM gives up vectorising when too many runtime alias checks
 # would be needed. Indices are uint64 (numba then emits no negative-index wraparound, which
-# would also stop the vectoriser).
+# also stops the vectoriser). Slots are CHUNK + 8 apart so that they fall in different L1
+# cache sets.
+#
+# Stage groups pipeline a pair stage with the per-automaton stage that follows it (see
+# ``_rows_ready``): after each pair chunk, the automata whose rows only reference pairs
+# already done are processed, while their pairs are still in the cache.
 CHUNK = 256
-
-# stage (a) buffer slots: gathered ...
-_A_DX, _A_DY, _A_DVX, _A_DVY, _A_WI, _A_WJ, _A_GI, _A_GJ, _A_OV = 0, 1, 2, 3, 4, 5, 6, 7, 8
-# ... and computed
-_A_R, _A_EX, _A_EY, _A_H, _A_LIM, _A_K0, _A_K1, _A_DH, _A_DL, _A_E0, _A_E1 = (
-    9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19)
-_A_SLOTS = 20
+_SLOT = CHUNK + 8
 
 
 @njit(cache=True, error_model="numpy")
 def _store1(lo, m, buf, s0, out0):
     """out0[lo + k] = slot s0 of pair k (k < m)."""
     ulo = np.uint64(lo)
-    o0 = np.uint64(s0 * CHUNK)
+    o0 = np.uint64(s0 * _SLOT)
     for k in range(np.uint64(m)):
         out0[ulo + k] = buf[o0 + k]
 
@@ -299,11 +298,33 @@ def _store1(lo, m, buf, s0, out0):
 def _store2(lo, m, buf, s0, out0, s1, out1):
     """out0[lo + k] = slot s0 of pair k, out1[lo + k] = slot s1 (k < m)."""
     ulo = np.uint64(lo)
-    o0 = np.uint64(s0 * CHUNK)
-    o1 = np.uint64(s1 * CHUNK)
+    o0 = np.uint64(s0 * _SLOT)
+    o1 = np.uint64(s1 * _SLOT)
     for k in range(np.uint64(m)):
         out0[ulo + k] = buf[o0 + k]
         out1[ulo + k] = buf[o1 + k]
+
+
+@njit(cache=True, error_model="numpy")
+def _rows_ready(a, a_end, row_ptr, col_pair, limit):
+    """First automaton in a..a_end-1 whose row holds a pair index >= ``limit`` (a_end if
+    none): the rows of a..(returned)-1 only reference pairs below ``limit``."""
+    while a < a_end:
+        for e in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+            if col_pair[e] >= limit:
+                return a
+        a += 1
+    return a
+
+
+# --------------------------------------------------------------------------------------------
+# (a) pair kinematics
+# buffer slots: gathered ...
+_A_DX, _A_DY, _A_DVX, _A_DVY, _A_WI, _A_WJ, _A_GI, _A_GJ, _A_OV = 0, 1, 2, 3, 4, 5, 6, 7, 8
+# ... and computed
+_A_R, _A_EX, _A_EY, _A_H, _A_LIM, _A_K0, _A_K1, _A_DH, _A_DL, _A_E0, _A_E1 = (
+    9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19)
+_A_SLOTS = 20
 
 
 @njit(cache=True, error_model="numpy")
@@ -317,22 +338,22 @@ def _kinematics_gather(lo, m, pi, pj, x, y, vx, vy, omega, mat, mat_G, mat_overl
         p = ulo + k
         i = np.uint64(pi[p])
         j = np.uint64(pj[p])
-        buf[_A_DX * CHUNK + k] = x[j] - x[i]
-        buf[_A_DY * CHUNK + k] = y[j] - y[i]
-        buf[_A_DVX * CHUNK + k] = vx[j] - vx[i]
-        buf[_A_DVY * CHUNK + k] = vy[j] - vy[i]
-        buf[_A_WI * CHUNK + k] = omega[i]
-        buf[_A_WJ * CHUNK + k] = omega[j]
+        buf[_A_DX * _SLOT + k] = x[j] - x[i]
+        buf[_A_DY * _SLOT + k] = y[j] - y[i]
+        buf[_A_DVX * _SLOT + k] = vx[j] - vx[i]
+        buf[_A_DVY * _SLOT + k] = vy[j] - vy[i]
+        buf[_A_WI * _SLOT + k] = omega[i]
+        buf[_A_WJ * _SLOT + k] = omega[j]
         if one:
-            buf[_A_GI * CHUNK + k] = g0
-            buf[_A_GJ * CHUNK + k] = g0
-            buf[_A_OV * CHUNK + k] = ov0
+            buf[_A_GI * _SLOT + k] = g0
+            buf[_A_GJ * _SLOT + k] = g0
+            buf[_A_OV * _SLOT + k] = ov0
         else:
             mi = np.uint64(mat[i])
             mj = np.uint64(mat[j])
-            buf[_A_GI * CHUNK + k] = mat_G[mi]
-            buf[_A_GJ * CHUNK + k] = mat_G[mj]
-            buf[_A_OV * CHUNK + k] = mat_overlap[mi] + mat_overlap[mj]
+            buf[_A_GI * _SLOT + k] = mat_G[mi]
+            buf[_A_GJ * _SLOT + k] = mat_G[mj]
+            buf[_A_OV * _SLOT + k] = mat_overlap[mi] + mat_overlap[mj]
 
 
 @njit(cache=True, error_model="numpy")
@@ -361,8 +382,8 @@ def _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji,
     nev = 0
     for k in range(np.uint64(m)):
         p = ulo + k
-        dx = buf[_A_DX * CHUNK + k]
-        dy = buf[_A_DY * CHUNK + k]
+        dx = buf[_A_DX * _SLOT + k]
+        dy = buf[_A_DY * _SLOT + k]
         # minimum image, the arithmetic of min_image()
         f0 = np.floor((I0 * dx + I1 * dy) + 0.5)
         f1 = np.floor((I2 * dx + I3 * dy) + 0.5)
@@ -378,34 +399,34 @@ def _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji,
         ey = dy / r if pos else 0.0
         r0 = q0_ij[p] + q0_ji[p]
         h = r - r0
-        lim = 0.5 * buf[_A_OV * CHUNK + k] * r0
+        lim = 0.5 * buf[_A_OV * _SLOT + k] * r0
         st = state[p]
         carries = (st == 1) | ((st == 0) & (h < 0.0))
         event = (r < lim) | ((st == -1) & (h < 0.0)) | ((st == 0) & (h >= 0.0))
         nev += np.int64(event)
         qi = q_ij[p]
         qj = q_ji[p]
-        gi = buf[_A_GI * CHUNK + k]
-        gj = buf[_A_GJ * CHUNK + k]
+        gi = buf[_A_GI * _SLOT + k]
+        gj = buf[_A_GJ * _SLOT + k]
         dhp = r - r_prev[p]
-        dvx = buf[_A_DVX * CHUNK + k] - (D0 * k0 + D1 * k1)
-        dvy = buf[_A_DVY * CHUNK + k] - (D2 * k0 + D3 * k1)
+        dvx = buf[_A_DVX * _SLOT + k] - (D0 * k0 + D1 * k1)
+        dvy = buf[_A_DVY * _SLOT + k] - (D2 * k0 + D3 * k1)
         # t = e_z x n = (-n_y, n_x)
         dlp = ((dvx * (-ey) + dvy * ex)
-               - (buf[_A_WI * CHUNK + k] * qi + buf[_A_WJ * CHUNK + k] * qj)) * dt
+               - (buf[_A_WI * _SLOT + k] * qi + buf[_A_WJ * _SLOT + k] * qj)) * dt
         e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
         e1 = (dhp - qi * e0) / qj
-        buf[_A_R * CHUNK + k] = r
-        buf[_A_EX * CHUNK + k] = ex
-        buf[_A_EY * CHUNK + k] = ey
-        buf[_A_H * CHUNK + k] = h
-        buf[_A_LIM * CHUNK + k] = lim
-        buf[_A_K0 * CHUNK + k] = k0
-        buf[_A_K1 * CHUNK + k] = k1
-        buf[_A_DH * CHUNK + k] = dhp if carries else 0.0
-        buf[_A_DL * CHUNK + k] = dlp if carries else 0.0
-        buf[_A_E0 * CHUNK + k] = e0 if carries else 0.0
-        buf[_A_E1 * CHUNK + k] = e1 if carries else 0.0
+        buf[_A_R * _SLOT + k] = r
+        buf[_A_EX * _SLOT + k] = ex
+        buf[_A_EY * _SLOT + k] = ey
+        buf[_A_H * _SLOT + k] = h
+        buf[_A_LIM * _SLOT + k] = lim
+        buf[_A_K0 * _SLOT + k] = k0
+        buf[_A_K1 * _SLOT + k] = k1
+        buf[_A_DH * _SLOT + k] = dhp if carries else 0.0
+        buf[_A_DL * _SLOT + k] = dlp if carries else 0.0
+        buf[_A_E0 * _SLOT + k] = e0 if carries else 0.0
+        buf[_A_E1 * _SLOT + k] = e1 if carries else 0.0
     return nev
 
 
@@ -422,9 +443,9 @@ def _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
     for k in range(m):
         p = lo + k
         st = state[p]
-        r = buf[_A_R * CHUNK + k]
-        h = buf[_A_H * CHUNK + k]
-        if r < buf[_A_LIM * CHUNK + k]:
+        r = buf[_A_R * _SLOT + k]
+        h = buf[_A_H * _SLOT + k]
+        if r < buf[_A_LIM * _SLOT + k]:
             if bad < 0:
                 bad = p
             else:
@@ -433,8 +454,8 @@ def _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
                 if gi_ < gb or (gi_ == gb and gid[pj[p]] < gid[pj[bad]]):
                     bad = p
         if st == -1 and h < 0.0:
-            # NEAR -> CONTACT: the new contact starts without history, q = q0 and
-            # r_prev = q0_ij + q0_ji, so the first increment is the overlap
+            # NEAR -> CONTACT: the new contact starts without history, q = q0, and the
+            # increment is taken from q0_ij + q0_ji, so the first one is the overlap
             q0i = q0_ij[p]
             q0j = q0_ji[p]
             r0 = q0i + q0j
@@ -451,17 +472,17 @@ def _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
             strength[p] = 1.0
             q_ij[p] = q0i
             q_ji[p] = q0j
-            ex = buf[_A_EX * CHUNK + k]
-            ey = buf[_A_EY * CHUNK + k]
-            k0 = buf[_A_K0 * CHUNK + k]
-            k1 = buf[_A_K1 * CHUNK + k]
-            gi = buf[_A_GI * CHUNK + k]
-            gj = buf[_A_GJ * CHUNK + k]
+            ex = buf[_A_EX * _SLOT + k]
+            ey = buf[_A_EY * _SLOT + k]
+            k0 = buf[_A_K0 * _SLOT + k]
+            k1 = buf[_A_K1 * _SLOT + k]
+            gi = buf[_A_GI * _SLOT + k]
+            gj = buf[_A_GJ * _SLOT + k]
             dhp = r - r0
-            dvx = buf[_A_DVX * CHUNK + k] - (D0 * k0 + D1 * k1)
-            dvy = buf[_A_DVY * CHUNK + k] - (D2 * k0 + D3 * k1)
+            dvx = buf[_A_DVX * _SLOT + k] - (D0 * k0 + D1 * k1)
+            dvy = buf[_A_DVY * _SLOT + k] - (D2 * k0 + D3 * k1)
             dlp = ((dvx * (-ey) + dvy * ex)
-                   - (buf[_A_WI * CHUNK + k] * q0i + buf[_A_WJ * CHUNK + k] * q0j)) * dt
+                   - (buf[_A_WI * _SLOT + k] * q0i + buf[_A_WJ * _SLOT + k] * q0j)) * dt
             e0 = 2.0 * gj * dhp / (2.0 * gi * q0j + 2.0 * gj * q0i)
             dh[p] = dhp
             dl[p] = dlp
@@ -478,8 +499,27 @@ def _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
     return bad
 
 
-# --------------------------------------------------------------------------------------------
-# (a) pair kinematics
+@njit(cache=True, error_model="numpy")
+def _kinematics_chunk(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
+                      sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji,
+                      strength, x, y, vx, vy, omega, mat, mat_G, mat_overlap, box, px, py, dt,
+                      nx, ny, dh, dl, de0_ij, de0_ji, buf):
+    """Stage (a) on pairs lo..lo+m; returns the updated overlapping pair ``bad``."""
+    _kinematics_gather(lo, m, pi, pj, x, y, vx, vy, omega, mat, mat_G, mat_overlap, buf)
+    nev = _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji,
+                              r_prev, buf)
+    _store2(lo, m, buf, _A_EX, nx, _A_EY, ny)
+    _store2(lo, m, buf, _A_R, r_prev, _A_DH, dh)
+    _store2(lo, m, buf, _A_DL, dl, _A_E0, de0_ij)
+    _store1(lo, m, buf, _A_E1, de0_ji)
+    if nev > 0:
+        bad = _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
+                                 sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
+                                 gam_ij, gam_ji, strength, box, dt, dh, dl, de0_ij, de0_ji,
+                                 buf)
+    return bad
+
+
 @njit(cache=True, error_model="numpy")
 def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
                            sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij,
@@ -500,35 +540,24 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     """
     npair = pi.shape[0]
     bad = -1
-    buf = np.empty(_A_SLOTS * CHUNK)
+    buf = np.empty(_A_SLOTS * _SLOT)
     for lo in range(0, npair, CHUNK):
-        m = min(CHUNK, npair - lo)
-        _kinematics_gather(lo, m, pi, pj, x, y, vx, vy, omega, mat, mat_G, mat_overlap, buf)
-        nev = _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji,
-                                  r_prev, buf)
-        _store2(lo, m, buf, _A_EX, nx, _A_EY, ny)
-        _store2(lo, m, buf, _A_R, r_prev, _A_DH, dh)
-        _store2(lo, m, buf, _A_DL, dl, _A_E0, de0_ij)
-        _store1(lo, m, buf, _A_E1, de0_ji)
-        if nev > 0:
-            bad = _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij,
-                                     q0_ji, sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij,
-                                     eps_ji, gam_ij, gam_ji, strength, box, dt, dh, dl,
-                                     de0_ij, de0_ji, buf)
+        bad = _kinematics_chunk(lo, min(CHUNK, npair - lo), bad, pi, pj, gid, state, q_ij,
+                                q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji,
+                                work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y, vx, vy,
+                                omega, mat, mat_G, mat_overlap, box, px, py, dt, nx, ny, dh,
+                                dl, de0_ij, de0_ji, buf)
     return bad
 
 
 # --------------------------------------------------------------------------------------------
 # (b) mean-stress increment, scheme E closed form (1.4)
-@njit(cache=True)
-def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
-                       mat, mat_G, mat_D, dsm, wsum):
-    """Stage (b). d(sigma_mean)_i = 2 G_i sum_c w_ic de0_ic / (3 - D_i (1 + W_i)).
-
-    Reads de0 of all pairs of i (so pairs with ghost partners must have been through (a)).
-    """
-    n = row_ptr.shape[0] - 1
-    for a in range(n):
+@njit(cache=True, error_model="numpy")
+def _mean_stress_rows(a0, a1, row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
+                      mat, mat_G, mat_D, dsm, wsum):
+    """Stage (b) for automata a0..a1-1."""
+    one = mat_G.shape[0] == 1
+    for a in range(np.uint64(a0), np.uint64(a1)):
         s = 0.0
         W = 0.0
         for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
@@ -542,9 +571,20 @@ def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, d
                 w = w_ji[p]
                 s += w * de0_ji[p]
             W += w
-        m = np.uint64(mat[a])
+        m = np.uint64(0) if one else np.uint64(mat[a])
         dsm[a] = 2.0 * mat_G[m] * s / (3.0 - mat_D[m] * (1.0 + W))
         wsum[a] = W
+
+
+@njit(cache=True, error_model="numpy")
+def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
+                       mat, mat_G, mat_D, dsm, wsum):
+    """Stage (b). d(sigma_mean)_i = 2 G_i sum_c w_ic de0_ic / (3 - D_i (1 + W_i)).
+
+    Reads de0 of all pairs of i (so pairs with ghost partners must have been through (a)).
+    """
+    _mean_stress_rows(0, row_ptr.shape[0] - 1, row_ptr, col_pair, col_side, state, w_ij,
+                      w_ji, de0_ij, de0_ji, mat, mat_G, mat_D, dsm, wsum)
 
 
 # --------------------------------------------------------------------------------------------
@@ -570,19 +610,19 @@ def _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf):
         i = np.uint64(pi[p])
         j = np.uint64(pj[p])
         if one:
-            buf[_C_GI * CHUNK + k] = g0
-            buf[_C_GJ * CHUNK + k] = g0
-            buf[_C_DI * CHUNK + k] = d0 * dsm[i]
-            buf[_C_DJ * CHUNK + k] = d0 * dsm[j]
-            buf[_C_MU * CHUNK + k] = mu0
+            buf[_C_GI * _SLOT + k] = g0
+            buf[_C_GJ * _SLOT + k] = g0
+            buf[_C_DI * _SLOT + k] = d0 * dsm[i]
+            buf[_C_DJ * _SLOT + k] = d0 * dsm[j]
+            buf[_C_MU * _SLOT + k] = mu0
         else:
             mi = np.uint64(mat[i])
             mj = np.uint64(mat[j])
-            buf[_C_GI * CHUNK + k] = mat_G[mi]
-            buf[_C_GJ * CHUNK + k] = mat_G[mj]
-            buf[_C_DI * CHUNK + k] = mat_D[mi] * dsm[i]
-            buf[_C_DJ * CHUNK + k] = mat_D[mj] * dsm[j]
-            buf[_C_MU * CHUNK + k] = 0.5 * (mat_mu[mi] + mat_mu[mj])
+            buf[_C_GI * _SLOT + k] = mat_G[mi]
+            buf[_C_GJ * _SLOT + k] = mat_G[mj]
+            buf[_C_DI * _SLOT + k] = mat_D[mi] * dsm[i]
+            buf[_C_DJ * _SLOT + k] = mat_D[mj] * dsm[j]
+            buf[_C_MU * _SLOT + k] = 0.5 * (mat_mu[mi] + mat_mu[mj])
 
 
 @njit(cache=True, error_model="numpy")
@@ -593,10 +633,10 @@ def _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji
     for k in range(np.uint64(m)):
         p = ulo + k
         contact = state[p] == 0
-        gi = buf[_C_GI * CHUNK + k]
-        gj = buf[_C_GJ * CHUNK + k]
-        di = buf[_C_DI * CHUNK + k]
-        dj = buf[_C_DJ * CHUNK + k]
+        gi = buf[_C_GI * _SLOT + k]
+        gj = buf[_C_GJ * _SLOT + k]
+        di = buf[_C_DI * _SLOT + k]
+        dj = buf[_C_DJ * _SLOT + k]
         qi = q_ij[p]
         qj = q_ji[p]
         dhp = dh[p]
@@ -615,23 +655,23 @@ def _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji
         tij = tij0 + 2.0 * gi * dgi
         tji = tji0 + 2.0 * gj * dgj
         # contacts: no tension, Coulomb on both halves
-        mu = buf[_C_MU * CHUNK + k]
+        mu = buf[_C_MU * _SLOT + k]
         cij = 0.0 if sij > 0.0 else sij
         cji = 0.0 if sji > 0.0 else sji
         lim = -mu * cij
         uij = lim if tij > lim else (-lim if tij < -lim else tij)
         lim = -mu * cji
         uji = lim if tji > lim else (-lim if tji < -lim else tji)
-        buf[_C_DEI * CHUNK + k] = dei
-        buf[_C_DEJ * CHUNK + k] = dej
-        buf[_C_DGI * CHUNK + k] = dgi
-        buf[_C_DGJ * CHUNK + k] = dgj
-        buf[_C_SIJ * CHUNK + k] = cij if contact else sij
-        buf[_C_SJI * CHUNK + k] = cji if contact else sji
-        buf[_C_TIJ * CHUNK + k] = uij if contact else tij
-        buf[_C_TJI * CHUNK + k] = uji if contact else tji
-        buf[_C_SO * CHUNK + k] = 0.5 * (sij0 + sji0)
-        buf[_C_TO * CHUNK + k] = 0.5 * (tij0 + tji0)
+        buf[_C_DEI * _SLOT + k] = dei
+        buf[_C_DEJ * _SLOT + k] = dej
+        buf[_C_DGI * _SLOT + k] = dgi
+        buf[_C_DGJ * _SLOT + k] = dgj
+        buf[_C_SIJ * _SLOT + k] = cij if contact else sij
+        buf[_C_SJI * _SLOT + k] = cji if contact else sji
+        buf[_C_TIJ * _SLOT + k] = uij if contact else tij
+        buf[_C_TJI * _SLOT + k] = uji if contact else tji
+        buf[_C_SO * _SLOT + k] = 0.5 * (sij0 + sji0)
+        buf[_C_TO * _SLOT + k] = 0.5 * (tij0 + tji0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -642,8 +682,8 @@ def _update_store_strain(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf):
     for k in range(np.uint64(m)):
         p = ulo + k
         act = state[p] >= 0
-        dei = buf[_C_DEI * CHUNK + k]
-        dej = buf[_C_DEJ * CHUNK + k]
+        dei = buf[_C_DEI * _SLOT + k]
+        dej = buf[_C_DEJ * _SLOT + k]
         qi = q_ij[p]
         qj = q_ji[p]
         ei = eps_ij[p]
@@ -663,10 +703,10 @@ def _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, g
     for k in range(np.uint64(m)):
         p = ulo + k
         act = state[p] >= 0
-        sij = buf[_C_SIJ * CHUNK + k]
-        sji = buf[_C_SJI * CHUNK + k]
-        tij = buf[_C_TIJ * CHUNK + k]
-        tji = buf[_C_TJI * CHUNK + k]
+        sij = buf[_C_SIJ * _SLOT + k]
+        sji = buf[_C_SJI * _SLOT + k]
+        tij = buf[_C_TIJ * _SLOT + k]
+        tji = buf[_C_TJI * _SLOT + k]
         si = sig_ij[p]
         sj = sig_ji[p]
         ti = tau_ij[p]
@@ -674,15 +714,27 @@ def _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, g
         gi = gam_ij[p]
         gj = gam_ji[p]
         wk = work[p]
-        wn = wk + S[p] * (0.5 * (buf[_C_SO * CHUNK + k] + 0.5 * (sij + sji)) * dh[p]
-                          + 0.5 * (buf[_C_TO * CHUNK + k] + 0.5 * (tij + tji)) * dl[p])
+        wn = wk + S[p] * (0.5 * (buf[_C_SO * _SLOT + k] + 0.5 * (sij + sji)) * dh[p]
+                          + 0.5 * (buf[_C_TO * _SLOT + k] + 0.5 * (tij + tji)) * dl[p])
         sig_ij[p] = sij if act else si
         sig_ji[p] = sji if act else sj
         tau_ij[p] = tij if act else ti
         tau_ji[p] = tji if act else tj
-        gam_ij[p] = gi + buf[_C_DGI * CHUNK + k] if act else gi
-        gam_ji[p] = gj + buf[_C_DGJ * CHUNK + k] if act else gj
+        gam_ij[p] = gi + buf[_C_DGI * _SLOT + k] if act else gi
+        gam_ji[p] = gj + buf[_C_DGJ * _SLOT + k] if act else gj
         work[p] = wn if act else wk
+
+
+@njit(cache=True, error_model="numpy")
+def _update_chunk(lo, m, pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji,
+                  eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mat_G, mat_D, mat_mu, dsm,
+                  buf):
+    """Stage (c) on pairs lo..lo+m."""
+    _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf)
+    _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, buf)
+    _update_store_strain(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf)
+    _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, gam_ji, work,
+                         S, dh, dl, buf)
 
 
 @njit(cache=True, error_model="numpy")
@@ -695,23 +747,21 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij
     left unchanged (their r_prev was set by stage (a)).
     """
     npair = pi.shape[0]
-    buf = np.empty(_C_SLOTS * CHUNK)
+    buf = np.empty(_C_SLOTS * _SLOT)
     for lo in range(0, npair, CHUNK):
-        m = min(CHUNK, npair - lo)
-        _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf)
-        _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, buf)
-        _update_store_strain(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf)
-        _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, gam_ji,
-                             work, S, dh, dl, buf)
+        _update_chunk(lo, min(CHUNK, npair - lo), pi, pj, state, q_ij, q_ji, dh, dl, sig_ij,
+                      sig_ji, tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat,
+                      mat_G, mat_D, mat_mu, dsm, buf)
 
 
 # --------------------------------------------------------------------------------------------
 # (d) averaged stress, sigma_zz, plasticity
-# Chunks of STRESS_CHUNK automata: the Love sums of each automaton (scalar, along its row),
-# then the rest of the stage for the whole chunk in vectorised loops, then the plastic return
-# (scalar) of the automata that yield. Buffer slots (automaton k of the chunk at
-# s * STRESS_CHUNK + k):
+# Blocks of at most STRESS_CHUNK automata: the Love sums of each automaton (scalar, along its
+# row), then the rest of the stage for the whole block in vectorised loops, then the plastic
+# return (scalar) of the automata that yield. Buffer slots (automaton k of the block at
+# s * _DSLOT + k):
 STRESS_CHUNK = 128
+_DSLOT = STRESS_CHUNK + 8
 (_D_XX, _D_YY, _D_XY, _D_YX, _D_FXX, _D_FYY, _D_FXY, _D_D, _D_Y0, _D_H, _D_DSM, _D_SZZ,
  _D_ACC, _D_EPS, _D_BXY, _D_ZZ, _D_SM, _D_SI, _D_Y, _D_ONE) = range(20)
 _D_SLOTS = 20
@@ -722,8 +772,8 @@ def _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
                  sig_ji, tau_ij, tau_ji, mat, mat_D, mat_Y0, mat_H, dsm, szz, smean_acc,
                  eps_p, buf):
     """Stage (d), scalar: Love sums of automata a0..a0+na along their rows (1.5) and their
-    inputs of the rest of the stage, into the chunk buffer."""
-    C = STRESS_CHUNK
+    inputs of the rest of the stage, into the block buffer."""
+    C = _DSLOT
     ua = np.uint64(a0)
     one = mat_D.shape[0] == 1
     for k in range(np.uint64(na)):
@@ -779,9 +829,9 @@ def _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
 @njit(cache=True, error_model="numpy")
 def _stress_elastic(na, buf):
     """Stage (d), vectorised: symmetrised Love stress, sigma_zz += D d(sigma_mean), mean
-    stress, stress intensity and yield stress of the chunk's automata. Returns how many
+    stress, stress intensity and yield stress of the block's automata. Returns how many
     yield."""
-    C = STRESS_CHUNK
+    C = _DSLOT
     nyield = 0
     for k in range(np.uint64(na)):
         axx = buf[_D_XX * C + k]
@@ -809,11 +859,11 @@ def _stress_elastic(na, buf):
 
 @njit(cache=True, error_model="numpy")
 def _stress_store3(a0, na, buf, s0, out0, s1, out1, s2, out2):
-    """out*[a0 + k] = slot s* of automaton k of the chunk (k < na)."""
+    """out*[a0 + k] = slot s* of automaton k of the block (k < na)."""
     ua = np.uint64(a0)
-    o0 = np.uint64(s0 * STRESS_CHUNK)
-    o1 = np.uint64(s1 * STRESS_CHUNK)
-    o2 = np.uint64(s2 * STRESS_CHUNK)
+    o0 = np.uint64(s0 * _DSLOT)
+    o1 = np.uint64(s1 * _DSLOT)
+    o2 = np.uint64(s2 * _DSLOT)
     for k in range(np.uint64(na)):
         out0[ua + k] = buf[o0 + k]
         out1[ua + k] = buf[o1 + k]
@@ -824,9 +874,9 @@ def _stress_store3(a0, na, buf, s0, out0, s1, out1, s2, out2):
 def _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji, tau_ij,
                     tau_ji, mat, mat_G, mat_H, sxx, syy, sxy, szz, smean, sint, eps_p, rM,
                     buf):
-    """Stage (d), scalar: von Mises radial return (1.11) of the chunk's automata that yield,
+    """Stage (d), scalar: von Mises radial return (1.11) of the block's automata that yield,
     mapped back to their own pair halves; overwrites their elastic results."""
-    C = STRESS_CHUNK
+    C = _DSLOT
     for k in range(na):
         si = buf[_D_SI * C + k]
         Y = buf[_D_Y * C + k]
@@ -870,6 +920,36 @@ def _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji, 
 
 
 @njit(cache=True, error_model="numpy")
+def _stress_block(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
+                  sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy,
+                  sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM, buf):
+    """Stage (d) for automata a0..a0+na-1 (na <= STRESS_CHUNK)."""
+    _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
+                 sig_ji, tau_ij, tau_ji, mat, mat_D, mat_Y0, mat_H, dsm, szz, smean_acc,
+                 eps_p, buf)
+    nyield = _stress_elastic(na, buf)
+    _stress_store3(a0, na, buf, _D_XX, sxx, _D_YY, syy, _D_BXY, sxy)
+    _stress_store3(a0, na, buf, _D_ZZ, szz, _D_SM, smean, _D_SI, sint)
+    _stress_store3(a0, na, buf, _D_ACC, smean_acc, _D_SM, rsm, _D_ONE, rM)
+    if nyield > 0:
+        _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji, tau_ij,
+                        tau_ji, mat, mat_G, mat_H, sxx, syy, sxy, szz, smean, sint, eps_p,
+                        rM, buf)
+
+
+@njit(cache=True, error_model="numpy")
+def _stress_blocks(a0, a1, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
+                   sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy,
+                   sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM, buf):
+    """Stage (d) for automata a0..a1-1, in blocks."""
+    for b in range(a0, a1, STRESS_CHUNK):
+        _stress_block(b, min(STRESS_CHUNK, a1 - b), row_ptr, col_pair, col_side, state, nx,
+                      ny, w_ij, w_ji, sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D,
+                      mat_Y0, mat_H, dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
+                      rsm, rM, buf)
+
+
+@njit(cache=True, error_model="numpy")
 def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
                             sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H,
                             dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM):
@@ -880,29 +960,17 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
     return parameters rsm (s_m used) and rM (M, 1 if elastic) so that a rank holding i as a
     ghost can apply the same correction to i's halves (``ghost_return_kernel``).
     """
-    n = row_ptr.shape[0] - 1
-    buf = np.empty(_D_SLOTS * STRESS_CHUNK)
-    for a0 in range(0, n, STRESS_CHUNK):
-        na = min(STRESS_CHUNK, n - a0)
-        _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
-                     sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_D, mat_Y0, mat_H, dsm, szz,
-                     smean_acc, eps_p, buf)
-        nyield = _stress_elastic(na, buf)
-        _stress_store3(a0, na, buf, _D_XX, sxx, _D_YY, syy, _D_BXY, sxy)
-        _stress_store3(a0, na, buf, _D_ZZ, szz, _D_SM, smean, _D_SI, sint)
-        _stress_store3(a0, na, buf, _D_ACC, smean_acc, _D_SM, rsm, _D_ONE, rM)
-        if nyield > 0:
-            _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji,
-                            tau_ij, tau_ji, mat, mat_G, mat_H, sxx, syy, sxy, szz, smean,
-                            sint, eps_p, rM, buf)
+    buf = np.empty(_D_SLOTS * _DSLOT)
+    _stress_blocks(0, row_ptr.shape[0] - 1, row_ptr, col_pair, col_side, state, nx, ny, w_ij,
+                   w_ji, sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H,
+                   dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM, buf)
 
 
-@njit(cache=True)
-def ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji):
-    """MPI helper for stage (d): apply the plastic return of ghost automata (local index >=
-    n_owned, rsm/rM received from their owners) to the ghosts' halves of local pairs, with
-    the same arithmetic as ``automaton_stress_kernel`` (bitwise identical to the owner's)."""
-    for p in range(pi.shape[0]):
+@njit(cache=True, error_model="numpy")
+def _ghost_return_range(lo, hi, pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij,
+                        tau_ji):
+    """ghost_return_kernel for pairs lo..hi-1."""
+    for p in range(lo, hi):
         if state[p] < 0:
             continue
         i = pi[p]
@@ -923,9 +991,18 @@ def ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij,
                 tau_ji[p] = Mj * tau_ji[p]
 
 
+@njit(cache=True, error_model="numpy")
+def ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji):
+    """MPI helper for stage (d): apply the plastic return of ghost automata (local index >=
+    n_owned, rsm/rM received from their owners) to the ghosts' halves of local pairs, with
+    the same arithmetic as ``automaton_stress_kernel`` (bitwise identical to the owner's)."""
+    _ghost_return_range(0, pi.shape[0], pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji,
+                        tau_ij, tau_ji)
+
+
 # --------------------------------------------------------------------------------------------
 # (e) fracture and bonding
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _breaks(c, f, sm, si, h, sc, st, scrit, hbreak):
     if c == 1:
         alpha = sc / st
@@ -938,29 +1015,24 @@ def _breaks(c, f, sm, si, h, sc, st, scrit, hbreak):
     return False
 
 
-@njit(cache=True)
-def fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji,
-                            tau_ij, tau_ji, strength, work, mat,
-                            mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu,
-                            mat_bond, mat_sbond, mat_hbond, mat_vbond, mat_weld,
-                            sxx, syy, sxy, szz, dt):
-    """Stage (e). Linked pairs: criterion of either member's material on the symmetric pair
-    stress 1/2(sigma^i + sigma^j) (Love stresses after (d)); a broken pair becomes a contact
-    if h < 0 (tension dropped, Coulomb applied) else NEAR. Contacts present at entry of two
-    bondable materials link when (-sigma_hat >= sigma_bond or h <= -h_bond) and
-    |dl|/dt <= v_bond (thresholds: mean of the two materials).
-    Returns (n_broken, n_bonded).
-    """
-    nb = 0
-    nw = 0
-    # nothing can break or bond without a criterion or a bondable material
-    active = False
+@njit(cache=True, error_model="numpy")
+def links_can_change(mat_fcrit, mat_bond):
+    """True if some material has a fracture criterion or bonds (else stage (e) is a no-op)."""
     for m in range(mat_fcrit.shape[0]):
         if mat_fcrit[m] != 0 or mat_bond[m] != 0:
-            active = True
-    if not active:
-        return nb, nw
-    for p in range(pi.shape[0]):
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def _fracture_range(lo, hi, pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji,
+                    tau_ij, tau_ji, strength, work, mat, mat_fcrit, mat_sc, mat_st, mat_scrit,
+                    mat_hbreak, mat_mu, mat_bond, mat_sbond, mat_hbond, mat_vbond, mat_weld,
+                    sxx, syy, sxy, szz, dt):
+    """Stage (e) for pairs lo..hi-1; returns (n_broken, n_bonded)."""
+    nb = 0
+    nw = 0
+    for p in range(lo, hi):
         st = state[p]
         if st < 0:
             continue
@@ -1025,6 +1097,28 @@ def fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig
     return nb, nw
 
 
+@njit(cache=True, error_model="numpy")
+def fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji,
+                            tau_ij, tau_ji, strength, work, mat,
+                            mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu,
+                            mat_bond, mat_sbond, mat_hbond, mat_vbond, mat_weld,
+                            sxx, syy, sxy, szz, dt):
+    """Stage (e). Linked pairs: criterion of either member's material on the symmetric pair
+    stress 1/2(sigma^i + sigma^j) (Love stresses after (d)); a broken pair becomes a contact
+    if h < 0 (tension dropped, Coulomb applied) else NEAR. Contacts present at entry of two
+    bondable materials link when (-sigma_hat >= sigma_bond or h <= -h_bond) and
+    |dl|/dt <= v_bond (thresholds: mean of the two materials). h is taken from r_prev, which
+    holds r^n after stage (a).
+    Returns (n_broken, n_bonded).
+    """
+    if not links_can_change(mat_fcrit, mat_bond):
+        return 0, 0
+    return _fracture_range(0, pi.shape[0], pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
+                           sig_ji, tau_ij, tau_ji, strength, work, mat, mat_fcrit, mat_sc,
+                           mat_st, mat_scrit, mat_hbreak, mat_mu, mat_bond, mat_sbond,
+                           mat_hbond, mat_vbond, mat_weld, sxx, syy, sxy, szz, dt)
+
+
 @njit(cache=True)
 def count_link_events_kernel(before, after, pi, pj, gid, n_owned):
     """(links broken, links welded) among the pairs this rank accounts for.
@@ -1053,14 +1147,11 @@ def count_link_events_kernel(before, after, pi, pj, gid, n_owned):
 
 # --------------------------------------------------------------------------------------------
 # (f) forces and torques
-@njit(cache=True)
-def force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
-                 sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq):
-    """Stage (f). F_i = sum_c S (sigma_hat n_ic + tau_hat t_ic) + F_ext,
-    T_i = sum_c q_ic S tau_hat + T_ext, sigma_hat/tau_hat = pair averages of the halves.
-    """
-    n = row_ptr.shape[0] - 1
-    for a in range(n):
+@njit(cache=True, error_model="numpy")
+def _force_rows(a0, a1, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij,
+                sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq):
+    """Stage (f) for automata a0..a1-1."""
+    for a in range(np.uint64(a0), np.uint64(a1)):
         fxa = 0.0
         fya = 0.0
         ta = 0.0
@@ -1087,9 +1178,19 @@ def force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
         tq[a] = ta + tq_ext[a]
 
 
+@njit(cache=True, error_model="numpy")
+def force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
+                 sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq):
+    """Stage (f). F_i = sum_c S (sigma_hat n_ic + tau_hat t_ic) + F_ext,
+    T_i = sum_c q_ic S tau_hat + T_ext, sigma_hat/tau_hat = pair averages of the halves.
+    """
+    _force_rows(0, row_ptr.shape[0] - 1, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij,
+                q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+
+
 # --------------------------------------------------------------------------------------------
 # (g) leapfrog
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta, omega, dt,
                      advance_coupled):
     """Stage (g). V^{n+1/2} = V^{n-1/2} + dt F/m, R^{n+1} = R^n + dt V^{n+1/2} for
@@ -1152,26 +1253,18 @@ def pair_energy_kernel(state, work):
 
 
 # --------------------------------------------------------------------------------------------
-# driver-only fusion of (f), (g) and the displacement check
-@njit(cache=True)
-def _force_integrate_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
-                            sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq,
-                            coupled, mass, inertia, x, y, vx, vy, theta, omega, xb, yb, dt,
-                            advance_coupled, md2):
-    """force_kernel + integrate_kernel + max_disp2_kernel in one pass over the automata
-    (serial driver only: every automaton has a row). The per-automaton arithmetic and the
-    order of the kinetic-energy sum are those of the three kernels, so the results are
-    bitwise identical. Returns the kinetic energy; md2[0] <- max |R - R_b|^2 after the step.
-
-    The force loop repeats force_kernel's on purpose: factoring it into an @njit helper
-    taking the arrays made the step ~30x slower (array reference counting on every call),
-    so the two copies are kept in step by tests/mca/test_mca_determinism.py (step() vs
-    run() bitwise).
-    """
-    n = row_ptr.shape[0] - 1
-    ke = 0.0
-    m2 = 0.0
-    for a in range(n):
+# serial driver: (f) and (g) and the displacement check in one pass over the automata
+@njit(cache=True, error_model="numpy")
+def _force_integrate_rows(a0, a1, ke, m2, row_ptr, col_pair, col_side, state, nx, ny, S,
+                          q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext,
+                          fx, fy, tq, coupled, mass, inertia, x, y, vx, vy, theta, omega, xb,
+                          yb, dt, advance_coupled):
+    """force_kernel + integrate_kernel + max_disp2_kernel for automata a0..a1-1 (every
+    automaton has a row: serial driver only). The per-automaton arithmetic and the order of
+    the kinetic-energy sum (``ke`` carried in and returned, in storage order) are those of
+    the three kernels, so the results are bitwise identical. Returns (ke, max(m2, |R - R_b|^2
+    after the step))."""
+    for a in range(np.uint64(a0), np.uint64(a1)):
         # (f)
         fxa = 0.0
         fya = 0.0
@@ -1235,14 +1328,12 @@ def _force_integrate_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij,
         d2 = ddx * ddx + ddy * ddy
         if d2 > m2:
             m2 = d2
-    md2[0] = m2
-    return ke
+    return ke, m2
 
 
 # --------------------------------------------------------------------------------------------
-# serial multi-step driver: the same stage kernels, called in the same order as
-# MCASystem.step(); used to avoid Python call overhead in long serial runs.
-# The tuples are built in this order by MCASystem (names listed here, next to the unpacking).
+# The kernel argument tuples (the engine builds them from these lists of field names, in
+# this order; the kernels unpack them next to each list).
 DRIVER_A = ("gid", "x", "y", "vx", "vy", "theta", "omega", "mass", "inertia", "mat",
             "coupled", "sxx", "syy", "sxy", "szz", "smean", "sint", "smean_acc", "eps_p",
             "fx_ext", "fy_ext", "tq_ext", "dsm", "wsum", "rsm", "rM", "fx", "fy", "tq", "xb",
@@ -1254,84 +1345,16 @@ DRIVER_M = ("G", "D", "Y0", "H", "fcrit", "sigma_c", "sigma_t", "sigma_crit", "h
             "mu", "bondable", "sigma_bond", "h_bond", "v_bond", "weld_factor", "overlap_frac")
 
 
-@njit(cache=True)
-def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box, px, py,
-                     A, P, C, M, ke_trace, ee_trace):
-    """Run up to ``nsteps`` steps. Before each step, if ``check_rebuild`` and the maximum
-    displacement since the last rebuild exceeds half the skin, return STATUS_REBUILD (1)
-    without stepping. Returns (steps_done, status, bad_pair, n_broken, n_bonded);
-    status 2 = overlap (the step was not completed). ``ke_trace``/``ee_trace`` (length >=
-    nsteps, or 0 to skip) receive the kinetic energy at t^n and the pair work after each step.
-    The last element of the returned tuple is the kinetic energy at t^n of the last step.
-    """
-    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
-     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
-     xb, yb) = A
-    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
-     de0_ij, de0_ji) = P
-    row_ptr, col_pair, col_side = C
-    (mG, mD, mY0, mH, mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd, mvb, mweld,
-     movl) = M
-    ntr = ke_trace.shape[0]
-    nbt = 0
-    nwt = 0
-    ke = np.nan
-    # (f) + (g) + the displacement check run as one pass when every automaton has a row
-    fused = row_ptr.shape[0] == x.shape[0] + 1
-    md2 = np.zeros(1)
-    if check_rebuild != 0:
-        md2[0] = max_disp2_kernel(x, y, xb, yb)
-    for n in range(nsteps):
-        if check_rebuild != 0:
-            if not fused:
-                md2[0] = max_disp2_kernel(x, y, xb, yb)
-            if md2[0] > half_skin2:
-                return n, 1, -1, nbt, nwt, ke
-        bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
-                                     sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
-                                     gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, mG, movl, box, px, py, dt,
-                                     nx, ny, dh, dl, de0_ij, de0_ji)
-        if bad >= 0:
-            return n, 2, bad, nbt, nwt, ke
-        mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
-                           mat, mG, mD, dsm, wsum)
-        pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji,
-                           eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mG, mD, mmu, dsm)
-        automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji,
-                                sig_ij, sig_ji, tau_ij, tau_ji, mat, mG, mD, mY0, mH,
-                                dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
-                                rsm, rM)
-        nb, nw = fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
-                                         sig_ji, tau_ij, tau_ji, strength, work, mat,
-                                         mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd,
-                                         mvb, mweld, sxx, syy, sxy, szz, dt)
-        nbt += nb
-        nwt += nw
-        if fused:
-            ke = _force_integrate_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij,
-                                         q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext,
-                                         tq_ext, fx, fy, tq, coupled, mass, inertia, x, y, vx,
-                                         vy, theta, omega, xb, yb, dt, advance_coupled, md2)
-        else:
-            force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
-                         sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
-            ke = integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta,
-                                  omega, dt, advance_coupled)
-        if n < ntr:
-            ke_trace[n] = ke
-            ee_trace[n] = pair_energy_kernel(state, work)
-    return nsteps, 0, -1, nbt, nwt, ke
-
-
 # --------------------------------------------------------------------------------------------
 # stage groups: the interface the engine's step calls (engine.stepper), one call per group
 # between two ghost exchanges. The arguments are the driver tuples A (DRIVER_A order),
 # P (DRIVER_P order), C = (row_ptr, col_pair, col_side), M (DRIVER_M order, material table)
 # and B = (box, px, py); per-automaton stages run over the owned automata 0..n_owned-1,
-# per-pair stages over every local pair. Their results are bitwise those of the stage
-# kernels above called in the same order (tests/mca/test_mca_determinism.py).
-@njit(cache=True)
+# per-pair stages over every local pair. Inside a group the pair stage and the per-automaton
+# stage that follows it are pipelined (``_rows_ready``); the results are bitwise those of
+# the stage kernels above called one after the other (tests/mca/test_mca_determinism.py,
+# tests/mca/test_mca_kernels_reference.py).
+@njit(cache=True, error_model="numpy")
 def stage_kinematics_mean(A, P, C, M, B, dt, n_owned):
     """(a) + (b). Returns the overlapping pair with the smallest (gid_i, gid_j), or -1 (the
     caller reports it after the step: the collective sequence goes on)."""
@@ -1343,16 +1366,29 @@ def stage_kinematics_mean(A, P, C, M, B, dt, n_owned):
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
     box, px, py = B
-    bad = pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
-                                 sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
-                                 gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, M[0],
-                                 M[15], box, px, py, dt, nx, ny, dh, dl, de0_ij, de0_ji)
-    mean_stress_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, w_ij, w_ji, de0_ij,
-                       de0_ji, mat, M[0], M[1], dsm, wsum)
+    mG = M[0]
+    mD = M[1]
+    npair = pi.shape[0]
+    buf = np.empty(_A_SLOTS * _SLOT)
+    bad = -1
+    a = 0
+    for lo in range(0, npair, CHUNK):
+        m = min(CHUNK, npair - lo)
+        bad = _kinematics_chunk(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
+                                r_prev, sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
+                                gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, mG,
+                                M[15], box, px, py, dt, nx, ny, dh, dl, de0_ij, de0_ji, buf)
+        # (b) of the automata whose pairs are all through (a)
+        a1 = _rows_ready(a, n_owned, row_ptr, col_pair, lo + m)
+        _mean_stress_rows(a, a1, row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij,
+                          de0_ji, mat, mG, mD, dsm, wsum)
+        a = a1
+    _mean_stress_rows(a, n_owned, row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij,
+                      de0_ji, mat, mG, mD, dsm, wsum)
     return bad
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stage_pair_stress(A, P, C, M, n_owned):
     """(c) over every local pair + (d) over the owned automata (needs the ghosts' dsm)."""
     (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
@@ -1362,14 +1398,29 @@ def stage_pair_stress(A, P, C, M, n_owned):
      w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
-    pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji,
-                       eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, M[0], M[1], M[9], dsm)
-    automaton_stress_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, nx, ny, w_ij,
-                            w_ji, sig_ij, sig_ji, tau_ij, tau_ji, mat, M[0], M[1], M[2], M[3],
-                            dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM)
+    mG = M[0]
+    mD = M[1]
+    npair = pi.shape[0]
+    cbuf = np.empty(_C_SLOTS * _SLOT)
+    dbuf = np.empty(_D_SLOTS * _DSLOT)
+    a = 0
+    for lo in range(0, npair, CHUNK):
+        m = min(CHUNK, npair - lo)
+        _update_chunk(lo, m, pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij,
+                      tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mG, mD, M[9], dsm,
+                      cbuf)
+        # (d) of the automata whose pairs are all through (c)
+        a1 = _rows_ready(a, n_owned, row_ptr, col_pair, lo + m)
+        _stress_blocks(a, a1, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
+                       sig_ji, tau_ij, tau_ji, mat, mG, mD, M[2], M[3], dsm, sxx, syy, sxy,
+                       szz, smean, sint, smean_acc, eps_p, rsm, rM, dbuf)
+        a = a1
+    _stress_blocks(a, n_owned, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
+                   sig_ji, tau_ij, tau_ji, mat, mG, mD, M[2], M[3], dsm, sxx, syy, sxy, szz,
+                   smean, sint, smean_acc, eps_p, rsm, rM, dbuf)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stage_fracture_forces(A, P, C, M, dt, n_owned, links_change, events):
     """(d') ghost return (when there are ghosts) + (e) fracture and bonding (when
     ``links_change``: some material has a criterion or bonds) + (f) forces of the owned
@@ -1384,26 +1435,43 @@ def stage_fracture_forces(A, P, C, M, dt, n_owned, links_change, events):
      w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
-    if n_owned < x.shape[0]:
-        ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji)
+    npair = pi.shape[0]
+    ghosts = n_owned < x.shape[0]
     nb = 0
     nw = 0
-    if links_change:
-        before = state.copy()
-        nb, nw = fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
-                                         sig_ji, tau_ij, tau_ji, strength, work, mat, M[4],
-                                         M[5], M[6], M[7], M[8], M[9], M[10], M[11], M[12],
-                                         M[13], M[14], sxx, syy, sxy, szz, dt)
-        if nb or nw:
-            eb, ew = count_link_events_kernel(before, state, pi, pj, gid, n_owned)
-            events[0] += eb
-            events[1] += ew
-    force_kernel(row_ptr[:n_owned + 1], col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
-                 sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+    if not (links_change or ghosts):
+        _force_rows(0, n_owned, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
+                    sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+        return nb, nw
+    before = state.copy() if links_change else state
+    a = 0
+    for lo in range(0, npair, CHUNK):
+        hi = min(lo + CHUNK, npair)
+        if ghosts:
+            _ghost_return_range(lo, hi, pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji,
+                                tau_ij, tau_ji)
+        if links_change:
+            b, w = _fracture_range(lo, hi, pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
+                                   sig_ji, tau_ij, tau_ji, strength, work, mat, M[4], M[5],
+                                   M[6], M[7], M[8], M[9], M[10], M[11], M[12], M[13], M[14],
+                                   sxx, syy, sxy, szz, dt)
+            nb += b
+            nw += w
+        # (f) of the automata whose pairs are all through (d') and (e)
+        a1 = _rows_ready(a, n_owned, row_ptr, col_pair, hi)
+        _force_rows(a, a1, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij,
+                    sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+        a = a1
+    _force_rows(a, n_owned, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij,
+                sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+    if nb or nw:
+        eb, ew = count_link_events_kernel(before, state, pi, pj, gid, n_owned)
+        events[0] += eb
+        events[1] += ew
     return nb, nw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stage_integrate(A, dt, advance_coupled, n_owned):
     """(g) leapfrog of the owned automata; returns their kinetic energy at t^n (product
     form, see integrate_kernel)."""
@@ -1422,3 +1490,85 @@ def stage_max_disp2(A, n_owned):
     x, y, xb, yb = A[1], A[2], A[29], A[30]
     n = n_owned
     return max_disp2_kernel(x[:n], y[:n], xb[:n], yb[:n])
+
+
+@njit(cache=True, error_model="numpy")
+def _fracture_forces_integrate(A, P, C, M, dt, advance_coupled, links_change):
+    """Serial driver: (e) pipelined with (f) + (g) + the displacement check over all automata
+    (every automaton has a row). Returns (n_broken, n_bonded, ke at t^n, max |R - R_b|^2)."""
+    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
+     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
+     xb, yb) = A
+    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
+     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
+     de0_ij, de0_ji) = P
+    row_ptr, col_pair, col_side = C
+    n = x.shape[0]
+    npair = pi.shape[0]
+    nb = 0
+    nw = 0
+    ke = 0.0
+    m2 = 0.0
+    a = 0
+    if links_change:
+        for lo in range(0, npair, CHUNK):
+            hi = min(lo + CHUNK, npair)
+            b, w = _fracture_range(lo, hi, pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
+                                   sig_ji, tau_ij, tau_ji, strength, work, mat, M[4], M[5],
+                                   M[6], M[7], M[8], M[9], M[10], M[11], M[12], M[13], M[14],
+                                   sxx, syy, sxy, szz, dt)
+            nb += b
+            nw += w
+            a1 = _rows_ready(a, n, row_ptr, col_pair, hi)
+            ke, m2 = _force_integrate_rows(a, a1, ke, m2, row_ptr, col_pair, col_side, state,
+                                           nx, ny, S, q_ij, q_ji, sig_ij, sig_ji, tau_ij,
+                                           tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq, coupled,
+                                           mass, inertia, x, y, vx, vy, theta, omega, xb, yb,
+                                           dt, advance_coupled)
+            a = a1
+    ke, m2 = _force_integrate_rows(a, n, ke, m2, row_ptr, col_pair, col_side, state, nx, ny,
+                                   S, q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext,
+                                   fy_ext, tq_ext, fx, fy, tq, coupled, mass, inertia, x, y,
+                                   vx, vy, theta, omega, xb, yb, dt, advance_coupled)
+    return nb, nw, ke, m2
+
+
+# --------------------------------------------------------------------------------------------
+# serial multi-step driver: the stage groups, called in the order of MCASystem.step(); used
+# to avoid Python call overhead in long serial runs.
+@njit(cache=True, error_model="numpy")
+def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box, px, py,
+                     A, P, C, M, ke_trace, ee_trace):
+    """Run up to ``nsteps`` steps. Before each step, if ``check_rebuild`` and the maximum
+    displacement since the last rebuild exceeds half the skin, return STATUS_REBUILD (1)
+    without stepping. Returns (steps_done, status, bad_pair, n_broken, n_bonded);
+    status 2 = overlap (the step was not completed). ``ke_trace``/``ee_trace`` (length >=
+    nsteps, or 0 to skip) receive the kinetic energy at t^n and the pair work after each step.
+    The last element of the returned tuple is the kinetic energy at t^n of the last step.
+    """
+    x, y, xb, yb = A[1], A[2], A[29], A[30]
+    state, work = P[2], P[20]
+    row_ptr = C[0]
+    n = x.shape[0]
+    B = (box, px, py)
+    links_change = links_can_change(M[4], M[10])
+    ntr = ke_trace.shape[0]
+    nbt = 0
+    nwt = 0
+    ke = np.nan
+    m2 = max_disp2_kernel(x, y, xb, yb) if check_rebuild != 0 else 0.0
+    for step in range(nsteps):
+        if check_rebuild != 0 and m2 > half_skin2:
+            return step, 1, -1, nbt, nwt, ke
+        bad = stage_kinematics_mean(A, P, C, M, B, dt, n)
+        if bad >= 0:
+            return step, 2, bad, nbt, nwt, ke
+        stage_pair_stress(A, P, C, M, n)
+        nb, nw, ke, m2 = _fracture_forces_integrate(A, P, C, M, dt, advance_coupled,
+                                                    links_change)
+        nbt += nb
+        nwt += nw
+        if step < ntr:
+            ke_trace[step] = ke
+            ee_trace[step] = pair_energy_kernel(state, work)
+    return nsteps, 0, -1, nbt, nwt, ke
