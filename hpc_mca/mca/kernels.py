@@ -278,43 +278,15 @@ def max_disp2_kernel(x, y, xb, yb):
 # also stops the vectoriser). Slots are CHUNK + 8 apart so that they fall in different L1
 # cache sets.
 #
-# Stage groups pipeline a pair stage with the per-automaton stage that follows it (see
-# ``_rows_ready``): after each pair chunk, the automata whose rows only reference pairs
-# already done are processed, while their pairs are still in the cache.
+# Stage groups pipeline a pair stage with the per-automaton stage that follows it: after
+# each block of PIPE pairs, the automata whose rows only reference pairs already done are
+# processed while their pairs are still in the cache (the row functions take a ``limit``:
+# they stop at the first automaton whose row holds a pair index >= limit and return it).
 CHUNK = 256
 _SLOT = CHUNK + 8
-
-
-@njit(cache=True, error_model="numpy")
-def _store1(lo, m, buf, s0, out0):
-    """out0[lo + k] = slot s0 of pair k (k < m)."""
-    ulo = np.uint64(lo)
-    o0 = np.uint64(s0 * _SLOT)
-    for k in range(np.uint64(m)):
-        out0[ulo + k] = buf[o0 + k]
-
-
-@njit(cache=True, error_model="numpy")
-def _store2(lo, m, buf, s0, out0, s1, out1):
-    """out0[lo + k] = slot s0 of pair k, out1[lo + k] = slot s1 (k < m)."""
-    ulo = np.uint64(lo)
-    o0 = np.uint64(s0 * _SLOT)
-    o1 = np.uint64(s1 * _SLOT)
-    for k in range(np.uint64(m)):
-        out0[ulo + k] = buf[o0 + k]
-        out1[ulo + k] = buf[o1 + k]
-
-
-@njit(cache=True, error_model="numpy")
-def _rows_ready(a, a_end, row_ptr, col_pair, limit):
-    """First automaton in a..a_end-1 whose row holds a pair index >= ``limit`` (a_end if
-    none): the rows of a..(returned)-1 only reference pairs below ``limit``."""
-    while a < a_end:
-        for e in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
-            if col_pair[e] >= limit:
-                return a
-        a += 1
-    return a
+# pairs per pipeline step of the stage groups: a call of a numba function costs a
+# reference-count update per array argument, so the groups alternate in blocks of chunks
+PIPE = 16 * CHUNK
 
 
 # --------------------------------------------------------------------------------------------
@@ -328,41 +300,13 @@ _A_SLOTS = 20
 
 
 @njit(cache=True, error_model="numpy")
-def _kinematics_gather(lo, m, pi, pj, x, y, vx, vy, omega, mat, mat_G, mat_overlap, buf):
-    """Stage (a), gather: member differences, spins and material values of pairs lo..lo+m."""
-    ulo = np.uint64(lo)
-    one = mat_G.shape[0] == 1         # one material: no material lookups
-    g0 = mat_G[0]
-    ov0 = mat_overlap[0] + mat_overlap[0]
-    for k in range(np.uint64(m)):
-        p = ulo + k
-        i = np.uint64(pi[p])
-        j = np.uint64(pj[p])
-        buf[_A_DX * _SLOT + k] = x[j] - x[i]
-        buf[_A_DY * _SLOT + k] = y[j] - y[i]
-        buf[_A_DVX * _SLOT + k] = vx[j] - vx[i]
-        buf[_A_DVY * _SLOT + k] = vy[j] - vy[i]
-        buf[_A_WI * _SLOT + k] = omega[i]
-        buf[_A_WJ * _SLOT + k] = omega[j]
-        if one:
-            buf[_A_GI * _SLOT + k] = g0
-            buf[_A_GJ * _SLOT + k] = g0
-            buf[_A_OV * _SLOT + k] = ov0
-        else:
-            mi = np.uint64(mat[i])
-            mj = np.uint64(mat[j])
-            buf[_A_GI * _SLOT + k] = mat_G[mi]
-            buf[_A_GJ * _SLOT + k] = mat_G[mj]
-            buf[_A_OV * _SLOT + k] = mat_overlap[mi] + mat_overlap[mj]
-
-
-@njit(cache=True, error_model="numpy")
-def _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
-                        buf):
-    """Stage (a), vectorised: minimum image, r, n, h, the overlap limit, dh, dl, de0 of the
-    pairs lo..lo+m as if no contact opens or closes (dh, dl, de0 = 0 for pairs that carry
-    nothing). Returns how many pairs need the scalar event loop (overlap, NEAR -> CONTACT,
-    CONTACT -> NEAR)."""
+def _kinematics_range(lo, hi, bad, KA, px, py, dt, buf):
+    """Stage (a) on pairs lo..hi-1, chunk by chunk in the loops described above. ``KA``: the
+    arrays of pair_kinematics_kernel in its argument order, the box last. Returns the
+    updated overlapping pair ``bad``."""
+    (pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji,
+     work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, mat_G,
+     mat_overlap, nx, ny, dh, dl, de0_ij, de0_ji, box) = KA
     H0 = box[0]
     H1 = box[1]
     H2 = box[2]
@@ -378,145 +322,155 @@ def _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji,
     ux = px != 0
     uy = py != 0
     per = ux or uy
-    ulo = np.uint64(lo)
-    nev = 0
-    for k in range(np.uint64(m)):
-        p = ulo + k
-        dx = buf[_A_DX * _SLOT + k]
-        dy = buf[_A_DY * _SLOT + k]
-        # minimum image, the arithmetic of min_image()
-        f0 = np.floor((I0 * dx + I1 * dy) + 0.5)
-        f1 = np.floor((I2 * dx + I3 * dy) + 0.5)
-        k0 = f0 if ux else 0.0
-        k1 = f1 if uy else 0.0
-        mx = dx - (H0 * k0 + H1 * k1)
-        my = dy - (H2 * k0 + H3 * k1)
-        dx = mx if per else dx
-        dy = my if per else dy
-        r = np.sqrt(dx * dx + dy * dy)
-        pos = r > 0.0
-        ex = dx / r if pos else 1.0
-        ey = dy / r if pos else 0.0
-        r0 = q0_ij[p] + q0_ji[p]
-        h = r - r0
-        lim = 0.5 * buf[_A_OV * _SLOT + k] * r0
-        st = state[p]
-        carries = (st == 1) | ((st == 0) & (h < 0.0))
-        event = (r < lim) | ((st == -1) & (h < 0.0)) | ((st == 0) & (h >= 0.0))
-        nev += np.int64(event)
-        qi = q_ij[p]
-        qj = q_ji[p]
-        gi = buf[_A_GI * _SLOT + k]
-        gj = buf[_A_GJ * _SLOT + k]
-        dhp = r - r_prev[p]
-        dvx = buf[_A_DVX * _SLOT + k] - (D0 * k0 + D1 * k1)
-        dvy = buf[_A_DVY * _SLOT + k] - (D2 * k0 + D3 * k1)
-        # t = e_z x n = (-n_y, n_x)
-        dlp = ((dvx * (-ey) + dvy * ex)
-               - (buf[_A_WI * _SLOT + k] * qi + buf[_A_WJ * _SLOT + k] * qj)) * dt
-        e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
-        e1 = (dhp - qi * e0) / qj
-        buf[_A_R * _SLOT + k] = r
-        buf[_A_EX * _SLOT + k] = ex
-        buf[_A_EY * _SLOT + k] = ey
-        buf[_A_H * _SLOT + k] = h
-        buf[_A_LIM * _SLOT + k] = lim
-        buf[_A_K0 * _SLOT + k] = k0
-        buf[_A_K1 * _SLOT + k] = k1
-        buf[_A_DH * _SLOT + k] = dhp if carries else 0.0
-        buf[_A_DL * _SLOT + k] = dlp if carries else 0.0
-        buf[_A_E0 * _SLOT + k] = e0 if carries else 0.0
-        buf[_A_E1 * _SLOT + k] = e1 if carries else 0.0
-    return nev
-
-
-@njit(cache=True, error_model="numpy")
-def _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, sig_ij,
-                       sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji,
-                       strength, box, dt, dh, dl, de0_ij, de0_ji, buf):
-    """Stage (a), scalar: overlaps and contacts opening/closing among pairs lo..lo+m (after
-    the store loops). Returns the updated overlapping pair ``bad``."""
-    D0 = box[8]
-    D1 = box[9]
-    D2 = box[10]
-    D3 = box[11]
-    for k in range(m):
-        p = lo + k
-        st = state[p]
-        r = buf[_A_R * _SLOT + k]
-        h = buf[_A_H * _SLOT + k]
-        if r < buf[_A_LIM * _SLOT + k]:
-            if bad < 0:
-                bad = p
+    one = mat_G.shape[0] == 1         # one material: no material lookups
+    g0 = mat_G[0]
+    ov0 = mat_overlap[0] + mat_overlap[0]
+    for c0 in range(lo, hi, CHUNK):
+        m = min(CHUNK, hi - c0)
+        uc = np.uint64(c0)
+        um = np.uint64(m)
+        # gather: member differences, spins, material values
+        for k in range(um):
+            p = uc + k
+            i = np.uint64(pi[p])
+            j = np.uint64(pj[p])
+            buf[_A_DX * _SLOT + k] = x[j] - x[i]
+            buf[_A_DY * _SLOT + k] = y[j] - y[i]
+            buf[_A_DVX * _SLOT + k] = vx[j] - vx[i]
+            buf[_A_DVY * _SLOT + k] = vy[j] - vy[i]
+            buf[_A_WI * _SLOT + k] = omega[i]
+            buf[_A_WJ * _SLOT + k] = omega[j]
+            if one:
+                buf[_A_GI * _SLOT + k] = g0
+                buf[_A_GJ * _SLOT + k] = g0
+                buf[_A_OV * _SLOT + k] = ov0
             else:
-                gb = gid[pi[bad]]
-                gi_ = gid[pi[p]]
-                if gi_ < gb or (gi_ == gb and gid[pj[p]] < gid[pj[bad]]):
-                    bad = p
-        if st == -1 and h < 0.0:
-            # NEAR -> CONTACT: the new contact starts without history, q = q0, and the
-            # increment is taken from q0_ij + q0_ji, so the first one is the overlap
-            q0i = q0_ij[p]
-            q0j = q0_ji[p]
-            r0 = q0i + q0j
-            state[p] = 0
-            sig_ij[p] = 0.0
-            sig_ji[p] = 0.0
-            tau_ij[p] = 0.0
-            tau_ji[p] = 0.0
-            work[p] = 0.0
-            eps_ij[p] = 0.0
-            eps_ji[p] = 0.0
-            gam_ij[p] = 0.0
-            gam_ji[p] = 0.0
-            strength[p] = 1.0
-            q_ij[p] = q0i
-            q_ji[p] = q0j
-            ex = buf[_A_EX * _SLOT + k]
-            ey = buf[_A_EY * _SLOT + k]
-            k0 = buf[_A_K0 * _SLOT + k]
-            k1 = buf[_A_K1 * _SLOT + k]
+                mi = np.uint64(mat[i])
+                mj = np.uint64(mat[j])
+                buf[_A_GI * _SLOT + k] = mat_G[mi]
+                buf[_A_GJ * _SLOT + k] = mat_G[mj]
+                buf[_A_OV * _SLOT + k] = mat_overlap[mi] + mat_overlap[mj]
+        # vectorised: minimum image, r, n, h, the overlap limit, dh, dl, de0 as if no contact
+        # opens or closes (dh, dl, de0 = 0 for pairs that carry nothing); count the events
+        nev = 0
+        for k in range(um):
+            p = uc + k
+            dx = buf[_A_DX * _SLOT + k]
+            dy = buf[_A_DY * _SLOT + k]
+            # minimum image, the arithmetic of min_image()
+            f0 = np.floor((I0 * dx + I1 * dy) + 0.5)
+            f1 = np.floor((I2 * dx + I3 * dy) + 0.5)
+            k0 = f0 if ux else 0.0
+            k1 = f1 if uy else 0.0
+            mx = dx - (H0 * k0 + H1 * k1)
+            my = dy - (H2 * k0 + H3 * k1)
+            dx = mx if per else dx
+            dy = my if per else dy
+            r = np.sqrt(dx * dx + dy * dy)
+            pos = r > 0.0
+            ex = dx / r if pos else 1.0
+            ey = dy / r if pos else 0.0
+            r0 = q0_ij[p] + q0_ji[p]
+            h = r - r0
+            lim = 0.5 * buf[_A_OV * _SLOT + k] * r0
+            st = state[p]
+            carries = (st == 1) | ((st == 0) & (h < 0.0))
+            event = (r < lim) | ((st == -1) & (h < 0.0)) | ((st == 0) & (h >= 0.0))
+            nev += np.int64(event)
+            qi = q_ij[p]
+            qj = q_ji[p]
             gi = buf[_A_GI * _SLOT + k]
             gj = buf[_A_GJ * _SLOT + k]
-            dhp = r - r0
+            dhp = r - r_prev[p]
             dvx = buf[_A_DVX * _SLOT + k] - (D0 * k0 + D1 * k1)
             dvy = buf[_A_DVY * _SLOT + k] - (D2 * k0 + D3 * k1)
+            # t = e_z x n = (-n_y, n_x)
             dlp = ((dvx * (-ey) + dvy * ex)
-                   - (buf[_A_WI * _SLOT + k] * q0i + buf[_A_WJ * _SLOT + k] * q0j)) * dt
-            e0 = 2.0 * gj * dhp / (2.0 * gi * q0j + 2.0 * gj * q0i)
-            dh[p] = dhp
-            dl[p] = dlp
-            de0_ij[p] = e0
-            de0_ji[p] = (dhp - q0i * e0) / q0j
-        elif st == 0 and h >= 0.0:
-            # CONTACT -> NEAR (dh, dl, de0 are already 0)
-            state[p] = -1
-            sig_ij[p] = 0.0
-            sig_ji[p] = 0.0
-            tau_ij[p] = 0.0
-            tau_ji[p] = 0.0
-            work[p] = 0.0
-    return bad
-
-
-@njit(cache=True, error_model="numpy")
-def _kinematics_chunk(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
-                      sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji,
-                      strength, x, y, vx, vy, omega, mat, mat_G, mat_overlap, box, px, py, dt,
-                      nx, ny, dh, dl, de0_ij, de0_ji, buf):
-    """Stage (a) on pairs lo..lo+m; returns the updated overlapping pair ``bad``."""
-    _kinematics_gather(lo, m, pi, pj, x, y, vx, vy, omega, mat, mat_G, mat_overlap, buf)
-    nev = _kinematics_compute(lo, m, box, px, py, dt, state, q_ij, q_ji, q0_ij, q0_ji,
-                              r_prev, buf)
-    _store2(lo, m, buf, _A_EX, nx, _A_EY, ny)
-    _store2(lo, m, buf, _A_R, r_prev, _A_DH, dh)
-    _store2(lo, m, buf, _A_DL, dl, _A_E0, de0_ij)
-    _store1(lo, m, buf, _A_E1, de0_ji)
-    if nev > 0:
-        bad = _kinematics_events(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
-                                 sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
-                                 gam_ij, gam_ji, strength, box, dt, dh, dl, de0_ij, de0_ji,
-                                 buf)
+                   - (buf[_A_WI * _SLOT + k] * qi + buf[_A_WJ * _SLOT + k] * qj)) * dt
+            e0 = 2.0 * gj * dhp / (2.0 * gi * qj + 2.0 * gj * qi)
+            e1 = (dhp - qi * e0) / qj
+            buf[_A_R * _SLOT + k] = r
+            buf[_A_EX * _SLOT + k] = ex
+            buf[_A_EY * _SLOT + k] = ey
+            buf[_A_H * _SLOT + k] = h
+            buf[_A_LIM * _SLOT + k] = lim
+            buf[_A_K0 * _SLOT + k] = k0
+            buf[_A_K1 * _SLOT + k] = k1
+            buf[_A_DH * _SLOT + k] = dhp if carries else 0.0
+            buf[_A_DL * _SLOT + k] = dlp if carries else 0.0
+            buf[_A_E0 * _SLOT + k] = e0 if carries else 0.0
+            buf[_A_E1 * _SLOT + k] = e1 if carries else 0.0
+        # stores (r_prev <- r^n)
+        for k in range(um):
+            nx[uc + k] = buf[_A_EX * _SLOT + k]
+            ny[uc + k] = buf[_A_EY * _SLOT + k]
+        for k in range(um):
+            r_prev[uc + k] = buf[_A_R * _SLOT + k]
+            dh[uc + k] = buf[_A_DH * _SLOT + k]
+        for k in range(um):
+            dl[uc + k] = buf[_A_DL * _SLOT + k]
+            de0_ij[uc + k] = buf[_A_E0 * _SLOT + k]
+        for k in range(um):
+            de0_ji[uc + k] = buf[_A_E1 * _SLOT + k]
+        if nev == 0:
+            continue
+        # scalar: overlaps, contacts opening and closing
+        for k in range(m):
+            p = c0 + k
+            st = state[p]
+            r = buf[_A_R * _SLOT + k]
+            h = buf[_A_H * _SLOT + k]
+            if r < buf[_A_LIM * _SLOT + k]:
+                if bad < 0:
+                    bad = p
+                else:
+                    gb = gid[pi[bad]]
+                    gp = gid[pi[p]]
+                    if gp < gb or (gp == gb and gid[pj[p]] < gid[pj[bad]]):
+                        bad = p
+            if st == -1 and h < 0.0:
+                # NEAR -> CONTACT: the new contact starts without history, q = q0, and the
+                # increment is taken from q0_ij + q0_ji, so the first one is the overlap
+                q0i = q0_ij[p]
+                q0j = q0_ji[p]
+                r0 = q0i + q0j
+                state[p] = 0
+                sig_ij[p] = 0.0
+                sig_ji[p] = 0.0
+                tau_ij[p] = 0.0
+                tau_ji[p] = 0.0
+                work[p] = 0.0
+                eps_ij[p] = 0.0
+                eps_ji[p] = 0.0
+                gam_ij[p] = 0.0
+                gam_ji[p] = 0.0
+                strength[p] = 1.0
+                q_ij[p] = q0i
+                q_ji[p] = q0j
+                ex = buf[_A_EX * _SLOT + k]
+                ey = buf[_A_EY * _SLOT + k]
+                k0 = buf[_A_K0 * _SLOT + k]
+                k1 = buf[_A_K1 * _SLOT + k]
+                gi = buf[_A_GI * _SLOT + k]
+                gj = buf[_A_GJ * _SLOT + k]
+                dhp = r - r0
+                dvx = buf[_A_DVX * _SLOT + k] - (D0 * k0 + D1 * k1)
+                dvy = buf[_A_DVY * _SLOT + k] - (D2 * k0 + D3 * k1)
+                dlp = ((dvx * (-ey) + dvy * ex)
+                       - (buf[_A_WI * _SLOT + k] * q0i + buf[_A_WJ * _SLOT + k] * q0j)) * dt
+                e0 = 2.0 * gj * dhp / (2.0 * gi * q0j + 2.0 * gj * q0i)
+                dh[p] = dhp
+                dl[p] = dlp
+                de0_ij[p] = e0
+                de0_ji[p] = (dhp - q0i * e0) / q0j
+            elif st == 0 and h >= 0.0:
+                # CONTACT -> NEAR (dh, dl, de0 are already 0)
+                state[p] = -1
+                sig_ij[p] = 0.0
+                sig_ji[p] = 0.0
+                tau_ij[p] = 0.0
+                tau_ji[p] = 0.0
+                work[p] = 0.0
     return bad
 
 
@@ -538,30 +492,32 @@ def pair_kinematics_kernel(pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev,
     rebuild. Pairs that carry nothing (NEAR) get dh = dl = de0 = 0. Returns the index of the
     overlapping pair with the smallest (gid_i, gid_j), or -1.
     """
+    KA = (pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij,
+          tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat,
+          mat_G, mat_overlap, nx, ny, dh, dl, de0_ij, de0_ji, box)
     npair = pi.shape[0]
     bad = -1
     buf = np.empty(_A_SLOTS * _SLOT)
-    for lo in range(0, npair, CHUNK):
-        bad = _kinematics_chunk(lo, min(CHUNK, npair - lo), bad, pi, pj, gid, state, q_ij,
-                                q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji,
-                                work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y, vx, vy,
-                                omega, mat, mat_G, mat_overlap, box, px, py, dt, nx, ny, dh,
-                                dl, de0_ij, de0_ji, buf)
-    return bad
+    return _kinematics_range(0, npair, bad, KA, px, py, dt, buf)
 
 
 # --------------------------------------------------------------------------------------------
 # (b) mean-stress increment, scheme E closed form (1.4)
 @njit(cache=True, error_model="numpy")
-def _mean_stress_rows(a0, a1, row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji,
-                      mat, mat_G, mat_D, dsm, wsum):
-    """Stage (b) for automata a0..a1-1."""
+def _mean_stress_rows(a0, a1, limit, KB):
+    """Stage (b) for automata a0..a1-1, stopping before the first one whose row holds a pair
+    index >= ``limit`` (returned; a1 if none). ``KB``: the arrays of mean_stress_kernel."""
+    row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji, mat, mat_G, mat_D, dsm, \
+        wsum = KB
     one = mat_G.shape[0] == 1
+    ulim = np.uint64(limit)
     for a in range(np.uint64(a0), np.uint64(a1)):
         s = 0.0
         W = 0.0
         for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
             p = np.uint64(col_pair[k])
+            if p >= ulim:
+                return np.int64(a)
             if state[p] < 0:
                 continue
             if col_side[k] == 0:
@@ -574,6 +530,7 @@ def _mean_stress_rows(a0, a1, row_ptr, col_pair, col_side, state, w_ij, w_ji, de
         m = np.uint64(0) if one else np.uint64(mat[a])
         dsm[a] = 2.0 * mat_G[m] * s / (3.0 - mat_D[m] * (1.0 + W))
         wsum[a] = W
+    return a1
 
 
 @njit(cache=True, error_model="numpy")
@@ -583,8 +540,9 @@ def mean_stress_kernel(row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, d
 
     Reads de0 of all pairs of i (so pairs with ghost partners must have been through (a)).
     """
-    _mean_stress_rows(0, row_ptr.shape[0] - 1, row_ptr, col_pair, col_side, state, w_ij,
-                      w_ji, de0_ij, de0_ji, mat, mat_G, mat_D, dsm, wsum)
+    _mean_stress_rows(0, row_ptr.shape[0] - 1, state.shape[0],
+                      (row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji, mat,
+                       mat_G, mat_D, dsm, wsum))
 
 
 # --------------------------------------------------------------------------------------------
@@ -598,143 +556,118 @@ _C_SLOTS = 15
 
 
 @njit(cache=True, error_model="numpy")
-def _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf):
-    """Stage (c), gather: G, D * d(sigma_mean) of both members and the mean friction."""
-    ulo = np.uint64(lo)
+def _update_range(lo, hi, KC, buf):
+    """Stage (c) on pairs lo..hi-1, chunk by chunk; ``KC``: the arrays of
+    pair_update_kernel."""
+    (pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji,
+     gam_ij, gam_ji, work, S, mat, mat_G, mat_D, mat_mu, dsm) = KC
     one = mat_G.shape[0] == 1
     g0 = mat_G[0]
     d0 = mat_D[0]
     mu0 = 0.5 * (mat_mu[0] + mat_mu[0])
-    for k in range(np.uint64(m)):
-        p = ulo + k
-        i = np.uint64(pi[p])
-        j = np.uint64(pj[p])
-        if one:
-            buf[_C_GI * _SLOT + k] = g0
-            buf[_C_GJ * _SLOT + k] = g0
-            buf[_C_DI * _SLOT + k] = d0 * dsm[i]
-            buf[_C_DJ * _SLOT + k] = d0 * dsm[j]
-            buf[_C_MU * _SLOT + k] = mu0
-        else:
-            mi = np.uint64(mat[i])
-            mj = np.uint64(mat[j])
-            buf[_C_GI * _SLOT + k] = mat_G[mi]
-            buf[_C_GJ * _SLOT + k] = mat_G[mj]
-            buf[_C_DI * _SLOT + k] = mat_D[mi] * dsm[i]
-            buf[_C_DJ * _SLOT + k] = mat_D[mj] * dsm[j]
-            buf[_C_MU * _SLOT + k] = 0.5 * (mat_mu[mi] + mat_mu[mj])
-
-
-@njit(cache=True, error_model="numpy")
-def _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, buf):
-    """Stage (c), vectorised: split (1.3), Hooke increments (1.2) and the contact rules
-    (selects: the contact values where the pair is a contact)."""
-    ulo = np.uint64(lo)
-    for k in range(np.uint64(m)):
-        p = ulo + k
-        contact = state[p] == 0
-        gi = buf[_C_GI * _SLOT + k]
-        gj = buf[_C_GJ * _SLOT + k]
-        di = buf[_C_DI * _SLOT + k]
-        dj = buf[_C_DJ * _SLOT + k]
-        qi = q_ij[p]
-        qj = q_ji[p]
-        dhp = dh[p]
-        dlp = dl[p]
-        sij0 = sig_ij[p]
-        sji0 = sig_ji[p]
-        tij0 = tau_ij[p]
-        tji0 = tau_ji[p]
-        den = 2.0 * gi * qj + 2.0 * gj * qi
-        dei = (2.0 * gj * dhp + qj * (sji0 - sij0 + dj - di)) / den
-        dej = (dhp - qi * dei) / qj
-        dgi = (2.0 * gj * dlp + qj * (tji0 - tij0)) / den
-        dgj = (dlp - qi * dgi) / qj
-        sij = sij0 + 2.0 * gi * dei + di
-        sji = sji0 + 2.0 * gj * dej + dj
-        tij = tij0 + 2.0 * gi * dgi
-        tji = tji0 + 2.0 * gj * dgj
-        # contacts: no tension, Coulomb on both halves
-        mu = buf[_C_MU * _SLOT + k]
-        cij = 0.0 if sij > 0.0 else sij
-        cji = 0.0 if sji > 0.0 else sji
-        lim = -mu * cij
-        uij = lim if tij > lim else (-lim if tij < -lim else tij)
-        lim = -mu * cji
-        uji = lim if tji > lim else (-lim if tji < -lim else tji)
-        buf[_C_DEI * _SLOT + k] = dei
-        buf[_C_DEJ * _SLOT + k] = dej
-        buf[_C_DGI * _SLOT + k] = dgi
-        buf[_C_DGJ * _SLOT + k] = dgj
-        buf[_C_SIJ * _SLOT + k] = cij if contact else sij
-        buf[_C_SJI * _SLOT + k] = cji if contact else sji
-        buf[_C_TIJ * _SLOT + k] = uij if contact else tij
-        buf[_C_TJI * _SLOT + k] = uji if contact else tji
-        buf[_C_SO * _SLOT + k] = 0.5 * (sij0 + sji0)
-        buf[_C_TO * _SLOT + k] = 0.5 * (tij0 + tji0)
-
-
-@njit(cache=True, error_model="numpy")
-def _update_store_strain(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf):
-    """Stage (c): q and the normal pair strains of the pairs that carry force (NEAR:
-    unchanged)."""
-    ulo = np.uint64(lo)
-    for k in range(np.uint64(m)):
-        p = ulo + k
-        act = state[p] >= 0
-        dei = buf[_C_DEI * _SLOT + k]
-        dej = buf[_C_DEJ * _SLOT + k]
-        qi = q_ij[p]
-        qj = q_ji[p]
-        ei = eps_ij[p]
-        ej = eps_ji[p]
-        q_ij[p] = qi * (1.0 + dei) if act else qi
-        q_ji[p] = qj * (1.0 + dej) if act else qj
-        eps_ij[p] = ei + dei if act else ei
-        eps_ji[p] = ej + dej if act else ej
-
-
-@njit(cache=True, error_model="numpy")
-def _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, gam_ji,
-                         work, S, dh, dl, buf):
-    """Stage (c): pair stresses, shear strains and the trapezoidal work of the pair force
-    (NEAR: unchanged)."""
-    ulo = np.uint64(lo)
-    for k in range(np.uint64(m)):
-        p = ulo + k
-        act = state[p] >= 0
-        sij = buf[_C_SIJ * _SLOT + k]
-        sji = buf[_C_SJI * _SLOT + k]
-        tij = buf[_C_TIJ * _SLOT + k]
-        tji = buf[_C_TJI * _SLOT + k]
-        si = sig_ij[p]
-        sj = sig_ji[p]
-        ti = tau_ij[p]
-        tj = tau_ji[p]
-        gi = gam_ij[p]
-        gj = gam_ji[p]
-        wk = work[p]
-        wn = wk + S[p] * (0.5 * (buf[_C_SO * _SLOT + k] + 0.5 * (sij + sji)) * dh[p]
-                          + 0.5 * (buf[_C_TO * _SLOT + k] + 0.5 * (tij + tji)) * dl[p])
-        sig_ij[p] = sij if act else si
-        sig_ji[p] = sji if act else sj
-        tau_ij[p] = tij if act else ti
-        tau_ji[p] = tji if act else tj
-        gam_ij[p] = gi + buf[_C_DGI * _SLOT + k] if act else gi
-        gam_ji[p] = gj + buf[_C_DGJ * _SLOT + k] if act else gj
-        work[p] = wn if act else wk
-
-
-@njit(cache=True, error_model="numpy")
-def _update_chunk(lo, m, pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji,
-                  eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mat_G, mat_D, mat_mu, dsm,
-                  buf):
-    """Stage (c) on pairs lo..lo+m."""
-    _update_gather(lo, m, pi, pj, mat, mat_G, mat_D, mat_mu, dsm, buf)
-    _update_law(lo, m, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, buf)
-    _update_store_strain(lo, m, state, q_ij, q_ji, eps_ij, eps_ji, buf)
-    _update_store_stress(lo, m, state, sig_ij, sig_ji, tau_ij, tau_ji, gam_ij, gam_ji, work,
-                         S, dh, dl, buf)
+    for c0 in range(lo, hi, CHUNK):
+        uc = np.uint64(c0)
+        um = np.uint64(min(CHUNK, hi - c0))
+        # gather: G, D * d(sigma_mean) of both members, the mean friction
+        for k in range(um):
+            p = uc + k
+            i = np.uint64(pi[p])
+            j = np.uint64(pj[p])
+            if one:
+                buf[_C_GI * _SLOT + k] = g0
+                buf[_C_GJ * _SLOT + k] = g0
+                buf[_C_DI * _SLOT + k] = d0 * dsm[i]
+                buf[_C_DJ * _SLOT + k] = d0 * dsm[j]
+                buf[_C_MU * _SLOT + k] = mu0
+            else:
+                mi = np.uint64(mat[i])
+                mj = np.uint64(mat[j])
+                buf[_C_GI * _SLOT + k] = mat_G[mi]
+                buf[_C_GJ * _SLOT + k] = mat_G[mj]
+                buf[_C_DI * _SLOT + k] = mat_D[mi] * dsm[i]
+                buf[_C_DJ * _SLOT + k] = mat_D[mj] * dsm[j]
+                buf[_C_MU * _SLOT + k] = 0.5 * (mat_mu[mi] + mat_mu[mj])
+        # vectorised: split (1.3), Hooke increments (1.2), the contact rules as selects
+        for k in range(um):
+            p = uc + k
+            contact = state[p] == 0
+            gi = buf[_C_GI * _SLOT + k]
+            gj = buf[_C_GJ * _SLOT + k]
+            di = buf[_C_DI * _SLOT + k]
+            dj = buf[_C_DJ * _SLOT + k]
+            qi = q_ij[p]
+            qj = q_ji[p]
+            dhp = dh[p]
+            dlp = dl[p]
+            sij0 = sig_ij[p]
+            sji0 = sig_ji[p]
+            tij0 = tau_ij[p]
+            tji0 = tau_ji[p]
+            den = 2.0 * gi * qj + 2.0 * gj * qi
+            dei = (2.0 * gj * dhp + qj * (sji0 - sij0 + dj - di)) / den
+            dej = (dhp - qi * dei) / qj
+            dgi = (2.0 * gj * dlp + qj * (tji0 - tij0)) / den
+            dgj = (dlp - qi * dgi) / qj
+            sij = sij0 + 2.0 * gi * dei + di
+            sji = sji0 + 2.0 * gj * dej + dj
+            tij = tij0 + 2.0 * gi * dgi
+            tji = tji0 + 2.0 * gj * dgj
+            # contacts: no tension, Coulomb on both halves
+            mu = buf[_C_MU * _SLOT + k]
+            cij = 0.0 if sij > 0.0 else sij
+            cji = 0.0 if sji > 0.0 else sji
+            lim = -mu * cij
+            uij = lim if tij > lim else (-lim if tij < -lim else tij)
+            lim = -mu * cji
+            uji = lim if tji > lim else (-lim if tji < -lim else tji)
+            buf[_C_DEI * _SLOT + k] = dei
+            buf[_C_DEJ * _SLOT + k] = dej
+            buf[_C_DGI * _SLOT + k] = dgi
+            buf[_C_DGJ * _SLOT + k] = dgj
+            buf[_C_SIJ * _SLOT + k] = cij if contact else sij
+            buf[_C_SJI * _SLOT + k] = cji if contact else sji
+            buf[_C_TIJ * _SLOT + k] = uij if contact else tij
+            buf[_C_TJI * _SLOT + k] = uji if contact else tji
+            buf[_C_SO * _SLOT + k] = 0.5 * (sij0 + sji0)
+            buf[_C_TO * _SLOT + k] = 0.5 * (tij0 + tji0)
+        # stores (NEAR pairs keep their values): q and the normal pair strains ...
+        for k in range(um):
+            p = uc + k
+            act = state[p] >= 0
+            dei = buf[_C_DEI * _SLOT + k]
+            dej = buf[_C_DEJ * _SLOT + k]
+            qi = q_ij[p]
+            qj = q_ji[p]
+            ei = eps_ij[p]
+            ej = eps_ji[p]
+            q_ij[p] = qi * (1.0 + dei) if act else qi
+            q_ji[p] = qj * (1.0 + dej) if act else qj
+            eps_ij[p] = ei + dei if act else ei
+            eps_ji[p] = ej + dej if act else ej
+        # ... pair stresses, shear strains, the trapezoidal work of the pair force
+        for k in range(um):
+            p = uc + k
+            act = state[p] >= 0
+            sij = buf[_C_SIJ * _SLOT + k]
+            sji = buf[_C_SJI * _SLOT + k]
+            tij = buf[_C_TIJ * _SLOT + k]
+            tji = buf[_C_TJI * _SLOT + k]
+            si = sig_ij[p]
+            sj = sig_ji[p]
+            ti = tau_ij[p]
+            tj = tau_ji[p]
+            gi = gam_ij[p]
+            gj = gam_ji[p]
+            wk = work[p]
+            wn = wk + S[p] * (0.5 * (buf[_C_SO * _SLOT + k] + 0.5 * (sij + sji)) * dh[p]
+                              + 0.5 * (buf[_C_TO * _SLOT + k] + 0.5 * (tij + tji)) * dl[p])
+            sig_ij[p] = sij if act else si
+            sig_ji[p] = sji if act else sj
+            tau_ij[p] = tij if act else ti
+            tau_ji[p] = tji if act else tj
+            gam_ij[p] = gi + buf[_C_DGI * _SLOT + k] if act else gi
+            gam_ji[p] = gj + buf[_C_DGJ * _SLOT + k] if act else gj
+            work[p] = wn if act else wk
 
 
 @njit(cache=True, error_model="numpy")
@@ -746,12 +679,9 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij
     |tau| <= mu |sigma| on both halves), trapezoidal work of the pair force. NEAR pairs are
     left unchanged (their r_prev was set by stage (a)).
     """
-    npair = pi.shape[0]
-    buf = np.empty(_C_SLOTS * _SLOT)
-    for lo in range(0, npair, CHUNK):
-        _update_chunk(lo, min(CHUNK, npair - lo), pi, pj, state, q_ij, q_ji, dh, dl, sig_ij,
-                      sig_ji, tau_ij, tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat,
-                      mat_G, mat_D, mat_mu, dsm, buf)
+    KC = (pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji,
+          gam_ij, gam_ji, work, S, mat, mat_G, mat_D, mat_mu, dsm)
+    _update_range(0, pi.shape[0], KC, np.empty(_C_SLOTS * _SLOT))
 
 
 # --------------------------------------------------------------------------------------------
@@ -763,190 +693,163 @@ def pair_update_kernel(pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij
 STRESS_CHUNK = 128
 _DSLOT = STRESS_CHUNK + 8
 (_D_XX, _D_YY, _D_XY, _D_YX, _D_FXX, _D_FYY, _D_FXY, _D_D, _D_Y0, _D_H, _D_DSM, _D_SZZ,
- _D_ACC, _D_EPS, _D_BXY, _D_ZZ, _D_SM, _D_SI, _D_Y, _D_ONE) = range(20)
-_D_SLOTS = 20
+ _D_ACC, _D_EPS, _D_BXY, _D_ZZ, _D_SM, _D_SI, _D_Y) = range(19)
+_D_SLOTS = 19
 
 
 @njit(cache=True, error_model="numpy")
-def _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
-                 sig_ji, tau_ij, tau_ji, mat, mat_D, mat_Y0, mat_H, dsm, szz, smean_acc,
-                 eps_p, buf):
-    """Stage (d), scalar: Love sums of automata a0..a0+na along their rows (1.5) and their
-    inputs of the rest of the stage, into the block buffer."""
+def _stress_range(a0, a1, limit, KD, buf):
+    """Stage (d) for automata a0..a1-1, block by block, stopping before the first one whose
+    row holds a pair index >= ``limit`` (returned; a1 if none). ``KD``: the arrays of
+    automaton_stress_kernel."""
+    (row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij, sig_ji, tau_ij, tau_ji,
+     mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
+     rsm, rM) = KD
     C = _DSLOT
-    ua = np.uint64(a0)
     one = mat_D.shape[0] == 1
-    for k in range(np.uint64(na)):
-        a = ua + k
-        axx = 0.0
-        ayy = 0.0
-        axy = 0.0
-        ayx = 0.0
-        fxx = 0.0
-        fyy = 0.0
-        fxy = 0.0
-        for e in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
-            p = np.uint64(col_pair[e])
-            if state[p] < 0:
+    ulim = np.uint64(limit)
+    stop = a1
+    for b0 in range(a0, a1, STRESS_CHUNK):
+        ub = np.uint64(b0)
+        na = min(STRESS_CHUNK, a1 - b0)
+        # scalar: Love sums along each row (1.5) and the inputs of the rest of the stage
+        for k in range(np.uint64(na)):
+            a = ub + k
+            axx = 0.0
+            ayy = 0.0
+            axy = 0.0
+            ayx = 0.0
+            fxx = 0.0
+            fyy = 0.0
+            fxy = 0.0
+            ready = True
+            for e in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+                p = np.uint64(col_pair[e])
+                if p >= ulim:
+                    ready = False
+                    break
+                if state[p] < 0:
+                    continue
+                ex = nx[p]
+                ey = ny[p]
+                # n_ji = -n_ij and t_ji = -t_ij: n n and n t products are side independent
+                tx = -ey
+                ty = ex
+                if col_side[e] == 0:
+                    w = w_ij[p]
+                    s = sig_ij[p]
+                    t = tau_ij[p]
+                else:
+                    w = w_ji[p]
+                    s = sig_ji[p]
+                    t = tau_ji[p]
+                axx += w * (s * ex * ex + t * ex * tx)
+                ayy += w * (s * ey * ey + t * ey * ty)
+                axy += w * (s * ex * ey + t * ex * ty)
+                ayx += w * (s * ey * ex + t * ey * tx)
+                fxx += w * ex * ex
+                fyy += w * ey * ey
+                fxy += w * ex * ey
+            if not ready:
+                # the rest of the block waits: finish the first k automata and stop
+                na = np.int64(k)
+                stop = b0 + na
+                break
+            m = np.uint64(0) if one else np.uint64(mat[a])
+            buf[_D_XX * C + k] = axx
+            buf[_D_YY * C + k] = ayy
+            buf[_D_XY * C + k] = axy
+            buf[_D_YX * C + k] = ayx
+            buf[_D_FXX * C + k] = fxx
+            buf[_D_FYY * C + k] = fyy
+            buf[_D_FXY * C + k] = fxy
+            buf[_D_D * C + k] = mat_D[m]
+            buf[_D_Y0 * C + k] = mat_Y0[m]
+            buf[_D_H * C + k] = mat_H[m]
+            buf[_D_DSM * C + k] = dsm[a]
+            buf[_D_SZZ * C + k] = szz[a]
+            buf[_D_ACC * C + k] = smean_acc[a]
+            buf[_D_EPS * C + k] = eps_p[a]
+        una = np.uint64(na)
+        # vectorised: symmetrised Love stress, sigma_zz += D d(sigma_mean), mean stress,
+        # stress intensity, yield stress; count the automata that yield
+        nyield = 0
+        for k in range(una):
+            axx = buf[_D_XX * C + k]
+            ayy = buf[_D_YY * C + k]
+            da = buf[_D_DSM * C + k]
+            bxy = 0.5 * (buf[_D_XY * C + k] + buf[_D_YX * C + k])
+            zz = buf[_D_SZZ * C + k] + buf[_D_D * C + k] * da
+            sm = (axx + ayy + zz) / 3.0
+            # von_mises(axx, ayy, zz, bxy)
+            b1 = axx - ayy
+            b2 = ayy - zz
+            b3 = zz - axx
+            si = np.sqrt(0.5 * (b1 * b1 + b2 * b2 + b3 * b3) + 3.0 * bxy * bxy)
+            Y = buf[_D_Y0 * C + k] + buf[_D_H * C + k] * buf[_D_EPS * C + k]
+            buf[_D_ACC * C + k] += da
+            buf[_D_BXY * C + k] = bxy
+            buf[_D_ZZ * C + k] = zz
+            buf[_D_SM * C + k] = sm
+            buf[_D_SI * C + k] = si
+            buf[_D_Y * C + k] = Y
+            nyield += np.int64(si > Y)
+        # stores of the elastic results
+        for k in range(una):
+            sxx[ub + k] = buf[_D_XX * C + k]
+            syy[ub + k] = buf[_D_YY * C + k]
+            sxy[ub + k] = buf[_D_BXY * C + k]
+        for k in range(una):
+            szz[ub + k] = buf[_D_ZZ * C + k]
+            smean[ub + k] = buf[_D_SM * C + k]
+            sint[ub + k] = buf[_D_SI * C + k]
+        for k in range(una):
+            smean_acc[ub + k] = buf[_D_ACC * C + k]
+            rsm[ub + k] = buf[_D_SM * C + k]
+            rM[ub + k] = 1.0
+        # scalar: von Mises radial return (1.11) of the automata that yield, mapped back to
+        # their own pair halves; overwrites their elastic results
+        for k in range(na if nyield > 0 else 0):
+            si = buf[_D_SI * C + k]
+            Y = buf[_D_Y * C + k]
+            if not si > Y:
                 continue
-            ex = nx[p]
-            ey = ny[p]
-            # n_ji = -n_ij and t_ji = -t_ij: n n and n t products are side independent
-            tx = -ey
-            ty = ex
-            if col_side[e] == 0:
-                w = w_ij[p]
-                s = sig_ij[p]
-                t = tau_ij[p]
-            else:
-                w = w_ji[p]
-                s = sig_ji[p]
-                t = tau_ji[p]
-            axx += w * (s * ex * ex + t * ex * tx)
-            ayy += w * (s * ey * ey + t * ey * ty)
-            axy += w * (s * ex * ey + t * ex * ty)
-            ayx += w * (s * ey * ex + t * ey * tx)
-            fxx += w * ex * ex
-            fyy += w * ey * ey
-            fxy += w * ex * ey
-        m = np.uint64(0) if one else np.uint64(mat[a])
-        buf[_D_XX * C + k] = axx
-        buf[_D_YY * C + k] = ayy
-        buf[_D_XY * C + k] = axy
-        buf[_D_YX * C + k] = ayx
-        buf[_D_FXX * C + k] = fxx
-        buf[_D_FYY * C + k] = fyy
-        buf[_D_FXY * C + k] = fxy
-        buf[_D_D * C + k] = mat_D[m]
-        buf[_D_Y0 * C + k] = mat_Y0[m]
-        buf[_D_H * C + k] = mat_H[m]
-        buf[_D_DSM * C + k] = dsm[a]
-        buf[_D_SZZ * C + k] = szz[a]
-        buf[_D_ACC * C + k] = smean_acc[a]
-        buf[_D_EPS * C + k] = eps_p[a]
-
-
-@njit(cache=True, error_model="numpy")
-def _stress_elastic(na, buf):
-    """Stage (d), vectorised: symmetrised Love stress, sigma_zz += D d(sigma_mean), mean
-    stress, stress intensity and yield stress of the block's automata. Returns how many
-    yield."""
-    C = _DSLOT
-    nyield = 0
-    for k in range(np.uint64(na)):
-        axx = buf[_D_XX * C + k]
-        ayy = buf[_D_YY * C + k]
-        da = buf[_D_DSM * C + k]
-        bxy = 0.5 * (buf[_D_XY * C + k] + buf[_D_YX * C + k])
-        zz = buf[_D_SZZ * C + k] + buf[_D_D * C + k] * da
-        sm = (axx + ayy + zz) / 3.0
-        # von_mises(axx, ayy, zz, bxy)
-        b1 = axx - ayy
-        b2 = ayy - zz
-        b3 = zz - axx
-        si = np.sqrt(0.5 * (b1 * b1 + b2 * b2 + b3 * b3) + 3.0 * bxy * bxy)
-        Y = buf[_D_Y0 * C + k] + buf[_D_H * C + k] * buf[_D_EPS * C + k]
-        buf[_D_ACC * C + k] += da
-        buf[_D_BXY * C + k] = bxy
-        buf[_D_ZZ * C + k] = zz
-        buf[_D_SM * C + k] = sm
-        buf[_D_SI * C + k] = si
-        buf[_D_Y * C + k] = Y
-        buf[_D_ONE * C + k] = 1.0
-        nyield += np.int64(si > Y)
-    return nyield
-
-
-@njit(cache=True, error_model="numpy")
-def _stress_store3(a0, na, buf, s0, out0, s1, out1, s2, out2):
-    """out*[a0 + k] = slot s* of automaton k of the block (k < na)."""
-    ua = np.uint64(a0)
-    o0 = np.uint64(s0 * _DSLOT)
-    o1 = np.uint64(s1 * _DSLOT)
-    o2 = np.uint64(s2 * _DSLOT)
-    for k in range(np.uint64(na)):
-        out0[ua + k] = buf[o0 + k]
-        out1[ua + k] = buf[o1 + k]
-        out2[ua + k] = buf[o2 + k]
-
-
-@njit(cache=True, error_model="numpy")
-def _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji, tau_ij,
-                    tau_ji, mat, mat_G, mat_H, sxx, syy, sxy, szz, smean, sint, eps_p, rM,
-                    buf):
-    """Stage (d), scalar: von Mises radial return (1.11) of the block's automata that yield,
-    mapped back to their own pair halves; overwrites their elastic results."""
-    C = _DSLOT
-    for k in range(na):
-        si = buf[_D_SI * C + k]
-        Y = buf[_D_Y * C + k]
-        if not si > Y:
-            continue
-        a = a0 + k
-        lo = np.uint64(row_ptr[a])
-        hi = np.uint64(row_ptr[a + 1])
-        m = np.uint64(mat[a])
-        sm = buf[_D_SM * C + k]
-        Hm = mat_H[m]
-        dep = (si - Y) / (3.0 * mat_G[m] + Hm)
-        M = (Y + Hm * dep) / si
-        rM[a] = M
-        for e in range(lo, hi):
-            p = np.uint64(col_pair[e])
-            if state[p] < 0:
-                continue
-            if col_side[e] == 0:
-                sig_ij[p] = sm + M * (sig_ij[p] - sm)
-                tau_ij[p] = M * tau_ij[p]
-            else:
-                sig_ji[p] = sm + M * (sig_ji[p] - sm)
-                tau_ji[p] = M * tau_ji[p]
-        # Love sum of the corrected halves: s_m A + M (sigma - s_m A), A = sum w n n
-        fxx = buf[_D_FXX * C + k]
-        fyy = buf[_D_FYY * C + k]
-        fxy = buf[_D_FXY * C + k]
-        axx = sm * fxx + M * (buf[_D_XX * C + k] - sm * fxx)
-        ayy = sm * fyy + M * (buf[_D_YY * C + k] - sm * fyy)
-        bxy = sm * fxy + M * (buf[_D_BXY * C + k] - sm * fxy)
-        zz = sm + M * (buf[_D_ZZ * C + k] - sm)
-        eps_p[a] += dep
-        sm = (axx + ayy + zz) / 3.0
-        sxx[a] = axx
-        syy[a] = ayy
-        sxy[a] = bxy
-        szz[a] = zz
-        smean[a] = sm
-        sint[a] = von_mises(axx, ayy, zz, bxy)
-
-
-@njit(cache=True, error_model="numpy")
-def _stress_block(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
-                  sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy,
-                  sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM, buf):
-    """Stage (d) for automata a0..a0+na-1 (na <= STRESS_CHUNK)."""
-    _stress_rows(a0, na, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
-                 sig_ji, tau_ij, tau_ji, mat, mat_D, mat_Y0, mat_H, dsm, szz, smean_acc,
-                 eps_p, buf)
-    nyield = _stress_elastic(na, buf)
-    _stress_store3(a0, na, buf, _D_XX, sxx, _D_YY, syy, _D_BXY, sxy)
-    _stress_store3(a0, na, buf, _D_ZZ, szz, _D_SM, smean, _D_SI, sint)
-    _stress_store3(a0, na, buf, _D_ACC, smean_acc, _D_SM, rsm, _D_ONE, rM)
-    if nyield > 0:
-        _stress_plastic(a0, na, row_ptr, col_pair, col_side, state, sig_ij, sig_ji, tau_ij,
-                        tau_ji, mat, mat_G, mat_H, sxx, syy, sxy, szz, smean, sint, eps_p,
-                        rM, buf)
-
-
-@njit(cache=True, error_model="numpy")
-def _stress_blocks(a0, a1, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
-                   sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy,
-                   sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM, buf):
-    """Stage (d) for automata a0..a1-1, in blocks."""
-    for b in range(a0, a1, STRESS_CHUNK):
-        _stress_block(b, min(STRESS_CHUNK, a1 - b), row_ptr, col_pair, col_side, state, nx,
-                      ny, w_ij, w_ji, sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D,
-                      mat_Y0, mat_H, dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
-                      rsm, rM, buf)
+            a = b0 + k
+            m = np.uint64(mat[a])
+            sm = buf[_D_SM * C + k]
+            Hm = mat_H[m]
+            dep = (si - Y) / (3.0 * mat_G[m] + Hm)
+            M = (Y + Hm * dep) / si
+            rM[a] = M
+            for e in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+                p = np.uint64(col_pair[e])
+                if state[p] < 0:
+                    continue
+                if col_side[e] == 0:
+                    sig_ij[p] = sm + M * (sig_ij[p] - sm)
+                    tau_ij[p] = M * tau_ij[p]
+                else:
+                    sig_ji[p] = sm + M * (sig_ji[p] - sm)
+                    tau_ji[p] = M * tau_ji[p]
+            # Love sum of the corrected halves: s_m A + M (sigma - s_m A), A = sum w n n
+            fxx = buf[_D_FXX * C + k]
+            fyy = buf[_D_FYY * C + k]
+            fxy = buf[_D_FXY * C + k]
+            axx = sm * fxx + M * (buf[_D_XX * C + k] - sm * fxx)
+            ayy = sm * fyy + M * (buf[_D_YY * C + k] - sm * fyy)
+            bxy = sm * fxy + M * (buf[_D_BXY * C + k] - sm * fxy)
+            zz = sm + M * (buf[_D_ZZ * C + k] - sm)
+            eps_p[a] += dep
+            sm = (axx + ayy + zz) / 3.0
+            sxx[a] = axx
+            syy[a] = ayy
+            sxy[a] = bxy
+            szz[a] = zz
+            smean[a] = sm
+            sint[a] = von_mises(axx, ayy, zz, bxy)
+        if stop < a1:
+            return stop
+    return a1
 
 
 @njit(cache=True, error_model="numpy")
@@ -960,16 +863,17 @@ def automaton_stress_kernel(row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_
     return parameters rsm (s_m used) and rM (M, 1 if elastic) so that a rank holding i as a
     ghost can apply the same correction to i's halves (``ghost_return_kernel``).
     """
-    buf = np.empty(_D_SLOTS * _DSLOT)
-    _stress_blocks(0, row_ptr.shape[0] - 1, row_ptr, col_pair, col_side, state, nx, ny, w_ij,
-                   w_ji, sig_ij, sig_ji, tau_ij, tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H,
-                   dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p, rsm, rM, buf)
+    KD = (row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij, sig_ji, tau_ij,
+          tau_ji, mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy, sxy, szz, smean, sint,
+          smean_acc, eps_p, rsm, rM)
+    _stress_range(0, row_ptr.shape[0] - 1, state.shape[0], KD, np.empty(_D_SLOTS * _DSLOT))
 
 
 @njit(cache=True, error_model="numpy")
-def _ghost_return_range(lo, hi, pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij,
-                        tau_ji):
-    """ghost_return_kernel for pairs lo..hi-1."""
+def _ghost_return_range(lo, hi, n_owned, KG):
+    """ghost_return_kernel for pairs lo..hi-1; ``KG`` = (pi, pj, state, rsm, rM, sig_ij,
+    sig_ji, tau_ij, tau_ji)."""
+    pi, pj, state, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji = KG
     for p in range(lo, hi):
         if state[p] < 0:
             continue
@@ -996,8 +900,8 @@ def ghost_return_kernel(pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji, tau_ij,
     """MPI helper for stage (d): apply the plastic return of ghost automata (local index >=
     n_owned, rsm/rM received from their owners) to the ghosts' halves of local pairs, with
     the same arithmetic as ``automaton_stress_kernel`` (bitwise identical to the owner's)."""
-    _ghost_return_range(0, pi.shape[0], pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji,
-                        tau_ij, tau_ji)
+    _ghost_return_range(0, pi.shape[0], n_owned,
+                        (pi, pj, state, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji))
 
 
 # --------------------------------------------------------------------------------------------
@@ -1025,11 +929,12 @@ def links_can_change(mat_fcrit, mat_bond):
 
 
 @njit(cache=True, error_model="numpy")
-def _fracture_range(lo, hi, pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji,
-                    tau_ij, tau_ji, strength, work, mat, mat_fcrit, mat_sc, mat_st, mat_scrit,
-                    mat_hbreak, mat_mu, mat_bond, mat_sbond, mat_hbond, mat_vbond, mat_weld,
-                    sxx, syy, sxy, szz, dt):
-    """Stage (e) for pairs lo..hi-1; returns (n_broken, n_bonded)."""
+def _fracture_range(lo, hi, KE, dt):
+    """Stage (e) for pairs lo..hi-1; returns (n_broken, n_bonded). ``KE``: the arrays of
+    fracture_bonding_kernel."""
+    (pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji, tau_ij, tau_ji, strength, work,
+     mat, mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu, mat_bond, mat_sbond,
+     mat_hbond, mat_vbond, mat_weld, sxx, syy, sxy, szz) = KE
     nb = 0
     nw = 0
     for p in range(lo, hi):
@@ -1113,10 +1018,10 @@ def fracture_bonding_kernel(pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig
     """
     if not links_can_change(mat_fcrit, mat_bond):
         return 0, 0
-    return _fracture_range(0, pi.shape[0], pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
-                           sig_ji, tau_ij, tau_ji, strength, work, mat, mat_fcrit, mat_sc,
-                           mat_st, mat_scrit, mat_hbreak, mat_mu, mat_bond, mat_sbond,
-                           mat_hbond, mat_vbond, mat_weld, sxx, syy, sxy, szz, dt)
+    KE = (pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji, tau_ij, tau_ji, strength,
+          work, mat, mat_fcrit, mat_sc, mat_st, mat_scrit, mat_hbreak, mat_mu, mat_bond,
+          mat_sbond, mat_hbond, mat_vbond, mat_weld, sxx, syy, sxy, szz)
+    return _fracture_range(0, pi.shape[0], KE, dt)
 
 
 @njit(cache=True)
@@ -1148,15 +1053,20 @@ def count_link_events_kernel(before, after, pi, pj, gid, n_owned):
 # --------------------------------------------------------------------------------------------
 # (f) forces and torques
 @njit(cache=True, error_model="numpy")
-def _force_rows(a0, a1, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij,
-                sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq):
-    """Stage (f) for automata a0..a1-1."""
+def _force_rows(a0, a1, limit, KF):
+    """Stage (f) for automata a0..a1-1, stopping before the first one whose row holds a pair
+    index >= ``limit`` (returned; a1 if none). ``KF``: the arrays of force_kernel."""
+    (row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji,
+     fx_ext, fy_ext, tq_ext, fx, fy, tq) = KF
+    ulim = np.uint64(limit)
     for a in range(np.uint64(a0), np.uint64(a1)):
         fxa = 0.0
         fya = 0.0
         ta = 0.0
         for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
             p = np.uint64(col_pair[k])
+            if p >= ulim:
+                return np.int64(a)
             if state[p] < 0:
                 continue
             sh = 0.5 * (sig_ij[p] + sig_ji[p])
@@ -1176,6 +1086,7 @@ def _force_rows(a0, a1, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_j
         fx[a] = fxa + fx_ext[a]
         fy[a] = fya + fy_ext[a]
         tq[a] = ta + tq_ext[a]
+    return a1
 
 
 @njit(cache=True, error_model="numpy")
@@ -1184,8 +1095,9 @@ def force_kernel(row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
     """Stage (f). F_i = sum_c S (sigma_hat n_ic + tau_hat t_ic) + F_ext,
     T_i = sum_c q_ic S tau_hat + T_ext, sigma_hat/tau_hat = pair averages of the halves.
     """
-    _force_rows(0, row_ptr.shape[0] - 1, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij,
-                q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+    _force_rows(0, row_ptr.shape[0] - 1, state.shape[0],
+                (row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij, sig_ji,
+                 tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq))
 
 
 # --------------------------------------------------------------------------------------------
@@ -1255,15 +1167,18 @@ def pair_energy_kernel(state, work):
 # --------------------------------------------------------------------------------------------
 # serial driver: (f) and (g) and the displacement check in one pass over the automata
 @njit(cache=True, error_model="numpy")
-def _force_integrate_rows(a0, a1, ke, m2, row_ptr, col_pair, col_side, state, nx, ny, S,
-                          q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext,
-                          fx, fy, tq, coupled, mass, inertia, x, y, vx, vy, theta, omega, xb,
-                          yb, dt, advance_coupled):
+def _force_integrate_rows(a0, a1, limit, ke, m2, KF, KI, dt, advance_coupled):
     """force_kernel + integrate_kernel + max_disp2_kernel for automata a0..a1-1 (every
     automaton has a row: serial driver only). The per-automaton arithmetic and the order of
     the kinetic-energy sum (``ke`` carried in and returned, in storage order) are those of
-    the three kernels, so the results are bitwise identical. Returns (ke, max(m2, |R - R_b|^2
-    after the step))."""
+    the three kernels, so the results are bitwise identical. Stops before the first automaton
+    whose row holds a pair index >= ``limit``. Returns (that automaton (a1 if none), ke,
+    max(m2, |R - R_b|^2 after the step)). ``KF``: the arrays of force_kernel; ``KI`` =
+    (coupled, mass, inertia, x, y, vx, vy, theta, omega, xb, yb)."""
+    (row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji,
+     fx_ext, fy_ext, tq_ext, fx, fy, tq) = KF
+    coupled, mass, inertia, x, y, vx, vy, theta, omega, xb, yb = KI
+    ulim = np.uint64(limit)
     for a in range(np.uint64(a0), np.uint64(a1)):
         # (f)
         fxa = 0.0
@@ -1271,6 +1186,8 @@ def _force_integrate_rows(a0, a1, ke, m2, row_ptr, col_pair, col_side, state, nx
         ta = 0.0
         for k in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
             p = np.uint64(col_pair[k])
+            if p >= ulim:
+                return np.int64(a), ke, m2
             if state[p] < 0:
                 continue
             sh = 0.5 * (sig_ij[p] + sig_ji[p])
@@ -1328,7 +1245,7 @@ def _force_integrate_rows(a0, a1, ke, m2, row_ptr, col_pair, col_side, state, nx
         d2 = ddx * ddx + ddy * ddy
         if d2 > m2:
             m2 = d2
-    return ke, m2
+    return a1, ke, m2
 
 
 # --------------------------------------------------------------------------------------------
@@ -1351,13 +1268,14 @@ DRIVER_M = ("G", "D", "Y0", "H", "fcrit", "sigma_c", "sigma_t", "sigma_crit", "h
 # P (DRIVER_P order), C = (row_ptr, col_pair, col_side), M (DRIVER_M order, material table)
 # and B = (box, px, py); per-automaton stages run over the owned automata 0..n_owned-1,
 # per-pair stages over every local pair. Inside a group the pair stage and the per-automaton
-# stage that follows it are pipelined (``_rows_ready``); the results are bitwise those of
+# stage that follows it are pipelined (see CHUNK above); the results are bitwise those of
 # the stage kernels above called one after the other (tests/mca/test_mca_determinism.py,
 # tests/mca/test_mca_kernels_reference.py).
 @njit(cache=True, error_model="numpy")
-def stage_kinematics_mean(A, P, C, M, B, dt, n_owned):
-    """(a) + (b). Returns the overlapping pair with the smallest (gid_i, gid_j), or -1 (the
-    caller reports it after the step: the collective sequence goes on)."""
+def _stage_tuples(A, P, C, M):
+    """The per-stage argument tuples (the argument lists of the stage kernels) of the driver
+    tuples: KA (a, without the box), KB (b), KC (c), KD (d), KE (e), KF (f), KG (d'),
+    KI (g)."""
     (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
      smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
      xb, yb) = A
@@ -1365,59 +1283,62 @@ def stage_kinematics_mean(A, P, C, M, B, dt, n_owned):
      w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
      de0_ij, de0_ji) = P
     row_ptr, col_pair, col_side = C
+    (mG, mD, mY0, mH, mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd, mvb, mweld,
+     movl) = M
+    KA = (pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij,
+          tau_ji, work, eps_ij, eps_ji, gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat,
+          mG, movl, nx, ny, dh, dl, de0_ij, de0_ji)
+    KB = (row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij, de0_ji, mat, mG, mD, dsm,
+          wsum)
+    KC = (pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij, tau_ji, eps_ij, eps_ji,
+          gam_ij, gam_ji, work, S, mat, mG, mD, mmu, dsm)
+    KD = (row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij, sig_ji, tau_ij,
+          tau_ji, mat, mG, mD, mY0, mH, dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
+          rsm, rM)
+    KE = (pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij, sig_ji, tau_ij, tau_ji, strength,
+          work, mat, mfc, msc, mst, mscr, mhb, mmu, mbond, msb, mhbd, mvb, mweld, sxx, syy,
+          sxy, szz)
+    KF = (row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij, sig_ji, tau_ij,
+          tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+    KG = (pi, pj, state, rsm, rM, sig_ij, sig_ji, tau_ij, tau_ji)
+    KI = (coupled, mass, inertia, x, y, vx, vy, theta, omega, xb, yb)
+    return KA, KB, KC, KD, KE, KF, KG, KI
+
+
+@njit(cache=True, error_model="numpy")
+def stage_kinematics_mean(A, P, C, M, B, dt, n_owned):
+    """(a) + (b). Returns the overlapping pair with the smallest (gid_i, gid_j), or -1 (the
+    caller reports it after the step: the collective sequence goes on)."""
     box, px, py = B
-    mG = M[0]
-    mD = M[1]
-    npair = pi.shape[0]
+    KA, KB, KC, KD, KE, KF, KG, KI = _stage_tuples(A, P, C, M)
+    KA = KA + (box,)
+    npair = P[0].shape[0]
     buf = np.empty(_A_SLOTS * _SLOT)
     bad = -1
     a = 0
-    for lo in range(0, npair, CHUNK):
-        m = min(CHUNK, npair - lo)
-        bad = _kinematics_chunk(lo, m, bad, pi, pj, gid, state, q_ij, q_ji, q0_ij, q0_ji,
-                                r_prev, sig_ij, sig_ji, tau_ij, tau_ji, work, eps_ij, eps_ji,
-                                gam_ij, gam_ji, strength, x, y, vx, vy, omega, mat, mG,
-                                M[15], box, px, py, dt, nx, ny, dh, dl, de0_ij, de0_ji, buf)
+    for lo in range(0, npair, PIPE):
+        hi = min(lo + PIPE, npair)
+        bad = _kinematics_range(lo, hi, bad, KA, px, py, dt, buf)
         # (b) of the automata whose pairs are all through (a)
-        a1 = _rows_ready(a, n_owned, row_ptr, col_pair, lo + m)
-        _mean_stress_rows(a, a1, row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij,
-                          de0_ji, mat, mG, mD, dsm, wsum)
-        a = a1
-    _mean_stress_rows(a, n_owned, row_ptr, col_pair, col_side, state, w_ij, w_ji, de0_ij,
-                      de0_ji, mat, mG, mD, dsm, wsum)
+        a = _mean_stress_rows(a, n_owned, hi, KB)
+    _mean_stress_rows(a, n_owned, npair, KB)
     return bad
 
 
 @njit(cache=True, error_model="numpy")
 def stage_pair_stress(A, P, C, M, n_owned):
     """(c) over every local pair + (d) over the owned automata (needs the ghosts' dsm)."""
-    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
-     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
-     xb, yb) = A
-    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
-     de0_ij, de0_ji) = P
-    row_ptr, col_pair, col_side = C
-    mG = M[0]
-    mD = M[1]
-    npair = pi.shape[0]
+    KA, KB, KC, KD, KE, KF, KG, KI = _stage_tuples(A, P, C, M)
+    npair = P[0].shape[0]
     cbuf = np.empty(_C_SLOTS * _SLOT)
     dbuf = np.empty(_D_SLOTS * _DSLOT)
     a = 0
-    for lo in range(0, npair, CHUNK):
-        m = min(CHUNK, npair - lo)
-        _update_chunk(lo, m, pi, pj, state, q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij,
-                      tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S, mat, mG, mD, M[9], dsm,
-                      cbuf)
+    for lo in range(0, npair, PIPE):
+        hi = min(lo + PIPE, npair)
+        _update_range(lo, hi, KC, cbuf)
         # (d) of the automata whose pairs are all through (c)
-        a1 = _rows_ready(a, n_owned, row_ptr, col_pair, lo + m)
-        _stress_blocks(a, a1, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
-                       sig_ji, tau_ij, tau_ji, mat, mG, mD, M[2], M[3], dsm, sxx, syy, sxy,
-                       szz, smean, sint, smean_acc, eps_p, rsm, rM, dbuf)
-        a = a1
-    _stress_blocks(a, n_owned, row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij,
-                   sig_ji, tau_ij, tau_ji, mat, mG, mD, M[2], M[3], dsm, sxx, syy, sxy, szz,
-                   smean, sint, smean_acc, eps_p, rsm, rM, dbuf)
+        a = _stress_range(a, n_owned, hi, KD, dbuf)
+    _stress_range(a, n_owned, npair, KD, dbuf)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1428,42 +1349,28 @@ def stage_fracture_forces(A, P, C, M, dt, n_owned, links_change, events):
     this rank accounts for (owner of the smaller gid: summed over ranks, each event counts
     once). Returns (n_broken, n_bonded) of the local pairs (both copies of a pair across a
     strip edge count)."""
-    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
-     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
-     xb, yb) = A
-    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
-     de0_ij, de0_ji) = P
-    row_ptr, col_pair, col_side = C
+    KA, KB, KC, KD, KE, KF, KG, KI = _stage_tuples(A, P, C, M)
+    gid, pi, pj, state = A[0], P[0], P[1], P[2]
     npair = pi.shape[0]
-    ghosts = n_owned < x.shape[0]
+    ghosts = n_owned < A[1].shape[0]
     nb = 0
     nw = 0
     if not (links_change or ghosts):
-        _force_rows(0, n_owned, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji,
-                    sig_ij, sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+        _force_rows(0, n_owned, npair, KF)
         return nb, nw
     before = state.copy() if links_change else state
     a = 0
-    for lo in range(0, npair, CHUNK):
-        hi = min(lo + CHUNK, npair)
+    for lo in range(0, npair, PIPE):
+        hi = min(lo + PIPE, npair)
         if ghosts:
-            _ghost_return_range(lo, hi, pi, pj, state, n_owned, rsm, rM, sig_ij, sig_ji,
-                                tau_ij, tau_ji)
+            _ghost_return_range(lo, hi, n_owned, KG)
         if links_change:
-            b, w = _fracture_range(lo, hi, pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
-                                   sig_ji, tau_ij, tau_ji, strength, work, mat, M[4], M[5],
-                                   M[6], M[7], M[8], M[9], M[10], M[11], M[12], M[13], M[14],
-                                   sxx, syy, sxy, szz, dt)
+            b, w = _fracture_range(lo, hi, KE, dt)
             nb += b
             nw += w
         # (f) of the automata whose pairs are all through (d') and (e)
-        a1 = _rows_ready(a, n_owned, row_ptr, col_pair, hi)
-        _force_rows(a, a1, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij,
-                    sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
-        a = a1
-    _force_rows(a, n_owned, row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij,
-                sig_ji, tau_ij, tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq)
+        a = _force_rows(a, n_owned, hi, KF)
+    _force_rows(a, n_owned, npair, KF)
     if nb or nw:
         eb, ew = count_link_events_kernel(before, state, pi, pj, gid, n_owned)
         events[0] += eb
@@ -1496,40 +1403,22 @@ def stage_max_disp2(A, n_owned):
 def _fracture_forces_integrate(A, P, C, M, dt, advance_coupled, links_change):
     """Serial driver: (e) pipelined with (f) + (g) + the displacement check over all automata
     (every automaton has a row). Returns (n_broken, n_bonded, ke at t^n, max |R - R_b|^2)."""
-    (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
-     smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
-     xb, yb) = A
-    (pi, pj, state, q_ij, q_ji, q0_ij, q0_ji, r_prev, sig_ij, sig_ji, tau_ij, tau_ji, S,
-     w_ij, w_ji, eps_ij, eps_ji, gam_ij, gam_ji, strength, work, nx, ny, dh, dl,
-     de0_ij, de0_ji) = P
-    row_ptr, col_pair, col_side = C
-    n = x.shape[0]
-    npair = pi.shape[0]
+    KA, KB, KC, KD, KE, KF, KG, KI = _stage_tuples(A, P, C, M)
+    n = A[1].shape[0]
+    npair = P[0].shape[0]
     nb = 0
     nw = 0
     ke = 0.0
     m2 = 0.0
     a = 0
     if links_change:
-        for lo in range(0, npair, CHUNK):
-            hi = min(lo + CHUNK, npair)
-            b, w = _fracture_range(lo, hi, pi, pj, state, r_prev, q0_ij, q0_ji, dl, sig_ij,
-                                   sig_ji, tau_ij, tau_ji, strength, work, mat, M[4], M[5],
-                                   M[6], M[7], M[8], M[9], M[10], M[11], M[12], M[13], M[14],
-                                   sxx, syy, sxy, szz, dt)
+        for lo in range(0, npair, PIPE):
+            hi = min(lo + PIPE, npair)
+            b, w = _fracture_range(lo, hi, KE, dt)
             nb += b
             nw += w
-            a1 = _rows_ready(a, n, row_ptr, col_pair, hi)
-            ke, m2 = _force_integrate_rows(a, a1, ke, m2, row_ptr, col_pair, col_side, state,
-                                           nx, ny, S, q_ij, q_ji, sig_ij, sig_ji, tau_ij,
-                                           tau_ji, fx_ext, fy_ext, tq_ext, fx, fy, tq, coupled,
-                                           mass, inertia, x, y, vx, vy, theta, omega, xb, yb,
-                                           dt, advance_coupled)
-            a = a1
-    ke, m2 = _force_integrate_rows(a, n, ke, m2, row_ptr, col_pair, col_side, state, nx, ny,
-                                   S, q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji, fx_ext,
-                                   fy_ext, tq_ext, fx, fy, tq, coupled, mass, inertia, x, y,
-                                   vx, vy, theta, omega, xb, yb, dt, advance_coupled)
+            a, ke, m2 = _force_integrate_rows(a, n, hi, ke, m2, KF, KI, dt, advance_coupled)
+    a, ke, m2 = _force_integrate_rows(a, n, npair, ke, m2, KF, KI, dt, advance_coupled)
     return nb, nw, ke, m2
 
 
