@@ -81,6 +81,7 @@ def _import_mca(root):
     if root not in sys.path:
         sys.path.insert(0, root)
     import hpc_mca.mca as M
+    import hpc_mca.mca.kernels  # noqa: F401  (M.kernels: the stage kernels)
     return M
 
 
@@ -469,6 +470,185 @@ def compare(args):
     return out
 
 
+# ---------------------------------------------------------------------------------- roofline
+# Bytes and floating-point operations per automaton-step of each stage of the elastic step
+# (all pairs linked, one material, no contacts: the benchmark lattice), counted from the
+# kernels in hpc_mca/mca/kernels.py. p = pairs per automaton, e = 2p CSR entries per
+# automaton. Memory: every array element a stage touches is one 8-byte (state: 1 byte)
+# transfer from memory per stage, a stored element costs 16 bytes (the cache line is read
+# before it is written: write-allocate) unless the stage read it first; values reached
+# through an index (the members' positions, the partners' pair data) are counted once per
+# automaton or pair, i.e. the reuse through the cache is taken as perfect; the pair data a
+# pipelined follower stage (b), (d) reads right after (a), (c) wrote it is counted as cache
+# hits (0 bytes). Flops: additions, multiplications, divisions, square roots and roundings
+# (floor) of float64, each counted as one; comparisons and selects are not counted.
+# The counts are written out term by term so that they can be checked against the code.
+def stage_model(p):
+    """{stage: (bytes, flops, divides_and_sqrts)} per automaton-step; p pairs per automaton."""
+    e = 2 * p
+    csr = 8 + 9 * e                 # row_ptr + (col_pair int64, col_side int8) per entry
+    # (a) per pair: read i, j (16), state (1), q0_ij, q0_ji (16), q_ij, q_ji (16), r_prev
+    # (8, written back: +8); write nx, ny, dh, dl, de0_ij, de0_ji (6 x 16); per automaton:
+    # x, y, vx, vy, omega gathered (40)
+    a_bytes = p * (16 + 1 + 16 + 16 + 8 + 8 + 6 * 16) + 40
+    # flops per pair: gather dx, dy, dvx, dvy (4); minimum image s0, s1 (2 x 3), + 0.5 (2),
+    # floor (2), dx, dy shifts (2 x 4); r (3 + sqrt); ex, ey (2 div); r0, h (2); lim (2);
+    # dhp (1); dvx, dvy image terms (2 x 4); dl (9); e0 (2*gj, *dh, den 2*gi*qj + 2*gj*qi:
+    # 4, div: 7); e1 (3)
+    a_flops = p * (4 + 6 + 2 + 2 + 8 + 4 + 2 + 2 + 2 + 1 + 8 + 9 + 7 + 3)
+    a_div = p * (1 + 2 + 2)
+    # (b) per automaton: CSR; the pair data (state, w, de0) in cache after (a); write dsm,
+    # wsum (2 x 16). Flops: per entry w de0, two sums (3); 2 G s / (3 - D (1 + W)) (6)
+    b_bytes = csr + 32
+    b_flops = 3 * e + 6
+    # (c) per pair: read i, j (16), state (1), q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij,
+    # tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S (14 x 8); write back q, eps, gam, sig,
+    # tau, work (11 x 8, read before); per automaton dsm gathered (8)
+    c_bytes = p * (16 + 1 + 14 * 8 + 11 * 8) + 8
+    # flops per pair: D dsm (2); den (5); de_ij (7), de_ji (3); dg_ij (5), dg_ji (3); four
+    # stress updates (3 + 3 + 2 + 2); contact limits (2 x 2); old averages (4); q, eps (6);
+    # work (13); gam (2)
+    c_flops = p * (2 + 5 + 7 + 3 + 5 + 3 + 10 + 4 + 4 + 6 + 13 + 2)
+    c_div = p * 4
+    # (d) per automaton: CSR; the pair data (state, n, w, sig, tau) in cache after (c); read
+    # dsm, szz, smean_acc, eps_p (32); write sxx, syy, sxy, szz, smean, sint, smean_acc, rsm,
+    # rM (9 x 8) plus the line reads of the 7 not read before (7 x 8). Flops: per entry the
+    # Love terms (tx 1, xx 7, yy 7, xy 5, yx 5, A 3 + 3 + 2 = 33 minus the shared products:
+    # 32); per automaton bxy, zz, mean (7), von Mises (13), yield stress (2), sum (1)
+    d_bytes = csr + 32 + 9 * 8 + 7 * 8
+    d_flops = 32 * e + 23
+    d_div = 2
+    # (f)+(g) per automaton: CSR; per pair state, sig_ij, sig_ji, tau_ij, tau_ji, nx, ny,
+    # q_ij, q_ji, S (1 + 9 x 8); fx_ext, fy_ext, tq_ext (24); fx, fy, tq written (48); omega,
+    # theta, x, y, vx, vy read and written (6 x 16); inertia, mass (16), coupled (1), xb, yb
+    # (16). Flops: per entry pair averages (4), side sign (1), force (5 + 5), torque (3);
+    # per automaton external loads (3), rotation (3 + 2), translation (6 + 4), kinetic
+    # energy (4 + 6), displacement check (5)
+    fg_bytes = csr + p * (1 + 9 * 8) + 24 + 48 + 6 * 16 + 16 + 1 + 16
+    fg_flops = 18 * e + 33
+    fg_div = 3
+    return {"(a) kinematics": (a_bytes, a_flops, a_div),
+            "(b) mean stress": (b_bytes, b_flops, 1),
+            "(c) pair update": (c_bytes, c_flops, c_div),
+            "(d) automaton stress": (d_bytes, d_flops, d_div),
+            "(f)+(g) forces, leapfrog": (fg_bytes, fg_flops, fg_div)}
+
+
+def time_stages(M, kind, n, reps, vel):
+    """Median and minimum ns per automaton-step of each stage (the stage methods of
+    MCASystem: one kernel each) and of the serial step (run)."""
+    s, mat, _ = make_system(M, kind, n, "elastic", vel)
+    dt = s.stable_dt(0.5)
+    s.run(2, dt)
+    K = M.kernels
+
+    def fused_fg():
+        A = tuple(s.a[k] for k in K.DRIVER_A)
+        P = tuple(s.p[k] for k in K.DRIVER_P)
+        Mt = tuple(getattr(s.mt, k) for k in K.DRIVER_M)
+        return lambda: K._fracture_forces_integrate(A, P, (s.row_ptr, s.col_pair, s.col_side),
+                                                    Mt, dt, 0, False)
+    stages = {"(a) kinematics": lambda: s.stage_kinematics(dt),
+              "(b) mean stress": s.stage_mean_stress,
+              "(c) pair update": s.stage_pair_update,
+              "(d) automaton stress": s.stage_automaton_stress,
+              "(f)+(g) forces, leapfrog": fused_fg()}
+    t = {k: [] for k in stages}
+    t["step (run)"] = []
+    for _ in range(reps):
+        for k, f in stages.items():
+            t0 = time.perf_counter()
+            f()
+            t[k].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        s.run(1, dt)
+        t["step (run)"].append(time.perf_counter() - t0)
+    return s, {k: (1e9 * float(np.median(v)) / s.n, 1e9 * float(np.min(v)) / s.n)
+               for k, v in t.items()}
+
+
+def roofline(args, M):
+    """--roofline: per-stage bytes, flops, measured time, GB/s and GF/s; chart to PNG."""
+    ceil = None
+    if args.ceilings:
+        with open(args.ceilings) as f:
+            ceil = json.load(f)
+    rows = []
+    for kind in args.kinds:
+        p = {"square": 2, "hex_x": 3, "hex_y": 3}[kind]
+        model = stage_model(p)
+        n = args.sizes[-1]
+        load0 = os.getloadavg()[0]
+        s, t = time_stages(M, kind, n, args.repeat, args.vel)
+        load1 = os.getloadavg()[0]
+        print(f"\n{kind}, {s.n} automata, {s.npairs} pairs, {args.repeat} repeats, load "
+              f"average {load0:.2f}-{load1:.2f}")
+        print(f"{'stage':26s} {'B/aut':>6s} {'flop/aut':>8s} {'div+sqrt':>8s} {'flop/B':>6s} "
+              f"{'ns/aut (median, min)':>21s} {'GB/s':>6s} {'GF/s':>6s}")
+        tot_b = tot_f = 0
+        for k, (b, fl, dv) in model.items():
+            med, mn = t[k]
+            tot_b += b
+            tot_f += fl
+            rows.append({"kind": kind, "stage": k, "bytes": b, "flops": fl, "div_sqrt": dv,
+                         "ns_median": med, "ns_min": mn, "GBs": b / med, "GFs": fl / med})
+            print(f"{k:26s} {b:6d} {fl:8d} {dv:8d} {fl / b:6.2f} {med:10.1f} ({mn:6.1f}) "
+                  f"{b / med:6.1f} {fl / med:6.2f}")
+        med, mn = t["step (run)"]
+        rows.append({"kind": kind, "stage": "step (run)", "bytes": tot_b, "flops": tot_f,
+                     "ns_median": med, "ns_min": mn, "GBs": tot_b / med, "GFs": tot_f / med})
+        print(f"{'step (run)':26s} {tot_b:6d} {tot_f:8d} {'':8s} {tot_f / tot_b:6.2f} "
+              f"{med:10.1f} ({mn:6.1f}) {tot_b / med:6.1f} {tot_f / med:6.2f}   "
+              f"= {1e9 / med:.3g} automaton-steps/s")
+        if ceil:
+            bw = ceil["bandwidth"]["triad"]["write_allocate_GBs"]
+            print(f"bandwidth ceiling (triad, write-allocate) {bw:.1f} GB/s: the step moves "
+                  f"{tot_b / med:.1f} GB/s = {tot_b / med / bw:.2f} of it; memory-bound time "
+                  f"{tot_b / bw:.1f} ns/automaton-step")
+    if args.roofline and ceil:
+        draw_roofline(rows, ceil, args.roofline)
+        print(f"chart: {args.roofline}")
+    return rows
+
+
+def draw_roofline(rows, ceil, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    bw = ceil["bandwidth"]["triad"]["write_allocate_GBs"]
+    cp = ceil["compute"]
+    peaks = (("scalar peak, no FMA", cp["peak_scalar_GFs"]),
+             ("AVX2 peak, no FMA", cp["peak_simd_GFs"]))
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    xi = np.logspace(-2, 1.5, 200)
+    ax.plot(xi, np.minimum(bw * xi, peaks[-1][1]), "k-", lw=1.2,
+            label=f"memory {bw:.0f} GB/s (triad, write-allocate)")
+    for (lab, pk), ls in zip(peaks, ("--", ":")):
+        ax.plot(xi, np.minimum(bw * xi, pk), "k" + ls, lw=1)
+        ax.text(xi[-1], pk * 1.05, lab, ha="right", va="bottom", fontsize=8)
+    marks = {"square": "o", "hex_x": "s", "hex_y": "^"}
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    stages = sorted({r["stage"] for r in rows}, key=lambda k: (k == "step (run)", k))
+    for r in rows:
+        c = colors[stages.index(r["stage"]) % len(colors)]
+        ax.plot(r["flops"] / r["bytes"], r["GFs"], marks[r["kind"]], color=c, ms=7,
+                mfc=c if r["stage"] != "step (run)" else "none")
+    for k in stages:
+        ax.plot([], [], "o", color=colors[stages.index(k) % len(colors)], label=k)
+    for kind, mk in marks.items():
+        if any(r["kind"] == kind for r in rows):
+            ax.plot([], [], mk, color="grey", label=kind)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("arithmetic intensity, flop per byte of memory traffic")
+    ax.set_ylabel("float64 GF/s, one core")
+    ax.set_title("MCA stage kernels on one core (roofline)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+
+
 # ---------------------------------------------------------------------------------- main
 def fmt_rate(r):
     return f"{r['median']:.3g} ({r['min']:.3g}-{r['max']:.3g})"
@@ -505,6 +685,13 @@ def main(argv=None):
                     help="ratio against the code of another checkout (e.g. a git worktree of "
                          "the previous commit), runs interleaved: base, new, base, new, ...")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--stages", action="store_true",
+                    help="time each stage kernel at the largest --sizes and print its bytes "
+                         "and flops per automaton-step (the roofline table)")
+    ap.add_argument("--ceilings", metavar="JSON",
+                    help="with --stages: the output of tools/stream_triad.py --json")
+    ap.add_argument("--roofline", metavar="PNG",
+                    help="with --stages and --ceilings: draw the roofline chart")
     args = ap.parse_args(argv)
     bad_kind = [k for k in args.kinds if k not in ("square", "hex_x", "hex_y")]
     if bad_kind or args.repeat < 1 or args.steps < 0 or min(args.sizes) < 4:
@@ -525,6 +712,15 @@ def main(argv=None):
         return 0
 
     M = _import_mca(args.root)
+    if args.stages:
+        if args.ceilings and not os.path.isfile(args.ceilings):
+            print(f"bench_mca: --ceilings {args.ceilings}: no such file", file=sys.stderr)
+            return 2
+        rows = roofline(args, M)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"stages": rows}, f, indent=1)
+        return 0
     if args.bitwise_dump or args.bitwise_compare:
         print(f"bitwise scenes, hpc_mca from {os.path.dirname(M.__file__)}")
         out = bitwise_scenes(M)
