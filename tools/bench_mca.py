@@ -314,10 +314,14 @@ def bitwise_scenes(M, steps=200):
     (run() and step(), permuted storage orders), as a dict of arrays."""
     SQ3 = math.sqrt(3.0)
 
-    def thrown(kind):
-        mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=4e-3, H=0.05, fracture="drucker_prager",
-                                   sigma_t=3e-3, sigma_c=1.2e-2, mu=0.3, bondable=True,
-                                   sigma_bond=6e-3, weld_factor=0.5)
+    def thrown(kind, elastic=False):
+        if elastic:      # contacts and Coulomb only: the serial driver's one-pass path
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, mu=0.3)
+        else:
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=4e-3, H=0.05,
+                                       fracture="drucker_prager", sigma_t=3e-3,
+                                       sigma_c=1.2e-2, mu=0.3, bondable=True,
+                                       sigma_bond=6e-3, weld_factor=0.5)
         nx, ny = 12, 6
         h = 0.5 * SQ3 if kind == "hex_x" else 1.0
         low = M.make_packing(kind, nx, ny, 1.0, (0.0, 0.0), periodic=(True, False))
@@ -338,8 +342,12 @@ def bitwise_scenes(M, steps=200):
     def lattice(kind, fracture="pair_strain"):
         kw = dict(h_break=0.03) if fracture == "pair_strain" else dict(
             sigma_crit=1.2e-2) if fracture == "stress_intensity" else {}
-        mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=2e-2, H=0.1, fracture=fracture, mu=0.3,
-                                   bondable=True, sigma_bond=1e-2, weld_factor=0.5, **kw)
+        if fracture is None:     # elastic, contacts only (the benchmark's physics)
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, mu=0.3)
+        else:
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=2e-2, H=0.1, fracture=fracture,
+                                       mu=0.3, bondable=True, sigma_bond=1e-2,
+                                       weld_factor=0.5, **kw)
         s = M.MCASystem(mat, M.make_packing(kind, 40, 40, 1.0, periodic=(True, True)))
         rng = np.random.default_rng(7)
         for f in ("vx", "vy", "omega"):
@@ -363,7 +371,11 @@ def bitwise_scenes(M, steps=200):
              ("lattice_square_run", lambda: lattice("square"), "run"),
              ("lattice_hex_perm_run", lambda: perm(lattice("hex_x"), 9), "run"),
              ("lattice_square_step", lambda: lattice("square"), "step"),
-             ("lattice_hex_sint_run", lambda: lattice("hex_x", "stress_intensity"), "run"))
+             ("lattice_hex_sint_run", lambda: lattice("hex_x", "stress_intensity"), "run"),
+             ("thrown_hex_elastic_run", lambda: thrown("hex_x", True), "run"),
+             ("thrown_square_elastic_step", lambda: thrown("square", True), "step"),
+             ("lattice_square_elastic_run", lambda: lattice("square", None), "run"),
+             ("lattice_hex_elastic_perm_run", lambda: perm(lattice("hex_x", None), 4), "run"))
     for name, mk, mode in cases:
         s = mk()
         dt = s.stable_dt(0.5)

@@ -1249,6 +1249,186 @@ def _force_integrate_rows(a0, a1, limit, ke, m2, KF, KI, dt, advance_coupled):
 
 
 # --------------------------------------------------------------------------------------------
+# elastic steps without link changes: (d) + (f) [+ (g)] in one pass along the rows
+@njit(cache=True, error_model="numpy")
+def can_yield(mat_Y0):
+    """False if every material is elastic (Y0 = +inf: Y = Y0 + H eps_p is never exceeded),
+    so that stage (d) never changes a pair half."""
+    for m in range(mat_Y0.shape[0]):
+        if not mat_Y0[m] == np.inf:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def _stress_force_range(a0, a1, limit, KD, KF, KI, buf, integrate, dt, advance_coupled, ke,
+                        m2):
+    """Stages (d) and (f), and (g) with the displacement check if ``integrate``, of automata
+    a0..a1-1 in one pass along their rows, stopping before the first automaton whose row
+    holds a pair index >= ``limit``. Valid only when no automaton can yield (``can_yield``
+    false) and no link can break or weld: then (d) changes no pair half and (f) of an
+    automaton needs nothing but its own pairs after (c). Each automaton's Love sums, force
+    and torque sums run along its row in the order of the separate stages, and the kinetic
+    energy is summed in storage order (``ke``, ``m2`` carried in and returned), so the
+    results are bitwise those of (d), (f), (g) one after the other. Returns (the automaton it
+    stopped at (a1 if none), ke, m2)."""
+    (row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij, sig_ji, tau_ij, tau_ji,
+     mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
+     rsm, rM) = KD
+    (row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji,
+     fx_ext, fy_ext, tq_ext, fx, fy, tq) = KF
+    coupled, mass, inertia, x, y, vx, vy, theta, omega, xb, yb = KI
+    C = _DSLOT
+    one = mat_D.shape[0] == 1
+    ulim = np.uint64(limit)
+    stop = a1
+    for b0 in range(a0, a1, STRESS_CHUNK):
+        ub = np.uint64(b0)
+        na = min(STRESS_CHUNK, a1 - b0)
+        for k in range(np.uint64(na)):
+            a = ub + k
+            axx = 0.0
+            ayy = 0.0
+            axy = 0.0
+            ayx = 0.0
+            fxa = 0.0
+            fya = 0.0
+            ta = 0.0
+            ready = True
+            for e in range(np.uint64(row_ptr[a]), np.uint64(row_ptr[a + 1])):
+                p = np.uint64(col_pair[e])
+                if p >= ulim:
+                    ready = False
+                    break
+                if state[p] < 0:
+                    continue
+                ex = nx[p]
+                ey = ny[p]
+                sij = sig_ij[p]
+                sji = sig_ji[p]
+                tij = tau_ij[p]
+                tji = tau_ji[p]
+                sp = S[p]
+                # (d): own half, n n and n t products are side independent
+                tx = -ey
+                ty = ex
+                if col_side[e] == 0:
+                    w = w_ij[p]
+                    s = sij
+                    t = tij
+                    fex = ex
+                    fey = ey
+                    q = q_ij[p]
+                else:
+                    w = w_ji[p]
+                    s = sji
+                    t = tji
+                    fex = -ex
+                    fey = -ey
+                    q = q_ji[p]
+                axx += w * (s * ex * ex + t * ex * tx)
+                ayy += w * (s * ey * ey + t * ey * ty)
+                axy += w * (s * ex * ey + t * ex * ty)
+                ayx += w * (s * ey * ex + t * ey * tx)
+                # (the sums of w n n only serve the plastic return)
+                # (f): pair averages of the halves, the automaton's own normal
+                sh = 0.5 * (sij + sji)
+                th = 0.5 * (tij + tji)
+                fxa += sp * (sh * fex - th * fey)
+                fya += sp * (sh * fey + th * fex)
+                ta += q * sp * th
+            if not ready:
+                # the rest of the block waits: finish the first k automata and stop
+                na = np.int64(k)
+                stop = b0 + na
+                break
+            m = np.uint64(0) if one else np.uint64(mat[a])
+            buf[_D_XX * C + k] = axx
+            buf[_D_YY * C + k] = ayy
+            buf[_D_XY * C + k] = axy
+            buf[_D_YX * C + k] = ayx
+            buf[_D_D * C + k] = mat_D[m]
+            buf[_D_DSM * C + k] = dsm[a]
+            buf[_D_SZZ * C + k] = szz[a]
+            buf[_D_ACC * C + k] = smean_acc[a]
+            fxt = fxa + fx_ext[a]
+            fyt = fya + fy_ext[a]
+            tqt = ta + tq_ext[a]
+            fx[a] = fxt
+            fy[a] = fyt
+            tq[a] = tqt
+            if not integrate:
+                continue
+            # (g), as in _force_integrate_rows
+            w0 = omega[a]
+            w1 = w0 + dt * tqt / inertia[a]
+            omega[a] = w1
+            theta[a] += dt * w1
+            ke += 0.5 * inertia[a] * w0 * w1
+            xa = x[a]
+            ya = y[a]
+            if coupled[a] == 0:
+                ux0 = vx[a]
+                uy0 = vy[a]
+                ux1 = ux0 + dt * fxt / mass[a]
+                uy1 = uy0 + dt * fyt / mass[a]
+                vx[a] = ux1
+                vy[a] = uy1
+                xa += dt * ux1
+                ya += dt * uy1
+                x[a] = xa
+                y[a] = ya
+                ke += 0.5 * mass[a] * (ux0 * ux1 + uy0 * uy1)
+            else:
+                ux = vx[a]
+                uy = vy[a]
+                ke += 0.5 * mass[a] * (ux * ux + uy * uy)
+                if advance_coupled != 0:
+                    xa += dt * ux
+                    ya += dt * uy
+                    x[a] = xa
+                    y[a] = ya
+            ddx = xa - xb[a]
+            ddy = ya - yb[a]
+            d2 = ddx * ddx + ddy * ddy
+            if d2 > m2:
+                m2 = d2
+        una = np.uint64(na)
+        # the rest of (d), as in _stress_range (elastic: nobody yields)
+        for k in range(una):
+            axx = buf[_D_XX * C + k]
+            ayy = buf[_D_YY * C + k]
+            da = buf[_D_DSM * C + k]
+            bxy = 0.5 * (buf[_D_XY * C + k] + buf[_D_YX * C + k])
+            zz = buf[_D_SZZ * C + k] + buf[_D_D * C + k] * da
+            sm = (axx + ayy + zz) / 3.0
+            b1 = axx - ayy
+            b2 = ayy - zz
+            b3 = zz - axx
+            si = np.sqrt(0.5 * (b1 * b1 + b2 * b2 + b3 * b3) + 3.0 * bxy * bxy)
+            buf[_D_ACC * C + k] += da
+            buf[_D_BXY * C + k] = bxy
+            buf[_D_ZZ * C + k] = zz
+            buf[_D_SM * C + k] = sm
+            buf[_D_SI * C + k] = si
+        for k in range(una):
+            sxx[ub + k] = buf[_D_XX * C + k]
+            syy[ub + k] = buf[_D_YY * C + k]
+            sxy[ub + k] = buf[_D_BXY * C + k]
+        for k in range(una):
+            szz[ub + k] = buf[_D_ZZ * C + k]
+            smean[ub + k] = buf[_D_SM * C + k]
+            sint[ub + k] = buf[_D_SI * C + k]
+        for k in range(una):
+            smean_acc[ub + k] = buf[_D_ACC * C + k]
+            rsm[ub + k] = buf[_D_SM * C + k]
+            rM[ub + k] = 1.0
+        if stop < a1:
+            return stop, ke, m2
+    return a1, ke, m2
+
+
+# --------------------------------------------------------------------------------------------
 # The kernel argument tuples (the engine builds them from these lists of field names, in
 # this order; the kernels unpack them next to each list).
 DRIVER_A = ("gid", "x", "y", "vx", "vy", "theta", "omega", "mass", "inertia", "mat",
@@ -1339,6 +1519,49 @@ def stage_pair_stress(A, P, C, M, n_owned):
         # (d) of the automata whose pairs are all through (c)
         a = _stress_range(a, n_owned, hi, KD, dbuf)
     _stress_range(a, n_owned, npair, KD, dbuf)
+
+
+@njit(cache=True, error_model="numpy")
+def stage_pair_stress_forces(A, P, C, M, n_owned):
+    """(c) over every local pair + (d) and (f) over the owned automata, for steps in which no
+    automaton can yield (``can_yield(M[2])`` false) and no link can break or weld
+    (``links_can_change(M[4], M[10])`` false): then (d) changes no pair half, the ghost
+    return (d') is a no-op and stage (e) does nothing, so the exchange of the Love stresses
+    between stage_pair_stress and stage_fracture_forces is not needed and this one call
+    replaces both (bitwise the same results)."""
+    KA, KB, KC, KD, KE, KF, KG, KI = _stage_tuples(A, P, C, M)
+    npair = P[0].shape[0]
+    cbuf = np.empty(_C_SLOTS * _SLOT)
+    dbuf = np.empty(_D_SLOTS * _DSLOT)
+    a = 0
+    for lo in range(0, npair, PIPE):
+        hi = min(lo + PIPE, npair)
+        _update_range(lo, hi, KC, cbuf)
+        a, ke, m2 = _stress_force_range(a, n_owned, hi, KD, KF, KI, dbuf, False, 0.0, 0, 0.0,
+                                        0.0)
+    _stress_force_range(a, n_owned, npair, KD, KF, KI, dbuf, False, 0.0, 0, 0.0, 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _pair_stress_forces_integrate(A, P, C, M, dt, advance_coupled):
+    """Serial driver, elastic steps without link changes: (c) pipelined with (d) + (f) + (g)
+    + the displacement check over all automata. Returns (ke at t^n, max |R - R_b|^2)."""
+    KA, KB, KC, KD, KE, KF, KG, KI = _stage_tuples(A, P, C, M)
+    n = A[1].shape[0]
+    npair = P[0].shape[0]
+    cbuf = np.empty(_C_SLOTS * _SLOT)
+    dbuf = np.empty(_D_SLOTS * _DSLOT)
+    ke = 0.0
+    m2 = 0.0
+    a = 0
+    for lo in range(0, npair, PIPE):
+        hi = min(lo + PIPE, npair)
+        _update_range(lo, hi, KC, cbuf)
+        a, ke, m2 = _stress_force_range(a, n, hi, KD, KF, KI, dbuf, True, dt, advance_coupled,
+                                        ke, m2)
+    a, ke, m2 = _stress_force_range(a, n, npair, KD, KF, KI, dbuf, True, dt, advance_coupled,
+                                    ke, m2)
+    return ke, m2
 
 
 @njit(cache=True, error_model="numpy")
@@ -1441,6 +1664,8 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
     n = x.shape[0]
     B = (box, px, py)
     links_change = links_can_change(M[4], M[10])
+    # elastic steps without link changes: (c), (d), (f), (g) in one pipelined pass
+    one_pass = not links_change and not can_yield(M[2])
     ntr = ke_trace.shape[0]
     nbt = 0
     nwt = 0
@@ -1452,11 +1677,14 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
         bad = stage_kinematics_mean(A, P, C, M, B, dt, n)
         if bad >= 0:
             return step, 2, bad, nbt, nwt, ke
-        stage_pair_stress(A, P, C, M, n)
-        nb, nw, ke, m2 = _fracture_forces_integrate(A, P, C, M, dt, advance_coupled,
-                                                    links_change)
-        nbt += nb
-        nwt += nw
+        if one_pass:
+            ke, m2 = _pair_stress_forces_integrate(A, P, C, M, dt, advance_coupled)
+        else:
+            stage_pair_stress(A, P, C, M, n)
+            nb, nw, ke, m2 = _fracture_forces_integrate(A, P, C, M, dt, advance_coupled,
+                                                        links_change)
+            nbt += nb
+            nwt += nw
         if step < ntr:
             ke_trace[step] = ke
             ee_trace[step] = pair_energy_kernel(state, work)

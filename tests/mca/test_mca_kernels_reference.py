@@ -112,14 +112,19 @@ def _assert_same(new, ref, step):
         (ref.n_broken, ref.n_bonded, ref.n_rebuilds)
 
 
-def _thrown(kind, two_materials=False):
+def _thrown(kind, two_materials=False, elastic=False):
     """Two blocks, the upper one thrown onto the lower one: contacts, Coulomb slip, plastic
-    return, Drucker-Prager fracture and bonding; bottom row coupled (fixed)."""
+    return, Drucker-Prager fracture and bonding (``elastic``: contacts and Coulomb only);
+    bottom row coupled (fixed)."""
     base = dict(Y0=4e-3, H=0.05, fracture="drucker_prager", sigma_t=3e-3, sigma_c=1.2e-2,
                 mu=0.3, bondable=True, sigma_bond=6e-3, weld_factor=0.5)
+    if elastic:
+        base = dict(mu=0.3)
     mats = [Material.from_G_nu(1.0, 0.3, 1.0, **base)]
     if two_materials:
-        other = dict(base, mu=0.6, sigma_t=5e-3, weld_factor=0.7, overlap_frac=0.4)
+        other = dict(base, mu=0.6, overlap_frac=0.4)
+        if not elastic:
+            other.update(sigma_t=5e-3, weld_factor=0.7)
         mats.append(Material.from_G_nu(1.5, 0.25, 1.2, **other))
     nx, ny = 12, 6
     h = 0.5 * SQ3 if kind == "hex_x" else 1.0
@@ -191,6 +196,24 @@ def test_driver_run_equals_scalar_formulation():
     _assert_same(new, ref, 150)
 
 
+@pytest.mark.parametrize("kind,two", [("hex_x", True), ("square", False)])
+def test_elastic_driver_equals_scalar_formulation(kind, two):
+    """Elastic materials, no fracture, no bonding: MCASystem.run takes the one-pass path
+    (stages (c), (d), (f), (g) fused along the rows); step by step against the reference,
+    through contacts closing and opening."""
+    new, ref = _pair(_thrown(kind, two, elastic=True))
+    assert not kernels.can_yield(new.mt.Y0)
+    assert not kernels.links_can_change(new.mt.fcrit, new.mt.bondable)
+    dt = new.stable_dt(0.5)
+    contacts = 0
+    for n in range(200):
+        new.run(1, dt)
+        ref.step(dt)
+        _assert_same(new, ref, n)
+        contacts += int(np.sum(new.p["state"] == 0))
+    assert contacts > 0 and new.n_rebuilds > 1
+
+
 def test_overlap_guard_reports_the_same_pair():
     """Two blocks driven into each other: both formulations stop at the same step with the
     same message (the overlapping pair with the smallest gids)."""
@@ -230,3 +253,37 @@ def test_owned_subset_equals_scalar_formulation():
         s.stage_integrate(dt, n_owned=n_owned)
     assert np.any(new.a["rM"][:n_owned] != 1.0)
     _assert_same(new, ref, 0)
+
+
+def _tuples(s):
+    K = kernels
+    return (tuple(s.a[k] for k in K.DRIVER_A), tuple(s.p[k] for k in K.DRIVER_P),
+            (s.row_ptr, s.col_pair, s.col_side), tuple(getattr(s.mt, k) for k in K.DRIVER_M),
+            (s.box.arr, s.box.px, s.box.py))
+
+
+@pytest.mark.parametrize("owned_fraction", [1.0, 0.6])
+def test_group_pair_stress_forces_equals_two_groups(owned_fraction):
+    """stage_pair_stress_forces (one call for elastic steps without link changes) against
+    stage_pair_stress + stage_fracture_forces, the engine's sequence, over all automata and
+    over an owned subset (the others then play the ghosts)."""
+    s = _thrown("hex_x", True, elastic=True)
+    dt = s.stable_dt(0.5)
+    s.run(60, dt)                       # the blocks have met
+    one, two = _clone(MCASystem, s), _clone(MCASystem, s)
+    n_owned = int(owned_fraction * s.n)
+    contacts = 0
+    for _ in range(40):
+        for sysm, fused in ((one, True), (two, False)):
+            A, P, C, M, B = _tuples(sysm)
+            assert kernels.stage_kinematics_mean(A, P, C, M, B, dt, n_owned) < 0
+            if fused:
+                kernels.stage_pair_stress_forces(A, P, C, M, n_owned)
+            else:
+                kernels.stage_pair_stress(A, P, C, M, n_owned)
+                events = np.zeros(2, np.int64)
+                kernels.stage_fracture_forces(A, P, C, M, dt, n_owned, False, events)
+            sysm.ke_tn = kernels.stage_integrate(A, dt, 0, n_owned)
+        contacts += int(np.sum(one.p["state"] == 0))
+        _assert_same(one, two, 0)
+    assert contacts > 0
