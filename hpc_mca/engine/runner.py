@@ -689,7 +689,7 @@ def _overlap_message(mca, bad, step):
     lim = 0.5 * (s.mt.overlap_frac[a["mat"][i]] + s.mt.overlap_frac[a["mat"][j]]) \
         * (p["q0_ij"][bad] + p["q0_ji"][bad])
     return (f"automata {int(p['gid_i'][bad])} and {int(p['gid_j'][bad])} overlap: "
-            f"r = {float(p['rcur'][bad]):.6g} < {lim:.6g} at step {step - 1}")
+            f"r = {float(p['r_prev'][bad]):.6g} < {lim:.6g} at step {step - 1}")
 
 
 def _parse_fault(text):

@@ -486,6 +486,14 @@ def contact_terms(side, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau
     return key[:m], fx[:m], fy[:m]
 
 
+@njit(cache=True)
+def _elastic_step(MCA, MX):
+    """True if no automaton can yield and no link can break or weld: then one call,
+    MK.stage_pair_stress_forces, does stages (c) (d) (f) (bitwise those of
+    stage_pair_stress + stage_fracture_forces; (d') and (e) are no-ops)."""
+    return not MX[2] and not MK.can_yield(MCA[3][2])
+
+
 # --- one whole step and K of them (one rank) ------------------------------------------------------
 @njit(cache=True)
 def step_mca(GRID, CPL, MCA, MX, MBC, ABS, BAND, H, dt, t, report):
@@ -500,8 +508,11 @@ def step_mca(GRID, CPL, MCA, MX, MBC, ABS, BAND, H, dt, t, report):
     bad = MK.stage_kinematics_mean(A, P, C, M, B, dt, n)
     if bad >= 0 and report[R_BAD_PAIR] < 0:
         report[R_BAD_PAIR] = bad
-    MK.stage_pair_stress(A, P, C, M, n)
-    MK.stage_fracture_forces(A, P, C, M, dt, n, MX[2], MX[5])
+    if _elastic_step(MCA, MX):
+        MK.stage_pair_stress_forces(A, P, C, M, n)
+    else:
+        MK.stage_pair_stress(A, P, C, M, n)
+        MK.stage_fracture_forces(A, P, C, M, dt, n, MX[2], MX[5])
     ke, work, md2 = mca_integrate(MCA, MX, MBC, ABS, BAND, H, dt, t)
     return ke - ke_c, work, md2
 
@@ -667,7 +678,10 @@ def staged_pair_stress(MCA, MX, XD, XS):
     """Unpack dsm and wsum, stages (c) and (d), pack the stresses."""
     A, P, C, M, B = MCA
     _unpack(_dsm_fields(A), XD)
-    MK.stage_pair_stress(A, P, C, M, MX[1])
+    if _elastic_step(MCA, MX):
+        MK.stage_pair_stress_forces(A, P, C, M, MX[1])     # (f) done here too
+    else:
+        MK.stage_pair_stress(A, P, C, M, MX[1])
     _pack(_stress_fields(A), XS)
 
 
@@ -677,7 +691,8 @@ def staged_finish(MCA, MX, MBC, ABS, BAND, H, XS, XF, dt, t):
     pack the forces. Returns (ke, work, md2) as mca_integrate."""
     A, P, C, M, B = MCA
     _unpack(_stress_fields(A), XS)
-    MK.stage_fracture_forces(A, P, C, M, dt, MX[1], MX[2], MX[5])
+    if not _elastic_step(MCA, MX):     # else staged_pair_stress computed the forces
+        MK.stage_fracture_forces(A, P, C, M, dt, MX[1], MX[2], MX[5])
     _pack(_force_fields(A), XF)
     return mca_integrate(MCA, MX, MBC, ABS, BAND, H, dt, t)
 
