@@ -414,10 +414,10 @@ def worker(args):
         if line.strip() != "run":
             break
         r0 = s.n_rebuilds
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         s.run(args.steps, dt)
-        t = time.perf_counter() - t
-        print(json.dumps({"time": t, "rebuilds": s.n_rebuilds - r0}), flush=True)
+        t, c = time.perf_counter() - t, time.process_time() - c
+        print(json.dumps({"time": t, "cpu": c, "rebuilds": s.n_rebuilds - r0}), flush=True)
     return 0
 
 
@@ -448,11 +448,14 @@ def compare(args):
                 raise RuntimeError(f"base and new built different systems: {info}")
             load0 = os.getloadavg()[0]
             times = {"base": [], "new": []}
+            cpu = {"base": [], "new": []}
             for _ in range(args.repeat):
                 for label in ("base", "new"):
                     procs[label].stdin.write("run\n")
                     procs[label].stdin.flush()
-                    times[label].append(json.loads(procs[label].stdout.readline())["time"])
+                    ans = json.loads(procs[label].stdout.readline())
+                    times[label].append(ans["time"])
+                    cpu[label].append(ans["cpu"])
             load1 = os.getloadavg()[0]
             for p in procs.values():
                 p.stdin.write("quit\n")
@@ -461,22 +464,36 @@ def compare(args):
             nn = info["new"]["n"]
             rate = {k: np.array([nn * steps / t for t in v]) for k, v in times.items()}
             ratio = rate["new"] / rate["base"]       # run k of new over run k of base
+            # the same per CPU second of the worker: on a shared machine the wall clock
+            # also counts the time slices given to other jobs
+            crate = {k: np.array([nn * steps / t for t in v]) for k, v in cpu.items()}
+            cratio = crate["new"] / crate["base"]
             rec = {"kind": kind, "n": nn, "pairs": info["new"]["pairs"], "steps": steps,
-                   "times": times, "loadavg": [load0, load1],
+                   "times": times, "cpu_times": cpu, "loadavg": [load0, load1],
                    "bytes_per_automaton": {k: v["bytes_per_automaton"] for k, v in info.items()}}
             for k in rate:
                 rec[k] = {"median": float(np.median(rate[k])), "min": float(rate[k].min()),
                           "max": float(rate[k].max())}
             rec["ratio"] = {"median": float(np.median(ratio)), "min": float(ratio.min()),
                             "max": float(ratio.max())}
+            for k in crate:
+                rec[k + "_cpu"] = {"median": float(np.median(crate[k])),
+                                   "min": float(crate[k].min()), "max": float(crate[k].max())}
+            rec["ratio_cpu"] = {"median": float(np.median(cratio)),
+                                "min": float(cratio.min()), "max": float(cratio.max())}
             out.append(rec)
             b, w, q = rec["base"], rec["new"], rec["ratio"]
             print(f"{kind:7s} {nn:9d} {steps:5d} {b['median']:10.3g} ({b['min']:.3g}-"
                   f"{b['max']:.3g}) {w['median']:10.3g} ({w['min']:.3g}-{w['max']:.3g}) "
                   f"{q['median']:8.3f} ({q['min']:.3f}-{q['max']:.3f}) "
                   f"{load0:5.2f}-{load1:5.2f}", flush=True)
+            b, w, q = rec["base_cpu"], rec["new_cpu"], rec["ratio_cpu"]
+            print(f"{'  (cpu)':7s} {'':9s} {'':5s} {b['median']:10.3g} ({b['min']:.3g}-"
+                  f"{b['max']:.3g}) {w['median']:10.3g} ({w['min']:.3g}-{w['max']:.3g}) "
+                  f"{q['median']:8.3f} ({q['min']:.3f}-{q['max']:.3f})", flush=True)
     print("rates: automaton-steps per second per core, median of the runs (min-max); "
-          "new/base: median of the ratios of run k of new to run k of base (min-max); load "
+          "new/base: median of the ratios of run k of new to run k of base (min-max); "
+          "(cpu): the same per CPU second of the worker process (time.process_time); load "
           "average (1 min) before and after the case (2 cores: above 1 another job shared "
           "the machine)")
     return out
@@ -586,6 +603,7 @@ def roofline(args, M):
         with open(args.ceilings) as f:
             ceil = json.load(f)
     rows = []
+    loads = []
     for kind in args.kinds:
         p = {"square": 2, "hex_x": 3, "hex_y": 3}[kind]
         model = stage_model(p)
@@ -593,6 +611,7 @@ def roofline(args, M):
         load0 = os.getloadavg()[0]
         s, t = time_stages(M, kind, n, args.repeat, args.vel)
         load1 = os.getloadavg()[0]
+        loads += [load0, load1]
         print(f"\n{kind}, {s.n} automata, {s.npairs} pairs, {args.repeat} repeats, load "
               f"average {load0:.2f}-{load1:.2f}")
         print(f"{'stage':26s} {'B/aut':>6s} {'flop/aut':>8s} {'div+sqrt':>8s} {'flop/B':>6s} "
@@ -618,12 +637,17 @@ def roofline(args, M):
                   f"{tot_b / med:.1f} GB/s = {tot_b / med / bw:.2f} of it; memory-bound time "
                   f"{tot_b / bw:.1f} ns/automaton-step")
     if args.roofline and ceil:
-        draw_roofline(rows, ceil, args.roofline)
+        draw_roofline(rows, ceil, args.roofline,
+                      f"load average {min(loads):.1f}-{max(loads):.1f} (1 min) during the "
+                      f"timings, {os.cpu_count()} cores")
         print(f"chart: {args.roofline}")
     return rows
 
 
-def draw_roofline(rows, ceil, path):
+def draw_roofline(rows, ceil, path, note=""):
+    """The roofline chart of ``rows`` (roofline()) under the ceilings of ``ceil``
+    (tools/stream_triad.py --json) to ``path``; ``note`` (the load average) goes under the
+    title."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -654,7 +678,8 @@ def draw_roofline(rows, ceil, path):
     ax.set_yscale("log")
     ax.set_xlabel("arithmetic intensity, flop per byte of memory traffic")
     ax.set_ylabel("float64 GF/s, one core")
-    ax.set_title("MCA stage kernels on one core (roofline)")
+    ax.set_title("MCA stage kernels on one core (roofline)"
+                 + (f"\n{note}" if note else ""), fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
