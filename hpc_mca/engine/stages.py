@@ -675,7 +675,8 @@ def staged_kinematics(MCA, MX, MBC, H, XIN, XD, dt, t, damped):
 
 @njit(cache=True)
 def staged_pair_stress(MCA, MX, XD, XS):
-    """Unpack dsm and wsum, stages (c) and (d), pack the stresses."""
+    """Unpack dsm and wsum, stages (c) and (d) (and (f) in elastic steps, see
+    _elastic_step), pack the stresses."""
     A, P, C, M, B = MCA
     _unpack(_dsm_fields(A), XD)
     if _elastic_step(MCA, MX):
