@@ -81,12 +81,14 @@ def _import_mca(root):
     if root not in sys.path:
         sys.path.insert(0, root)
     import hpc_mca.mca as M
+    import hpc_mca.mca.kernels  # noqa: F401  (M.kernels: the stage kernels)
     return M
 
 
 # ---------------------------------------------------------------------------------- lattice
 def lattice_dims(kind: str, n: float):
-    """nx, ny (ny even for hex_x periodic) giving about n automata in a near-square box."""
+    """nx, ny (ny even for hex_x, nx even for hex_y: periodic) giving about n automata in a
+    near-square box."""
     if kind == "square":
         nx = int(round(math.sqrt(n)))
         return nx, nx
@@ -94,6 +96,8 @@ def lattice_dims(kind: str, n: float):
     ny = int(round(math.sqrt(n / (math.sqrt(3) / 2)) * math.sqrt(3) / 2))
     ny += ny % 2
     nx = int(round(n / ny))
+    if kind == "hex_y":           # the same lattice turned by 90 degrees
+        return ny, nx
     return nx, ny
 
 
@@ -301,15 +305,23 @@ def bench_esys(pk, kind, steps, repeat, disp_per_step, workdir, variant="bonds+f
 
 
 # ---------------------------------------------------------------------------------- bitwise
+# scratch fields that the kernels no longer write (a dump of an older version holds them)
+NOT_COMPARED = {"rcur": "scratch no longer written (stage (a) stores r^n in r_prev)"}
+
+
 def bitwise_scenes(M, steps=200):
     """States after ``steps`` steps of scenes with contacts, plasticity, fracture and bonding
     (run() and step(), permuted storage orders), as a dict of arrays."""
     SQ3 = math.sqrt(3.0)
 
-    def thrown(kind):
-        mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=4e-3, H=0.05, fracture="drucker_prager",
-                                   sigma_t=3e-3, sigma_c=1.2e-2, mu=0.3, bondable=True,
-                                   sigma_bond=6e-3, weld_factor=0.5)
+    def thrown(kind, elastic=False):
+        if elastic:      # contacts and Coulomb only: the serial driver's one-pass path
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, mu=0.3)
+        else:
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=4e-3, H=0.05,
+                                       fracture="drucker_prager", sigma_t=3e-3,
+                                       sigma_c=1.2e-2, mu=0.3, bondable=True,
+                                       sigma_bond=6e-3, weld_factor=0.5)
         nx, ny = 12, 6
         h = 0.5 * SQ3 if kind == "hex_x" else 1.0
         low = M.make_packing(kind, nx, ny, 1.0, (0.0, 0.0), periodic=(True, False))
@@ -330,8 +342,12 @@ def bitwise_scenes(M, steps=200):
     def lattice(kind, fracture="pair_strain"):
         kw = dict(h_break=0.03) if fracture == "pair_strain" else dict(
             sigma_crit=1.2e-2) if fracture == "stress_intensity" else {}
-        mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=2e-2, H=0.1, fracture=fracture, mu=0.3,
-                                   bondable=True, sigma_bond=1e-2, weld_factor=0.5, **kw)
+        if fracture is None:     # elastic, contacts only (the benchmark's physics)
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, mu=0.3)
+        else:
+            mat = M.Material.from_G_nu(1.0, 0.3, 1.0, Y0=2e-2, H=0.1, fracture=fracture,
+                                       mu=0.3, bondable=True, sigma_bond=1e-2,
+                                       weld_factor=0.5, **kw)
         s = M.MCASystem(mat, M.make_packing(kind, 40, 40, 1.0, periodic=(True, True)))
         rng = np.random.default_rng(7)
         for f in ("vx", "vy", "omega"):
@@ -355,7 +371,11 @@ def bitwise_scenes(M, steps=200):
              ("lattice_square_run", lambda: lattice("square"), "run"),
              ("lattice_hex_perm_run", lambda: perm(lattice("hex_x"), 9), "run"),
              ("lattice_square_step", lambda: lattice("square"), "step"),
-             ("lattice_hex_sint_run", lambda: lattice("hex_x", "stress_intensity"), "run"))
+             ("lattice_hex_sint_run", lambda: lattice("hex_x", "stress_intensity"), "run"),
+             ("thrown_hex_elastic_run", lambda: thrown("hex_x", True), "run"),
+             ("thrown_square_elastic_step", lambda: thrown("square", True), "step"),
+             ("lattice_square_elastic_run", lambda: lattice("square", None), "run"),
+             ("lattice_hex_elastic_perm_run", lambda: perm(lattice("hex_x", None), 4), "run"))
     for name, mk, mode in cases:
         s = mk()
         dt = s.stable_dt(0.5)
@@ -378,6 +398,292 @@ def bitwise_scenes(M, steps=200):
               f"bonded={s.n_bonded:4d} rebuilds={s.n_rebuilds:3d} {s.pair_count()} "
               f"plastic={int(np.sum(s.a['eps_p'] > 0))}")
     return out
+
+
+# ---------------------------------------------------------------------------------- compare
+def worker(args):
+    """--worker: build one system (not timed), warm up, then time ``run(steps)`` each time a
+    line "run" arrives on stdin; one JSON line per answer on stdout."""
+    M = _import_mca(args.root)
+    s, mat, _ = make_system(M, args.kinds[0], args.sizes[0], args.physics, args.vel)
+    dt = s.stable_dt(0.5)
+    s.run(2, dt)                                   # warm-up: load the numba cache
+    print(json.dumps({"n": s.n, "pairs": s.npairs, "steps": args.steps,
+                      "bytes_per_automaton": memory_per_automaton(s)}), flush=True)
+    for line in sys.stdin:
+        if line.strip() != "run":
+            break
+        r0 = s.n_rebuilds
+        t, c = time.perf_counter(), time.process_time()
+        s.run(args.steps, dt)
+        t, c = time.perf_counter() - t, time.process_time() - c
+        print(json.dumps({"time": t, "cpu": c, "rebuilds": s.n_rebuilds - r0}), flush=True)
+    return 0
+
+
+def compare(args):
+    """Interleaved runs of the code under --compare (base) and under --root (new), one
+    worker process each holding its system: base, new, base, new, ... ``--repeat`` times.
+    Returns the list of per-case records."""
+    roots = {"base": os.path.abspath(args.compare), "new": os.path.abspath(args.root)}
+    print(f"base: {roots['base']}\nnew:  {roots['new']}\nphysics {args.physics}, rms "
+          f"velocity {args.vel:g} c_p, {args.repeat} interleaved pairs of runs, 1 rank")
+    print(f"{'packing':7s} {'automata':>9s} {'steps':>5s} {'base /s/core (min-max)':>26s} "
+          f"{'new /s/core (min-max)':>26s} {'new/base (min-max)':>20s} {'load avg':>12s}")
+    out = []
+    for n in args.sizes:
+        for kind in args.kinds:
+            steps = args.steps or max(20, int(2e7 / n))
+            procs, info = {}, {}
+            for label, root in roots.items():
+                cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--root", root,
+                       "--kinds", kind, "--sizes", repr(n), "--steps", str(steps),
+                       "--physics", args.physics, "--vel", repr(args.vel)]
+                procs[label] = subprocess.Popen(cmd, stdin=subprocess.PIPE,
+                                                stdout=subprocess.PIPE, text=True)
+            for label, p in procs.items():
+                info[label] = json.loads(p.stdout.readline())
+            if info["base"]["n"] != info["new"]["n"] or \
+                    info["base"]["pairs"] != info["new"]["pairs"]:
+                raise RuntimeError(f"base and new built different systems: {info}")
+            load0 = os.getloadavg()[0]
+            times = {"base": [], "new": []}
+            cpu = {"base": [], "new": []}
+            for _ in range(args.repeat):
+                for label in ("base", "new"):
+                    procs[label].stdin.write("run\n")
+                    procs[label].stdin.flush()
+                    ans = json.loads(procs[label].stdout.readline())
+                    times[label].append(ans["time"])
+                    cpu[label].append(ans["cpu"])
+            load1 = os.getloadavg()[0]
+            for p in procs.values():
+                p.stdin.write("quit\n")
+                p.stdin.close()
+                p.wait()
+            nn = info["new"]["n"]
+            rate = {k: np.array([nn * steps / t for t in v]) for k, v in times.items()}
+            ratio = rate["new"] / rate["base"]       # run k of new over run k of base
+            # the same per CPU second of the worker: on a shared machine the wall clock
+            # also counts the time slices given to other jobs
+            crate = {k: np.array([nn * steps / t for t in v]) for k, v in cpu.items()}
+            cratio = crate["new"] / crate["base"]
+            rec = {"kind": kind, "n": nn, "pairs": info["new"]["pairs"], "steps": steps,
+                   "times": times, "cpu_times": cpu, "loadavg": [load0, load1],
+                   "bytes_per_automaton": {k: v["bytes_per_automaton"] for k, v in info.items()}}
+            for k in rate:
+                rec[k] = {"median": float(np.median(rate[k])), "min": float(rate[k].min()),
+                          "max": float(rate[k].max())}
+            rec["ratio"] = {"median": float(np.median(ratio)), "min": float(ratio.min()),
+                            "max": float(ratio.max())}
+            for k in crate:
+                rec[k + "_cpu"] = {"median": float(np.median(crate[k])),
+                                   "min": float(crate[k].min()), "max": float(crate[k].max())}
+            rec["ratio_cpu"] = {"median": float(np.median(cratio)),
+                                "min": float(cratio.min()), "max": float(cratio.max())}
+            out.append(rec)
+            b, w, q = rec["base"], rec["new"], rec["ratio"]
+            print(f"{kind:7s} {nn:9d} {steps:5d} {b['median']:10.3g} ({b['min']:.3g}-"
+                  f"{b['max']:.3g}) {w['median']:10.3g} ({w['min']:.3g}-{w['max']:.3g}) "
+                  f"{q['median']:8.3f} ({q['min']:.3f}-{q['max']:.3f}) "
+                  f"{load0:5.2f}-{load1:5.2f}", flush=True)
+            b, w, q = rec["base_cpu"], rec["new_cpu"], rec["ratio_cpu"]
+            print(f"{'  (cpu)':7s} {'':9s} {'':5s} {b['median']:10.3g} ({b['min']:.3g}-"
+                  f"{b['max']:.3g}) {w['median']:10.3g} ({w['min']:.3g}-{w['max']:.3g}) "
+                  f"{q['median']:8.3f} ({q['min']:.3f}-{q['max']:.3f})", flush=True)
+    print("rates: automaton-steps per second per core, median of the runs (min-max); "
+          "new/base: median of the ratios of run k of new to run k of base (min-max); "
+          "(cpu): the same per CPU second of the worker process (time.process_time); load "
+          "average (1 min) before and after the case (2 cores: above 1 another job shared "
+          "the machine)")
+    return out
+
+
+# ---------------------------------------------------------------------------------- roofline
+# Bytes and floating-point operations per automaton-step of each stage of the elastic step
+# (all pairs linked, one material, no contacts: the benchmark lattice), counted from the
+# kernels in hpc_mca/mca/kernels.py. p = pairs per automaton, e = 2p CSR entries per
+# automaton. Memory: every array element a stage touches is one 8-byte (state: 1 byte)
+# transfer from memory per stage, a stored element costs 16 bytes (the cache line is read
+# before it is written: write-allocate) unless the stage read it first; values reached
+# through an index (the members' positions, the partners' pair data) are counted once per
+# automaton or pair, i.e. the reuse through the cache is taken as perfect; the pair data a
+# pipelined follower stage (b), (d) reads right after (a), (c) wrote it is counted as cache
+# hits (0 bytes). Flops: additions, multiplications, divisions, square roots and roundings
+# (floor) of float64, each counted as one; comparisons and selects are not counted.
+# The counts are written out term by term so that they can be checked against the code.
+def stage_model(p):
+    """{stage: (bytes, flops, divides_and_sqrts)} per automaton-step; p pairs per automaton."""
+    e = 2 * p
+    csr = 8 + 9 * e                 # row_ptr + (col_pair int64, col_side int8) per entry
+    # (a) per pair: read i, j (16), state (1), q0_ij, q0_ji (16), q_ij, q_ji (16), r_prev
+    # (8, written back: +8); write nx, ny, dh, dl, de0_ij, de0_ji (6 x 16); per automaton:
+    # x, y, vx, vy, omega gathered (40)
+    a_bytes = p * (16 + 1 + 16 + 16 + 8 + 8 + 6 * 16) + 40
+    # flops per pair: gather dx, dy, dvx, dvy (4); minimum image s0, s1 (2 x 3), + 0.5 (2),
+    # floor (2), dx, dy shifts (2 x 4); r (3 + sqrt); ex, ey (2 div); r0, h (2); lim (2);
+    # dhp (1); dvx, dvy image terms (2 x 4); dl (9); e0 (2*gj, *dh, den 2*gi*qj + 2*gj*qi:
+    # 4, div: 7); e1 (3)
+    a_flops = p * (4 + 6 + 2 + 2 + 8 + 4 + 2 + 2 + 2 + 1 + 8 + 9 + 7 + 3)
+    a_div = p * (1 + 2 + 2)
+    # (b) per automaton: CSR; the pair data (state, w, de0) in cache after (a); write dsm,
+    # wsum (2 x 16). Flops: per entry w de0, two sums (3); 2 G s / (3 - D (1 + W)) (6)
+    b_bytes = csr + 32
+    b_flops = 3 * e + 6
+    # (c) per pair: read i, j (16), state (1), q_ij, q_ji, dh, dl, sig_ij, sig_ji, tau_ij,
+    # tau_ji, eps_ij, eps_ji, gam_ij, gam_ji, work, S (14 x 8); write back q, eps, gam, sig,
+    # tau, work (11 x 8, read before); per automaton dsm gathered (8)
+    c_bytes = p * (16 + 1 + 14 * 8 + 11 * 8) + 8
+    # flops per pair: D dsm (2); den (5); de_ij (7), de_ji (3); dg_ij (5), dg_ji (3); four
+    # stress updates (3 + 3 + 2 + 2); contact limits (2 x 2); old averages (4); q, eps (6);
+    # work (13); gam (2)
+    c_flops = p * (2 + 5 + 7 + 3 + 5 + 3 + 10 + 4 + 4 + 6 + 13 + 2)
+    c_div = p * 4
+    # (d) per automaton: CSR; the pair data (state, n, w, sig, tau) in cache after (c); read
+    # dsm, szz, smean_acc, eps_p (32); write sxx, syy, sxy, szz, smean, sint, smean_acc, rsm,
+    # rM (9 x 8) plus the line reads of the 7 not read before (7 x 8). Flops: per entry the
+    # Love terms (tx 1, xx 7, yy 7, xy 5, yx 5, A 3 + 3 + 2 = 33 minus the shared products:
+    # 32); per automaton bxy, zz, mean (7), von Mises (13), yield stress (2), sum (1)
+    d_bytes = csr + 32 + 9 * 8 + 7 * 8
+    d_flops = 32 * e + 23
+    d_div = 2
+    # (f)+(g) per automaton: CSR; per pair state, sig_ij, sig_ji, tau_ij, tau_ji, nx, ny,
+    # q_ij, q_ji, S (1 + 9 x 8); fx_ext, fy_ext, tq_ext (24); fx, fy, tq written (48); omega,
+    # theta, x, y, vx, vy read and written (6 x 16); inertia, mass (16), coupled (1), xb, yb
+    # (16). Flops: per entry pair averages (4), side sign (1), force (5 + 5), torque (3);
+    # per automaton external loads (3), rotation (3 + 2), translation (6 + 4), kinetic
+    # energy (4 + 6), displacement check (5)
+    fg_bytes = csr + p * (1 + 9 * 8) + 24 + 48 + 6 * 16 + 16 + 1 + 16
+    fg_flops = 18 * e + 33
+    fg_div = 3
+    return {"(a) kinematics": (a_bytes, a_flops, a_div),
+            "(b) mean stress": (b_bytes, b_flops, 1),
+            "(c) pair update": (c_bytes, c_flops, c_div),
+            "(d) automaton stress": (d_bytes, d_flops, d_div),
+            "(f)+(g) forces, leapfrog": (fg_bytes, fg_flops, fg_div)}
+
+
+def time_stages(M, kind, n, reps, vel):
+    """Median and minimum ns per automaton-step of each stage (the stage methods of
+    MCASystem: one kernel each) and of the serial step (run)."""
+    s, mat, _ = make_system(M, kind, n, "elastic", vel)
+    dt = s.stable_dt(0.5)
+    s.run(2, dt)
+    K = M.kernels
+
+    def fused_fg():
+        A = tuple(s.a[k] for k in K.DRIVER_A)
+        P = tuple(s.p[k] for k in K.DRIVER_P)
+        Mt = tuple(getattr(s.mt, k) for k in K.DRIVER_M)
+        return lambda: K._fracture_forces_integrate(A, P, (s.row_ptr, s.col_pair, s.col_side),
+                                                    Mt, dt, 0, False)
+    stages = {"(a) kinematics": lambda: s.stage_kinematics(dt),
+              "(b) mean stress": s.stage_mean_stress,
+              "(c) pair update": s.stage_pair_update,
+              "(d) automaton stress": s.stage_automaton_stress,
+              "(f)+(g) forces, leapfrog": fused_fg()}
+    t = {k: [] for k in stages}
+    t["step (run)"] = []
+    for _ in range(reps):
+        for k, f in stages.items():
+            t0 = time.perf_counter()
+            f()
+            t[k].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        s.run(1, dt)
+        t["step (run)"].append(time.perf_counter() - t0)
+    return s, {k: (1e9 * float(np.median(v)) / s.n, 1e9 * float(np.min(v)) / s.n)
+               for k, v in t.items()}
+
+
+def roofline(args, M):
+    """--roofline: per-stage bytes, flops, measured time, GB/s and GF/s; chart to PNG."""
+    ceil = None
+    if args.ceilings:
+        with open(args.ceilings) as f:
+            ceil = json.load(f)
+    rows = []
+    loads = []
+    for kind in args.kinds:
+        p = {"square": 2, "hex_x": 3, "hex_y": 3}[kind]
+        model = stage_model(p)
+        n = args.sizes[-1]
+        load0 = os.getloadavg()[0]
+        s, t = time_stages(M, kind, n, args.repeat, args.vel)
+        load1 = os.getloadavg()[0]
+        loads += [load0, load1]
+        print(f"\n{kind}, {s.n} automata, {s.npairs} pairs, {args.repeat} repeats, load "
+              f"average {load0:.2f}-{load1:.2f}")
+        print(f"{'stage':26s} {'B/aut':>6s} {'flop/aut':>8s} {'div+sqrt':>8s} {'flop/B':>6s} "
+              f"{'ns/aut (median, min)':>21s} {'GB/s':>6s} {'GF/s':>6s}")
+        tot_b = tot_f = 0
+        for k, (b, fl, dv) in model.items():
+            med, mn = t[k]
+            tot_b += b
+            tot_f += fl
+            rows.append({"kind": kind, "stage": k, "bytes": b, "flops": fl, "div_sqrt": dv,
+                         "ns_median": med, "ns_min": mn, "GBs": b / med, "GFs": fl / med})
+            print(f"{k:26s} {b:6d} {fl:8d} {dv:8d} {fl / b:6.2f} {med:10.1f} ({mn:6.1f}) "
+                  f"{b / med:6.1f} {fl / med:6.2f}")
+        med, mn = t["step (run)"]
+        rows.append({"kind": kind, "stage": "step (run)", "bytes": tot_b, "flops": tot_f,
+                     "ns_median": med, "ns_min": mn, "GBs": tot_b / med, "GFs": tot_f / med})
+        print(f"{'step (run)':26s} {tot_b:6d} {tot_f:8d} {'':8s} {tot_f / tot_b:6.2f} "
+              f"{med:10.1f} ({mn:6.1f}) {tot_b / med:6.1f} {tot_f / med:6.2f}   "
+              f"= {1e9 / med:.3g} automaton-steps/s")
+        if ceil:
+            bw = ceil["bandwidth"]["triad"]["write_allocate_GBs"]
+            print(f"bandwidth ceiling (triad, write-allocate) {bw:.1f} GB/s: the step moves "
+                  f"{tot_b / med:.1f} GB/s = {tot_b / med / bw:.2f} of it; memory-bound time "
+                  f"{tot_b / bw:.1f} ns/automaton-step")
+    if args.roofline and ceil:
+        draw_roofline(rows, ceil, args.roofline,
+                      f"load average {min(loads):.1f}-{max(loads):.1f} (1 min) during the "
+                      f"timings, {os.cpu_count()} cores")
+        print(f"chart: {args.roofline}")
+    return rows
+
+
+def draw_roofline(rows, ceil, path, note=""):
+    """The roofline chart of ``rows`` (roofline()) under the ceilings of ``ceil``
+    (tools/stream_triad.py --json) to ``path``; ``note`` (the load average) goes under the
+    title."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    bw = ceil["bandwidth"]["triad"]["write_allocate_GBs"]
+    cp = ceil["compute"]
+    peaks = (("scalar peak, no FMA", cp["peak_scalar_GFs"]),
+             ("AVX2 peak, no FMA", cp["peak_simd_GFs"]))
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    xi = np.logspace(-2, 1.5, 200)
+    ax.plot(xi, np.minimum(bw * xi, peaks[-1][1]), "k-", lw=1.2,
+            label=f"memory {bw:.0f} GB/s (triad, write-allocate)")
+    for (lab, pk), ls in zip(peaks, ("--", ":")):
+        ax.plot(xi, np.minimum(bw * xi, pk), "k" + ls, lw=1)
+        ax.text(xi[-1], pk * 1.05, lab, ha="right", va="bottom", fontsize=8)
+    marks = {"square": "o", "hex_x": "s", "hex_y": "^"}
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    stages = sorted({r["stage"] for r in rows}, key=lambda k: (k == "step (run)", k))
+    for r in rows:
+        c = colors[stages.index(r["stage"]) % len(colors)]
+        ax.plot(r["flops"] / r["bytes"], r["GFs"], marks[r["kind"]], color=c, ms=7,
+                mfc=c if r["stage"] != "step (run)" else "none")
+    for k in stages:
+        ax.plot([], [], "o", color=colors[stages.index(k) % len(colors)], label=k)
+    for kind, mk in marks.items():
+        if any(r["kind"] == kind for r in rows):
+            ax.plot([], [], mk, color="grey", label=kind)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("arithmetic intensity, flop per byte of memory traffic")
+    ax.set_ylabel("float64 GF/s, one core")
+    ax.set_title("MCA stage kernels on one core (roofline)"
+                 + (f"\n{note}" if note else ""), fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
 
 
 # ---------------------------------------------------------------------------------- main
@@ -412,9 +718,46 @@ def main(argv=None):
     ap.add_argument("--workdir", help="directory for LAMMPS/ESyS inputs (default: temp)")
     ap.add_argument("--bitwise-dump", metavar="NPZ")
     ap.add_argument("--bitwise-compare", metavar="NPZ")
+    ap.add_argument("--compare", metavar="BASE_ROOT",
+                    help="ratio against the code of another checkout (e.g. a git worktree of "
+                         "the previous commit), runs interleaved: base, new, base, new, ...")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--stages", action="store_true",
+                    help="time each stage kernel at the largest --sizes and print its bytes "
+                         "and flops per automaton-step (the roofline table)")
+    ap.add_argument("--ceilings", metavar="JSON",
+                    help="with --stages: the output of tools/stream_triad.py --json")
+    ap.add_argument("--roofline", metavar="PNG",
+                    help="with --stages and --ceilings: draw the roofline chart")
     args = ap.parse_args(argv)
+    bad_kind = [k for k in args.kinds if k not in ("square", "hex_x", "hex_y")]
+    if bad_kind or args.repeat < 1 or args.steps < 0 or min(args.sizes) < 4:
+        print(f"bench_mca: --kinds must be square, hex_x or hex_y (got {bad_kind}), --repeat "
+              f">= 1, --steps >= 0, --sizes >= 4", file=sys.stderr)
+        return 2
+    if args.worker:
+        return worker(args)
+    if args.compare:
+        if not os.path.isdir(os.path.join(args.compare, "hpc_mca")):
+            print(f"bench_mca: --compare {args.compare}: no hpc_mca package there",
+                  file=sys.stderr)
+            return 2
+        res = compare(args)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"compare": res}, f, indent=1)
+        return 0
 
     M = _import_mca(args.root)
+    if args.stages:
+        if args.ceilings and not os.path.isfile(args.ceilings):
+            print(f"bench_mca: --ceilings {args.ceilings}: no such file", file=sys.stderr)
+            return 2
+        rows = roofline(args, M)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"stages": rows}, f, indent=1)
+        return 0
     if args.bitwise_dump or args.bitwise_compare:
         print(f"bitwise scenes, hpc_mca from {os.path.dirname(M.__file__)}")
         out = bitwise_scenes(M)
@@ -423,14 +766,19 @@ def main(argv=None):
             print(f"wrote {len(out)} arrays to {args.bitwise_dump}")
             return 0
         ref = np.load(args.bitwise_compare)
-        bad = [k for k in ref.files if k not in out or out[k].dtype != ref[k].dtype
-               or out[k].tobytes() != ref[k].tobytes()]
+        skip = [k for k in ref.files if k.rsplit("/", 1)[-1] in NOT_COMPARED]
+        bad = [k for k in ref.files if k not in skip and (
+            k not in out or out[k].dtype != ref[k].dtype
+            or out[k].tobytes() != ref[k].tobytes())]
         bad += [k for k in out if k not in ref.files]
+        if skip:
+            print(f"not compared ({len(skip)} arrays): " + "; ".join(
+                f"{f}: {why}" for f, why in NOT_COMPARED.items()))
         if bad:
             print(f"DIFFERENT: {len(bad)} of {len(ref.files)} arrays: {', '.join(bad[:20])}")
             return 1
-        print(f"BITWISE IDENTICAL: {len(ref.files)} arrays (every automaton and pair field, "
-              f"CSR, counters, energy traces)")
+        print(f"BITWISE IDENTICAL: {len(ref.files) - len(skip)} arrays (every automaton and "
+              f"pair field, CSR, counters, energy traces)")
         return 0
 
     unsupported = [r for r in args.ranks if r != 1]
