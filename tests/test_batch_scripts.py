@@ -235,7 +235,10 @@ if action == "exit":
     sys.exit(int(rest[0]))
 if action == "hang":
     signal.signal(signal.SIGTERM, lambda s, f: stop("SIGTERM", 77))
-    open(os.path.join(STATE, "hanging"), "w").close()
+    # one marker per process: under mpiexec every rank must have its handler installed
+    # before the test sends the signal (a rank that starts late would miss it)
+    rank = os.environ.get("PMI_RANK", os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
+    open(os.path.join(STATE, f"hanging.{rank}"), "w").close()
     time.sleep(60)
     sys.exit(9)
 '''
@@ -569,7 +572,7 @@ def test_run_segments_sigterm_stops_cleanly(tmp_path):
     c.plan("hang", "finish 100")
     p = _segments(c, "2", "00:10:00")
     deadline = time.time() + 60
-    while not (c.state / "hanging").exists() and time.time() < deadline:
+    while len(list(c.state.glob("hanging.*"))) < 2 and time.time() < deadline:
         time.sleep(0.1)
     p.send_signal(signal.SIGTERM)
     out, _ = p.communicate(timeout=SCRIPT_TIMEOUT)
