@@ -18,7 +18,9 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
                    yield_stress Pa > 0 (default inf), hardening Pa >= 0 (default 0)
     [[blocks]]*    name (default "block<i>"), kind* "grid"|"mca", material*,
                    x* = [x0, x1], y* = [y0, y1], cell* m > 0 (whole number of cells),
-                   packing "square"|"hex_x"|"hex_y" (mca only, default "square")
+                   packing "square"|"hex_x"|"hex_y" (mca only, default "square"),
+                   model "lagrangian"|"linear" (grid only, default "lagrangian":
+                   Wilkins zones; "linear": small-strain elastic zones, grid.linear)
                    -> blocks tile their bounding box (the domain) without overlap; grid
                    blocks share one cell and lie on the lattice x_min + k*cell, y_min + k*cell
     [grid]         viscosity_quadratic >= 0, viscosity_linear >= 0, hourglass in [0, 0.5]
@@ -51,7 +53,7 @@ tree, from the parsers), :mod:`.sizes` (counts and memory before anything is bui
 from .errors import JobError
 from .history import HISTORY_KINDS, History
 from .loader import load_job, parse_job
-from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Block, Boundary,
+from .model import (BLOCK_KINDS, BOUNDARY_TYPES, GRID_MODELS, PACKINGS, SIDES, Block, Boundary,
                     CheckpointSpec, GridOptions, Job, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
 from .sections import COURANT_LIMIT_GRID, COURANT_LIMIT_MCA
 
@@ -61,5 +63,5 @@ SCHEMA_VERSION = 1
 __all__ = ["load_job", "parse_job", "JobError", "Job", "Material", "Block", "Boundary",
            "History", "Sensor", "TimeSpec", "GridOptions", "OutputSpec", "CheckpointSpec", "MCAOptions",
            "SCHEMA_VERSION",
-           "HISTORY_KINDS", "BLOCK_KINDS", "BOUNDARY_TYPES", "PACKINGS", "SIDES",
+           "HISTORY_KINDS", "BLOCK_KINDS", "BOUNDARY_TYPES", "PACKINGS", "GRID_MODELS", "SIDES",
            "COURANT_LIMIT_GRID", "COURANT_LIMIT_MCA"]

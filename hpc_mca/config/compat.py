@@ -10,7 +10,7 @@ line, exit status 2 in the CLI):
   on under another name);
 * even when allowed, any change that would reinterpret the stored state (:data:`FROZEN`):
   the checkpoint holds zones, nodes, automata and pairs laid out for the blocks' kinds,
-  extents, cells, packings, materials and contact surfaces, masses built from the
+  extents, cells, packings, zone models, materials and contact surfaces, masses built from the
   materials' densities, moments of inertia and initial velocities of the automata, the
   periodicity and the sensor file's columns; restored over a job that describes another
   layout they would be silently wrong (or fail later with an array-shape error);
@@ -46,6 +46,8 @@ FROZEN: dict[str, str] = {
     "blocks[].y": "extent of the stored lattice",
     "blocks[].cell": "lattice spacing of the stored zones or automata",
     "blocks[].packing": "packing of the stored automata",
+    "blocks[].model": "zone model of the stored grid state (linear zones keep no area or "
+                      "rotation history)",
     "blocks[].contact": "links cut at the contact surface",
     "materials": "number of materials (stored material indices)",
     "materials[].name": "stored material indices",
@@ -175,6 +177,7 @@ def _semantic_frozen(old, new):
         cmp(f"{k}.y", [a.y0, a.y1], [b.y0, b.y1])
         cmp(f"{k}.cell", a.cell, b.cell)
         cmp(f"{k}.packing", a.packing, b.packing)
+        cmp(f"{k}.model", a.model, b.model)
         if (a.contact is None) != (b.contact is None):
             out.append((f"{k}.contact", "a contact surface" if a.contact else None,
                         "a contact surface" if b.contact else None))

@@ -12,12 +12,15 @@ from dataclasses import dataclass, field
 from .history import History
 
 __all__ = ["Material", "Block", "Boundary", "Sensor", "TimeSpec", "GridOptions",
-           "OutputSpec", "CheckpointSpec", "MCAOptions", "ContactSurface", "Job", "BLOCK_KINDS", "PACKINGS", "SIDES", "BOUNDARY_TYPES"]
+           "OutputSpec", "CheckpointSpec", "MCAOptions", "ContactSurface", "Job", "BLOCK_KINDS", "PACKINGS", "GRID_MODELS", "SIDES", "BOUNDARY_TYPES"]
 
 BLOCK_KINDS = ("grid", "mca")
 """``grid``: Wilkins finite-difference zones; ``mca``: movable cellular automata."""
 PACKINGS = ("square", "hex_x", "hex_y")
 """Automaton packings of an ``mca`` block."""
+GRID_MODELS = ("lagrangian", "linear")
+"""Zone models of a ``grid`` block: Wilkins' finite-strain Lagrangian zone, or the
+linear-elastic small-strain zone of :mod:`hpc_mca.grid.linear` (the far field)."""
 SIDES = ("left", "right", "bottom", "top")
 """Sides of the domain rectangle (left: x = x_min, bottom: y = y_min)."""
 BOUNDARY_TYPES = ("free", "fixed", "velocity", "traction")
@@ -145,6 +148,10 @@ class Block:
     x0 < x1, y0 < y1 : extent, m
     cell : zone size (grid) or automaton size (mca), m; the extent is a whole number of cells
     packing : ``"square" | "hex_x" | "hex_y"`` for mca blocks, None for grid blocks
+    contact : rough contact surface of an mca block, or None
+    model : zone model of a grid block, ``"lagrangian"`` (the default: Wilkins zones) or
+        ``"linear"`` (fixed reference geometry, small strain, no plasticity; the run stops
+        if a zone leaves that range); None for mca blocks
     """
 
     name: str
@@ -157,6 +164,7 @@ class Block:
     cell: float
     packing: str | None = None
     contact: "ContactSurface | None" = None
+    model: str | None = None
 
     @property
     def nx(self) -> int:
@@ -441,6 +449,7 @@ class Job:
                          f"nu {m.poisson:g}, cp {m.cp:.1f} m/s, cs {m.cs:.1f} m/s, {ys}")
         for b in self.blocks:
             pk = f", packing {b.packing}" if b.packing else ""
+            pk += ", linear zones" if b.model == "linear" else ""
             lines.append(f"  block {b.name!r}: {b.kind} {b.material!r} x in [{b.x0:g}, "
                          f"{b.x1:g}], y in [{b.y0:g}, {b.y1:g}], cell {b.cell:g} m "
                          f"({b.nx} x {b.ny}){pk}")

@@ -11,7 +11,7 @@ from .errors import JobError, did_you_mean
 from .fields import Table, fmt_num, unknown_key_error
 from .geometry import AREA_RTOL, LATTICE_TOL
 from .history import parse_history
-from .model import (BLOCK_KINDS, BOUNDARY_TYPES, PACKINGS, SIDES, Absorber, Block, Boundary,
+from .model import (BLOCK_KINDS, BOUNDARY_TYPES, GRID_MODELS, PACKINGS, SIDES, Absorber, Block, Boundary,
                     CheckpointSpec, ContactSurface, GridOptions, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
 
 __all__ = ["ROOT_KEYS", "parse_header", "parse_domain", "parse_materials", "parse_blocks",
@@ -31,7 +31,7 @@ MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardeni
 FRACTURE_KINDS = ("none", "drucker_prager", "stress_intensity", "pair_strain")
 MCA_KEYS = ("skin", "inertia", "contacts", "substeps", "interface_damping", "interface_band",
             "velocity_noise", "seed")
-BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing", "contact")
+BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing", "contact", "model")
 CONTACT_KEYS = ("y", "amplitude", "wavelength", "phase", "material", "layer")
 GRID_KEYS = ("viscosity_quadratic", "viscosity_linear", "hourglass")
 BOUNDARY_BASE_KEYS = ("side", "type", "range")
@@ -180,15 +180,21 @@ def parse_blocks(root: Table, materials: tuple[Material, ...]) -> tuple[Block, .
                 raise JobError("only allowed for kind 'mca' (grid blocks have no packing)",
                                key=t.key("packing"), value=t.data["packing"])
             packing = None
+            model = t.string("model", "lagrangian", choices=GRID_MODELS)
         else:
+            if t.has("model"):
+                raise JobError("only allowed for kind 'grid' (the zone model of a grid "
+                               "block; automata have none)", key=t.key("model"),
+                               value=t.data["model"])
             packing = t.string("packing", "square", choices=PACKINGS)
+            model = None
         contact = None
         if t.has("contact"):
             if kind != "mca":
                 raise JobError("only allowed for kind 'mca' (a contact surface between "
                                "automata)", key=t.key("contact"))
             contact = _parse_contact(t.subtable("contact"), names, y0, y1)
-        out.append(Block(name, kind, material, x0, x1, y0, y1, cell, packing, contact))
+        out.append(Block(name, kind, material, x0, x1, y0, y1, cell, packing, contact, model))
     return tuple(out)
 
 

@@ -18,6 +18,7 @@ from hpc_mca.engine.progress import Progress
 from hpc_mca.engine.schedule import Schedule
 from hpc_mca.engine.stepper import Stepper, step_size
 from hpc_mca.grid import layout as L
+from hpc_mca.grid.linear import error_text as linear_error_text
 from hpc_mca.mca.fields import NEAR
 
 # relative energy created out of nothing above which a run is declared unstable: leapfrog
@@ -394,13 +395,18 @@ class Runner:
         if status == S.ST_ZONE:
             if rep[S.R_ZONE_CODE] != 0:
                 p, k, j = int(rep[S.R_ZONE_P]), int(rep[S.R_ZONE_K]), int(rep[S.R_ZONE_J])
-                what = "inverted (non-positive area)" if rep[S.R_ZONE_CODE] == L.ERR_INVERTED \
+                code = int(rep[S.R_ZONE_CODE])
+                what = "inverted (non-positive area)" if code == L.ERR_INVERTED \
                     else "non-finite"
                 mine = (f"{what} zone: {grid.describe_zone(p, k, j)} at step {self.step} "
-                        f"(t = {self.t:.6g} s)")
+                        f"(t = {self.t:.6g} s); the time step or the deformation is beyond "
+                        "what the grid can follow")
+                if linear_error_text(code):        # a linear zone out of its range
+                    mine = (f"{linear_error_text(code)}: {grid.describe_zone(p, k, j)} at "
+                            f"step {self.step} (t = {self.t:.6g} s); use model = "
+                            "\"lagrangian\" for the block that holds it")
             msgs = [m for m in self.world.allgather(mine) if m]
-            raise SimulationError(msgs[0] + "; the time step or the deformation is beyond "
-                                  "what the grid can follow")
+            raise SimulationError(msgs[0])
         if status == S.ST_OVERLAP:
             mca = self.m.mca
             if rep[S.R_BAD_PAIR] >= 0:

@@ -44,6 +44,7 @@ from hpc_mca.grid import layout as L
 from hpc_mca.grid.kernels import (load_interface_nodes_kernel, node_update_kernel,
                                   sample_part_kernel, unload_interface_nodes_kernel,
                                   zone_energy_kernel, zone_update_kernel)
+from hpc_mca.grid.linear import part_zone_update
 from hpc_mca.mca import kernels as MK
 from hpc_mca.mca.damping import pair_damping_kernel, set_relaxed_velocity
 
@@ -394,8 +395,11 @@ def grid_zones(GRID, GNUM, dt, err, report):
             continue
         v = _views(GRID, p)
         err[:] = 0
-        d = zone_update_kernel(v[0], v[1], mats, pgeo[p, L.G_H], dt, gopt[0], gopt[1], gopt[2],
-                               err)
+        if ptab[p, L.P_LIN_K1] > ptab[p, L.P_LIN_K0]:     # a part with linear zones
+            d = part_zone_update(v[0], v[1], mats, pgeo[p, L.G_H], dt, gopt, ptab[p], err)
+        else:
+            d = zone_update_kernel(v[0], v[1], mats, pgeo[p, L.G_H], dt, gopt[0], gopt[1],
+                                   gopt[2], err)
         if d < dt_min:
             dt_min = d
             report[R_DTMIN_P] = p

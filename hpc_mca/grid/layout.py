@@ -60,6 +60,8 @@ P_NCOLS = 2      # global node columns of the part (nxz, or nxz + 1 if not perio
 P_NXZ = 3        # global zone columns
 P_PERIODIC = 4   # 1 for a part periodic along x
 P_NY = 5         # zone rows (node rows: ny + 1)
-P_NTAB = 6
+P_LIN_K0, P_LIN_K1 = 6, 7   # linear zones (grid.linear): global zone columns [k0, k1) of the part
+P_LIN_J0, P_LIN_J1 = 8, 9   # ... and rows [j0, j1); k1 <= k0: none
+P_NTAB = 10
 # part geometry pgeo[p, c] (float64): x0, y0 of the reference corner, zone size h, m
 G_X0, G_Y0, G_H = 0, 1, 2

@@ -31,6 +31,8 @@ class PartGeometry:
     """Global description of a grid part (identical on every rank).
 
     zone_material : (nxz, ny) int32, material index of each zone (-1: no zone).
+    linear : (k0, k1, j0, j1), the zones [k0, k1) x [j0, j1) of the part that are linear
+        elastic (:mod:`hpc_mca.grid.linear`); (0, 0, 0, 0): none.
     """
     index: int
     x0: float
@@ -40,6 +42,7 @@ class PartGeometry:
     ny: int
     periodic: bool
     zone_material: np.ndarray
+    linear: tuple = (0, 0, 0, 0)
 
     @property
     def n_node_cols(self):
@@ -93,7 +96,8 @@ class GridArrays:
         for p, (g, (start, stop)) in enumerate(zip(geoms, ranges)):
             n = stop - start
             nl = n + 2
-            self.ptab[p] = (n, start, g.n_node_cols, g.nxz, int(g.periodic), g.ny)
+            self.ptab[p] = (n, start, g.n_node_cols, g.nxz, int(g.periodic), g.ny) + \
+                tuple(g.linear)
             self.pgeo[p] = (g.x0, g.y0, g.h)
             self.off[p] = (on, oz, ov)
             on += L.NODE_NF * nl * (g.ny + 1)

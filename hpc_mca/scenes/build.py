@@ -2,7 +2,8 @@
 
 * the material table ``mats`` (n_materials, MAT_NC);
 * the grid parts: the grid blocks are laid on one lattice of the common cell size and
-  split into connected components, each of which must be a rectangle (a part).
+  split into connected components, each of which must be a rectangle (a part); the zones
+  of its ``model = "linear"`` blocks must form one rectangle of it (grid.linear).
 """
 import numpy as np
 from scipy import ndimage
@@ -37,12 +38,14 @@ def grid_parts(job):
     nx = int(round((x_hi - x_lo) / h))
     ny = int(round((y_hi - y_lo) / h))
     mat = np.full((nx, ny), -1, dtype=np.int32)
+    lin = np.zeros((nx, ny), dtype=bool)          # zones of model = "linear" blocks
     for b in job.blocks:
         if b.kind != "grid":
             continue
         i0 = int(round((b.x0 - x_lo) / h))
         j0 = int(round((b.y0 - y_lo) / h))
         mat[i0:i0 + b.nx, j0:j0 + b.ny] = job.material_index(b.material)
+        lin[i0:i0 + b.nx, j0:j0 + b.ny] = b.model == "linear"
     labels, count = ndimage.label(mat >= 0)      # 4-connected components
     parts = []
     for lab in range(1, count + 1):
@@ -63,8 +66,30 @@ def grid_parts(job):
         parts.append(PartGeometry(index=len(parts), x0=x_lo + i0 * h, y0=y_lo + j0 * h,
                                   h=h, nxz=int(i1 - i0), ny=int(j1 - j0),
                                   periodic=periodic,
-                                  zone_material=np.ascontiguousarray(mat[i0:i1, j0:j1])))
+                                  zone_material=np.ascontiguousarray(mat[i0:i1, j0:j1]),
+                                  linear=_linear_rect(job, lin[i0:i1, j0:j1], periodic,
+                                                      x_lo + i0 * h, y_lo + j0 * h)))
     return parts
+
+
+def _linear_rect(job, lin, periodic, x0, y0):
+    """(k0, k1, j0, j1) of a part's linear zones (grid.linear), which must form one
+    rectangle (spanning the whole width in a periodic part); (0, 0, 0, 0) if none."""
+    if not lin.any():
+        return (0, 0, 0, 0)
+    ii = np.flatnonzero(lin.any(axis=1))
+    jj = np.flatnonzero(lin.any(axis=0))
+    k0, k1, j0, j1 = int(ii[0]), int(ii[-1] + 1), int(jj[0]), int(jj[-1] + 1)
+    h = job.grid_cell
+    where = f"around x={x0 + k0 * h:.4g} m, y={y0 + j0 * h:.4g} m"
+    if lin.sum() != (k1 - k0) * (j1 - j0):
+        raise SceneError(f"blocks: the model = \"linear\" grid blocks {where} do not form "
+                         "one rectangle; a grid region (touching grid blocks) may hold one "
+                         "rectangle of linear zones")
+    if periodic and (k0 != 0 or k1 != lin.shape[0]):
+        raise SceneError(f"blocks: the model = \"linear\" grid blocks {where} must span "
+                         "the whole width with domain.periodic_x")
+    return (k0, k1, j0, j1)
 
 
 def column_costs(parts, zone_cost=1.0):
