@@ -246,7 +246,21 @@ def test_defaults_minimal():
     assert job.boundaries == () and job.sensors == ()
     assert job.output == OutputSpec("output", 1, 0)
     assert job.material("steel") == Material("steel", 7800.0, 210e9, 0.3, math.inf, 0.0)
-    assert job.blocks[0] == Block("block0", "grid", "steel", 0.0, 1.0, 0.0, 0.5, 0.01, None)
+    assert job.blocks[0] == Block("block0", "grid", "steel", 0.0, 1.0, 0.0, 0.5, 0.01, None,
+                                  model="lagrangian")
+
+
+def test_grid_block_model_key():
+    # blocks[].model picks the zone model of a grid block: Wilkins zones unless asked;
+    # bad values and the key on an mca block are refused by tests/bad_jobs/52_, 53_
+    assert parse_job(MINIMAL).blocks[0].model == "lagrangian"
+    text = MINIMAL.replace('kind = "grid"', 'kind = "grid"\nmodel = "linear"')
+    job = parse_job(text)
+    assert job.blocks[0].model == "linear"
+    assert "linear zones" in job.describe()
+    mca = parse_job(MINIMAL.replace('kind = "grid"', 'kind = "mca"').replace(
+        "courant = 1.0", "courant = 0.8"))
+    assert mca.blocks[0].model is None
 
 
 def test_mca_only_job_has_no_grid_cell():
