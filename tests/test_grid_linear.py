@@ -237,3 +237,14 @@ def test_linear_zone_out_of_range_stops_with_zone_named(tmp_path):
     # the same job with Wilkins zones runs through (the stop is the linear zone's range)
     run_inprocess(text.replace('model = "linear"', 'model = "lagrangian"'), tmp_path,
                   out="lag")
+
+
+def test_tuned_table_matches_the_bloch_analysis():
+    # grid.linear's coefficient table row for nu = 0.3 is tuned_coefficients(0.3) (a stale
+    # table after a change of the zone fails). Bar 2e-3 on H/G (0.3 % of a): the Rayleigh
+    # error is ~ -0.108 % (1 - H/a) at 51 zones/lambda_S, so 2e-3 in H moves it by < 4e-6,
+    # 1/300 of the untuned error; the table's rows were taken with other Richardson points
+    from hpc_mca.grid.linear import _A, _B, _NU
+    a, b = dispersion.tuned_coefficients(NU)
+    k = int(np.argmin(np.abs(_NU - NU)))
+    assert abs(_A[k] - a) < 2e-3 and abs(_B[k] - b) < 2e-3, (a, b, _A[k], _B[k])

@@ -1,9 +1,20 @@
 #!/usr/bin/env python
 """Lamb's problem with devito: 2D elastic velocity-stress on a staggered grid (Virieux,
-second order in space and time), free surface by stress imaging. Run by
-tools/speed_accuracy.py with the python of a separate devito venv (/work/venv-devito):
+second order in time, second or fourth order in space), free surface by stress imaging.
+Run by tools/speed_accuracy.py with the python of a separate devito venv (its path from
+``--devito-python`` or $DEVITO_PYTHON; devito is not a dependency of hpc_mca):
 
-    /work/venv-devito/bin/python tools/devito_lamb.py '{"h": 1e-3, ...}' OUT.npz
+    $DEVITO_PYTHON tools/devito_lamb.py '{"h": 1e-3, "space_order": 4, ...}' OUT.npz
+
+``space_order`` 2 (default): the two-point staggered differences; 4: the four-point ones,
+(9/8)(f_{i+1} - f_i) - (1/24)(f_{i+2} - f_{i-1}), in the interior, and the two-point ones
+for the vertical derivatives in the three rows at the free surface (jd <= 2), whose
+four-point stencils would reach above the image row (a common reduced-order surface
+closure; it keeps the scheme's order in the body and is stable at the same Courant
+number, c_p dt / h = 0.5 < 6 / (7 sqrt 2)).
+
+Receivers must lie on surface grid points x_l + k h (within 1e-6 h): one that does not
+stops the run with an error (exit status 2) instead of being moved to the nearest point.
 
 The parameters (JSON, SI units; see :func:`main`) are the same problem as the hpc_mca jobs
 of tools/speed_accuracy.py: domain [xl, xr] x [-depth, 0], Ricker line load over
@@ -55,7 +66,10 @@ def main():
     x, z = grid.dimensions
     t = grid.stepping_dim
     tt = grid.time_dim
-    kw = dict(grid=grid, space_order=2, time_order=1, dtype=np.float64)
+    order = int(p.get("space_order", 2))
+    if order not in (2, 4):
+        sys.exit(f"devito_lamb: space_order = {order}: must be 2 or 4")
+    kw = dict(grid=grid, space_order=order, time_order=1, dtype=np.float64)
     vx, vz = TimeFunction(name="vx", **kw), TimeFunction(name="vz", **kw)
     txx, tzz, txz = (TimeFunction(name=n, **kw) for n in ("txx", "tzz", "txz"))
     # load: p_i(t) = w_i s(t); s sampled at the stress levels t_n = n dt
@@ -69,21 +83,50 @@ def main():
     s.data[:] = (1 - 2 * arg) * np.exp(-arg)
     recs = []
     for k, rx in enumerate(p["receivers"]):
+        q = (rx - xl) / h
+        if abs(q - round(q)) > 1e-6 or not 0 <= round(q) < nx:
+            sys.exit(f"devito_lamb: receiver x = {rx!r} m is not on a surface grid point "
+                     f"x_l + k h (x_l = {xl!r} m, h = {h!r} m): put receivers on the grid")
         r = Function(name=f"recv{k}", dimensions=(tt,), shape=(nt + 2,), dtype=np.float64)
-        recs.append((int(round((rx - xl) / h)), r))
+        recs.append((int(round(q)), r))
+    # staggered differences (times h): fwd at i + 1/2 from f_i, f_{i+1}; bwd at i - 1/2
+    if order == 2:
+        def fwd(f, d):
+            return f.subs(d, d + 1) - f
+
+        def bwd(f, d):
+            return f - f.subs(d, d - 1)
+        fwd_z, bwd_z = fwd, bwd
+    else:
+        c1, c2 = 9.0 / 8.0, 1.0 / 24.0
+
+        def fwd(f, d):
+            return c1 * (f.subs(d, d + 1) - f) - c2 * (f.subs(d, d + 2) - f.subs(d, d - 1))
+
+        def bwd(f, d):
+            return c1 * (f - f.subs(d, d - 1)) - c2 * (f.subs(d, d + 1) - f.subs(d, d - 2))
+        # rows jd <= 2 (at the free surface): the two-point vertical differences
+        m4 = Function(name="m4", dimensions=(z,), shape=(nz,), dtype=np.float64)
+        m4.data[:] = 1.0
+        m4.data[:3] = 0.0
+
+        def fwd_z(f, d):
+            return m4 * fwd(f, d) + (1 - m4) * (f.subs(d, d + 1) - f)
+
+        def bwd_z(f, d):
+            return m4 * bwd(f, d) + (1 - m4) * (f - f.subs(d, d - 1))
     b = dt / (rho * h)
     eqs = [
-        Eq(vx.forward, vx + b * (txx[t, x + 1, z] - txx + txz[t, x, z + 1] - txz)),
-        Eq(vz.forward, vz + b * (txz - txz[t, x - 1, z] + tzz - tzz[t, x, z - 1])),
+        Eq(vx.forward, vx + b * (fwd(txx, x) + fwd_z(txz, z))),
+        Eq(vz.forward, vz + b * (bwd(txz, x) + bwd_z(tzz, z))),
     ]
     a = dt / h
-    exx = vx.forward - vx.forward.subs(x, x - 1)                      # h dvx/dx
-    ezz = vz.forward.subs(z, z + 1) - vz.forward                      # h dvz/dz
+    exx = bwd(vx.forward, x)                                          # h dvx/dx
+    ezz = fwd_z(vz.forward, z)                                        # h dvz/dz
     eqs += [
         Eq(txx.forward, txx + a * ((lam + 2 * mu) * exx + lam * ezz)),
         Eq(tzz.forward, tzz + a * (lam * exx + (lam + 2 * mu) * ezz)),
-        Eq(txz.forward, txz + a * mu * (vx.forward - vx.forward.subs(z, z - 1)
-                                         + vz.forward.subs(x, x + 1) - vz.forward)),
+        Eq(txz.forward, txz + a * mu * (bwd_z(vx.forward, z) + fwd(vz.forward, x))),
         Eq(txz[t + 1, x, 1], 0.0),                                    # free surface
         Eq(tzz[t + 1, x, 0], -tzz[t + 1, x, 1] - 2.0 * w * s[tt + 1]),  # image row
     ]
@@ -98,7 +141,8 @@ def main():
     times = (np.arange(1, nt + 1) - 0.5) * dt
     rec = np.array([-r.data[1:nt + 1] for _, r in recs])
     np.savez(out, t=times, vy=rec, receivers=np.array(p["receivers"], float),
-             wall=t2 - t1, compile=t1 - t0, points=nx * (nz - 1), steps=nt, dt=dt)
+             wall=t2 - t1, compile=t1 - t0, points=nx * (nz - 1), steps=nt, dt=dt,
+             space_order=order)
 
 
 if __name__ == "__main__":

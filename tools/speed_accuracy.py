@@ -178,7 +178,7 @@ def _amp_factor(hist):
 def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name=None,
              half_width=None, depth=None, end=None, ray_radii=(), snapshot_times=(),
              compensate="auto", courant=None, reference_lattice=False, header="",
-             description=None, out_dir=None, head_sensors=()):
+             description=None, out_dir=None, head_sensors=(), model=None):
     """TOML text of the Lamb job for one method at zone / automaton size ``h`` (m).
 
     method : "grid" | "mca" (square) | "mca_hex" (hex_x) | "hybrid" (grid for
@@ -203,6 +203,8 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
         False: the plain load). Nothing is added where the load cannot reach the
         mis-distributed automaton.
     courant : time.courant (default 0.5).
+    model : zone model of the grid blocks (``blocks[].model``): None (the default,
+        Wilkins zones) or "linear" (hpc_mca.grid.linear).
     reference_lattice : the pure-method references of the hybrid. "mca": the hybrid's
         node-centred lattice (automata on the node lines, half automata on the faces, the
         free surface on their centres) by coupling a 2-zone grid strip at the far right
@@ -235,6 +237,8 @@ def lamb_job(method, h, *, src_x=0.0, interface_x=0.0, receivers=RECEIVERS, name
              f'x = [{_fmt(x0)}, {_fmt(x1)}]\ny = [{_fmt(y0)}, 0.0]\ncell = {_fmt(h)}\n')
         if packing:
             s += f'packing = "{packing}"\n'
+        if model and kind == "grid":
+            s += f'model = "{model}"\n'
         return s + "\n"
 
     if method == "grid" and not reference_lattice:
@@ -493,13 +497,20 @@ def misfits(t, records, h):
     return out
 
 
-def velocity_times(t):
+def velocity_times(t, step=None):
     """Times at which the recorded velocities live. hpc_mca samples the sensors after the
     step n -> n+1 and stamps them t^{n+1}, but a leapfrog velocity is v^{n+1/2}: it
     belongs to (t^n + t^{n+1})/2, half a step earlier (a first-order time shift, 0.25
-    h/c_p for the grid; it made the pre-Rayleigh error look first order). Returns the
-    midpoints (t[k-1] + t[k])/2 with t[-1] = 0."""
+    h/c_p for the grid at Courant 0.5; it made the pre-Rayleigh error look first order).
+    Returns the midpoints (t[k-1] + t[k])/2 with t[-1] = 0, which needs a sample after
+    every step from the first (``sensor_interval = 1``): given ``step`` (the record's step
+    numbers), a record with gaps is refused (ValueError) rather than shifted wrongly."""
     t = np.asarray(t, float)
+    if step is not None:
+        step = np.asarray(step)
+        if step.size and (step[0] != 1 or np.any(np.diff(step) != 1)):
+            raise ValueError("velocity_times needs a sample after every step "
+                             "(output.sensor_interval = 1, from step 1)")
     return 0.5 * (t + np.concatenate([[0.0], t[:-1]]))
 
 
@@ -551,17 +562,20 @@ def read_sensors(out_dir):
         return ds.load()
 
 
+DEVITO_PYTHON = None
+"""The devito venv's python (set by ``--devito-python``; else $DEVITO_PYTHON)."""
+
+
 def devito_python():
-    """The devito venv's python: $DEVITO_PYTHON, /work/venv-devito or ROOT/../venv-devito."""
-    for p in (os.environ.get("DEVITO_PYTHON"), "/work/venv-devito/bin/python",
-              os.path.join(os.path.dirname(ROOT), "venv-devito", "bin", "python")):
-        if p and os.path.exists(p):
-            return p
-    return None
+    """The python of the separate devito venv: ``--devito-python`` or $DEVITO_PYTHON (no
+    default path: devito is not a dependency of hpc_mca); None if neither names a file."""
+    p = DEVITO_PYTHON or os.environ.get("DEVITO_PYTHON")
+    return p if p and os.path.exists(p) else None
 
 
-def run_devito(h, out_dir, threads=2, timeout=3600):
-    """tools/devito_lamb.py on the same problem; returns (t, {offset: v_y}, summary)."""
+def run_devito(h, out_dir, threads=2, timeout=3600, space_order=2):
+    """tools/devito_lamb.py on the same problem (space order 2 or 4); returns (t,
+    {offset: v_y}, summary)."""
     py = devito_python()
     if py is None:
         raise FileNotFoundError("no devito venv")
@@ -569,7 +583,7 @@ def run_devito(h, out_dir, threads=2, timeout=3600):
     rec = sorted([-x for x in RECEIVERS] + list(RECEIVERS))
     par = dict(h=h, rho=RHO, cp=CP, cs=CS, f0=F0, delay=DELAY, load=LOAD, xl=-X, xr=X,
                depth=Y, src_x=0.0, end=record_end(max(RECEIVERS)), receivers=rec,
-               threads=threads, courant=COURANT)
+               threads=threads, courant=COURANT, space_order=space_order)
     os.makedirs(out_dir, exist_ok=True)
     out = os.path.join(out_dir, "devito.npz")
     env = dict(os.environ)
@@ -591,17 +605,21 @@ def run_devito(h, out_dir, threads=2, timeout=3600):
 # ------------------------------------------------------------------------------------------
 METHODS = {
     "grid": ("Wilkins grid", dict(method="grid")),
+    "linear": ("grid, model = \"linear\" (tuned hourglass stiffness)",
+               dict(method="grid", model="linear")),
     "mca": ("MCA square", dict(method="mca")),
     "mca_hex": ("MCA hex_x", dict(method="mca_hex")),
     "mca_nc": ("MCA square, node-centred (hybrid's lattice)",
                dict(method="mca", reference_lattice=True)),
     "hybrid": ("hybrid grid|MCA, load on the interface", dict(method="hybrid")),
     "devito": ("devito O(2,2) staggered, image surface", None),
+    "devito4": ("devito O(2,4) staggered, image surface", None),
 }
-DEFAULT_METHODS = ("grid", "mca", "mca_hex", "mca_nc", "hybrid", "devito")
+DEFAULT_METHODS = ("grid", "linear", "mca", "mca_hex", "mca_nc", "hybrid", "devito",
+                   "devito4")
 DEFAULT_LEVELS = (4.0, 2.0, 1.0, 0.5)          # h in mm: 6.4, 12.9, 25.7, 51.5 zones/lambda_S
 QUICK_LEVELS = (4.0, 2.0, 1.0)
-EXTRA_LEVELS = {"devito": (0.25,)}             # cheap: one more doubling by default
+EXTRA_LEVELS = {"devito": (0.25,), "devito4": (0.25,)}             # cheap: one more doubling by default
 
 
 def hybrid_asymmetry(ds):
@@ -628,15 +646,16 @@ def run_case(key, h_mm, work_dir, ranks=2):
     h = h_mm * 1e-3
     out = os.path.join(work_dir, f"{key}_h{h_mm:g}mm")
     row = dict(method=key, h_mm=h_mm, zones_per_lambda_s=LAMBDA_S / h)
-    if key == "devito":
-        t, recs, summ = run_devito(h, out, threads=ranks)
+    if key.startswith("devito"):
+        t, recs, summ = run_devito(h, out, threads=ranks,
+                                   space_order=4 if key == "devito4" else 2)
         row["ranks_or_threads"] = ranks
     else:
         kw = dict(METHODS[key][1])
         text = lamb_job(kw.pop("method"), h, **kw)
         summ = run_hpc_mca(text, out, ranks=ranks)
         ds = read_sensors(out)
-        t, recs = velocity_times(ds.time.values), surface_records(ds)
+        t, recs = velocity_times(ds.time.values, ds.step.values), surface_records(ds)
         row["ranks_or_threads"] = ranks
         if key == "hybrid":
             row["mirror_asym"] = hybrid_asymmetry(ds)
@@ -743,6 +762,8 @@ def main(argv=None):
     ap.add_argument("--levels", help="comma list of h in mm (default 4,2,1,0.5)")
     ap.add_argument("--out", default=os.path.join(ROOT, "output", "speed_accuracy"))
     ap.add_argument("--ranks", type=int, default=2, help="MPI ranks / devito threads")
+    ap.add_argument("--devito-python", metavar="PATH",
+                    help="python of the devito venv (default: $DEVITO_PYTHON)")
     ap.add_argument("--write-jobs", action="store_true",
                     help="(re)write jobs/lamb_hybrid*.toml and exit")
     ap.add_argument("--replot", action="store_true",
@@ -763,10 +784,13 @@ def main(argv=None):
             ap.error(f"unknown method {m!r}")
     levels = ([float(v) for v in args.levels.split(",")] if args.levels else
               list(QUICK_LEVELS if args.quick else DEFAULT_LEVELS))
-    if "devito" in methods and devito_python() is None:
-        print("devito venv not found (set DEVITO_PYTHON or create /work/venv-devito with "
-              "'pip install devito'): skipping the devito curve", flush=True)
-        methods = [m for m in methods if m != "devito"]
+    global DEVITO_PYTHON
+    DEVITO_PYTHON = args.devito_python
+    if any(m.startswith("devito") for m in methods) and devito_python() is None:
+        print("no devito python (give --devito-python PATH or set DEVITO_PYTHON to the "
+              "python of a venv with 'pip install devito'): skipping the devito curves",
+              flush=True)
+        methods = [m for m in methods if not m.startswith("devito")]
     os.makedirs(args.out, exist_ok=True)
     work = os.path.join(args.out, "runs")
     rows = []

@@ -25,8 +25,8 @@ wavenumbers k in radians per zone (k h), frequencies in c_s / h.
 * :func:`max_frequency` - the largest semi-discrete frequency over the Brillouin zone (the
   stable step is 2 / omega_max).
 
-Used by ``tools/grid_dispersion.py`` (the chart and the coefficient table of
-:mod:`hpc_mca.grid.linear`) and by ``tests/test_grid_linear.py``.
+Used by :mod:`hpc_mca.grid.linear` (its coefficient table comes from
+:func:`tuned_coefficients`) and by ``tests/test_grid_linear.py``.
 """
 from __future__ import annotations
 

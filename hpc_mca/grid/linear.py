@@ -68,7 +68,8 @@ GRADIENT_LIMIT = 1.0e-3
 """Largest |du_i/dx_j| (strain or rotation) a linear zone accepts (see the module text)."""
 
 # H / G = a(nu) - b(nu) C^2, from hpc_mca.grid.dispersion.tuned_coefficients
-# (tools/grid_dispersion.py --table prints these rows); linear interpolation in nu.
+# (tuned_coefficients(nu) gives each row; tests/test_grid_linear.py rechecks nu = 0.3);
+# linear interpolation in nu.
 _TUNED = np.array([
     (-0.9500, 0.19457, 0.02644),
     (-0.4500, 0.27291, 0.04802),
