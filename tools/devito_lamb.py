@@ -40,6 +40,12 @@ import sys
 import time
 
 
+def fail(msg):
+    """A bad parameter: one line on stderr, exit status 2."""
+    print(f"devito_lamb: {msg}", file=sys.stderr)
+    sys.exit(2)
+
+
 def main():
     p = json.loads(sys.argv[1])
     out = sys.argv[2]
@@ -68,13 +74,17 @@ def main():
     tt = grid.time_dim
     order = int(p.get("space_order", 2))
     if order not in (2, 4):
-        sys.exit(f"devito_lamb: space_order = {order}: must be 2 or 4")
+        fail(f"space_order = {order}: must be 2 or 4")
     kw = dict(grid=grid, space_order=order, time_order=1, dtype=np.float64)
     vx, vz = TimeFunction(name="vx", **kw), TimeFunction(name="vz", **kw)
     txx, tzz, txz = (TimeFunction(name=n, **kw) for n in ("txx", "tzz", "txz"))
     # load: p_i(t) = w_i s(t); s sampled at the stress levels t_n = n dt
     w = Function(name="w", dimensions=(x,), shape=(nx,), dtype=np.float64)
-    i0 = int(round((src - xl) / h))
+    q0 = (src - xl) / h
+    if abs(q0 - round(q0)) > 1e-6 or not 1 <= round(q0) < nx - 1:
+        fail(f"src_x = {src!r} m is not on an inner surface grid point x_l + k h "
+             f"(x_l = {xl!r} m, h = {h!r} m)")
+    i0 = int(round(q0))
     w.data[:] = 0.0
     w.data[i0 - 1:i0 + 2] = [0.5 * load, load, 0.5 * load]
     s = Function(name="s", dimensions=(tt,), shape=(nt + 2,), dtype=np.float64)
@@ -85,7 +95,7 @@ def main():
     for k, rx in enumerate(p["receivers"]):
         q = (rx - xl) / h
         if abs(q - round(q)) > 1e-6 or not 0 <= round(q) < nx:
-            sys.exit(f"devito_lamb: receiver x = {rx!r} m is not on a surface grid point "
+            fail(f"receiver x = {rx!r} m is not on a surface grid point "
                      f"x_l + k h (x_l = {xl!r} m, h = {h!r} m): put receivers on the grid")
         r = Function(name=f"recv{k}", dimensions=(tt,), shape=(nt + 2,), dtype=np.float64)
         recs.append((int(round(q)), r))
