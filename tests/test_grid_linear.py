@@ -248,3 +248,65 @@ def test_tuned_table_matches_the_bloch_analysis():
     a, b = dispersion.tuned_coefficients(NU)
     k = int(np.argmin(np.abs(_NU - NU)))
     assert abs(_A[k] - a) < 2e-3 and abs(_B[k] - b) < 2e-3, (a, b, _A[k], _B[k])
+
+
+def _quad_job(models):
+    """2 x 2 grid blocks of 2 x 2 zones each, models (lower left, lower right, upper left,
+    upper right)."""
+    from hpc_mca.config import parse_job
+    txt = ('[time]\nsteps = 1\ncourant = 0.5\n[[materials]]\nname = "steel"\n'
+           'density = 7800.0\nyoung = 210e9\npoisson = 0.3\n')
+    for (x0, y0), m in zip(((0, 0), (2, 0), (0, 2), (2, 2)), models):
+        txt += (f'[[blocks]]\nkind = "grid"\nmodel = "{m}"\nmaterial = "steel"\n'
+                f'x = [{x0 * H}, {(x0 + 2) * H}]\ny = [{y0 * H}, {(y0 + 2) * H}]\n'
+                f'cell = {H}\n')
+    return parse_job(txt)
+
+
+def test_linear_zones_of_a_part_are_one_rectangle():
+    # the part table holds one rectangle of linear zones per grid part (grid.linear):
+    # the bottom row of blocks gives zones [0, 4) x [0, 2); a checkerboard is refused
+    # with a one-line error naming the blocks' place
+    from hpc_mca.scenes.build import SceneError, grid_parts
+    lin, lag = "linear", "lagrangian"
+    (part,) = grid_parts(_quad_job((lin, lin, lag, lag)))
+    assert part.linear == (0, 4, 0, 2)
+    (part,) = grid_parts(_quad_job((lag,) * 4))
+    assert part.linear == (0, 0, 0, 0)
+    with pytest.raises(SceneError) as info:
+        grid_parts(_quad_job((lin, lag, lag, lin)))
+    assert "do not form one rectangle" in str(info.value) and "\n" not in str(info.value)
+
+
+def _seam_job(h=2e-3, nx=60, ny=24):
+    """Half-plane, Lagrangian for x < 0 and linear for x > 0, a Ricker line load on the
+    surface at x = -4 h, surface sensors both sides of the seam."""
+    xl, xr = -nx // 2 * h, nx // 2 * h
+    txt = ('[time]\nsteps = 150\ncourant = 0.5\n[[materials]]\nname = "steel"\n'
+           'density = 7800.0\nyoung = 210e9\npoisson = 0.3\n')
+    for name, a, b, m in (("near", xl, 0.0, "lagrangian"), ("far", 0.0, xr, "linear")):
+        txt += (f'[[blocks]]\nname = "{name}"\nkind = "grid"\nmodel = "{m}"\n'
+                f'material = "steel"\nx = [{a}, {b}]\ny = [{-ny * h}, 0.0]\ncell = {h}\n')
+    txt += ('[[boundaries]]\nside = "top"\ntype = "traction"\n'
+            f'range = [{-5 * h}, {-3 * h}]\n'
+            'ty = { type = "ricker", amplitude = -1.0e8, frequency = 1.25e5, '
+            'delay = 1.2e-5 }\n')
+    for k, x in enumerate((-20 * h, -2 * h, 6 * h, 20 * h)):
+        txt += f'[[sensors]]\nname = "s{k}"\nx = {x}\ny = 0.0\n'
+    return txt + "[output]\nsensor_interval = 1\n"
+
+
+def test_linear_block_bitwise_on_two_ranks(tmp_path):
+    # a Lagrangian/linear half-plane on 1 and 2 ranks (the strip boundary falls inside
+    # one of the blocks, so each rank maps the global linear rectangle to its own local
+    # columns): the records must be bitwise the same, as for every grid job
+    from helpers import run_cli
+    (tmp_path / "job.toml").write_text(_seam_job())
+    recs = []
+    for ranks, out in ((1, "r1"), (2, "r2")):
+        res = run_cli(["run", "job.toml", "--out", out], ranks=ranks, cwd=tmp_path)
+        assert res.returncode == 0, res.stderr[-2000:]
+        ds = read_sensors(str(tmp_path / out))
+        recs.append((ds.vx.values, ds.vy.values))
+    assert np.abs(recs[0][1]).max() > 0.0                # the load reached the sensors
+    assert np.array_equal(recs[0][0], recs[1][0]) and np.array_equal(recs[0][1], recs[1][1])
