@@ -700,7 +700,7 @@ def read_csv(path):
     return rows
 
 
-def plot(rows, path):
+def plot(rows, path, cores="2 cores", note=""):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -719,13 +719,15 @@ def plot(rows, path):
             for r, xv, yv in zip(rr, xs, ys):
                 ax.annotate(f"{r['zones_per_lambda_s']:.0f}", (xv, yv), fontsize=7,
                             textcoords="offset points", xytext=(3, 3))
-        ax.set_xlabel("wall time (s), 2 cores")
+        ax.set_xlabel(f"wall time of the run (s), {cores}")
+        ax.set_ylabel(title)
         ax.set_title(title, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].axhline(0.05, color="k", lw=0.8, ls=":")
+    axes[0].axhline(0.03, color="r", lw=0.8, ls=":")
     axes[0].legend(fontsize=8)
     fig.suptitle("Lamb problem, steel, Ricker 125 kHz, receivers at 1.9 and 3.9 lambda_S "
-                 "(labels: zones per lambda_S)", fontsize=11)
+                 "(labels: zones per lambda_S)" + (f"; {note}" if note else ""), fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -753,6 +755,10 @@ def print_table(rows, out=sys.stdout, header=True):
               f"{r['l2_+100']:8.2%} {asym}", file=out, flush=True)
 
 
+def _cores(ranks):
+    return f"{ranks} MPI rank{'s' if ranks > 1 else ''} / OpenMP thread{'s' if ranks > 1 else ''}"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -762,6 +768,8 @@ def main(argv=None):
     ap.add_argument("--levels", help="comma list of h in mm (default 4,2,1,0.5)")
     ap.add_argument("--out", default=os.path.join(ROOT, "output", "speed_accuracy"))
     ap.add_argument("--ranks", type=int, default=2, help="MPI ranks / devito threads")
+    ap.add_argument("--note", default="", help="text added to the chart's title (e.g. the "
+                    "load average of the run)")
     ap.add_argument("--devito-python", metavar="PATH",
                     help="python of the devito venv (default: $DEVITO_PYTHON)")
     ap.add_argument("--write-jobs", action="store_true",
@@ -775,7 +783,8 @@ def main(argv=None):
     if args.replot:
         rows = read_csv(os.path.join(args.out, "speed_accuracy.csv"))
         print_table(rows)
-        plot(rows, os.path.join(args.out, "speed_accuracy.png"))
+        plot(rows, os.path.join(args.out, "speed_accuracy.png"), cores=_cores(args.ranks),
+             note=args.note)
         return rows
     methods = (args.methods.split(",") if args.methods else
                (["grid", "hybrid"] if args.quick else list(DEFAULT_METHODS)))
@@ -808,7 +817,8 @@ def main(argv=None):
     print(f"\nall runs: {time.perf_counter() - t_start:.0f} s\n")
     print_table(rows)
     write_csv(rows, os.path.join(args.out, "speed_accuracy.csv"))
-    plot(rows, os.path.join(args.out, "speed_accuracy.png"))
+    plot(rows, os.path.join(args.out, "speed_accuracy.png"), cores=_cores(args.ranks),
+             note=args.note)
     print(f"wrote {os.path.join(args.out, 'speed_accuracy.csv')} and speed_accuracy.png")
     return rows
 
