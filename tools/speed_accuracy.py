@@ -612,6 +612,8 @@ METHODS = {
     "mca_nc": ("MCA square, node-centred (hybrid's lattice)",
                dict(method="mca", reference_lattice=True)),
     "hybrid": ("hybrid grid|MCA, load on the interface", dict(method="hybrid")),
+    "hybrid_linear": ("hybrid, its grid side model = \"linear\"",
+                      dict(method="hybrid", model="linear")),
     "devito": ("devito O(2,2) staggered, image surface", None),
     "devito4": ("devito O(2,4) staggered, image surface", None),
 }
@@ -657,7 +659,7 @@ def run_case(key, h_mm, work_dir, ranks=2):
         ds = read_sensors(out)
         t, recs = velocity_times(ds.time.values, ds.step.values), surface_records(ds)
         row["ranks_or_threads"] = ranks
-        if key == "hybrid":
+        if key.startswith("hybrid"):
             row["mirror_asym"] = hybrid_asymmetry(ds)
     m = misfits(t, recs, h)
     steps = int(summ["steps"])
