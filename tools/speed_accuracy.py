@@ -607,6 +607,8 @@ METHODS = {
     "grid": ("Wilkins grid", dict(method="grid")),
     "linear": ("grid, model = \"linear\" (tuned hourglass stiffness)",
                dict(method="grid", model="linear")),
+    "linear09": ("grid, model = \"linear\", Courant 0.9",
+                 dict(method="grid", model="linear", courant=0.9)),
     "mca": ("MCA square", dict(method="mca")),
     "mca_hex": ("MCA hex_x", dict(method="mca_hex")),
     "mca_nc": ("MCA square, node-centred (hybrid's lattice)",
