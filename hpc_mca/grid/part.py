@@ -34,6 +34,8 @@ class PartGeometry:
     rects : tuple of (i0, i1, j0, j1, material) zone-index ranges of the part (i along x,
         j along y, half-open), which tile it; or give ``zone_material`` ((nxz, ny) int32,
         -1: no zone) for a small hand-made part (tests, tools).
+    linear : (k0, k1, j0, j1), the zones [k0, k1) x [j0, j1) of the part that are linear
+        elastic (:mod:`hpc_mca.grid.linear`); (0, 0, 0, 0): none.
     """
     index: int
     x0: float
@@ -44,6 +46,7 @@ class PartGeometry:
     periodic: bool
     zone_material: np.ndarray = None
     rects: tuple = None
+    linear: tuple = (0, 0, 0, 0)
 
     def __post_init__(self):
         if self.rects is None:
@@ -138,7 +141,8 @@ class GridArrays:
         for p, (g, (start, stop)) in enumerate(zip(geoms, ranges)):
             n = stop - start
             nl = n + 2
-            self.ptab[p] = (n, start, g.n_node_cols, g.nxz, int(g.periodic), g.ny)
+            self.ptab[p] = (n, start, g.n_node_cols, g.nxz, int(g.periodic), g.ny) + \
+                tuple(g.linear)
             self.pgeo[p] = (g.x0, g.y0, g.h)
             self.off[p] = (on, oz, ov)
             on += L.NODE_NF * nl * (g.ny + 1)

@@ -2,7 +2,8 @@
 
 * the material table ``mats`` (n_materials, MAT_NC);
 * the grid parts: the grid blocks are laid on one lattice of the common cell size and
-  split into connected components, each of which must be a rectangle (a part).
+  split into connected components, each of which must be a rectangle (a part); the zones
+  of its ``model = "linear"`` blocks must form one rectangle of it (grid.linear).
 """
 import numpy as np
 
@@ -41,12 +42,14 @@ def grid_parts(job):
     x_lo, x_hi, y_lo, y_hi = job.bounds
     nx = int(round((x_hi - x_lo) / h))
     rects = []
+    lin_of = {}                                   # rect -> a model = "linear" block's
     for b in job.blocks:
         if b.kind != "grid":
             continue
         i0 = int(round((b.x0 - x_lo) / h))
         j0 = int(round((b.y0 - y_lo) / h))
         rects.append((i0, i0 + b.nx, j0, j0 + b.ny, job.material_index(b.material)))
+        lin_of[rects[-1]] = b.model == "linear"   # (blocks do not overlap: rects unique)
     # union-find of blocks sharing an edge
     parent = list(range(len(rects)))
 
@@ -88,8 +91,33 @@ def grid_parts(job):
         local = tuple((r[0] - i0, r[1] - i0, r[2] - j0, r[3] - j0, r[4]) for r in members)
         parts.append(PartGeometry(index=len(parts), x0=x_lo + i0 * h, y0=y_lo + j0 * h,
                                   h=h, nxz=int(i1 - i0), ny=int(j1 - j0),
-                                  periodic=periodic, rects=local))
+                                  periodic=periodic, rects=local,
+                                  linear=_linear_rect(job, [lr for lr, r in zip(local, members)
+                                                            if lin_of[r]],
+                                                      periodic, int(i1 - i0),
+                                                      x_lo + i0 * h, y_lo + j0 * h)))
     return parts
+
+
+def _linear_rect(job, lin, periodic, nxz, x0, y0):
+    """(k0, k1, j0, j1) of a part's linear zones (grid.linear): ``lin`` are the part-local
+    (i0, i1, j0, j1, material) rectangles of its model = "linear" blocks, which must
+    together form one rectangle (spanning the whole width nxz in a periodic part);
+    (0, 0, 0, 0) if there are none. x0, y0: the part's lower-left corner, m."""
+    if not lin:
+        return (0, 0, 0, 0)
+    k0, k1 = min(r[0] for r in lin), max(r[1] for r in lin)
+    j0, j1 = min(r[2] for r in lin), max(r[3] for r in lin)
+    h = job.grid_cell
+    where = f"around x={x0 + k0 * h:.4g} m, y={y0 + j0 * h:.4g} m"
+    if sum((r[1] - r[0]) * (r[3] - r[2]) for r in lin) != (k1 - k0) * (j1 - j0):
+        raise SceneError(f"blocks: the model = \"linear\" grid blocks {where} do not form "
+                         "one rectangle; a grid region (touching grid blocks) may hold one "
+                         "rectangle of linear zones")
+    if periodic and (k0 != 0 or k1 != nxz):
+        raise SceneError(f"blocks: the model = \"linear\" grid blocks {where} must span "
+                         "the whole width with domain.periodic_x")
+    return (int(k0), int(k1), int(j0), int(j1))
 
 
 def column_costs(parts, zone_cost=1.0):
