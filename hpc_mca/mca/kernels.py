@@ -1543,28 +1543,6 @@ def stage_pair_stress_forces(A, P, C, M, n_owned):
 
 
 @njit(cache=True, error_model="numpy")
-def _pair_stress_forces_integrate(A, P, C, M, dt, advance_coupled):
-    """Serial driver, elastic steps without link changes: (c) pipelined with (d) + (f) + (g)
-    + the displacement check over all automata. Returns (ke at t^n, max |R - R_b|^2)."""
-    KA, KB, KC, KD, KE, KF, KG, KI = _stage_tuples(A, P, C, M)
-    n = A[1].shape[0]
-    npair = P[0].shape[0]
-    cbuf = np.empty(_C_SLOTS * _SLOT)
-    dbuf = np.empty(_D_SLOTS * _DSLOT)
-    ke = 0.0
-    m2 = 0.0
-    a = 0
-    for lo in range(0, npair, PIPE):
-        hi = min(lo + PIPE, npair)
-        _update_range(lo, hi, KC, cbuf)
-        a, ke, m2 = _stress_force_range(a, n, hi, KD, KF, KI, dbuf, True, dt, advance_coupled,
-                                        ke, m2)
-    a, ke, m2 = _stress_force_range(a, n, npair, KD, KF, KI, dbuf, True, dt, advance_coupled,
-                                    ke, m2)
-    return ke, m2
-
-
-@njit(cache=True, error_model="numpy")
 def stage_fracture_forces(A, P, C, M, dt, n_owned, links_change, events):
     """(d') ghost return (when there are ghosts) + (e) fracture and bonding (when
     ``links_change``: some material has a criterion or bonds) + (f) forces of the owned
@@ -1664,8 +1642,9 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
     n = x.shape[0]
     B = (box, px, py)
     links_change = links_can_change(M[4], M[10])
-    # elastic steps without link changes: (c), (d), (f), (g) in one pipelined pass
-    one_pass = not links_change and not can_yield(M[2])
+    # (a one-pass driver of (c), (d), (f), (g) for elastic steps measured ~8 % slower than
+    # these groups on one core at 1e6 automata, 2026-12-18: the engine's fused group
+    # stage_pair_stress_forces is used in staged steps only)
     ntr = ke_trace.shape[0]
     nbt = 0
     nwt = 0
@@ -1677,14 +1656,11 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
         bad = stage_kinematics_mean(A, P, C, M, B, dt, n)
         if bad >= 0:
             return step, 2, bad, nbt, nwt, ke
-        if one_pass:
-            ke, m2 = _pair_stress_forces_integrate(A, P, C, M, dt, advance_coupled)
-        else:
-            stage_pair_stress(A, P, C, M, n)
-            nb, nw, ke, m2 = _fracture_forces_integrate(A, P, C, M, dt, advance_coupled,
-                                                        links_change)
-            nbt += nb
-            nwt += nw
+        stage_pair_stress(A, P, C, M, n)
+        nb, nw, ke, m2 = _fracture_forces_integrate(A, P, C, M, dt, advance_coupled,
+                                                    links_change)
+        nbt += nb
+        nwt += nw
         if step < ntr:
             ke_trace[step] = ke
             ee_trace[step] = pair_energy_kernel(state, work)

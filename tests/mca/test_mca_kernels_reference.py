@@ -198,9 +198,9 @@ def test_driver_run_equals_scalar_formulation():
 
 @pytest.mark.parametrize("kind,two", [("hex_x", True), ("square", False)])
 def test_elastic_driver_equals_scalar_formulation(kind, two):
-    """Elastic materials, no fracture, no bonding: MCASystem.run takes the one-pass path
-    (stages (c), (d), (f), (g) fused along the rows); step by step against the reference,
-    through contacts closing and opening."""
+    """Elastic materials, no fracture, no bonding (the steps in which the engine calls the
+    fused group stage_pair_stress_forces): MCASystem.run step by step against the
+    reference, through contacts closing and opening."""
     new, ref = _pair(_thrown(kind, two, elastic=True))
     assert not kernels.can_yield(new.mt.Y0)
     assert not kernels.links_can_change(new.mt.fcrit, new.mt.bondable)
