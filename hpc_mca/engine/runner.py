@@ -36,7 +36,8 @@ class SimulationError(RuntimeError):
 
 
 class SampleBuffer:
-    """The sensor samples of one block: values (cap, n_sensors, 4), t, step, the friction
+    """The sensor samples of one block: values (cap, n_sensors, 4), t, step, dt (the step
+    that ends at the sample, s: leapfrog velocities belong to t - dt/2), the friction
     measures of the one-rank path (friction force, normal force, links broken, links
     welded), and the QFL thickness (NaN where not evaluated)."""
 
@@ -44,6 +45,7 @@ class SampleBuffer:
         self.values = np.zeros((cap, max(n_sensors, 0), 4))
         self.t = np.zeros(cap)
         self.step = np.zeros(cap)
+        self.dt = np.zeros(cap)         # the step that ends at the sample, s
         self.fric = np.full((cap, 4), np.nan)
         self.qfl = np.full(cap, np.nan)
         self.terms = []              # per sample of the stages' path: friction pair terms
@@ -59,6 +61,7 @@ class SampleBuffer:
         S.sample_sensors(stepper.GRID, stepper.SENS, stepper.MCA[0], self.values[k])
         self.t[k] = clk[S.C_T]
         self.step[k] = clk[S.C_STEP]
+        self.dt[k] = clk[S.C_DT_PREV]
         fr = stepper.m.friction
         if fr is not None:
             self.terms.append(fr.terms())
@@ -200,7 +203,7 @@ class Runner:
         b = self.samples
         S.run_block(0, self.clk.copy(), st.report.copy(), st.err, st.GRID, st.GNUM, st.GBC,
                     st.H, st.CPL, st.ABS, self.m.mca is not None, st.MCA, st.MX, st.MBC,
-                    st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.fric)
+                    st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.dt, b.fric)
         if not st.fused:
             from hpc_mca.mca.distributed import pack_fields, unpack_fields
             f = (np.zeros(1), np.zeros(1))
@@ -217,10 +220,14 @@ class Runner:
 
     def _open_recorder(self, resumed, n_records):
         from hpc_mca.engine.recorder import SensorRecorder
-        from hpc_mca.io.sensors import FRICTION_EXTRAS, SensorWriter
+        from hpc_mca.io.sensors import FRICTION_EXTRAS, VELOCITY_TIME, SensorWriter
 
         job = self.job
-        extras = FRICTION_EXTRAS if self.m.friction is not None else ()
+        # the friction series come first (the monitor fills the leading columns at a flush)
+        extras = (FRICTION_EXTRAS if self.m.friction is not None else ()) + (VELOCITY_TIME,)
+        names = [e[0] for e in extras]
+        self._qfl_col = names.index("qfl_thickness") if "qfl_thickness" in names else None
+        self._vt_col = names.index(VELOCITY_TIME[0])
         writer = None
         if self.world.rank == 0 and self.out_dir is not None:
             path = os.path.join(self.out_dir, "sensors.nc")
@@ -413,6 +420,7 @@ class Runner:
         n_x = self.recorder.n_extras
         for k in range(b.n):
             extra = np.full(n_x, np.nan)
+            extra[self._vt_col] = b.t[k] - 0.5 * b.dt[k]
             if fr is not None:
                 if self.stepper.fused:
                     fr.add_values(b.fric[k, 0], b.fric[k, 1], int(b.fric[k, 2]),
@@ -421,7 +429,7 @@ class Runner:
                         b.qfl[k] = fr.qfl_thickness()
                 else:
                     fr.add_pending(b.terms[k])
-                extra[-1] = b.qfl[k]
+                extra[self._qfl_col] = b.qfl[k]
             self.recorder.record(float(b.t[k]), int(b.step[k]), b.values[k].copy(), extra)
         b.qfl[:b.n] = np.nan
         b.terms = []

@@ -523,10 +523,11 @@ def step_mca(GRID, CPL, MCA, MX, MBC, ABS, BAND, H, dt, t, report):
 
 @njit(cache=True)
 def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, MX, MBC, BAND,
-              SENS, FR, samples, s_t, s_step, s_fric):
+              SENS, FR, samples, s_t, s_step, s_dt, s_fric):
     """Up to K whole steps on one rank (no ghosts; periodic seams are copied). Stops early
     after a step that needs Python (see ST_*; the status is report[R_STATUS]). Sensor samples
-    go to samples (cap, n_sensors, 4), s_t, s_step, and the friction measures of each sample
+    go to samples (cap, n_sensors, 4), s_t, s_step, s_dt (the step that ends at the sample:
+    its velocities belong to s_t - s_dt / 2), and the friction measures of each sample
     (friction force, normal force, links broken, links welded) to s_fric (cap, 4); at most
     ``cap`` samples per block. Returns the number of steps taken."""
     report[R_STATUS] = ST_DONE
@@ -577,6 +578,7 @@ def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, M
             sample_sensors(GRID, SENS, A, samples[k])
             s_t[k] = clk[C_T]
             s_step[k] = clk[C_STEP]
+            s_dt[k] = clk[C_DT_PREV]
             if FR.shape[0] > 0:
                 keys, fx, fy = friction_terms(FR, MCA, n_owned)
                 s_fric[k, 0] = -ordered_sum(keys, fx)

@@ -118,7 +118,7 @@ class Stepper:
         done = S.run_block(K, clk, self.report, self.err, self.GRID, self.GNUM, self.GBC,
                            self.H, self.CPL, self.ABS, self.m.mca is not None, self.MCA,
                            self.MX, self.MBC, self.BAND, self.SENS, self.FR, b.values, b.t,
-                           b.step, b.fric)
+                           b.step, b.dt, b.fric)
         b.n = int(self.report[S.R_NSAMPLES])
         if self.report[S.R_STATUS] == S.ST_REBUILD:
             self.rebuild_pending = True

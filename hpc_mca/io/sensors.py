@@ -50,6 +50,12 @@ FRICTION_EXTRAS = (
                            "neither body)"),
 )
 
+VELOCITY_TIME = ("velocity_time", "s",
+                 "time the velocities vx, vy of this sample belong to: the leapfrog half step "
+                 "time - dt/2 of the step dt that ends at time (stresses and pressure belong "
+                 "to time)")
+"""Recorded with every sample of every run (an extra on ``time``)."""
+
 SPARSE_EXTRAS = {"qfl_thickness": "qfl_time"}
 """Extras evaluated at some samples only (NaN at the others in :meth:`SensorWriter.append`):
 name -> the time coordinate (and dimension) they are written on."""
@@ -138,6 +144,9 @@ class SensorWriter:
             v.units = units
             v.long_name = long_name
             v.coordinates = "x y sensor_name"
+            if key in ("vx", "vy"):
+                v.comment = ("leapfrog half-step values: they belong to velocity_time "
+                             "(time - dt/2), not to time")
             if std:
                 v.standard_name = std
         for name, units, long_name in self.extras:
