@@ -498,7 +498,8 @@ def misfits(t, records, h):
 
 
 def velocity_times(t, step=None):
-    """Times at which the recorded velocities live. hpc_mca samples the sensors after the
+    """Times at which the recorded velocities live, for records without ``velocity_time``
+    (sensors.nc of earlier releases). hpc_mca samples the sensors after the
     step n -> n+1 and stamps them t^{n+1}, but a leapfrog velocity is v^{n+1/2}: it
     belongs to (t^n + t^{n+1})/2, half a step earlier (a first-order time shift, 0.25
     h/c_p for the grid at Courant 0.5; it made the pre-Rayleigh error look first order).
@@ -659,7 +660,11 @@ def run_case(key, h_mm, work_dir, ranks=2):
         text = lamb_job(kw.pop("method"), h, **kw)
         summ = run_hpc_mca(text, out, ranks=ranks)
         ds = read_sensors(out)
-        t, recs = velocity_times(ds.time.values, ds.step.values), surface_records(ds)
+        # hpc_mca records the velocities' own time (sensors.nc velocity_time); records
+        # without it: the midpoints, which need a sample after every step
+        t = (ds.velocity_time.values if "velocity_time" in ds
+             else velocity_times(ds.time.values, ds.step.values))
+        recs = surface_records(ds)
         row["ranks_or_threads"] = ranks
         if key.startswith("hybrid"):
             row["mirror_asym"] = hybrid_asymmetry(ds)
