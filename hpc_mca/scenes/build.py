@@ -104,10 +104,12 @@ def mca_global_system(job, geoms=None):
     to grid parts (:func:`hpc_mca.coupling.lattice.coupling_table`), empty without grid.
     Blocks are packed separately: two mca blocks that touch meet as unlinked contacts. A
     block that touches a grid part gets the node-centred lattice with half automata on its
-    faces (PHYSICS.md 3.1; square packing).
+    faces (PHYSICS.md 3.1): square on any faces, hex_x on one horizontal face, hex_y on one
+    vertical face (:func:`hpc_mca.coupling.lattice.check_coupled_faces`).
     """
-    from hpc_mca.coupling.lattice import (coupling_table, find_coupled_faces,
-                                          node_centred_packing, scale_half_automata)
+    from hpc_mca.coupling.lattice import (check_coupled_faces, coupling_table,
+                                          find_coupled_faces, node_centred_packing,
+                                          scale_half_automata)
     from hpc_mca.mca.box import Box
     from hpc_mca.mca.packing import block
     from hpc_mca.mca.system import MCASystem
@@ -127,16 +129,15 @@ def mca_global_system(job, geoms=None):
         mat = job.material_index(b.material)
         try:
             if faces:
-                if b.packing != "square":
-                    raise SceneError(f"blocks: mca block '{b.name}' touches a grid block: "
-                                     "only packing = 'square' can be coupled in this version")
+                check_coupled_faces(b, faces)
                 h = geoms[faces[0].part].h
                 ratio = h / b.cell
                 if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
                     raise SceneError(f"blocks: mca block '{b.name}': the grid cell ({h:g} m) "
                                      f"must be a whole multiple of the automaton size "
                                      f"({b.cell:g} m) for the coupling")
-                packings.append(node_centred_packing(b, mat, periodic, job.mca.inertia))
+                packings.append(node_centred_packing(b, mat, periodic, job.mca.inertia,
+                                                     faces))
             else:
                 packings.append(block(b.packing, b.x0, b.x1, b.y0, b.y1, b.cell,
                                       material=mat, periodic=(periodic, False),
