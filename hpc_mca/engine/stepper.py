@@ -189,41 +189,110 @@ class Stepper:
         MK.stage_fracture_forces(A, P, C, M, dt, n, self.MX[2], self.MX[5])
         return S.mca_integrate(self.MCA, self.MX, self.MBC, self.ABS, self.BAND, self.H, dt, t)
 
-    def _mca_substeps(self, dt, t):
-        """``substeps`` MCA steps of dt/n_sub (collective). Coupled automata start at the
-        interface nodes' R^n, V^{n-1/2} and move kinematically, R += dt_sub V; their force
-        returned to the grid is the time average over the sub-steps (PHYSICS.md 3.2).
-        Returns (kinetic energy at t^n of the first sub-step, work, md2 of the last)."""
-        mca = self.m.mca
+    def _mca_substeps(self, dt, t, dt_v, check):
+        """``substeps`` MCA steps of dts = dt/n_sub with the interface nodes sub-stepped with
+        them (collective): each sub-step's force of the coupled automata acts on their nodes
+        at its own time, the grid's force once at t^n, and the coupled automata follow the
+        nodes (impulse multiple time stepping, :mod:`hpc_mca.coupling.substeps`). The forces
+        left on the coupled automata make the grid's node update give each interface node its
+        mean velocity over the step; the automaton on the node keeps the node's own velocity.
+        Returns (kinetic energy at t^n of the free automata, work, md2 of the last sub-step);
+        on check steps self._pe_tn is the automata's elastic energy at t^n."""
+        from hpc_mca.coupling import substeps as SS
+
+        m = self.m
+        mca = m.mca
         n_sub = self.substeps
         dts = dt / n_sub
-        fx = fy = None
+        tabs = self._substep_tables()
+        a = mca.sys.a
+        if tabs is not None:
+            # R^n from the grid nodes; the nodes' velocity is the one their automata kept
+            keep = (a["vx"][tabs.q_auto].copy(), a["vy"][tabs.q_auto].copy())
+            S.drive_coupled(self.GRID, self.CPL, self.MCA[0])
+            a["vx"][tabs.q_auto] = keep[0]
+            a["vy"][tabs.q_auto] = keep[1]
+            mass, v_grid, _ = SS.node_state(m.grid, tabs)
+            f_grid = SS.grid_forces(m.grid, tabs, self.H, t)
+            v_bc = SS.prescribed_values(tabs, self.H, t + 0.5 * dt)
+            x_start = np.stack([a["x"][tabs.q_auto], a["y"][tabs.q_auto]], axis=1)
+            f_fast = np.zeros((tabs.n_nodes, 2))
+            ext = np.zeros((len(tabs.coupled_owned), 2))
         ke0 = 0.0
         work = 0.0
-        a = mca.sys.a
         md2 = 0.0
         for s in range(n_sub):
+            ke_c = 0.0
+            if tabs is not None:
+                self._place_between_nodes(tabs)
+                ke_c = SS.coupled_kinetic_energy(tabs.coupled_owned, a["mass"], a["vx"],
+                                                 a["vy"])
             ke, w, md2 = self._mca_stages(dts, t + s * dts)
             work += w
             if s == 0:
-                ke0 = ke
-            a_now = mca.sys.a
-            if fx is None:
-                fx, fy = a_now["fx"].copy(), a_now["fy"].copy()
-            elif a_now is not a:             # redistributed: restart the average there
-                fx, fy = a_now["fx"] * (s + 1), a_now["fy"] * (s + 1)
-            else:
-                fx += a_now["fx"]
-                fy += a_now["fy"]
-            a = a_now
+                ke0 = ke - ke_c
+                if check:
+                    self._pe_tn = S.mca_elastic_energy(self.MCA, mca.n_owned)
+            if tabs is not None:
+                mca.exchange("forces")
+                SS.gather_node_forces(tabs.q_ptr, tabs.g_ai, tabs.g_w, a["fx"], a["fy"],
+                                      f_fast)
+                SS.kick_nodes(tabs.q_auto, mass, f_grid, dt_v if s == 0 else 0.0, f_fast,
+                              dts, tabs.q_presc, v_bc, a["x"], a["y"], a["vx"], a["vy"])
+                idx = tabs.coupled_owned
+                ext += np.stack([a["fx_ext"][idx], a["fy_ext"][idx]], axis=1)
             if s < n_sub - 1:
                 d2 = md2 / mca.rebuild_threshold2()
                 if -self.world.min_array([-d2])[0] > 1.0:
+                    g_old = None if tabs is None else a["gid"][tabs.coupled_owned]
                     mca.redistribute()
                     self.bind()
-        a["fx"][:] = fx / n_sub
-        a["fy"][:] = fy / n_sub
+                    a = mca.sys.a
+                    if tabs is not None:
+                        tabs = self._substep_tables()
+                        ext = _follow_gids(ext, g_old, a["gid"][tabs.coupled_owned])
+        if tabs is None:
+            return ke0, work, md2
+        self._place_between_nodes(tabs)
+        # returned forces: the external load (mean over the sub-steps: the grid counts its
+        # work) on every coupled automaton, and on the one on each node what gives the node
+        # its mean velocity x_end - x_start over the step
+        idx = tabs.coupled_owned
+        a["fx_ext"][idx] = ext[:, 0] / n_sub
+        a["fy_ext"][idx] = ext[:, 1] / n_sub
+        a["fx"][idx] = a["fx_ext"][idx]
+        a["fy"][idx] = a["fy_ext"][idx]
+        mca.exchange("forces")
+        x_end = np.stack([a["x"][tabs.q_auto], a["y"][tabs.q_auto]], axis=1)
+        SS.returned_forces(tabs.q_auto, tabs.q_ptr, tabs.g_ai, tabs.g_w, mass, v_grid,
+                           f_grid, x_end, x_start, dt, dt_v, a["fx"], a["fy"])
         return ke0, work, md2
+
+    def _substep_tables(self):
+        """SubstepTables of the present arrays (None without coupled automata), cached."""
+        from hpc_mca.coupling.substeps import SubstepTables
+
+        m = self.m
+        if m.coupling is None:
+            return None
+        key = (m.mca.version, m.grid.version)
+        if getattr(self, "_sub_key", None) != key:
+            # automata between two nodes somewhere (the same answer on every rank)
+            self._between_nodes = bool(np.any(m.coupling.t["xi"] > 0.0))
+            self._sub_tabs = SubstepTables(m.coupling, m.grid, m.mca, self.GBC)
+            self._sub_key = key
+        return self._sub_tabs
+
+    def _place_between_nodes(self, tabs):
+        """Coupled automata between two nodes follow the automata on the nodes (collective:
+        those may be ghosts, refreshed first)."""
+        from hpc_mca.coupling.substeps import interpolate_between_nodes
+
+        if self.world.size > 1 and self._between_nodes:
+            self.m.mca.exchange("kinematics")
+        a = self.m.mca.sys.a
+        interpolate_between_nodes(tabs.f_ai, tabs.f_la, tabs.f_ra, tabs.f_xi, tabs.f_sx,
+                                  a["x"], a["y"], a["vx"], a["vy"])
 
     def step(self, clk):
         """One step of every part on this rank, with the exchanges (collective)."""
@@ -237,16 +306,20 @@ class Stepper:
         md2 = 0.0
         if m.mca is not None:
             A = self.MCA[0]
-            ke_c = S.drive_coupled(self.GRID, self.CPL, A)
             if self.substeps == 1:
+                ke_c = S.drive_coupled(self.GRID, self.CPL, A)
                 ke_m, w_m, md2 = self._mca_stages(dt, t)
+                ke_m -= ke_c
+                if check:
+                    ie += S.mca_elastic_energy(self.MCA, m.mca.n_owned)
             else:
-                ke_m, w_m, md2 = self._mca_substeps(dt, t)
+                # sub-steps drive the coupled automata themselves (they keep the interface
+                # nodes' velocity) and give the elastic energy at t^n
+                ke_m, w_m, md2 = self._mca_substeps(dt, t, dt_v, check)
                 A = self.MCA[0]
-            ke_m -= ke_c
+                if check:
+                    ie += self._pe_tn
             clk[S.C_WORK] += w_m
-            if check:
-                ie += S.mca_elastic_energy(self.MCA, m.mca.n_owned)
             if m.coupling is not None:
                 m.mca.exchange("forces")
                 S.coupling_forces(self.GRID, self.CPL, A)
@@ -280,3 +353,12 @@ class Stepper:
     @staticmethod
     def _md2_limit(clk):
         return clk[S.C_MD2_LIMIT]
+
+
+def _follow_gids(values, gids_old, gids_new):
+    """Rows of ``values`` (by gids_old) reordered to gids_new (after a redistribution)."""
+    if gids_old is None or len(gids_new) == 0:
+        return np.zeros((len(gids_new), values.shape[1]))
+    order = np.argsort(gids_old, kind="stable")
+    pos = np.searchsorted(gids_old[order], gids_new)
+    return values[order[np.minimum(pos, len(order) - 1)]]
