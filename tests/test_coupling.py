@@ -34,67 +34,97 @@ def reflection(ds, wave, comp, zones_per_width, source_zones=L):
     return np.abs(v[echo]).max() / np.abs(v[inc]).max()
 
 
-# Bars (issue 4): < 1 % of the incident at 20 zones per pulse width, < 0.5 % for automata
-# equal to the grid step. Expected from PHYSICS.md 3.4 (20 h per dominant wavelength) scaled
-# by R ~ (kh)^2 to 25.65 h per wavelength: P 0.24 / 0.44 / 0.48 %, S 0.35 / 0.30 / 0.42 %.
+# Bars (issues 4, 12): < 1 % of the incident at 20 zones per pulse width, < 0.5 % (square)
+# and < 0.8 % (hex) for automata equal to the grid step. Expected from PHYSICS.md 3.4 (20 h
+# per dominant wavelength) scaled by R ~ (kh)^2 to 25.65 h per wavelength, N = 1 / 2 / 3:
+# square P 0.24 / 0.44 / 0.48 %, S 0.35 / 0.30 / 0.42 %; hex P 0.30 / 0.46 / 0.49 %,
+# S 0.079 / 0.37 / 0.45 %; measured hex_x P 0.30 / 0.46 / 0.49 %, S 0.076 / 0.37 / 0.45 %.
+SLOW = pytest.mark.slow
+
+
+def _bar(packing, n_sub):
+    return 0.01 if n_sub > 1 else (0.005 if packing == "square" else 0.008)
+
+
 @pytest.mark.parametrize("wave,comp", [("P", "vy"), ("S", "vx")])
-@pytest.mark.parametrize("n_sub", [1, 2, 3])
-def test_horizontal_interface_reflection(tmp_path, wave, comp, n_sub):
-    _, ds = _records(tmp_path, "o", wave=wave, n_sub=n_sub, axis="y", kinds=("grid", "mca"))
+@pytest.mark.parametrize("packing,n_sub", [
+    ("square", 1), ("square", 2), ("square", 3), ("hex_x", 1),
+    pytest.param("hex_x", 2, marks=SLOW), pytest.param("hex_x", 3, marks=SLOW)])
+def test_horizontal_interface_reflection(tmp_path, wave, comp, packing, n_sub):
+    # hex_x rows follow a horizontal interface (close-packed along it, d = h/N)
+    _, ds = _records(tmp_path, "o", wave=wave, n_sub=n_sub, axis="y", kinds=("grid", "mca"),
+                     packing=packing)
     r = reflection(ds, wave, comp, 20)
-    bar = 0.005 if n_sub == 1 else 0.01
-    assert r < bar, f"{wave}, N={n_sub}: reflected {r:.3%} of the incident"
+    assert r < _bar(packing, n_sub), f"{packing} {wave}, N={n_sub}: reflected {r:.3%}"
     assert r > 1e-4          # a joint that reflects nothing at all would be suspicious
 
 
-@pytest.mark.parametrize("wave,comp,axis,kinds", [
-    ("P", "vy", "y", ("mca", "grid")), ("S", "vx", "y", ("mca", "grid")),
-    ("P", "vx", "x", ("grid", "mca")), ("S", "vy", "x", ("grid", "mca")),
-    ("P", "vx", "x", ("mca", "grid"))])
-def test_other_directions_and_vertical_interface(tmp_path, wave, comp, axis, kinds):
+@pytest.mark.parametrize("wave,comp,axis,kinds,packing", [
+    ("P", "vy", "y", ("mca", "grid"), "square"), ("S", "vx", "y", ("mca", "grid"), "square"),
+    ("P", "vx", "x", ("grid", "mca"), "square"), ("S", "vy", "x", ("grid", "mca"), "square"),
+    ("P", "vx", "x", ("mca", "grid"), "square"),
+    ("P", "vy", "y", ("mca", "grid"), "hex_x"), ("S", "vx", "y", ("mca", "grid"), "hex_x")])
+def test_other_directions_and_vertical_interface(tmp_path, wave, comp, axis, kinds, packing):
     # MCA -> grid and the vertical interface (rollers on the long sides keep the wave
-    # plane): same construction, same bar as grid -> MCA with N = 1
-    _, ds = _records(tmp_path, "o", wave=wave, n_sub=1, axis=axis, kinds=kinds)
+    # plane): same construction, same bar as grid -> MCA with N = 1 (measured hex_x MCA ->
+    # grid: P 0.30 %, S 0.084 %). The vertical interface of hex_y (its close-packed
+    # columns) is tests/test_hex_coupling.py: its zig-zag long sides are no mirror planes.
+    _, ds = _records(tmp_path, "o", wave=wave, n_sub=1, axis=axis, kinds=kinds,
+                     packing=packing)
     r = reflection(ds, wave, comp, 20)
-    assert r < 0.005, f"{wave} {axis} {kinds}: reflected {r:.3%}"
+    assert r < _bar(packing, 1), f"{wave} {axis} {kinds} {packing}: reflected {r:.3%}"
 
 
-def test_reflection_falls_as_resolution_doubles(tmp_path):
+@pytest.mark.parametrize("packing", ["square", pytest.param("hex_x", marks=SLOW)])
+def test_reflection_falls_as_resolution_doubles(tmp_path, packing):
     # R ~ (kh)^2 (PHYSICS.md 4.4): doubling the pulse width should cut R by ~4; an R that
     # does not fall would signal a mass or weight error at the interface. Bar: > 3.
+    # Measured: square 3.9, hex_x 3.9.
     rs = []
     for zpw in (20, 40):
         _, ds = _records(tmp_path, f"o{zpw}", wave="P", n_sub=1, zones_per_width=zpw,
-                         length=2 * L if zpw == 40 else L)
+                         length=2 * L if zpw == 40 else L, packing=packing)
         rs.append(reflection(ds, "P", "vy", zpw, source_zones=2 * L if zpw == 40 else L))
     assert rs[0] / rs[1] > 3.0, rs
 
 
-@pytest.mark.parametrize("wave,comp", [("P", "vy"), ("S", "vx")])
-def test_transmitted_pulse_matches_pure_grid(tmp_path, wave, comp):
+@pytest.mark.parametrize("wave,comp,packing", [("P", "vy", "square"), ("S", "vx", "square"),
+                                               ("P", "vy", "hex_x"),
+                                               pytest.param("S", "vx", "hex_x", marks=SLOW)])
+def test_transmitted_pulse_matches_pure_grid(tmp_path, wave, comp, packing):
     # sensor 2 zones into the MCA vs the same point of a pure-grid run with the same step
-    # (the hybrid step is MCA-limited: 0.4 * 0.7638 h/c_p; Courant number changes the grid
-    # dispersion, so the reference uses it too). L2 over the pulse window, bar 1 %; what is
-    # left is the impedance mismatch (R ~ 0.3 %) and 2 zones of MCA-vs-grid dispersion.
-    _, a = _records(tmp_path, "hyb", wave=wave, n_sub=1, kinds=("grid", "mca"))
+    # (the hybrid step is MCA-limited: 0.4 x 0.7638 h/c_p square, 0.4 x 0.6946 hex; Courant
+    # number changes the grid dispersion, so the reference uses it too). L2 over the pulse
+    # window, bar 1 %; what is left is the impedance mismatch (R ~ 0.3 %) and 2 zones of
+    # MCA-vs-grid dispersion. A hex sensor reads the automaton nearest to it (row 2 at
+    # 2 sqrt(3)/2 h, not 2 h): the reference is taken at that distance (plane wave: the
+    # record shifted by the travel time of the difference). Measured: square 0.80 / 0.76 %,
+    # hex_x 0.41 / 0.50 % (P / S).
+    hyb, a = _records(tmp_path, "hyb", wave=wave, n_sub=1, kinds=("grid", "mca"),
+                      packing=packing)
     _, b = _records(tmp_path, "ref", wave=wave, n_sub=1, kinds=("grid", "grid"),
-                    courant=0.4 * 0.76376)
+                    courant=0.4 * hyb.m.dt_mca / hyb.m.dt_grid0)
     c, f, delay = pulse(wave, 20, H)
+    auto = hyb.mca.sys.a
+    y_read = float(auto["y"][auto["gid"] == hyb.m.sensors.mca_gids[2]][0])
+    shift = ((L + 2) * H - y_read) / c
     t0 = delay + (L + 2) * H / c
     tt = np.linspace(t0 - 2 / f, t0 + 2 / f, 400)
-    va = CubicSpline(a.time.values, a[comp].values[:, 2])(tt)
+    va = CubicSpline(a.time.values, a[comp].values[:, 2])(tt - shift)
     vb = CubicSpline(b.time.values, b[comp].values[:, 2])(tt)
     err = np.sqrt(np.sum((va - vb) ** 2) / np.sum(vb ** 2))
-    assert err < 0.01, f"{wave}: transmitted L2 misfit {err:.2%}"
+    assert err < 0.01, f"{packing} {wave}: transmitted L2 misfit {err:.2%}"
 
 
-@pytest.mark.parametrize("n_sub", [1, 2])
-def test_hybrid_energy_balance(tmp_path, n_sub):
+@pytest.mark.parametrize("packing,n_sub", [("square", 1), ("square", 2), ("hex_x", 1),
+                                           ("hex_x", 2)])
+def test_hybrid_energy_balance(tmp_path, packing, n_sub):
     # leapfrog on both sides with the consistent interface masses: the total energy (grid
     # kinetic + internal, MCA kinetic + pair work, coupled automata counted once) equals
     # the work done by the source at every check, through the crossing and the
     # reflections at both ends. Bar 1e-3 of the energy (measured ~1e-7).
-    text = plane_wave_job(wave="P", n_sub=n_sub, kinds=("grid", "mca"), length=100)
+    text = plane_wave_job(wave="P", n_sub=n_sub, kinds=("grid", "mca"), length=100,
+                          packing=packing)
     c, f, delay = pulse("P", 20, H)
     text = text.replace(f"end = {(1.6 * 100 * H) / c + 3.0 / f!r}", f"end = {5.0 * 100 * H / c!r}")
     sim = run_inprocess(text, tmp_path)
@@ -107,11 +137,16 @@ def test_hybrid_energy_balance(tmp_path, n_sub):
 
 
 @pytest.mark.mpi
-def test_coupled_run_bitwise_identical_on_1_2_3_ranks(tmp_path):
-    # 12 zones wide so that 3 strips are wider than the MCA ghost layer (h + skin)
+@pytest.mark.parametrize("packing,substeps", [("square", 1), ("hex_x", 2)])
+def test_coupled_run_bitwise_identical_on_1_2_3_ranks(tmp_path, packing, substeps):
+    # 12 zones wide so that 3 strips are wider than the MCA ghost layer (h + skin); the
+    # hex case sub-steps its half-size automata (the interface nodes' sub-steps cross the
+    # strip edges through the automata on the nodes; 300 steps carry its pulse across)
     job = tmp_path / "cpl.toml"
+    length, steps = (60, 500) if substeps == 1 else (40, 300)
     job.write_text(plane_wave_job(wave="P", n_sub=2, kinds=("grid", "mca"), width=12,
-                                  length=60, steps=500))
+                                  length=length, steps=steps, packing=packing,
+                                  substeps=substeps))
     states = []
     for n in (1, 2, 3):
         dump = tmp_path / f"s{n}.npz"
@@ -124,40 +159,94 @@ def test_coupled_run_bitwise_identical_on_1_2_3_ranks(tmp_path):
             assert np.array_equal(st[k], states[0][k]), k
 
 
-@pytest.mark.parametrize("n_sub", [2, 3])
-def test_subcycling(tmp_path, n_sub):
-    # N MCA sub-steps per grid step with d = h/N: the grid takes N x fewer steps. The coupled
-    # automata move kinematically between grid steps and return the time-averaged force, a
-    # staggered drive instead of the symplectic joint (PHYSICS.md 3.3): measured R 1.4 / 1.9 %
-    # (vs 0.44 / 0.48 % without) and an energy error 0.3 / 0.5 %. Bars: R < 2.5 %, energy
-    # balance within 1 %, and the step count really divided by N.
-    text = plane_wave_job(wave="P", n_sub=n_sub, kinds=("grid", "mca"), courant=0.5)
-    plain = run_inprocess(text, tmp_path, out="plain")
-    sub = run_inprocess(text.replace("contacts = false",
-                                     f"contacts = false\nsubsteps = {n_sub}"), tmp_path,
-                        out="sub")
+# --- sub-cycling ------------------------------------------------------------------------------
+# [mca] substeps = N with d = h/N: the grid steps at N x the automata's step and the
+# interface nodes take the automata's sub-steps with them (hpc_mca/coupling/substeps.py);
+# tests/test_substeps.py takes the previous scheme apart cause by cause.
+@pytest.mark.parametrize("wave,comp,packing,n_sub", [
+    ("P", "vy", "square", 2), ("P", "vy", "square", 3),
+    pytest.param("S", "vx", "square", 2, marks=SLOW),
+    pytest.param("S", "vx", "square", 3, marks=SLOW),
+    pytest.param("P", "vy", "hex_x", 2, marks=SLOW),
+    pytest.param("P", "vy", "hex_x", 3, marks=SLOW),
+    pytest.param("S", "vx", "hex_x", 2, marks=SLOW),
+    pytest.param("S", "vx", "hex_x", 3, marks=SLOW)])
+def test_subcycling_reflects_as_the_common_step(tmp_path, wave, comp, packing, n_sub):
+    # the same job with a common step and with N sub-steps: the grid takes N x fewer
+    # steps, and the interface reflects within 1.3 x the common step's (bar of issue 12).
+    # Measured R_sub / R_common: square P 1.02 / 1.05, S 0.99 / 0.98; hex_x P 1.00 / 1.03,
+    # S 0.98 / 0.97 (N = 2 / 3); the previous scheme: 3.3 / 3.9 (P), 2.4 / 2.4 (S).
+    kw = dict(wave=wave, n_sub=n_sub, kinds=("grid", "mca"), courant=0.5, packing=packing)
+    plain, a = _records(tmp_path, "plain", **kw)
+    sub, b = _records(tmp_path, "sub", substeps=n_sub, **kw)
     assert abs(plain.step / sub.step - n_sub) < 0.01 * n_sub
-    r = reflection(read_sensors(sub.out_dir), "P", "vy", 20)
-    assert r < 0.025, r
+    r0, r1 = reflection(a, wave, comp, 20), reflection(b, wave, comp, 20)
+    assert r1 < 1.3 * r0, f"{packing} {wave} N={n_sub}: {r1:.3%} sub-stepped, {r0:.3%} common"
+
+
+def _with_end(text, t_end):
+    """The job text with time.end set to t_end (s)."""
+    import re
+
+    return re.sub(r"^end = .*$", f"end = {t_end!r}", text, count=1, flags=re.M)
+
+
+def _energy_balance(text, length):
+    """(t c/(L h), (E - W)/max W) of a plane-wave run at its energy checks (the last step
+    left out: the end time shortens it, which the leapfrog energy does not follow)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        sim = run_inprocess(text, d)
+    hist = np.array(sim.energy_history)[:-1]
+    c = pulse("P", 20, H)[0]
+    return hist[:, 1] * c / (length * H), (hist[:, 2] + hist[:, 3] - hist[:, 4]) / \
+        hist[:, 4].max()
+
+
+@pytest.mark.parametrize("n_sub", [2, pytest.param(3, marks=SLOW)])
+def test_subcycling_energy_round_trip(n_sub):
+    # P pulse grid -> automata (far end free) -> grid (L = 100 zones each side). After the
+    # round trip, pulse back in the grid (3.7 < t c/L < 4.4), the energy equals the source's
+    # work: bar 1e-4 (issue 12); measured 2e-7 (N = 2), the previous scheme -3.0e-3 (its
+    # error grew with every crossing). While the pulse is in the automata the balance reads
+    # +1.4e-3 / +1.6e-3: the two sides' leapfrog energies (1/2 m v^{-1/2} v^{+1/2} + U, the
+    # quantity each conserves exactly) differ by O((omega dt)^2) for the same wave when the
+    # steps differ (dt on the grid, dt/N in the automata), so this part is no energy the
+    # joint makes: it falls 4 x when the step halves (measured 1.36e-3 -> 3.4e-4, bar
+    # 3..5) and comes back to zero when the pulse returns to the grid.
+    L100 = 100
     c, f, delay = pulse("P", 20, H)
-    hist = np.array(sub.energy_history)
-    late = hist[hist[:, 1] > 3 * delay]
-    err = np.abs(late[:, 2] + late[:, 3] - late[:, 4]).max() / late[:, 4].max()
-    assert err < 0.01, err
+    out = {}
+    for courant in (0.5, 0.25):
+        text = plane_wave_job(wave="P", n_sub=n_sub, kinds=("grid", "mca"), length=L100,
+                              courant=courant, substeps=n_sub)
+        out[courant] = _energy_balance(_with_end(text, 4.5 * L100 * H / c), L100)
+    tau, err = out[0.5]
+    back = (tau > 3.7) & (tau < 4.4)
+    inside = (tau > 1.5) & (tau < 2.8)
+    assert back.sum() >= 3 and inside.sum() >= 3
+    assert np.abs(err[back]).max() < 1e-4, np.abs(err[back]).max()
+    tau2, err2 = out[0.25]
+    inside2 = (tau2 > 1.5) & (tau2 < 2.8)
+    ratio = err[inside].mean() / err2[inside2].mean()
+    assert 3.0 < ratio < 5.0, (err[inside].mean(), err2[inside2].mean())
 
 
-def test_oblique_incidence_converts_little_p_to_s(tmp_path):
+@pytest.mark.parametrize("packing", ["square", pytest.param("hex_x", marks=SLOW)])
+def test_oblique_incidence_converts_little_p_to_s(tmp_path, packing):
     # a P pulse train at 30 degrees (periodic along x, one velocity boundary per bottom node)
     # onto the horizontal joint, hybrid minus pure grid with the same step at 3 sensors in
     # the grid 50 zones below the joint: all the interface sends back (reflected P and
     # converted S, which arrives later: window 105..205 zones of travel after the incident)
     # must stay below 1 % of the incident, the S-polarised part in the S window too.
-    # Measured 0.3-0.5 %.
+    # Measured 0.3-0.5 % (square), 0.39-0.60 % (hex_x).
     import math
     from interface_jobs import oblique_job
 
-    hyb = run_inprocess(oblique_job(), tmp_path, out="hyb")
-    ref = run_inprocess(oblique_job(kinds=("grid", "grid"), courant=0.4 * 0.76376), tmp_path,
+    hyb = run_inprocess(oblique_job(packing=packing), tmp_path, out="hyb")
+    ref = run_inprocess(oblique_job(kinds=("grid", "grid"),
+                                    courant=0.4 * hyb.m.dt_mca / hyb.m.dt_grid0), tmp_path,
                         out="ref")
     a, b = read_sensors(hyb.out_dir), read_sensors(ref.out_dir)
     c, f, delay = pulse("P", 20, H)

@@ -16,6 +16,12 @@ expensive resolution study (h down to 0.5 mm, all methods, devito) is
 tools/speed_accuracy.py. Velocities are compared at their own (half-step) times, see
 speed_accuracy.velocity_times.
 
+The same checks run on other joints (slow): a hex_y block (its close-packed columns along
+the interface, jobs/lamb_hybrid_hex*.toml), automata of h/2 and h/3, with and without
+sub-steps (``VARIANTS``; tools/interface_jobs.py:lamb_interface_job builds their jobs and
+references). A hex sensor reads the automaton nearest to it, which can lie a fraction of d
+from the sensor: arrivals and ray speeds use the positions read (:func:`_read_at`).
+
 Found while writing these tests and fixed since: a top traction next to a coupled mca
 block was mis-distributed (hpc_mca/mca/boundary.py took the domain's ends for the first
 free automaton). test_top_traction_split_across_interface and
@@ -51,7 +57,38 @@ BUG = ("top tractions next to a coupled mca block are mis-distributed "
 # ------------------------------------------------------------------------------------------
 # runs (built once per module, on demand)
 # ------------------------------------------------------------------------------------------
+# variant: (packing, N = h/d, substeps); "square" is the committed N = 1 jobs above
+VARIANTS = {"square": ("square", 1, 1), "hex": ("hex_y", 1, 1),
+            "square_N2": ("square", 2, 1), "square_N2_sub": ("square", 2, 2),
+            "hex_N2": ("hex_y", 2, 1), "hex_N2_sub": ("hex_y", 2, 2),
+            "square_N3": ("square", 3, 1), "square_N3_sub": ("square", 3, 3),
+            "hex_N3": ("hex_y", 3, 1), "hex_N3_sub": ("hex_y", 3, 3)}
+SLOW_VARIANTS = [pytest.param(v, marks=pytest.mark.slow) for v in VARIANTS if v != "square"]
+ALL_VARIANTS = ["square"] + SLOW_VARIANTS
+_SQUARE_KEYS = {"hyb": "hyb1", "src_grid": "src_grid1", "src_mca": "src_mca1",
+                "grid": "grid1", "mca": "mca1"}
+HEX_JOBS = {k: os.path.join(ROOT, "jobs", f"lamb_hybrid_hex{k}.toml")
+            for k in ("", "_src_grid", "_src_mca")}
+
+
+def _key(variant, job):
+    """runs() key of ``job`` (hyb, src_grid, src_mca, grid, mca) of a variant."""
+    return _SQUARE_KEYS[job] if variant == "square" else f"{variant}:{job}"
+
+
 def _job_text(key):
+    if ":" in key:
+        from interface_jobs import lamb_interface_job
+        variant, job = key.split(":")
+        packing, n, sub = VARIANTS[variant]
+        if variant == "hex" and job in ("hyb", "src_grid", "src_mca"):
+            path = HEX_JOBS[{"hyb": "", "src_grid": "_src_grid", "src_mca": "_src_mca"}[job]]
+            with open(path) as f:
+                return f.read(), 2
+        src = {"hyb": "centred", "src_grid": "grid", "src_mca": "mca"}.get(job, "centred")
+        ref = job if job in ("grid", "mca") else None
+        return lamb_interface_job(packing, n, sub, src=src, reference=ref,
+                                  name=key.replace(":", "_")), 2
     rays = sa.JOB_RAYS
     snaps = sa.JOB_SNAPSHOTS
     if key in ("hyb1", "src_grid1", "src_mca1"):
@@ -97,6 +134,38 @@ def runs(tmp_path_factory):
 
 def _col(ds, name):
     return [str(n) for n in ds.sensor_name.values].index(name)
+
+
+_READ_CACHE = {}
+
+
+def _read_at(out_dir):
+    """{sensor name: (x, y)} where each sensor of the run reads: the grid node nearest to
+    it, or the automaton nearest to it (PHYSICS.md, engine.sensors), m."""
+    if out_dir in _READ_CACHE:
+        return _READ_CACHE[out_dir]
+    import xarray as xr
+
+    from hpc_mca.config import parse_job
+    from hpc_mca.engine.sensors import nearest_automata
+    from hpc_mca.scenes.build import grid_parts, mca_global_system
+
+    with xr.open_dataset(os.path.join(out_dir, "sensors.nc")) as ds:
+        job = parse_job(ds.attrs["job_text"])
+    geoms = grid_parts(job)
+    system, _ = mca_global_system(job, geoms)
+    gids = nearest_automata(job.sensors, geoms, system.a)
+    out = {}
+    for k, sen in enumerate(job.sensors):
+        if k in gids:
+            i = int(np.flatnonzero(system.a["gid"] == gids[k])[0])
+            out[sen.name] = (float(system.a["x"][i]), float(system.a["y"][i]))
+        else:
+            g = [g for g in geoms if g.x0 - 1e-12 <= sen.x <= g.x0 + g.nxz * g.h + 1e-12][0]
+            out[sen.name] = (g.x0 + round((sen.x - g.x0) / g.h) * g.h,
+                             g.y0 + round((sen.y - g.y0) / g.h) * g.h)
+    _READ_CACHE[out_dir] = out
+    return out
 
 
 def _rec(ds, name, comp):
@@ -180,7 +249,8 @@ def test_plain_load_hybrid_matches_pure_methods(runs):
 # arrivals against the analytic solution
 # ------------------------------------------------------------------------------------------
 @pytest.mark.mpi
-def test_arrivals_vs_analytic(runs):
+@pytest.mark.parametrize("variant", ALL_VARIANTS)
+def test_arrivals_vs_analytic(runs, variant):
     # jobs/lamb_hybrid.toml on 2 ranks, 26 zones per lambda_S. 2 % bar on arrival times
     # (as tests/test_lamb_grid.py): lag of the record behind the analytic Lamb solution
     # in a window around each arrival, relative to the travel time; the velocities at
@@ -191,48 +261,58 @@ def test_arrivals_vs_analytic(runs):
     # the delay between the 45-degree ray sensors at 8 and 10 cm (P and S 1.4 periods
     # apart there), each side: P +1.0 / +1.1 % (the 2D near-field tail still changes the
     # pulse between 3 and 4 lambda_S), S -0.0 / +0.5 %.
-    _, ds = runs("hyb1")
+    out, ds = runs(_key(variant, "hyb"))
+    at = _read_at(out)
     t = sa.velocity_times(ds.time.values)
     dt = 0.25 * (t[2] - t[1])
     for side, sgn in (("L", -1), ("R", 1)):
-        for x in (0.05, 0.10):
+        for x0 in (0.05, 0.10):
+            name = f"{side}{x0 * 1e3:.0f}"
+            x = abs(at[name][0])
             vx_a, vy_a = sa.analytic_surface(t, sgn * x, H1)
-            name = f"{side}{x * 1e3:.0f}"
             checks = [("Rayleigh", sa.CR, "vy", vy_a, 1.0),
                       ("Rayleigh (vx)", sa.CR, "vx", vx_a, 1.0)]
-            if x == 0.10:
+            if x0 == 0.10:
                 checks.append(("P", sa.CP, "vy", vy_a, 0.8))
             for wave, c, comp, ana, half in checks:
                 err = sa.arrival_error(t, _rec(ds, name, comp), ana, x, c, half / sa.F0)
-                assert abs(err) < 0.02, f"{wave} at {name}: arrival off by {err:+.2%}"
+                assert abs(err) < 0.02, \
+                    f"{variant}: {wave} at {name}: arrival off by {err:+.2%}"
         vx = np.stack([_rec(ds, f"ray{side}{r}", "vx") for r in (80, 100)], axis=1)
         vy = np.stack([_rec(ds, f"ray{side}{r}", "vy") for r in (80, 100)], axis=1)
         # ray direction e_r = (sgn cos 45, -sin 45), e_t perpendicular
         vr = (sgn * vx - vy) / math.sqrt(2)
         vt = (sgn * vy + vx) / math.sqrt(2)
+        r1, r2 = (math.hypot(*at[f"ray{side}{r}"]) for r in (80, 100))
         for wave, rec, c in (("P", vr, sa.CP), ("S", vt, sa.CS)):
-            cm = _apparent_speed(t, rec[:, 0], rec[:, 1], 0.08, 0.10, c, sa.DELAY,
+            cm = _apparent_speed(t, rec[:, 0], rec[:, 1], r1, r2, c, sa.DELAY,
                                  0.7 / sa.F0, dt)
-            assert abs(cm / c - 1) < 0.02, f"{wave} on ray {side}: {cm:.1f} vs {c:.1f} m/s"
+            assert abs(cm / c - 1) < 0.02, \
+                f"{variant}: {wave} on ray {side}: {cm:.1f} vs {c:.1f} m/s"
 
 
 @pytest.mark.mpi
-def test_transmitted_rayleigh_arrives_on_time(runs):
+@pytest.mark.parametrize("variant", ALL_VARIANTS)
+def test_transmitted_rayleigh_arrives_on_time(runs, variant):
     # source 2 cm into one region: the receivers on the other side see the Rayleigh pulse
     # that crossed the interface (3 cm and 8 cm beyond it), on time within 2 %
-    for key, side, sgn in (("src_grid1", "R", 1), ("src_mca1", "L", -1)):
-        _, ds = runs(key)
+    for job, side, sgn, c0 in (("src_grid", "R", 1, -S0), ("src_mca", "L", -1, S0)):
+        key = _key(variant, job)
+        out, ds = runs(key)
+        at = _read_at(out)
         t = sa.velocity_times(ds.time.values)
-        for x in (0.05, 0.10):
+        for x0 in (0.05, 0.10):
+            name = f"{side}{x0 * 1e3:.0f}"
+            x = abs(at[name][0] - c0)
             vx_a, vy_a = sa.analytic_surface(t, sgn * x, H1)
-            name = f"{side}{x * 1e3:.0f}"
             for comp, ana in (("vy", vy_a), ("vx", vx_a)):
                 err = sa.arrival_error(t, _rec(ds, name, comp), ana, x, sa.CR, 1.0 / sa.F0)
                 assert abs(err) < 0.02, f"{key} {name} {comp}: Rayleigh off by {err:+.2%}"
 
 
 @pytest.mark.mpi
-def test_head_wave(runs):
+@pytest.mark.parametrize("variant", ALL_VARIANTS)
+def test_head_wave(runs, variant):
     # The head (conical, von Schmidt) wave: the S wave shed by the P wave gliding along
     # the free surface, leaving it at the critical angle theta_c = asin(c_s/c_p) = 32.3
     # degrees. At depth z = 3 cm and x = 12, 14 cm it arrives at
@@ -242,20 +322,22 @@ def test_head_wave(runs):
     # degrees) and the S (76-78 degrees). Principal direction of (v_x, v_y) in
     # t_h +- 0.3/f0: measured 30.7-31.9 degrees on both sides, minor/major axis
     # 0.05-0.07. Bars: within 3 degrees of theta_c, minor/major < 0.15.
-    _, ds = runs("hyb1")
+    out, ds = runs(_key(variant, "hyb"))
+    at = _read_at(out)
     t = sa.velocity_times(ds.time.values)
     theta_c = math.degrees(math.asin(sa.CS / sa.CP))
     slow = math.sqrt(1 / sa.CS ** 2 - 1 / sa.CP ** 2)
-    for x, z in sa.JOB_HEAD:
-        t_h = sa.DELAY + x / sa.CP + z * slow
-        w = np.abs(t - t_h) < 0.3 / sa.F0
+    for x0, _ in sa.JOB_HEAD:
         for side, sgn in (("L", -1), ("R", 1)):
-            name = f"head{side}{x * 1e3:.0f}"
+            name = f"head{side}{x0 * 1e3:.0f}"
+            x, z = abs(at[name][0]), -at[name][1]
+            t_h = sa.DELAY + x / sa.CP + z * slow
+            w = np.abs(t - t_h) < 0.3 / sa.F0
             a = np.stack([sgn * _rec(ds, name, "vx")[w], _rec(ds, name, "vy")[w]], axis=1)
             _, sv, vt = np.linalg.svd(a, full_matrices=False)
             ang = math.degrees(math.atan2(vt[0, 1], vt[0, 0])) % 180.0
             assert abs(ang - theta_c) < 3.0 and sv[1] / sv[0] < 0.15, \
-                f"{name}: polarised at {ang:.1f} deg (theta_c {theta_c:.1f}), " \
+                f"{variant} {name}: polarised at {ang:.1f} deg (theta_c {theta_c:.1f}), " \
                 f"linearity {sv[1] / sv[0]:.2f}"
 
 
@@ -393,7 +475,8 @@ def _secondary(hyb, ref, names, window):
 
 
 @pytest.mark.mpi
-def test_no_secondary_waves_from_interface(runs):
+@pytest.mark.parametrize("variant", ALL_VARIANTS)
+def test_no_secondary_waves_from_interface(runs, variant):
     # Source 2 cm into the grid (MCA), receivers on the far side from the interface, in
     # the grid (MCA): the pure grid (MCA) of the same lattice and step is the exact
     # reference there until a wave from the interface arrives, so hybrid - pure is what
@@ -412,9 +495,10 @@ def test_no_secondary_waves_from_interface(runs):
     # echo is 1.3-6.9 % (the surface P is 10x weaker than the Rayleigh pulse). Before the
     # first possible echo (P to the interface and back) the records agree to 1e-7 of the
     # peak; bar 1e-4 (the explicit schemes' numerical precursors).
-    for key, ref_key, side in (("src_grid1", "grid1", "L"), ("src_mca1", "mca1", "R")):
+    for job, ref_job, side in (("src_grid", "grid", "L"), ("src_mca", "mca", "R")):
+        key = _key(variant, job)
         _, hyb = runs(key)
-        _, ref = runs(ref_key)
+        _, ref = runs(_key(variant, ref_job))
 
         def body(nm, t, vref):
             if nm.startswith("ray"):
@@ -449,7 +533,8 @@ def test_no_secondary_waves_from_interface(runs):
 
 
 @pytest.mark.mpi
-def test_hybrid_energy_is_the_source_work(runs):
+@pytest.mark.parametrize("variant", ALL_VARIANTS)
+def test_hybrid_energy_is_the_source_work(runs, variant):
     # elastic, no artificial viscosity: kinetic + internal energy at the end equals the
     # work of the load. The balance as the engine measures it (leapfrog kinetic energy at
     # the half step) is off by O((omega dt)^2): +5e-4 (grid) and +8e-4 (MCA) at 1 mm in
@@ -466,10 +551,10 @@ def test_hybrid_energy_is_the_source_work(runs):
         assert w > 0
         return (s["kinetic_energy"] + s["internal_energy"]) / w - 1.0
 
-    pure = max(balance("grid1"), balance("mca1"))
-    for key in ("hyb1", "src_grid1", "src_mca1"):
-        b = balance(key)
-        assert abs(b) < 2e-3 and b < pure + 2e-4, (key, b, pure)
+    pure = max(balance(_key(variant, "grid")), balance(_key(variant, "mca")))
+    for job in ("hyb", "src_grid", "src_mca"):
+        b = balance(_key(variant, job))
+        assert abs(b) < 2e-3 and b < pure + 2e-4, (variant, job, b, pure)
 
 
 # ------------------------------------------------------------------------------------------

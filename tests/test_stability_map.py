@@ -10,16 +10,47 @@ from helpers import ROOT
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 from stability_map import probe  # noqa: E402
 
+STOPS = ("energy growth", "overlap", "inverted", "non-finite")
 
-@pytest.mark.parametrize("method,n_sub", [("grid", 1), ("mca", 1), ("hybrid", 1),
-                                          ("hybrid", 2)])
-def test_stability_boundary(method, n_sub):
+
+@pytest.mark.parametrize("method,n_sub,packing", [("grid", 1, "square"), ("mca", 1, "square"),
+                                                  ("hybrid", 1, "square"),
+                                                  ("hybrid", 2, "square"),
+                                                  ("hybrid", 1, "hex_x")])
+def test_stability_boundary(method, n_sub, packing):
     # C multiplies each method's stable step (h/c_p; min(d/c_p, dt_rot) for automata), so
     # the theory puts the limit at C = 1 for all (PHYSICS.md 1.9, 2.10, 3.4: the joint does
-    # not lower the MCA limit). White noise for 2000 steps: an unstable mode grows by far
-    # more than the 10 % energy-growth bar even 5 % past the limit.
-    assert probe(method, 0.5, n_sub)[0], "the default Courant factor must be stable"
-    assert probe(method, 0.95, n_sub)[0], "margin: 0.95 (the job limit is 0.8 with automata)"
-    ok, why = probe(method, 1.1, n_sub)
-    assert not ok and why, f"{method}: C = 1.1 must be caught"
-    assert any(w in why for w in ("energy growth", "overlap", "inverted", "non-finite"))
+    # not lower the MCA limit; the hex joint, hex_x rows on the interface: stable at 0.95,
+    # stopped at 1.0, as the hex automata alone, 0.95 / 1.05). White noise for 2000 steps:
+    # an unstable mode grows by far more than the 10 % energy-growth bar even 5 % past the
+    # limit.
+    kw = dict(packing=packing)
+    assert probe(method, 0.5, n_sub, **kw)[0], "the default Courant factor must be stable"
+    assert probe(method, 0.95, n_sub, **kw)[0], \
+        "margin: 0.95 (the job limit is 0.8 with automata)"
+    ok, why = probe(method, 1.1, n_sub, **kw)
+    assert not ok and why, f"{method} {packing}: C = 1.1 must be caught"
+    assert any(w in why for w in STOPS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_sub,stable,unstable", [(2, 0.95, 1.1), (3, 0.75, 0.9)])
+def test_substepped_joint_is_stable_where_the_previous_scheme_was_not(monkeypatch, n_sub,
+                                                                      stable, unstable):
+    # [mca] substeps = N with d = h/N (the grid at N x the automata's step): the interface
+    # nodes sub-stepped with the automata are stable from white noise at the default C = 0.5
+    # and up to 0.95 (N = 2) / 0.75 (N = 3: an impulse method's resonance, the grid's kick
+    # once per N automata steps, stops it at 0.8); the previous scheme (coupled automata at
+    # the nodes' old velocity, mean force returned; tests/test_substeps.py) grew already at
+    # 0.5 for N = 2 and 3.
+    from hpc_mca.engine.stepper import Stepper
+    from test_substeps import previous_scheme
+
+    kw = dict(substeps=n_sub)
+    assert probe("hybrid", 0.5, n_sub, **kw)[0]
+    assert probe("hybrid", stable, n_sub, **kw)[0]
+    ok, why = probe("hybrid", unstable, n_sub, **kw)
+    assert not ok and any(w in why for w in STOPS), why
+    monkeypatch.setattr(Stepper, "_mca_substeps", previous_scheme())
+    ok, why = probe("hybrid", 0.5, n_sub, **kw)
+    assert not ok and any(w in why for w in STOPS), why

@@ -4,13 +4,17 @@
     python tools/stability_map.py                 # full sweep, writes stability_map.{csv,png}
     python tools/stability_map.py --quick         # a coarse sweep (about a minute)
 
-For each method (grid, MCA, hybrid grid/MCA with automata d = h/N) and each Courant factor C,
-a small periodic box starts from white-noise velocities (which excite the highest mode) and
-runs a fixed number of steps through the normal engine; "unstable" means the run stopped on
-the energy-growth (or non-finite / inverted / overlap) check, "stable" that it finished with
-the energy bounded. C multiplies the stable step of each method: h/c_p for the grid,
-min(d/c_p, dt_rot) for the automata (PHYSICS.md 1.9, 2.10), so C = 1 is the theoretical
-limit of both; jobs may ask for at most 1.0 (grid only) or 0.8 (with automata).
+For each method (grid, MCA, hybrid grid/MCA with automata d = h/N, square or hex_x packing,
+and the hybrid with the automata sub-stepped, ``[mca] substeps = N``) and each Courant
+factor C, a small periodic box starts from white-noise velocities (which excite the highest
+mode) and runs a fixed number of steps through the normal engine; "unstable" means the run
+stopped on the energy-growth (or non-finite / inverted / overlap) check, "stable" that it
+finished with the energy bounded. C multiplies the stable step of each method: h/c_p for
+the grid, min(d/c_p, dt_rot) for the automata (PHYSICS.md 1.9, 2.10; with sub-steps the
+grid step is N times that), so C = 1 is the theoretical limit of all; jobs may ask for at
+most 1.0 (grid only) or 0.8 (with automata). The hex joint (hex_x rows on the interface)
+keeps the automata's limit (stable at 0.95, stopped at 1.0); sub-stepped joints are stable
+up to 0.95 (N = 2) and 0.75 (N = 3).
 """
 import argparse
 import csv
@@ -32,8 +36,9 @@ poisson = {nu}
 """
 
 
-def box_job(method, n_sub, steps, nu=0.3, nx=16, ny=16):
-    """Job text: periodic-x box of nx x ny cells; top and bottom free."""
+def box_job(method, n_sub, steps, nu=0.3, nx=16, ny=16, packing="square", substeps=1):
+    """Job text: periodic-x box of nx x ny cells; top and bottom free. packing : of the
+    automata (hex_x rows along the hybrid's horizontal interface); substeps : [mca]."""
     if method == "grid":
         blocks = [("grid", 0.0, ny * H, H)]
     elif method == "mca":
@@ -45,10 +50,14 @@ def box_job(method, n_sub, steps, nu=0.3, nx=16, ny=16):
     for kind, y0, y1, cell in blocks:
         text += (f'[[blocks]]\nkind = "{kind}"\nmaterial = "steel"\nx = [0.0, {nx * H!r}]\n'
                  f"y = [{y0!r}, {y1!r}]\ncell = {cell!r}\n")
-    return text + "[mca]\ncontacts = false\n"
+        if kind == "mca" and packing != "square":
+            text += f'packing = "{packing}"\n'
+    text += "[mca]\ncontacts = false\n"
+    return text + (f"substeps = {substeps}\n" if substeps != 1 else "")
 
 
-def probe(method, courant, n_sub=1, steps=2000, seed=1, nu=0.3):
+def probe(method, courant, n_sub=1, steps=2000, seed=1, nu=0.3, packing="square",
+          substeps=1):
     """(stable?, reason) of one run from white-noise velocities at Courant factor C."""
     from hpc_mca.config import parse_job
     from hpc_mca.engine.progress import Progress
@@ -56,7 +65,7 @@ def probe(method, courant, n_sub=1, steps=2000, seed=1, nu=0.3):
     from hpc_mca.grid import layout as L
     from hpc_mca.parallel.comm import SerialWorld
 
-    job = parse_job(box_job(method, n_sub, steps, nu))
+    job = parse_job(box_job(method, n_sub, steps, nu, packing=packing, substeps=substeps))
     sim = Simulation(job, SerialWorld())
     sim.courant = courant                 # bypass validation: we probe beyond the limit
     rng = np.random.default_rng(seed)
@@ -79,13 +88,13 @@ def probe(method, courant, n_sub=1, steps=2000, seed=1, nu=0.3):
     return True, ""
 
 
-def critical_courant(method, n_sub=1, lo=0.5, hi=1.6, tol=0.01, steps=2000):
-    """Bisection for the largest stable C (lo must be stable)."""
-    if not probe(method, lo, n_sub, steps)[0]:
+def critical_courant(method, n_sub=1, lo=0.5, hi=1.6, tol=0.01, steps=2000, **kw):
+    """Bisection for the largest stable C (lo must be stable; kw: packing, substeps)."""
+    if not probe(method, lo, n_sub, steps, **kw)[0]:
         return lo
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        if probe(method, mid, n_sub, steps)[0]:
+        if probe(method, mid, n_sub, steps, **kw)[0]:
             lo = mid
         else:
             hi = mid
@@ -100,16 +109,24 @@ def main():
     cs = [0.5, 0.8, 0.95, 1.05, 1.2] if args.quick else list(np.round(np.arange(0.5, 1.41, 0.05), 3))
     ratios = [1, 2] if args.quick else [1, 2, 3]
     rows = []
-    for method in ("grid", "mca", "hybrid"):
-        for n_sub in ([1] if method == "grid" else ratios):
-            crit = critical_courant(method, n_sub, tol=0.05 if args.quick else 0.01)
-            for c in cs:
-                ok, why = probe(method, c, n_sub)
-                rows.append({"method": method, "h_over_d": n_sub, "courant": c,
-                             "stable": int(ok), "stopped_on": why, "critical": crit})
-                print(f"{method:6s} N={n_sub} C={c:.2f} {'stable' if ok else 'UNSTABLE'} "
-                      f"{why}", flush=True)
-            print(f"{method:6s} N={n_sub}: critical C = {crit:.3f}", flush=True)
+    cases = [("grid", 1, "square", 1)]
+    for method, packing in (("mca", "square"), ("mca", "hex_x"), ("hybrid", "square"),
+                            ("hybrid", "hex_x")):
+        cases += [(method, n, packing, 1) for n in ratios]
+    cases += [("hybrid", n, "square", n) for n in ratios if n > 1]
+    for method, n_sub, packing, substeps in cases:
+        kw = dict(packing=packing, substeps=substeps)
+        label = method + ("" if packing == "square" else f" {packing}") + \
+            (f" sub-stepped" if substeps > 1 else "")
+        crit = critical_courant(method, n_sub, tol=0.05 if args.quick else 0.01, **kw)
+        for c in cs:
+            ok, why = probe(method, c, n_sub, **kw)
+            rows.append({"method": method, "packing": packing, "substeps": substeps,
+                         "h_over_d": n_sub, "courant": c, "stable": int(ok),
+                         "stopped_on": why, "critical": crit, "label": label})
+            print(f"{label:22s} N={n_sub} C={c:.2f} {'stable' if ok else 'UNSTABLE'} "
+                  f"{why}", flush=True)
+        print(f"{label:22s} N={n_sub}: critical C = {crit:.3f}", flush=True)
     with open(args.out + ".csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -120,14 +137,15 @@ def main():
     except ImportError:
         print("matplotlib missing: no chart")
         return
-    fig = Figure(figsize=(7, 4.6))
+    keys = list(dict.fromkeys((r["label"], r["h_over_d"]) for r in rows))
+    fig = Figure(figsize=(7.5, 1.6 + 0.32 * len(keys)))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111)
     labels = []
-    for i, (method, n_sub) in enumerate(sorted({(r["method"], r["h_over_d"]) for r in rows})):
-        sel = [r for r in rows if r["method"] == method and r["h_over_d"] == n_sub]
+    for i, (label, n_sub) in enumerate(keys):
+        sel = [r for r in rows if r["label"] == label and r["h_over_d"] == n_sub]
         y = i
-        labels.append(f"{method}, h/d = {n_sub}" if method != "grid" else "grid")
+        labels.append(f"{label}, h/d = {n_sub}" if label != "grid" else "grid")
         for r in sel:
             ax.plot(r["courant"], y, "o" if r["stable"] else "x",
                     color="tab:green" if r["stable"] else "tab:red", ms=7)

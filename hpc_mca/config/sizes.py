@@ -10,8 +10,10 @@ Counts (per block; ``d`` = cell, ``h = sqrt(3)/2 d``):
 
 * grid block: ``nx * ny`` zones; nodes per grid *part* (a rectangle of touching grid
   blocks): ``(nxz + 1) (ny + 1)``, ``nxz (ny + 1)`` when periodic along x;
-* mca block touching a grid block (node-centred lattice, square): ``(nx + 1) (ny + 1)``
-  automata (``nx (ny + 1)`` periodic), the lattice neighbours linked;
+* mca block touching a grid block (node-centred lattice): square ``(nx + 1) (ny + 1)``
+  automata (``nx (ny + 1)`` periodic), the lattice neighbours linked; hex_x rows laid from
+  the coupled face, ``floor(Ly/h) + 1`` of them, of nx + 1 and nx automata (nx and nx
+  periodic); hex_y the same with columns;
 * free mca block: ``square`` nx x ny; ``hex_x`` rows of nx and nx - 1 (every other row is
   shifted by d/2 and loses its last automaton unless periodic), ``ny' = floor((Ly - d)/h)
   + 1`` rows; ``hex_y`` the same with columns;
@@ -213,31 +215,42 @@ def _mca_counts(b, periodic, node_centred):
     """(automata, linked pairs, lattice name) of one mca block."""
     d = b.cell
     width, height = b.x1 - b.x0, b.y1 - b.y0
-    if node_centred:
+    # node-centred (coupled): sites on both ends of every full line; hex lines laid from
+    # the coupled face, as many as fit (coupling.lattice.NodeLattice.counts)
+    h = 0.5 * SQ3 * d
+    if node_centred and b.packing == "square":
         nx = int(round(width / d)) + (0 if periodic else 1)
         ny = int(round(height / d)) + 1
         return nx * ny, _row_links(nx, periodic) * ny + nx * _row_links(ny, False), \
             "node-centred"
-    h = 0.5 * SQ3 * d
+    lattice = "node-centred" if node_centred else b.packing
     if b.packing == "square":
         nx = _lattice_count(width, d, periodic, d)
         ny = _lattice_count(height, d, False, d)
         return nx * ny, _row_links(nx, periodic) * ny + nx * _row_links(ny, False), "square"
     if b.packing == "hex_x":
-        nx = _lattice_count(width, d, periodic, d)     # sites of a full row
-        rows = _lattice_count(height, h, False, d)
+        if node_centred:
+            nx = int(round(width / d)) + (0 if periodic else 1)
+            rows = int(math.floor(height / h + 1e-9)) + 1
+        else:
+            nx = _lattice_count(width, d, periodic, d)     # sites of a full row
+            rows = _lattice_count(height, h, False, d)
         short = nx if periodic else nx - 1             # the shifted rows
         full, shifted = (rows + 1) // 2, rows // 2
         n = full * nx + shifted * short
         along = full * _row_links(nx, periodic) + shifted * _row_links(short, periodic)
-        return n, along + (rows - 1) * 2 * max(short, 0), "hex_x"
-    cols = _lattice_count(width, h, periodic, d)       # hex_y: columns along x
-    ny = _lattice_count(height, d, False, d)
+        return n, along + (rows - 1) * 2 * max(short, 0), lattice
+    if node_centred:
+        cols = int(math.floor(width / h + 1e-9)) + 1
+        ny = int(round(height / d)) + 1
+    else:
+        cols = _lattice_count(width, h, periodic, d)   # hex_y: columns along x
+        ny = _lattice_count(height, d, False, d)
     full, shifted = (cols + 1) // 2, cols // 2
     n = full * ny + shifted * (ny - 1)
     along = full * _row_links(ny, False) + shifted * _row_links(ny - 1, False)
     gaps = cols if periodic and cols > 2 else cols - 1
-    return n, along + max(gaps, 0) * 2 * max(ny - 1, 0), "hex_y"
+    return n, along + max(gaps, 0) * 2 * max(ny - 1, 0), lattice
 
 
 def _touches(a, b, tol):
@@ -324,8 +337,7 @@ def _count(job) -> JobSizes:
         n, pairs, lattice = _mca_counts(b, periodic, node_centred)
         cand = 0
         if job.mca.contacts:
-            cand = int(n * _shell_candidates("square" if node_centred else b.packing,
-                                             job.mca.skin))
+            cand = int(n * _shell_candidates(b.packing, job.mca.skin))
         blocks.append(BlockSize(i, b.name, "mca", lattice, b.x0, b.x1, automata=n,
                                 pairs=pairs, candidates=cand))
     for bs in blocks:

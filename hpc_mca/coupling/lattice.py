@@ -32,8 +32,9 @@ Which interfaces admit which lattice (:func:`check_coupled_faces`): square on an
 hex_x only on horizontal faces and on one of them, hex_y only on one vertical face, any whole
 N = h/d for all. A hex lattice can follow a grid only along its close-packed direction: at a
 face across the rows the automata lie sqrt(3)/2 d apart, incommensurate with the node spacing
-h = N d, so the interpolation weights of a uniform traction differ from node to node (by ~20 %
-for N = 1, tests/test_hex_coupling.py) and the joint fails the patch test; and two
+h = N d, so a uniform traction reaches the interface nodes unevenly through the interpolation
+weights (by up to 30 / 6 / 3.5 % for N = 1 / 2 / 3, tests/test_hex_coupling.py) and the
+joint fails the patch test; and two
 parallel coupled faces would need a block height of a whole number of row spacings, which
 no whole number of grid cells is.
 

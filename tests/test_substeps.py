@@ -1,0 +1,144 @@
+"""Where the previous sub-cycling scheme's extra interface reflection came from.
+
+``[mca] substeps = N`` (d = h/N, the grid stepping at N x the automata's step) used to drive
+the coupled automata through the grid step with the interface nodes' old velocity
+V^{n-1/2} and return the mean of the N sub-step forces: 3.3 x the common step's reflection
+of a plane P wave (1.43 % against 0.44 %, N = 2), an energy error that grew with every
+crossing, and growth from white noise at the default Courant factor 0.5. The three causes
+named in issue 12, each removed in turn from that scheme (test-local copies of it, below):
+
+1. the drive of the coupled automata inside the grid step: moving them with the end-of-step
+   velocity the nodes are heading for, V^{n-1/2} + dt (F_grid + F_mca(previous step))/M,
+   changes nothing (1.46 %): the drive is not the cause;
+2. the averaging of the returned force: its mean stands for t^n + (N - 1)/(2N) dt, not for
+   the t^n of the grid's kick, a delay of the automata's force on the grid by a quarter
+   grid step at N = 2. Handing every sub-step's impulse to the grid kick whose half-step
+   window it falls in (the later half carried to the next kick, none lost) cuts the
+   reflection to 0.54 % (1.23 x the common step): this is most of it;
+3. the interface-node mass seen by the sub-steps: the automata saw a node that did not move
+   in response to them within the grid step. The shipped scheme (the interface nodes take
+   the sub-steps, hpc_mca/coupling/substeps.py) removes this and the timing at once:
+   0.448 % (1.02 x).
+"""
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from helpers import ROOT, read_sensors, run_inprocess
+
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+from interface_jobs import plane_wave_job, pulse  # noqa: E402
+from test_coupling import reflection  # noqa: E402
+
+H = 1e-3
+
+
+def previous_scheme(drive="old velocity", force="mean"):
+    """A Stepper._mca_substeps with the previous scheme, one cause optionally removed.
+
+    drive : "old velocity" (coupled automata move with V^{n-1/2}) or "predicted" (with the
+    velocity the nodes are heading for); force : "mean" (the sub-step mean) or "on time"
+    (each impulse to the grid kick whose window holds it; carried on the stepper, one rank,
+    no restart: a test-only device)."""
+    from hpc_mca.coupling import substeps as SS
+    from hpc_mca.coupling.substeps import interpolate_between_nodes
+    from hpc_mca.engine import stages as S
+
+    def _mca_substeps(self, dt, t, dt_v, check):
+        m = self.m
+        mca = m.mca
+        n = self.substeps
+        dts = dt / n
+        a = mca.sys.a
+        ke_c = S.drive_coupled(self.GRID, self.CPL, self.MCA[0])      # R^n, V^{n-1/2}
+        if drive == "predicted":
+            tabs = self._substep_tables()
+            mass, v, _ = SS.node_state(m.grid, tabs)
+            f = SS.grid_forces(m.grid, tabs, self.H, t)
+            for q in range(tabs.n_nodes):       # + the coupling force of the last step
+                part = m.grid.parts[tabs.q_part[q]]
+                li, r = tabs.q_li[q], tabs.q_row[q]
+                f[q] += part.fcpl[:, li, r] + part.fcpl_ext[:, li, r]
+            v_end = v + dt_v * f / mass[:, None]
+            a["vx"][tabs.q_auto] = v_end[:, 0]
+            a["vy"][tabs.q_auto] = v_end[:, 1]
+            interpolate_between_nodes(tabs.f_ai, tabs.f_la, tabs.f_ra, tabs.f_xi, tabs.f_sx,
+                                      a["x"], a["y"], a["vx"], a["vy"])
+            c = tabs.coupled_owned
+            ke_c = SS.coupled_kinetic_energy(c, a["mass"], a["vx"], a["vy"])
+        work = 0.0
+        forces = []
+        for s in range(n):
+            ke, w, md2 = self._mca_stages(dts, t + s * dts)
+            work += w
+            if s == 0:
+                ke0 = ke - ke_c
+                if check:
+                    self._pe_tn = S.mca_elastic_energy(self.MCA, mca.n_owned)
+            forces.append(np.stack([a["fx"], a["fy"]]))
+        if force == "mean":
+            out = sum(forces) / n
+        else:
+            # impulse k acts over [t^n + (k - 1/2) dts, t^n + (k + 1/2) dts]; the share
+            # inside the kick window [t^n - dt/2, t^n + dt/2] now, the rest next step
+            now = np.clip(n / 2 - np.arange(n) + 0.5, 0.0, 1.0)
+            out = sum(now[k] * forces[k] for k in range(n)) / n
+            out = out + getattr(self, "_carry", 0.0)
+            self._carry = sum((1.0 - now[k]) * forces[k] for k in range(n)) / n
+        a["fx"][:] = out[0]
+        a["fy"][:] = out[1]
+        return ke0, work, md2
+
+    return _mca_substeps
+
+
+def _reflection(tmp_path, name, substeps, monkeypatch=None, scheme=None, **kw):
+    from hpc_mca.engine.stepper import Stepper
+
+    if scheme is not None:
+        monkeypatch.setattr(Stepper, "_mca_substeps", scheme)
+    text = plane_wave_job(wave="P", n_sub=2, kinds=("grid", "mca"), courant=0.5,
+                          substeps=substeps, **kw)
+    sim = run_inprocess(text, tmp_path, out=name)
+    if scheme is not None:
+        monkeypatch.undo()
+    return reflection(read_sensors(sim.out_dir), "P", "vy", 20), sim
+
+
+@pytest.mark.slow
+def test_causes_of_the_extra_reflection_removed_in_turn(tmp_path, monkeypatch):
+    # N = 2, P pulse at 20 zones per pulse width, Courant 0.5. Bars around the measured
+    # ratios to the common step (3.3, 3.3, 1.23, 1.02): the previous scheme > 2.5, its
+    # predicted drive within 10 % of it, the on-time impulses < 1.35, shipped < 1.1.
+    common, _ = _reflection(tmp_path, "common", 1)
+    prev, _ = _reflection(tmp_path, "prev", 2, monkeypatch, previous_scheme())
+    drive, _ = _reflection(tmp_path, "drive", 2, monkeypatch,
+                           previous_scheme(drive="predicted"))
+    timed, _ = _reflection(tmp_path, "timed", 2, monkeypatch,
+                           previous_scheme(force="on time"))
+    shipped, _ = _reflection(tmp_path, "shipped", 2)
+    got = {k: v / common for k, v in (("previous", prev), ("predicted drive", drive),
+                                      ("impulses on time", timed), ("shipped", shipped))}
+    assert got["previous"] > 2.5, got
+    assert abs(drive / prev - 1.0) < 0.1, got
+    assert got["impulses on time"] < 1.35, got
+    assert got["shipped"] < 1.1, got
+
+
+@pytest.mark.slow
+def test_previous_scheme_energy_did_not_come_back(monkeypatch):
+    # the round trip of tests/test_coupling.py (grid -> automata -> grid) with the previous
+    # scheme: the energy balance after it is off by 3e-3 (the shipped scheme: 2e-7), so the
+    # error is made at the crossings, not the leapfrog energies' step dependence
+    from hpc_mca.engine.stepper import Stepper
+    from test_coupling import _energy_balance, _with_end
+
+    c = pulse("P", 20, H)[0]
+    text = plane_wave_job(wave="P", n_sub=2, kinds=("grid", "mca"), length=100, courant=0.5,
+                          substeps=2)
+    monkeypatch.setattr(Stepper, "_mca_substeps", previous_scheme())
+    tau, err = _energy_balance(_with_end(text, 4.5 * 100 * H / c), 100)
+    back = (tau > 3.7) & (tau < 4.4)
+    assert np.abs(err[back]).min() > 1e-3, err[back]
