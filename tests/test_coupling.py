@@ -159,7 +159,7 @@ def test_coupled_run_bitwise_identical_on_1_2_3_ranks(tmp_path, packing, substep
             assert np.array_equal(st[k], states[0][k]), k
 
 
-# --- sub-cycling ------------------------------------------------------------------------------
+# --- sub-cycling --------------------------------------------------------------------------
 # [mca] substeps = N with d = h/N: the grid steps at N x the automata's step and the
 # interface nodes take the automata's sub-steps with them (hpc_mca/coupling/substeps.py);
 # tests/test_substeps.py takes the previous scheme apart cause by cause.

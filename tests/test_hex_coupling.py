@@ -34,7 +34,7 @@ def _lattice_of(job, geoms):
     from hpc_mca.coupling.lattice import find_coupled_faces, node_lattice
 
     b = [b for b in job.blocks if b.kind == "mca"][0]
-    return b, node_lattice(b, job.periodic_x, find_coupled_faces(b, geoms))
+    return b, node_lattice(b, job.periodic_x, find_coupled_faces(b, geoms), job.mca.substeps)
 
 
 CASES = {  # name: plane-wave job arguments (the mca half of each; length 12 zones)
@@ -45,17 +45,20 @@ CASES = {  # name: plane-wave job arguments (the mca half of each; length 12 zon
 }
 
 
+@pytest.mark.parametrize("substeps", [1, 2])
 @pytest.mark.parametrize("case", list(CASES))
 @pytest.mark.parametrize("n_sub", [1, 2, 3])
-def test_index_rules_give_the_built_lattice(case, n_sub):
+def test_index_rules_give_the_built_lattice(case, n_sub, substeps):
     # the per-automaton rules (position of (i, j), neighbours, half factor, interface
     # weight) reproduce what the builder made from the whole block: positions in gid order,
     # the linked pairs (found there by distance), the scaled volumes, the coupled row
+    # (its line shifted by d/2 off the nodes where it has ends and no sub-steps need an
+    # automaton on every node: lattice.line_offset)
     from hpc_mca.coupling.lattice import (half_factor, interface_weight, lattice_indices,
                                           lattice_neighbours, lattice_position)
 
     job, geoms, system, table = _system(plane_wave_job(n_sub=n_sub, length=12, width=4,
-                                                       **CASES[case]))
+                                                       substeps=substeps, **CASES[case]))
     block, lat = _lattice_of(job, geoms)
     a, p = system.a, system.p
     i, j = lattice_indices(lat)
@@ -75,15 +78,22 @@ def test_index_rules_give_the_built_lattice(case, n_sub):
     s0 = g.x0 if lat.kind == "hex_x" else g.y0
     c = a["coupled"] != 0
     left, xi = interface_weight(along[c], s0, g.h)
-    assert np.allclose(np.sort(np.unique(np.round(xi, 12))), np.arange(n_sub) / n_sub)
+    periodic_row = lat.kind == "hex_x" and lat.periodic_x
+    assert lat.offset == (0 if periodic_row or substeps > 1 else 1)
+    want = (np.arange(n_sub) + 0.5 * lat.offset) / n_sub
+    assert np.allclose(np.sort(np.unique(np.round(xi, 12))), want)
     assert np.allclose(np.sort(table["xi"]), np.sort(xi))
 
 
+@pytest.mark.parametrize("substeps", [1, 2])
 @pytest.mark.parametrize("case", list(CASES))
 @pytest.mark.parametrize("n_sub", [1, 2, 3])
-def test_coupled_row_isotropy_weights_and_node_mass(case, n_sub):
-    # (1.1) sum_c w_c n_c n_c = I and W = 2 for every coupled half automaton (the corners
-    # of a non-periodic face are quarter automata with two pairs, not isotropic), the
+def test_coupled_row_isotropy_weights_and_node_mass(case, n_sub, substeps):
+    # (1.1) sum_c w_c n_c n_c = I and W = 2 for every coupled half automaton inside the face;
+    # at the ends of a face with ends: on the nodes (sub-steps) quarter automata whose two
+    # pairs give an off-diagonal sum_c w n n (not isotropic), shifted off the nodes (no
+    # sub-steps) half automata whose cells end on the free face, a free-surface automaton
+    # like any other (diagonal, the free direction 2/3: no shear enters the volume). The
     # interpolation weights of each interior interface node sum to N (so a uniform traction
     # gives every node the same force), and the interface node mass is
     # rho h (h/2 + sqrt(3) d/4), half of each side's cell (PHYSICS.md 3.1). Round-off bars.
@@ -92,7 +102,7 @@ def test_coupled_row_isotropy_weights_and_node_mass(case, n_sub):
     from hpc_mca.grid import layout as L
     from hpc_mca.parallel.comm import SerialWorld
 
-    text = plane_wave_job(n_sub=n_sub, length=12, width=4, **CASES[case])
+    text = plane_wave_job(n_sub=n_sub, length=12, width=6, substeps=substeps, **CASES[case])
     job, geoms, system, table = _system(text)
     a, p = system.a, system.p
     dx = a["x"][p["j"]] - a["x"][p["i"]]
@@ -107,14 +117,27 @@ def test_coupled_row_isotropy_weights_and_node_mass(case, n_sub):
         for k, v in enumerate((nx * nx, ny * ny, nx * ny)):
             np.add.at(A[:, k], who, w * v)
         np.add.at(W, who, w)
-    from hpc_mca.coupling.lattice import half_factor
-
     lat = _lattice_of(job, geoms)[1]
-    corner = half_factor(lat, a["x"], a["y"]) < 0.3
-    c = (a["coupled"] != 0) & ~corner
+    if lat.kind == "hex_x":
+        end = (np.abs(a["x"] - lat.x0) < lat.d) | (np.abs(a["x"] - lat.x1) < lat.d)
+    else:
+        end = (np.abs(a["y"] - lat.y0) < lat.d) | (np.abs(a["y"] - lat.y1) < lat.d)
+    if lat.kind == "hex_x" and lat.periodic_x:
+        end[:] = False
+    cpl = a["coupled"] != 0
+    c = cpl & ~end
     assert c.sum() >= 3
     assert np.abs(A[c] - [1.0, 1.0, 0.0]).max() < 1e-12
     assert np.abs(W[c] - 2.0).max() < 1e-12
+    ends = cpl & end
+    if ends.any():
+        if lat.offset == 1:
+            free = 1 if lat.kind == "hex_y" else 0          # yy across a vertical face
+            assert np.abs(A[ends, 2]).max() < 1e-12
+            assert np.abs(A[ends, 1 - free] - 1.0).max() < 1e-12
+            assert np.abs(A[ends, free] - 2.0 / 3.0).max() < 1e-12
+        else:
+            assert np.abs(A[ends, 2]).min() > 0.5
     sim = Simulation(parse_job(text), SerialWorld())
     part = sim.grid.parts[0]
     d = H / n_sub
@@ -196,7 +219,8 @@ def test_other_orientations_are_input_errors(tmp_path, packing, axis, kinds, wha
     assert res.returncode == 2, res.stderr
     err = res.stderr.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
-    assert f"mca block '{name}'" in err and f"packing = '{packing}'" in err and what in err, err
+    assert f"mca block '{name}'" in err and f"packing = '{packing}'" in err, err
+    assert what in err, err
     assert not (tmp_path / "out").exists()
 
 
@@ -245,8 +269,9 @@ x = [{0.0 if ax == 'y' else 0.006}, {lx if ax == 'y' else 0.012}]
 y = [{0.006 if ax == 'y' else 0.0}, {0.012 if ax == 'y' else ly}]
 cell = 0.0005
 """
-        text = ("[time]\nsteps = 1\ncourant = 0.5\n[[materials]]\nname = \"steel\"\ndensity = 7800.0\n"
-                "young = 210e9\npoisson = 0.3\n" + blocks + "[mca]\ncontacts = false\n")
+        text = ("[time]\nsteps = 1\ncourant = 0.5\n[[materials]]\nname = \"steel\"\n"
+                "density = 7800.0\nyoung = 210e9\npoisson = 0.3\n" + blocks +
+                "[mca]\ncontacts = false\n")
         return _system(text)
 
     _, _, sx, tx = scene("hex_x")

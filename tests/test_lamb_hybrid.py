@@ -85,7 +85,10 @@ def _job_text(key):
             path = HEX_JOBS[{"hyb": "", "src_grid": "_src_grid", "src_mca": "_src_mca"}[job]]
             with open(path) as f:
                 return f.read(), 2
-        src = {"hyb": "centred", "src_grid": "grid", "src_mca": "mca"}.get(job, "centred")
+        # a reference has its source where the hybrid it is compared with has it (a hex
+        # lattice is not translation invariant by the 2 cm shift, a square one is)
+        src = {"hyb": "centred", "src_grid": "grid", "src_mca": "mca", "grid": "grid",
+               "mca": "mca"}[job]
         ref = job if job in ("grid", "mca") else None
         return lamb_interface_job(packing, n, sub, src=src, reference=ref,
                                   name=key.replace(":", "_")), 2
@@ -209,6 +212,49 @@ def test_committed_jobs(suffix, c):
     for name, (x, y) in pos.items():
         twin = name.replace("L", "#").replace("R", "L").replace("#", "R")
         assert np.isclose(pos[twin][0] - c, -(x - c)) and pos[twin][1] == y
+
+
+def test_committed_hex_jobs():
+    # jobs/lamb_hybrid_hex*.toml are the generator's output: the square jobs with a hex_y
+    # block (d = h) laid from the interface, the same load segments and sensors
+    from interface_jobs import lamb_hex_jobs
+
+    from hpc_mca.config import load_job
+
+    for path, text in lamb_hex_jobs().items():
+        with open(os.path.join(ROOT, path)) as f:
+            assert f.read() == text, f"{path} differs from `python tools/interface_jobs.py`"
+        job = load_job(os.path.join(ROOT, path))
+        kinds = {b.kind: b for b in job.blocks}
+        assert kinds["grid"].x1 == 0.0 and kinds["mca"].x0 == 0.0
+        assert kinds["mca"].packing == "hex_y" and kinds["mca"].cell == H1
+        square = load_job(JOBS[path[len("jobs/lamb_hybrid_hex"):-len(".toml")]])
+        assert [(s.name, s.x, s.y) for s in job.sensors] == \
+            [(s.name, s.x, s.y) for s in square.sensors]
+        assert [(b.side, b.a, b.b) for b in job.boundaries] == \
+            [(b.side, b.a, b.b) for b in square.boundaries]
+
+
+@pytest.mark.mpi
+@pytest.mark.slow
+def test_hex_lamb_bitwise_identical_on_1_2_3_ranks(tmp_path):
+    # the centred hex job, 300 steps (the load's pulse has crossed the interface and the
+    # coupled hex column, whose automata the strips share at their edges)
+    with open(HEX_JOBS[""]) as f:
+        text = f.read()
+    job = tmp_path / "job.toml"
+    job.write_text(text.replace("end = ", "# end = ", 1).replace("[time]\n",
+                                                                  "[time]\nsteps = 300\n", 1))
+    states = []
+    for n in (1, 2, 3):
+        dump = tmp_path / f"s{n}.npz"
+        res = run_cli(["run", str(job), "--out", str(tmp_path / f"o{n}"), "--dump-state",
+                       str(dump)], ranks=n, cwd=tmp_path, timeout=900)
+        assert res.returncode == 0, res.stderr[-2000:]
+        states.append(np.load(dump))
+    for st in states[1:]:
+        for k in states[0].files:
+            assert np.array_equal(st[k], states[0][k]), k
 
 
 @pytest.mark.parametrize("c", [0.0, -S0], ids=["centred", "src_grid"])

@@ -55,7 +55,7 @@ def previous_scheme(drive="old velocity", force="mean"):
         ke_c = S.drive_coupled(self.GRID, self.CPL, self.MCA[0])      # R^n, V^{n-1/2}
         if drive == "predicted":
             tabs = self._substep_tables()
-            mass, v, _ = SS.node_state(m.grid, tabs)
+            mass, v = SS.node_state(m.grid, tabs)
             f = SS.grid_forces(m.grid, tabs, self.H, t)
             for q in range(tabs.n_nodes):       # + the coupling force of the last step
                 part = m.grid.parts[tabs.q_part[q]]

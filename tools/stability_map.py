@@ -117,7 +117,7 @@ def main():
     for method, n_sub, packing, substeps in cases:
         kw = dict(packing=packing, substeps=substeps)
         label = method + ("" if packing == "square" else f" {packing}") + \
-            (f" sub-stepped" if substeps > 1 else "")
+            (" sub-stepped" if substeps > 1 else "")
         crit = critical_courant(method, n_sub, tol=0.05 if args.quick else 0.01, **kw)
         for c in cs:
             ok, why = probe(method, c, n_sub, **kw)

@@ -211,8 +211,10 @@ def _shell_candidates(kind, skin):
     return sum(sites for r in shells if 1.0 + skin >= r) / 2.0
 
 
-def _mca_counts(b, periodic, node_centred):
+def _mca_counts(b, periodic, node_centred, substeps=1):
     """(automata, linked pairs, lattice name) of one mca block."""
+    from hpc_mca.coupling.lattice import line_offset
+
     d = b.cell
     width, height = b.x1 - b.x0, b.y1 - b.y0
     # node-centred (coupled): sites on both ends of every full line; hex lines laid from
@@ -228,6 +230,9 @@ def _mca_counts(b, periodic, node_centred):
         nx = _lattice_count(width, d, periodic, d)
         ny = _lattice_count(height, d, False, d)
         return nx * ny, _row_links(nx, periodic) * ny + nx * _row_links(ny, False), "square"
+    # a shifted coupled line (line_offset 1) makes the lines 0, 2, ... the short ones
+    off = line_offset(b.packing, periodic and b.packing == "hex_x", substeps) \
+        if node_centred else 0
     if b.packing == "hex_x":
         if node_centred:
             nx = int(round(width / d)) + (0 if periodic else 1)
@@ -236,7 +241,7 @@ def _mca_counts(b, periodic, node_centred):
             nx = _lattice_count(width, d, periodic, d)     # sites of a full row
             rows = _lattice_count(height, h, False, d)
         short = nx if periodic else nx - 1             # the shifted rows
-        full, shifted = (rows + 1) // 2, rows // 2
+        full, shifted = (rows + 1 - off) // 2, (rows + off) // 2
         n = full * nx + shifted * short
         along = full * _row_links(nx, periodic) + shifted * _row_links(short, periodic)
         return n, along + (rows - 1) * 2 * max(short, 0), lattice
@@ -246,7 +251,7 @@ def _mca_counts(b, periodic, node_centred):
     else:
         cols = _lattice_count(width, h, periodic, d)   # hex_y: columns along x
         ny = _lattice_count(height, d, False, d)
-    full, shifted = (cols + 1) // 2, cols // 2
+    full, shifted = (cols + 1 - off) // 2, (cols + off) // 2
     n = full * ny + shifted * (ny - 1)
     along = full * _row_links(ny, False) + shifted * _row_links(ny - 1, False)
     gaps = cols if periodic and cols > 2 else cols - 1
@@ -334,7 +339,7 @@ def _count(job) -> JobSizes:
                         and abs(b.x1 - x_hi) < 1e-12)
         node_centred = any(g.kind == "grid" and _touches(b, g, tol_of(b, g))
                            for g in job.blocks)
-        n, pairs, lattice = _mca_counts(b, periodic, node_centred)
+        n, pairs, lattice = _mca_counts(b, periodic, node_centred, job.mca.substeps)
         cand = 0
         if job.mca.contacts:
             cand = int(n * _shell_candidates(b.packing, job.mca.skin))

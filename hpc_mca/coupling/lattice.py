@@ -14,7 +14,8 @@ N-th automaton on a grid node:
 On a face the automata are *half automata* (a quarter at a corner): they represent only the
 material on the block's side, with Omega, m and J scaled by 1/2 (1/4), and a pair that runs
 along a face gets half the contact area S. This keeps sum_c w_c n_c n_c = I (1.1) for them
-(square: 1/2 2 diag(1, 0) + 1 diag(0, 1); hex row: 2 x 1/3 diag(1, 0) + 2 x 2/3 diag(1/4, 3/4)),
+(square: 1/2 2 diag(1, 0) + 1 diag(0, 1); hex row: 2 x 1/3 diag(1, 0)
++ 2 x 2/3 diag(1/4, 3/4)),
 so their averaged stress and mean-stress term are right, and a free face of the block lies
 on the automata centres exactly as a grid's free surface lies on its nodes. A face that no
 row reaches (a hex block's far side, the zig-zag ends of shifted rows) is a free surface
@@ -91,9 +92,9 @@ def find_coupled_faces(block, geoms):
     return faces
 
 
-# ----------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------
 # which coupled faces a packing admits
-# ----------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------
 # the face orientation a hex packing can follow: its close-packed direction
 _ROW_AXIS = {"hex_x": "x", "hex_y": "y"}
 
@@ -138,13 +139,30 @@ def anchor_face(block, faces):
     return "x0" if abs(f.line - block.x0) <= _TOL * block.cell else "x1"
 
 
-# ----------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------
 # the index rules of a node-centred lattice
-# ----------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------
+def line_offset(kind, periodic_along, substeps):
+    """0: the coupled line of a hex lattice runs through the interface nodes (an automaton
+    on every node); 1: it is shifted by d/2 along itself (all automata between nodes, xi =
+    (k + 1/2)/N). A coupled line with ends (not periodic along it) is shifted, so that its
+    ends are half automata whose cells end on the free face: on the node they would be
+    quarter automata whose two pairs (at 90 and 30 degrees) cannot average to an isotropic
+    stress, and that corner sends back 6 x more (Lamb's problem across a hex_y interface,
+    tests/test_lamb_hybrid.py). Sub-steps keep each interface node's velocity in the
+    automaton on the node (hpc_mca.coupling.substeps), so with ``substeps`` > 1 the line
+    stays on the nodes. Square lattices: 0."""
+    if kind == "square" or periodic_along or substeps > 1:
+        return 0
+    return 1
+
+
 @dataclass(frozen=True)
 class NodeLattice:
     """Node-centred lattice of one block: kind, automaton size d (m), the block rectangle,
-    whether it is periodic along x, and the anchor face (:func:`anchor_face`)."""
+    whether it is periodic along x, the anchor face (:func:`anchor_face`) and the offset of
+    the coupled line (:func:`line_offset`): the lines i (hex_y) / j (hex_x) with
+    (index + offset) odd are the ones shifted by d/2."""
     kind: str
     d: float
     x0: float
@@ -153,6 +171,7 @@ class NodeLattice:
     y1: float
     periodic_x: bool
     anchor: str
+    offset: int = 0
 
     @property
     def spacing(self):
@@ -188,9 +207,9 @@ def lattice_position(lat, i, j):
     s = 0.5 * SQ3 * d
     if lat.kind == "hex_x":
         y = lat.y0 + j * s if lat.anchor == "y0" else lat.y1 - j * s
-        return lat.x0 + (i + 0.5 * (j % 2)) * d, y
+        return lat.x0 + (i + 0.5 * ((j + lat.offset) % 2)) * d, y
     x = lat.x0 + i * s if lat.anchor == "x0" else lat.x1 - i * s
-    return x, lat.y0 + (j + 0.5 * (i % 2)) * d
+    return x, lat.y0 + (j + 0.5 * ((i + lat.offset) % 2)) * d
 
 
 def lattice_exists(lat, i, j):
@@ -202,9 +221,9 @@ def lattice_exists(lat, i, j):
     n_i, n_j = lat.counts()
     ok = (i >= 0) & (i < n_i) & (j >= 0) & (j < n_j)
     if lat.kind == "hex_x" and not lat.periodic_x:
-        ok &= ~((j % 2 == 1) & (i == n_i - 1))
+        ok &= ~(((j + lat.offset) % 2 == 1) & (i == n_i - 1))
     elif lat.kind == "hex_y":
-        ok &= ~((i % 2 == 1) & (j == n_j - 1))
+        ok &= ~(((i + lat.offset) % 2 == 1) & (j == n_j - 1))
     return ok
 
 
@@ -215,11 +234,11 @@ def lattice_neighbours(lat, i, j):
     if lat.kind == "square":
         cand = [(i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)]
     elif lat.kind == "hex_x":
-        sh = 0 if j % 2 == 0 else 1          # the rows above and below are shifted by d/2
+        sh = (j + lat.offset) % 2            # the rows above and below are shifted by d/2
         cand = [(i - 1, j), (i + 1, j), (i - 1 + sh, j - 1), (i + sh, j - 1),
                 (i - 1 + sh, j + 1), (i + sh, j + 1)]
     else:
-        sh = 0 if i % 2 == 0 else 1
+        sh = (i + lat.offset) % 2
         cand = [(i, j - 1), (i, j + 1), (i - 1, j - 1 + sh), (i - 1, j + sh),
                 (i + 1, j - 1 + sh), (i + 1, j + sh)]
     n_i, _ = lat.counts()
@@ -256,10 +275,11 @@ def interface_weight(s, s0, h):
 
 def lattice_indices(lat):
     """(i, j) arrays of all automata of ``lat`` in gid order: i-major (all j of i = 0, then
-    i = 1, ...), absent entries skipped. In closed form, with (n_i, n_j) = counts(), the
-    offset of (i, j) within the block is i n_j + j, except for hex_x not periodic at
-    i = n_i - 1 (even rows only): (n_i - 1) n_j + j/2, and for hex_y: i n_j - floor(i/2) + j
-    (every odd column is one short)."""
+    i = 1, ...), absent entries skipped. In closed form, with (n_i, n_j) = counts() and o =
+    lat.offset, the place of (i, j) within the block is i n_j + j, except for hex_x not
+    periodic at i = n_i - 1, which holds only the rows with j + o even:
+    (n_i - 1) n_j + (j + o)//2 - o, and for hex_y: i n_j - (i + o)//2 + j (the columns with
+    i + o odd are one short)."""
     n_i, n_j = lat.counts()
     ii, jj = np.meshgrid(np.arange(n_i), np.arange(n_j), indexing="ij")
     ii, jj = ii.ravel(), jj.ravel()
@@ -267,13 +287,16 @@ def lattice_indices(lat):
     return ii[keep], jj[keep]
 
 
-def node_lattice(block, periodic_x, faces):
-    """The :class:`NodeLattice` of a coupled block (faces: its CoupledFaces)."""
+def node_lattice(block, periodic_x, faces, substeps=1):
+    """The :class:`NodeLattice` of a coupled block (faces: its CoupledFaces; substeps: the
+    job's [mca] substeps, :func:`line_offset`)."""
+    along = periodic_x and block.packing == "hex_x"
     return NodeLattice(block.packing, block.cell, block.x0, block.x1, block.y0, block.y1,
-                       bool(periodic_x), anchor_face(block, faces))
+                       bool(periodic_x), anchor_face(block, faces),
+                       line_offset(block.packing, along, substeps))
 
 
-def node_centred_packing(block, material, periodic_x, inertia, faces=()):
+def node_centred_packing(block, material, periodic_x, inertia, faces=(), substeps=1):
     """The node-centred lattice of a coupled block as a Packing (pairs: the lattice
     neighbours at distance d, found by the packing's distance search).
 
@@ -283,7 +306,7 @@ def node_centred_packing(block, material, periodic_x, inertia, faces=()):
     from hpc_mca.mca.packing import Packing, _jfac, lattice_pairs, make_packing
 
     d = block.cell
-    lat = node_lattice(block, periodic_x, faces)
+    lat = node_lattice(block, periodic_x, faces, substeps)
     if lat.kind == "square":
         nx, ny = lat.counts()
         return make_packing("square", nx, ny, d, origin=(block.x0 - 0.5 * d,

@@ -35,6 +35,7 @@ from numba import njit
 
 from hpc_mca.coupling.interface import CouplingError
 from hpc_mca.engine.histories import history_value
+from hpc_mca.engine.stages import mca_elastic_energy, step_mca
 from hpc_mca.grid import layout as L
 
 
@@ -59,8 +60,10 @@ class SubstepTables:
         a = mca.sys.a
         n_own = mca.n_owned
         gids = a["gid"]
-        local = {int(g): i for i, g in enumerate(gids.tolist())}
         geoms = coupling.geoms
+        # local index of the gids the tables need (the coupled automata, owned or ghost)
+        want = np.flatnonzero(a["coupled"] != 0)
+        local = dict(zip(gids[want].tolist(), want.tolist()))
         on_node = {}
         for g, p, lc, lr, xi in zip(t["gid"].tolist(), t["part"].tolist(), t["lc"].tolist(),
                                     t["lr"].tolist(), t["xi"].tolist()):
@@ -99,7 +102,7 @@ class SubstepTables:
         nq = len(q_auto)
         # prescribed velocities and tractions of the grid on the interface nodes
         where = {(p, li, r): k for k, (p, li, r) in enumerate(zip(q_part, q_li, q_row))}
-        vel_tab, vel_hist, trac_tab, trac_hist, trac_len = gbc[0], gbc[1], gbc[2], gbc[3], gbc[4]
+        vel_tab, vel_hist, trac_tab, trac_hist, trac_len = gbc[:5]
         self.q_presc = np.zeros((nq, 2), np.int8)
         self.q_vhist = np.full((nq, 2), -1, ints)
         for row, hid in zip(vel_tab.tolist(), vel_hist.tolist()):
@@ -140,15 +143,17 @@ class SubstepTables:
         self.f_xi = np.array(f_xi, np.float64)
         self.f_sx = np.array(f_sx, np.float64)
         self.coupled_owned = np.flatnonzero(a["coupled"][:n_own] != 0).astype(ints)
+        self.by_part = [(p, np.flatnonzero(self.q_part == p)) for p in range(len(solver.parts))
+                        if np.any(self.q_part == p)]
 
     @property
     def n_nodes(self):
         return len(self.q_auto)
 
 
-# ----------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------
 # compiled loops
-# ----------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------
 @njit(cache=True)
 def grid_node_forces(nodes, zones, li, row, out):
     """out[k] = force of the zones around node (li[k], row[k]) at t^n (their corner forces),
@@ -240,6 +245,29 @@ def interpolate_between_nodes(f_ai, f_la, f_ra, f_xi, f_sx, x, y, vx, vy):
 
 
 @njit(cache=True)
+def take(idx, fx, fy, out):
+    """out[k] = (fx, fy)[idx[k]]."""
+    for k in range(idx.shape[0]):
+        out[k, 0] = fx[idx[k]]
+        out[k, 1] = fy[idx[k]]
+
+
+@njit(cache=True)
+def load_work(idx, f_load, v_before, vx, vy, dts):
+    """Work of the loads f_load (n, 2) on the automata idx over their sub-step, J/m:
+    dts f . (v_before + v_after)/2, v_after their present velocities (the leapfrog work of
+    an impulse); v_before <- v_after for the next sub-step."""
+    w = 0.0
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        w += dts * (f_load[k, 0] * 0.5 * (v_before[k, 0] + vx[i])
+                    + f_load[k, 1] * 0.5 * (v_before[k, 1] + vy[i]))
+        v_before[k, 0] = vx[i]
+        v_before[k, 1] = vy[i]
+    return w
+
+
+@njit(cache=True)
 def coupled_kinetic_energy(idx, mass, vx, vy):
     """1/2 sum m V^2 of the automata idx (the coupled ones: their nodes hold it), J/m, with
     the arithmetic of mca.kernels.integrate_kernel."""
@@ -274,34 +302,76 @@ def returned_forces(q_auto, q_ptr, g_ai, g_w, mass, v_grid, f_grid, x_end, x_sta
                 fy[i] = total - other
 
 
+@njit(cache=True)
+def run_substeps(s0, n_sub, dts, t, dt_v, check, md2_limit, GRID, CPL0, MCA, MX, MBC, ABS,
+                 BAND, H, report, q_auto, q_ptr, g_ai, g_w, q_presc, f_ai, f_la, f_ra, f_xi,
+                 f_sx, coupled_owned, mass, f_grid, v_bc, f_fast, v_before, f_load, v_kick,
+                 out):
+    """Sub-steps s0 .. n_sub - 1 of one grid step on one rank (no ghosts), compiled: the
+    loop of Stepper._mca_substeps without its exchanges, the automata's stages being
+    engine.stages.step_mca with an empty coupling table (CPL0: it drives nothing). Returns
+    the sub-step to continue from (n_sub when done; earlier when the neighbour lists went
+    stale: Python redistributes first). v_before, f_load (n_coupled, 2): the coupled
+    automata's velocities before the last kick and their loads then; v_kick (nq, 2) gets
+    the nodes' velocities after the kick at t^n. out: [kinetic energy at t^n of the free
+    automata, work (added), md2, elastic energy at t^n (check steps), work of the loads on
+    the coupled automata (added)]."""
+    A = MCA[0]
+    x, y, vx, vy, am = A[1], A[2], A[3], A[4], A[7]
+    fx_ext, fy_ext, fx, fy = A[19], A[20], A[26], A[27]
+    for s in range(s0, n_sub):
+        interpolate_between_nodes(f_ai, f_la, f_ra, f_xi, f_sx, x, y, vx, vy)
+        if s > 0:
+            out[4] += load_work(coupled_owned, f_load, v_before, vx, vy, dts)
+        else:
+            take(coupled_owned, vx, vy, v_before)
+        ke_c = coupled_kinetic_energy(coupled_owned, am, vx, vy) if s == 0 else 0.0
+        ke, w, md2 = step_mca(GRID, CPL0, MCA, MX, MBC, ABS, BAND, H, dts, t + s * dts,
+                              report)
+        out[1] += w
+        out[2] = md2
+        if s == 0:
+            out[0] = ke - ke_c
+            if check:
+                out[3] = mca_elastic_energy(MCA, MX[1])
+        take(coupled_owned, fx_ext, fy_ext, f_load)
+        gather_node_forces(q_ptr, g_ai, g_w, fx, fy, f_fast)
+        kick_nodes(q_auto, mass, f_grid, dt_v if s == 0 else 0.0, f_fast, dts, q_presc, v_bc,
+                   x, y, vx, vy)
+        if s == 0:
+            take(q_auto, vx, vy, v_kick)
+        if s < n_sub - 1 and md2 / md2_limit > 1.0:
+            return s + 1
+    interpolate_between_nodes(f_ai, f_la, f_ra, f_xi, f_sx, x, y, vx, vy)
+    out[4] += load_work(coupled_owned, f_load, v_before, vx, vy, dts)
+    return n_sub
+
+
 def node_state(solver, tabs):
-    """(mass (nq,), velocity (nq, 2), displacement (nq, 2)) of the interface nodes from the
-    grid arrays."""
-    nq = tabs.n_nodes
-    mass = np.empty(nq)
-    vel = np.empty((nq, 2))
-    disp = np.empty((nq, 2))
-    for q in range(nq):
-        nodes = solver.parts[tabs.q_part[q]].nodes
-        li, r = tabs.q_li[q], tabs.q_row[q]
-        mass[q] = nodes[L.N_MASS, li, r]
-        vel[q] = nodes[L.N_VX, li, r], nodes[L.N_VY, li, r]
-        disp[q] = nodes[L.N_DX, li, r], nodes[L.N_DY, li, r]
-    return mass, vel, disp
+    """(mass (nq,), velocity (nq, 2)) of the interface nodes from the grid arrays."""
+    mass = np.empty(tabs.n_nodes)
+    vel = np.empty((tabs.n_nodes, 2))
+    for p, sel in tabs.by_part:
+        nodes = solver.parts[p].nodes
+        li, r = tabs.q_li[sel], tabs.q_row[sel]
+        mass[sel] = nodes[L.N_MASS, li, r]
+        vel[sel, 0] = nodes[L.N_VX, li, r]
+        vel[sel, 1] = nodes[L.N_VY, li, r]
+    return mass, vel
 
 
 def grid_forces(solver, tabs, H, t):
-    """(nq, 2) force of the grid on the interface nodes at t^n: zone corner forces plus the
-    grid tractions at t (s), N/m."""
+    """((nq, 2) force of the grid on the interface nodes at t^n: zone corner forces plus the
+    grid tractions at t (s); (nq, 2) those tractions alone), N/m."""
     out = np.zeros((tabs.n_nodes, 2))
-    for p, part in enumerate(solver.parts):
-        sel = np.flatnonzero(tabs.q_part == p)
-        if len(sel):
-            f = np.zeros((len(sel), 2))
-            grid_node_forces(part.nodes, part.zones, tabs.q_li[sel], tabs.q_row[sel], f)
-            out[sel] = f
-    node_tractions(H, tabs.t_node, tabs.t_comp, tabs.t_hist, tabs.t_len, t, out)
-    return out
+    for p, sel in tabs.by_part:
+        part = solver.parts[p]
+        f = np.zeros((len(sel), 2))
+        grid_node_forces(part.nodes, part.zones, tabs.q_li[sel], tabs.q_row[sel], f)
+        out[sel] = f
+    trac = np.zeros((tabs.n_nodes, 2))
+    node_tractions(H, tabs.t_node, tabs.t_comp, tabs.t_hist, tabs.t_len, t, trac)
+    return out + trac, trac
 
 
 def prescribed_values(tabs, H, t_half):

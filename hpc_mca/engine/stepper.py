@@ -196,6 +196,8 @@ class Stepper:
         nodes (impulse multiple time stepping, :mod:`hpc_mca.coupling.substeps`). The forces
         left on the coupled automata make the grid's node update give each interface node its
         mean velocity over the step; the automaton on the node keeps the node's own velocity.
+        The work of the loads on the interface (grid tractions on its nodes, tractions on the
+        coupled automata) is counted with the sub-stepped velocities, here, not by the grid.
         Returns (kinetic energy at t^n of the free automata, work, md2 of the last sub-step);
         on check steps self._pe_tn is the automata's elastic energy at t^n."""
         from hpc_mca.coupling import substeps as SS
@@ -206,67 +208,118 @@ class Stepper:
         dts = dt / n_sub
         tabs = self._substep_tables()
         a = mca.sys.a
-        if tabs is not None:
-            # R^n from the grid nodes; the nodes' velocity is the one their automata kept
-            keep = (a["vx"][tabs.q_auto].copy(), a["vy"][tabs.q_auto].copy())
-            S.drive_coupled(self.GRID, self.CPL, self.MCA[0])
-            a["vx"][tabs.q_auto] = keep[0]
-            a["vy"][tabs.q_auto] = keep[1]
-            mass, v_grid, _ = SS.node_state(m.grid, tabs)
-            f_grid = SS.grid_forces(m.grid, tabs, self.H, t)
-            v_bc = SS.prescribed_values(tabs, self.H, t + 0.5 * dt)
-            x_start = np.stack([a["x"][tabs.q_auto], a["y"][tabs.q_auto]], axis=1)
-            f_fast = np.zeros((tabs.n_nodes, 2))
-            ext = np.zeros((len(tabs.coupled_owned), 2))
         ke0 = 0.0
         work = 0.0
         md2 = 0.0
-        for s in range(n_sub):
-            ke_c = 0.0
-            if tabs is not None:
+        if tabs is None:                   # no interface: plain sub-steps
+            for s in range(n_sub):
+                ke, w, md2 = self._mca_stages(dts, t + s * dts)
+                work += w
+                if s == 0:
+                    ke0 = ke
+                    if check:
+                        self._pe_tn = S.mca_elastic_energy(self.MCA, mca.n_owned)
+                if s < n_sub - 1 and self._stale(md2):
+                    mca.redistribute()
+                    self.bind()
+            return ke0, work, md2
+        # R^n from the grid nodes; the nodes' velocity is the one their automata kept
+        v_dyn = np.stack([a["vx"][tabs.q_auto], a["vy"][tabs.q_auto]], axis=1)
+        S.drive_coupled(self.GRID, self.CPL, self.MCA[0])
+        a["vx"][tabs.q_auto] = v_dyn[:, 0]
+        a["vy"][tabs.q_auto] = v_dyn[:, 1]
+        mass, v_grid = SS.node_state(m.grid, tabs)
+        f_grid, f_trac = SS.grid_forces(m.grid, tabs, self.H, t)
+        v_bc = SS.prescribed_values(tabs, self.H, t + 0.5 * dt)
+        x_start = np.stack([a["x"][tabs.q_auto], a["y"][tabs.q_auto]], axis=1)
+        f_fast = np.zeros((tabs.n_nodes, 2))
+        v_kick = np.zeros((tabs.n_nodes, 2))
+        v_before = np.zeros((len(tabs.coupled_owned), 2))
+        f_load = np.zeros((len(tabs.coupled_owned), 2))
+        load_work = 0.0
+        if self.world.size == 1:
+            # one rank: the same sub-steps in one compiled call (between neighbour rebuilds)
+            out = np.zeros(5)
+            s0 = 0
+            while True:
+                s0 = SS.run_substeps(
+                    s0, n_sub, dts, t, dt_v, check, mca.rebuild_threshold2(), self.GRID,
+                    m.empty_cpl, self.MCA, self.MX, self.MBC, self.ABS, self.BAND, self.H,
+                    self.report, tabs.q_auto, tabs.q_ptr, tabs.g_ai, tabs.g_w, tabs.q_presc,
+                    tabs.f_ai, tabs.f_la, tabs.f_ra, tabs.f_xi, tabs.f_sx, tabs.coupled_owned,
+                    mass, f_grid, v_bc, f_fast, v_before, f_load, v_kick, out)
+                if s0 >= n_sub:
+                    break
+                a, tabs, (v_before, f_load) = self._substep_redistribute(tabs, v_before,
+                                                                         f_load)
+            ke0, work, md2, load_work = out[0], out[1], out[2], out[4]
+            if check:
+                self._pe_tn = out[3]
+        else:
+            for s in range(n_sub):
                 self._place_between_nodes(tabs)
+                if s > 0:
+                    load_work += SS.load_work(tabs.coupled_owned, f_load, v_before, a["vx"],
+                                              a["vy"], dts)
+                else:
+                    SS.take(tabs.coupled_owned, a["vx"], a["vy"], v_before)
                 ke_c = SS.coupled_kinetic_energy(tabs.coupled_owned, a["mass"], a["vx"],
-                                                 a["vy"])
-            ke, w, md2 = self._mca_stages(dts, t + s * dts)
-            work += w
-            if s == 0:
-                ke0 = ke - ke_c
-                if check:
-                    self._pe_tn = S.mca_elastic_energy(self.MCA, mca.n_owned)
-            if tabs is not None:
+                                                 a["vy"]) if s == 0 else 0.0
+                ke, w, md2 = self._mca_stages(dts, t + s * dts)
+                work += w
+                if s == 0:
+                    ke0 = ke - ke_c
+                    if check:
+                        self._pe_tn = S.mca_elastic_energy(self.MCA, mca.n_owned)
+                SS.take(tabs.coupled_owned, a["fx_ext"], a["fy_ext"], f_load)
                 mca.exchange("forces")
                 SS.gather_node_forces(tabs.q_ptr, tabs.g_ai, tabs.g_w, a["fx"], a["fy"],
                                       f_fast)
                 SS.kick_nodes(tabs.q_auto, mass, f_grid, dt_v if s == 0 else 0.0, f_fast,
                               dts, tabs.q_presc, v_bc, a["x"], a["y"], a["vx"], a["vy"])
-                idx = tabs.coupled_owned
-                ext += np.stack([a["fx_ext"][idx], a["fy_ext"][idx]], axis=1)
-            if s < n_sub - 1:
-                d2 = md2 / mca.rebuild_threshold2()
-                if -self.world.min_array([-d2])[0] > 1.0:
-                    g_old = None if tabs is None else a["gid"][tabs.coupled_owned]
-                    mca.redistribute()
-                    self.bind()
-                    a = mca.sys.a
-                    if tabs is not None:
-                        tabs = self._substep_tables()
-                        ext = _follow_gids(ext, g_old, a["gid"][tabs.coupled_owned])
-        if tabs is None:
-            return ke0, work, md2
-        self._place_between_nodes(tabs)
-        # returned forces: the external load (mean over the sub-steps: the grid counts its
-        # work) on every coupled automaton, and on the one on each node what gives the node
-        # its mean velocity x_end - x_start over the step
-        idx = tabs.coupled_owned
-        a["fx_ext"][idx] = ext[:, 0] / n_sub
-        a["fy_ext"][idx] = ext[:, 1] / n_sub
-        a["fx"][idx] = a["fx_ext"][idx]
-        a["fy"][idx] = a["fy_ext"][idx]
-        mca.exchange("forces")
+                if s == 0:
+                    SS.take(tabs.q_auto, a["vx"], a["vy"], v_kick)
+                if s < n_sub - 1 and self._stale(md2):
+                    a, tabs, (v_before, f_load) = self._substep_redistribute(
+                        tabs, v_before, f_load)
+            self._place_between_nodes(tabs)
+            load_work += SS.load_work(tabs.coupled_owned, f_load, v_before, a["vx"],
+                                      a["vy"], dts)
+        # the grid tractions on the interface nodes acted at t^n, between the velocities
+        # around the kick then; the grid's node update will count them with the mean
+        # velocities of the two steps around t^n: replace its count by this one
         x_end = np.stack([a["x"][tabs.q_auto], a["y"][tabs.q_auto]], axis=1)
+        v_mean = (x_end - x_start) / dt
+        work += load_work + 0.5 * dt_v * float(np.sum(f_trac * ((v_dyn + v_kick) -
+                                                                (v_grid + v_mean))))
+        # returned forces: none on the coupled automata but the one on each node, which
+        # gets what gives its node the mean velocity v_mean over the step; no external
+        # part (the loads' work is counted above)
+        cpl = a["coupled"] != 0
+        for k in ("fx", "fy", "fx_ext", "fy_ext"):
+            a[k][cpl] = 0.0
+        mca.exchange("forces")
         SS.returned_forces(tabs.q_auto, tabs.q_ptr, tabs.g_ai, tabs.g_w, mass, v_grid,
                            f_grid, x_end, x_start, dt, dt_v, a["fx"], a["fy"])
         return ke0, work, md2
+
+    def _stale(self, md2):
+        """Whether the neighbour lists went stale on some rank (collective)."""
+        d2 = md2 / self.m.mca.rebuild_threshold2()
+        return -self.world.min_array([-d2])[0] > 1.0
+
+    def _substep_redistribute(self, tabs, *per_coupled):
+        """Redistribute the automata within a grid step (collective); returns the new arrays,
+        the new tables and the per-coupled-automaton rows ``per_coupled`` in their new
+        order."""
+        mca = self.m.mca
+        g_old = mca.sys.a["gid"][tabs.coupled_owned]
+        mca.redistribute()
+        self.bind()
+        a = mca.sys.a
+        tabs = self._substep_tables()
+        g_new = a["gid"][tabs.coupled_owned]
+        return a, tabs, tuple(_follow_gids(v, g_old, g_new) for v in per_coupled)
 
     def _substep_tables(self):
         """SubstepTables of the present arrays (None without coupled automata), cached."""
@@ -357,7 +410,7 @@ class Stepper:
 
 def _follow_gids(values, gids_old, gids_new):
     """Rows of ``values`` (by gids_old) reordered to gids_new (after a redistribution)."""
-    if gids_old is None or len(gids_new) == 0:
+    if gids_old is None or len(gids_old) == 0 or len(gids_new) == 0:
         return np.zeros((len(gids_new), values.shape[1]))
     order = np.argsort(gids_old, kind="stable")
     pos = np.searchsorted(gids_old[order], gids_new)

@@ -137,7 +137,7 @@ def mca_global_system(job, geoms=None):
                                      f"must be a whole multiple of the automaton size "
                                      f"({b.cell:g} m) for the coupling")
                 packings.append(node_centred_packing(b, mat, periodic, job.mca.inertia,
-                                                     faces))
+                                                     faces, job.mca.substeps))
             else:
                 packings.append(block(b.packing, b.x0, b.x1, b.y0, b.y1, b.cell,
                                       material=mat, periodic=(periodic, False),
