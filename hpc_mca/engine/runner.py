@@ -26,6 +26,8 @@ ENERGY_GROWTH_LIMIT = 0.1
 ENERGY_INTERVAL = 50            # steps between two energy checks
 FORMAT_VERSION = 1              # of the checkpoint's state (datasets and attributes)
 SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
+BALANCE_EVERY = 200             # steps between two load-balance measurements (P > 1)
+BALANCE_RECORDS = 400           # at most this many in summary.json (older ones thinned)
 
 
 class SimulationError(RuntimeError):
@@ -126,6 +128,9 @@ class Runner:
         self.wall_checkpoint_due = False  # set by the wall-clock cadence (rank 0)
         self._fault = _parse_fault(os.environ.get("HPC_MCA_FAULT", ""))
         self.stepper = Stepper(model)
+        self.balance = []               # (step, max/mean compute time over the ranks)
+        self._balance_last = 0.0
+        self._balance_step = 0
         self.samples = SampleBuffer(len(job.sensors))
         self.samples.runner = self
         self.recording = bool(job.sensors) or model.friction is not None
@@ -307,6 +312,8 @@ class Runner:
                 break
             if done == 0:
                 break
+            if self.world.size > 1 and self.step - self._balance_step >= BALANCE_EVERY:
+                self._measure_balance()
             if self.out_dir is not None and self.snapshots.due(self.step, self.t):
                 self.save_snapshot()
             if self.ckpt_dir is not None and self.ckpt.enabled and \
@@ -333,6 +340,10 @@ class Runner:
         hand_s = float(self.world.min_array([-grid.handover_seconds])[0])
         links = self.m.mca.state_attrs() if self.m.mca is not None else \
             {"links_broken": 0, "links_welded": 0}
+        comm = self._traffic_summary(done)
+        comm["load_balance"] = {"every_steps": BALANCE_EVERY, "imbalance": self.balance,
+                                "compute_s_per_rank": self.world.allgather(
+                                    self.stepper.compute_s)}
         return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
                 "zones": zones, "automata": automata, "ranks": self.world.size,
                 "steps_per_s": done / wall if wall > 0 else float("nan"),
@@ -342,7 +353,38 @@ class Runner:
                 "zone_steps_per_s": zones * done / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],
                 "external_work": self.energy[2], "stopped": stopped,
-                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None}
+                "last_checkpoint": self.last_checkpoint[1] if self.last_checkpoint else None,
+                **comm}
+
+    def _measure_balance(self):
+        """Record the load imbalance since the last measurement: the largest rank's compute
+        time (step wall time outside communication) over the mean (collective)."""
+        mine = self.stepper.compute_s - self._balance_last
+        self._balance_last = self.stepper.compute_s
+        self._balance_step = self.step
+        times = self.world.allgather(mine)
+        mean = sum(times) / len(times)
+        if mean > 0:
+            self.balance.append((self.step, max(times) / mean))
+        if len(self.balance) > BALANCE_RECORDS:
+            self.balance = self.balance[::2]
+
+    def _traffic_summary(self, steps):
+        """Messages and bytes per step by kind (the busiest rank's, and the mean over ranks)
+        and the time in communication calls (collective)."""
+        counts = self.world.allgather(self.world.traffic.snapshot())
+        secs = self.world.allgather(self.world.traffic.seconds)
+        steps = max(steps, 1)
+        kinds = sorted({k for c in counts for k in c})
+        out = {}
+        for k in kinds:
+            msgs = [c.get(k, [0, 0])[0] / steps for c in counts]
+            nbytes = [c.get(k, [0, 0])[1] / steps for c in counts]
+            out[k] = {"messages_per_step_max": max(msgs),
+                      "messages_per_step_mean": sum(msgs) / len(msgs),
+                      "bytes_per_step_max": max(nbytes),
+                      "bytes_per_step_mean": sum(nbytes) / len(nbytes)}
+        return {"traffic": out, "comm_s_per_rank": secs}
 
     def advance(self):
         """One step (collective); for tests and tools that step by hand."""
@@ -549,7 +591,7 @@ class Runner:
         from hpc_mca.io.checkpoint import read_checkpoint
 
         comm = getattr(self.world, "comm", None)
-        attrs, _ = read_checkpoint(path, comm, select={}, verify=True)
+        attrs, _ = read_checkpoint(path, comm, select={}, verify=True, others=False)
         if int(attrs.get("state_format_version", -1)) != FORMAT_VERSION:
             raise RestartError(f"{path}: checkpoint format version "
                                f"{attrs.get('state_format_version')} is not {FORMAT_VERSION}")
@@ -562,7 +604,7 @@ class Runner:
             self.log(f"restart: job keys changed since the checkpoint: {', '.join(changed)}")
 
         def read(select):
-            return read_checkpoint(path, comm, select=select, verify=False)
+            return read_checkpoint(path, comm, select=select, verify=False, others=False)
 
         self.m.grid.restore(read)
         if self.m.mca is not None:
@@ -587,6 +629,7 @@ class Runner:
         return int(attrs["sensor_records"])
 
     def close(self):
+        self.m.release()
         if self.recorder is not None and self.recorder.writer is not None:
             w = self.recorder.writer
             if self.provenance and getattr(w, "ds", None) is not None and w.ds.isopen():
