@@ -56,7 +56,7 @@ def previous_scheme(drive="old velocity", force="mean"):
         if drive == "predicted":
             tabs = self._substep_tables()
             mass, v = SS.node_state(m.grid, tabs)
-            f = SS.grid_forces(m.grid, tabs, self.H, t)
+            f, _ = SS.grid_forces(m.grid, tabs, self.H, t)
             for q in range(tabs.n_nodes):       # + the coupling force of the last step
                 part = m.grid.parts[tabs.q_part[q]]
                 li, r = tabs.q_li[q], tabs.q_row[q]

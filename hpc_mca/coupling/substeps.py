@@ -24,7 +24,7 @@ scheme (the coupled automata moved with V^{n-1/2} through the step, the grid got
 of the sub-step forces) delayed the automata's force on the grid by (N - 1)/(2N) dt, which
 tripled the interface reflection, gained 1e-3 of the energy per crossing that did not come
 back, and was unstable from white noise already at the default Courant factor
-(tests/test_substeps.py, HANDOFF.md of branch hexjoint).
+(tests/test_substeps.py takes it apart cause by cause).
 
 This module holds the tables (built from the coupling table and the local arrays, cached
 until either changes) and the compiled loops; :meth:`hpc_mca.engine.stepper.Stepper.
