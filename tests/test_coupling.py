@@ -122,18 +122,21 @@ def test_hybrid_energy_balance(tmp_path, packing, n_sub):
     # leapfrog on both sides with the consistent interface masses: the total energy (grid
     # kinetic + internal, MCA kinetic + pair work, coupled automata counted once) equals
     # the work done by the source at every check, through the crossing and the
-    # reflections at both ends. Bar 1e-3 of the energy (measured ~1e-7).
+    # reflections at both ends. Bar 1e-6 of the energy (issue 12); measured 9.9e-8 (square
+    # N = 1), 4.5e-8 / 1.8e-8 (hex_x N = 1 / 2). The last check is left out: the end time
+    # shortens the last step, which the leapfrog energy (1/2 m v^{n-1/2} v^{n+1/2}) does not
+    # follow (it reads 1e-4 - 3e-4 there).
     text = plane_wave_job(wave="P", n_sub=n_sub, kinds=("grid", "mca"), length=100,
                           packing=packing)
     c, f, delay = pulse("P", 20, H)
     text = text.replace(f"end = {(1.6 * 100 * H) / c + 3.0 / f!r}", f"end = {5.0 * 100 * H / c!r}")
     sim = run_inprocess(text, tmp_path)
-    hist = np.array(sim.energy_history)
+    hist = np.array(sim.energy_history)[:-1]
     late = hist[hist[:, 1] > 3 * delay]
     assert late[-1, 1] > 4.5 * 100 * H / c           # crossed, reflected at the far end
     total = late[:, 2] + late[:, 3]
     err = np.abs(total - late[:, 4]).max() / late[:, 4].max()
-    assert err < 1e-3, err
+    assert err < 1e-6, err
 
 
 @pytest.mark.mpi
