@@ -23,9 +23,16 @@ SLOW_TESTS = {
 }
 
 
+EXTENDED = os.environ.get("HPC_MCA_EXTENDED", "") not in ("", "0")
+
+
 def pytest_collection_modifyitems(config, items):
     slow = pytest.mark.slow
+    skip_extended = pytest.mark.skip(
+        reason="extended verification (long runs); run with HPC_MCA_EXTENDED=1 pytest -m extended")
     for item in items:
+        if item.get_closest_marker("extended") and not EXTENDED:
+            item.add_marker(skip_extended)
         name = os.path.basename(str(item.fspath))
         base_id = item.nodeid.split("[")[0]
         if (item.get_closest_marker("mpi") or name in SLOW_MODULES

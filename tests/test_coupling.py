@@ -1,5 +1,5 @@
 """Grid-MCA coupling: the joint is (nearly) invisible to plane waves, conserves energy and is
-decomposition independent. Jobs from tools/interface_jobs.py (PHYSICS.md 3.4, 4.4)."""
+decomposition independent. Jobs from tools/interface_jobs.py (docs/theory.md#interface-reflection, #plane-wave-reflection)."""
 import os
 import sys
 
@@ -35,7 +35,7 @@ def reflection(ds, wave, comp, zones_per_width, source_zones=L):
 
 
 # Bars (issues 4, 12): < 1 % of the incident at 20 zones per pulse width, < 0.5 % (square)
-# and < 0.8 % (hex) for automata equal to the grid step. Expected from PHYSICS.md 3.4 (20 h
+# and < 0.8 % (hex) for automata equal to the grid step. Expected from docs/theory.md#interface-reflection (20 h
 # per dominant wavelength) scaled by R ~ (kh)^2 to 25.65 h per wavelength, N = 1 / 2 / 3:
 # square P 0.24 / 0.44 / 0.48 %, S 0.35 / 0.30 / 0.42 %; hex P 0.30 / 0.46 / 0.49 %,
 # S 0.079 / 0.37 / 0.45 %; measured hex_x P 0.30 / 0.46 / 0.49 %, S 0.076 / 0.37 / 0.45 %.
@@ -77,7 +77,7 @@ def test_other_directions_and_vertical_interface(tmp_path, wave, comp, axis, kin
 
 @pytest.mark.parametrize("packing", ["square", pytest.param("hex_x", marks=SLOW)])
 def test_reflection_falls_as_resolution_doubles(tmp_path, packing):
-    # R ~ (kh)^2 (PHYSICS.md 4.4): doubling the pulse width should cut R by ~4; an R that
+    # R ~ (kh)^2 (docs/theory.md#plane-wave-reflection): doubling the pulse width should cut R by ~4; an R that
     # does not fall would signal a mass or weight error at the interface. Bar: > 3.
     # Measured: square 3.9, hex_x 3.9.
     rs = []

@@ -26,7 +26,7 @@ def _node_forces(part):
 
 def test_patch_uniform_stress():
     # a uniform stress gives zero force on interior nodes and traction x half side lengths
-    # on boundary nodes (PHYSICS.md 2.6) — exact up to round-off
+    # on boundary nodes (docs/theory.md#node-forces-and-leapfrog) — exact up to round-off
     h = 1e-3
     part = _part(3, 3, h)
     sxx, syy, sxy = 2e8, -1e8, 5e7

@@ -47,7 +47,7 @@ def _noise_run(courant, nu=0.3, steps=3000, seed=1):
 @pytest.mark.parametrize("nu", [0.2, 0.3, 0.4])
 def test_courant_sweep_limit_is_h_over_cp(nu):
     # Bloch analysis of the one-point quad with lumped mass: omega_max = 2 c_p / h, so the
-    # leapfrog limit is dt = h/c_p for every nu (PHYSICS.md 2.10). White noise excites the
+    # leapfrog limit is dt = h/c_p for every nu (docs/theory.md#grid-stable-time-step). White noise excites the
     # highest mode; 3000 steps let an unstable mode grow by >> 1e10 even 2 % past the limit.
     for c in (0.5, 0.9, 0.98):
         sim, stats = _noise_run(c, nu)

@@ -51,7 +51,7 @@ y = {y2 * H}
 
 @pytest.mark.parametrize("wave,component,speed", [("P", "vy", CP), ("S", "vx", CS)])
 def test_plane_wave_speed(tmp_path, wave, component, speed):
-    # dominant wavelength 40 zones: the grid's phase error there is ~-0.05 % (PHYSICS.md
+    # dominant wavelength 40 zones: the grid's phase error there is ~-0.05 % (docs/theory.md
     # §2.6), far inside the 0.5 % bar; the pulse must pass the upper sensor before the
     # reflection from the top (y = 400 h) comes back.
     freq = speed / (40 * H)

@@ -96,7 +96,7 @@ def test_coupled_row_isotropy_weights_and_node_mass(case, n_sub, substeps):
     # like any other (diagonal, the free direction 2/3: no shear enters the volume). The
     # interpolation weights of each interior interface node sum to N (so a uniform traction
     # gives every node the same force), and the interface node mass is
-    # rho h (h/2 + sqrt(3) d/4), half of each side's cell (PHYSICS.md 3.1). Round-off bars.
+    # rho h (h/2 + sqrt(3) d/4), half of each side's cell (docs/theory.md#interface-nodes-and-half-automata). Round-off bars.
     from hpc_mca.config import parse_job
     from hpc_mca.engine.simulation import Simulation
     from hpc_mca.grid import layout as L

@@ -1,7 +1,7 @@
 """Verification of the analytic 2D Lamb-problem reference (hpc_mca.analysis.lamb).
 
 The checks are independent of the Cagniard-de Hoop formulas being tested wherever possible:
-table values of PHYSICS.md 4.2, the Flamant static solution (both components), the Rayleigh
+table values of docs/theory.md#rayleigh-waves, the Flamant static solution (both components), the Rayleigh
 eigenmode H/V ratio, causality/arrival times, and a full-waveform comparison with a frequency-
 wavenumber integral of the exact transform-domain solution written out in this file.
 """
@@ -50,7 +50,7 @@ def rel_l2(u, ref):
 
 
 # ------------------------------------------------------------------------------------------
-# Rayleigh wave: table of PHYSICS.md 4.2
+# Rayleigh wave: table of docs/theory.md#rayleigh-waves
 # ------------------------------------------------------------------------------------------
 TABLE = [  # nu, c_R/c_s, H/V
     (0.2, 0.91100, 0.705),
@@ -78,7 +78,7 @@ def test_rayleigh_speed_and_hv_table(nu, ratio, hv):
 def test_rayleigh_speed_exact_and_steel():
     # nu = 1/4 has the closed form c_R/c_s = sqrt(2 - 2/sqrt(3)); machine precision expected.
     assert abs(rayleigh_speed(CP, CS) / CS - math.sqrt(2 - 2 / math.sqrt(3))) < 1e-13
-    # Steel of PHYSICS.md 4.1 (c_p 6020, c_s 3218 -> c_R 2984 m/s, quoted to 1 m/s).
+    # Steel of docs/theory.md#verification-problems (c_p 6020, c_s 3218 -> c_R 2984 m/s, quoted to 1 m/s).
     assert abs(rayleigh_speed(6020.0, 3218.0) - 2984.0) < 1.0
 
 

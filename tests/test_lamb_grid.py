@@ -64,7 +64,7 @@ def test_lamb_arrivals_within_2_percent(lamb_run):
     # 2 % bar on arrival times t = X/c. Surface P and Rayleigh: lag of the grid record
     # behind the analytic Lamb solution (hpc_mca.analysis.lamb) in a window around each
     # arrival. The grid's Rayleigh pulse is ~1 % late at 26 zones per S wavelength
-    # (dispersion ~ (h/lambda)^2, PHYSICS.md 4.3), the P arrival ~0.5 %. S: on the surface
+    # (dispersion ~ (h/lambda)^2, docs/theory.md#lamb-problem), the P arrival ~0.5 %. S: on the surface
     # it hides under the Rayleigh pulse, so it is timed between two sensors on the
     # 45-degree ray below the source, where P and S are separated.
     sim, ds = lamb_run

@@ -1,6 +1,6 @@
 """Lamb's problem across a vertical grid/MCA interface: jobs/lamb_hybrid.toml (load centred
 on the interface, grid x < 0, MCA x > 0), jobs/lamb_hybrid_src_grid.toml and
-jobs/lamb_hybrid_src_mca.toml (load 2 cm into either region). PHYSICS.md 3 and 4.3.
+jobs/lamb_hybrid_src_mca.toml (load 2 cm into either region). docs/theory.md#coupling-at-interfaces, #lamb-problem.
 
 Jobs, the analytic reference and the error measures come from tools/speed_accuracy.py
 (:func:`lamb_job`, :func:`misfits`); the arrival measures from tests/test_lamb_grid.py.
@@ -63,7 +63,11 @@ VARIANTS = {"square": ("square", 1, 1), "hex": ("hex_y", 1, 1),
             "hex_N2": ("hex_y", 2, 1), "hex_N2_sub": ("hex_y", 2, 2),
             "square_N3": ("square", 3, 1), "square_N3_sub": ("square", 3, 3),
             "hex_N3": ("hex_y", 3, 1), "hex_N3_sub": ("hex_y", 3, 3)}
-SLOW_VARIANTS = [pytest.param(v, marks=pytest.mark.slow) for v in VARIANTS if v != "square"]
+# the small automata (N = 2, 3) take ~5 min of runs each on 2 cores: the extended tier
+# (HPC_MCA_EXTENDED=1 pytest -m extended), outside the default suite's time budget
+SLOW_VARIANTS = [pytest.param(v, marks=(pytest.mark.slow,) if v == "hex" else
+                              (pytest.mark.slow, pytest.mark.extended))
+                 for v in VARIANTS if v != "square"]
 ALL_VARIANTS = ["square"] + SLOW_VARIANTS
 _SQUARE_KEYS = {"hyb": "hyb1", "src_grid": "src_grid1", "src_mca": "src_mca1",
                 "grid": "grid1", "mca": "mca1"}
@@ -144,7 +148,7 @@ _READ_CACHE = {}
 
 def _read_at(out_dir):
     """{sensor name: (x, y)} where each sensor of the run reads: the grid node nearest to
-    it, or the automaton nearest to it (PHYSICS.md, engine.sensors), m."""
+    it, or the automaton nearest to it (docs/theory.md, engine.sensors), m."""
     if out_dir in _READ_CACHE:
         return _READ_CACHE[out_dir]
     import xarray as xr
@@ -537,7 +541,7 @@ def test_no_secondary_waves_from_interface(runs, variant):
     # Measured at 26 zones per lambda_S (source in the grid / in the MCA): body windows
     # 0.06-0.19 % / 0.04-0.12 %, rays 0.37-0.46 % / 0.45-0.53 %, Rayleigh echo
     # 0.29-0.72 % / 0.72-0.76 % - about 4x less than at 13 zones (R ~ (kh)^2, as for plane
-    # waves, PHYSICS.md 3.4). Measured against the surface direct P instead, the Rayleigh
+    # waves, docs/theory.md#interface-reflection). Measured against the surface direct P instead, the Rayleigh
     # echo is 1.3-6.9 % (the surface P is 10x weaker than the Rayleigh pulse). Before the
     # first possible echo (P to the interface and back) the records agree to 1e-7 of the
     # peak; bar 1e-4 (the explicit schemes' numerical precursors).
@@ -621,7 +625,7 @@ def test_convergence_to_analytic(runs):
     # whole record and Rayleigh time > 3x for grid and hybrid, > 1.8x for the MCA (p >
     # 0.85); at 1 mm: whole record < 40 %, pre-Rayleigh < 7 %, Rayleigh time < 1.5 %.
     # The whole-record L2 reaches 5 % only at ~50 (MCA), ~60 (hybrid), ~100 (grid) zones
-    # per lambda_S (PHYSICS.md 4.3, the resolution study).
+    # per lambda_S (docs/theory.md#lamb-problem, the resolution study).
     res = {}
     for kind in ("grid", "mca", "hyb"):
         for h, tag in ((H2, "2"), (H1, "1")):

@@ -19,7 +19,7 @@ STOPS = ("energy growth", "overlap", "inverted", "non-finite")
                                                   ("hybrid", 1, "hex_x")])
 def test_stability_boundary(method, n_sub, packing):
     # C multiplies each method's stable step (h/c_p; min(d/c_p, dt_rot) for automata), so
-    # the theory puts the limit at C = 1 for all (PHYSICS.md 1.9, 2.10, 3.4: the joint does
+    # the theory puts the limit at C = 1 for all (docs/theory.md#automata-stable-time-step, #grid-stable-time-step, #interface-reflection: the joint does
     # not lower the MCA limit; the hex joint, hex_x rows on the interface: stable at 0.95,
     # stopped at 1.0, as the hex automata alone, 0.95 / 1.05). White noise for 2000 steps:
     # an unstable mode grows by far more than the 10 % energy-growth bar even 5 % past the

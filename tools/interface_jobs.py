@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Job files of the interface tests (PHYSICS.md 3.4, 4.3, 4.4), one generator for all.
+"""Job files of the interface tests (docs/theory.md#interface-reflection, #lamb-problem, #plane-wave-reflection), one generator for all.
 
     python tools/interface_jobs.py            # (re)writes jobs/interface_*.toml examples
                                               # and jobs/lamb_hybrid_hex*.toml

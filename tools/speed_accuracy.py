@@ -6,7 +6,7 @@ grid/MCA hybrid, and devito's staggered-grid velocity-stress solver.
     python tools/speed_accuracy.py --quick         # 3 resolutions, grid + hybrid (~2 min)
     python tools/speed_accuracy.py --methods grid,hybrid --levels 13,26,52 --out DIR
 
-The problem (PHYSICS.md 4.3): a vertical Ricker line load (f0 = 125 kHz, delay 1.5/f0,
+The problem (docs/theory.md#lamb-problem): a vertical Ricker line load (f0 = 125 kHz, delay 1.5/f0,
 -1e8 Pa over [-h, h], the 1/4-1/2-1/4 split over three surface points) on a steel
 half-plane (E = 210 GPa, nu = 0.3, rho = 7800 kg/m^3; lambda_S = c_s/f0 = 25.7 mm), surface
 receivers at x = +-5 cm and +-10 cm (1.94 and 3.89 lambda_S). The domain is sized per
@@ -21,7 +21,7 @@ Error measures, against the analytic Cagniard-de Hoop solution of
   ``sqrt(sum (v - v_a)^2 / sum v_a^2)``;
 * ``l2_pre``: the same before the Rayleigh pulse, window [0, t_R - 0.75/f0] (cosine taper
   over its last 0.25/f0): P, the head (conical) wave and the S arrival region, not the
-  dispersive Rayleigh pulse that dominates ``l2`` (PHYSICS.md 4.3);
+  dispersive Rayleigh pulse that dominates ``l2`` (docs/theory.md#lamb-problem);
 * ``dt_rayleigh``: Rayleigh arrival-time error at the far receiver (10 cm), the lag of the
   cross-correlation peak of v_y with the analytic v_y in a tapered window +-1/f0 around the
   theoretical arrival, relative to the travel time x/c_R (negative = early);
@@ -98,7 +98,7 @@ def domain_size(receivers=RECEIVERS, h=1e-3):
 
 def mca_courant_ratio():
     """dt_MCA / dt_grid for square automata of size d = h (J = m d^2/6): the rotational
-    limit d/(sqrt(6) c_s) against the grid's h/c_p (PHYSICS.md 1.9, 2.10)."""
+    limit d/(sqrt(6) c_s) against the grid's h/c_p (docs/theory.md#automata-stable-time-step, #grid-stable-time-step)."""
     return min(1.0, CP / (math.sqrt(6.0) * CS))
 
 
@@ -359,7 +359,7 @@ JOB_SNAPSHOTS = (2.0e-5, 3.0e-5, 4.0e-5)
 SRC_SHIFT = 0.02                         # m, source offset of the _src_grid / _src_mca jobs
 
 _JOB_HEADER = """\
-# Lamb's problem across a vertical grid/MCA interface (PHYSICS.md 3, 4.3):
+# Lamb's problem across a vertical grid/MCA interface (docs/theory.md#coupling-at-interfaces, #lamb-problem):
 # {what}.
 # Vertical Ricker line load (f0 = 125 kHz, delay 1.2e-5 s, -1e8 Pa over [c - h, c + h], the
 # 1/4-1/2-1/4 split over three surface points) on a steel half-plane; Wilkins grid for

@@ -10,7 +10,7 @@ factor C, a small periodic box starts from white-noise velocities (which excite 
 mode) and runs a fixed number of steps through the normal engine; "unstable" means the run
 stopped on the energy-growth (or non-finite / inverted / overlap) check, "stable" that it
 finished with the energy bounded. C multiplies the stable step of each method: h/c_p for
-the grid, min(d/c_p, dt_rot) for the automata (PHYSICS.md 1.9, 2.10; with sub-steps the
+the grid, min(d/c_p, dt_rot) for the automata (docs/theory.md#automata-stable-time-step, #grid-stable-time-step; with sub-steps the
 grid step is N times that), so C = 1 is the theoretical limit of all; jobs may ask for at
 most 1.0 (grid only) or 0.8 (with automata). The hex joint (hex_x rows on the interface)
 keeps the automata's limit (stable at 0.95, stopped at 1.0); sub-stepped joints are stable

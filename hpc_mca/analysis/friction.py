@@ -1,6 +1,6 @@
 """Friction records of a contact-spot run: statistics and a time plot.
 
-A friction run (PHYSICS.md 4.6) adds time series (dimension ``time`` only) to sensors.nc:
+A friction run (docs/theory.md#the-friction-contact-spot) adds time series (dimension ``time`` only) to sensors.nc:
 
 * ``friction_force`` (N/m): tangential force through the contact layer on the upper block,
   per metre of thickness; ``normal_force`` (N/m);

@@ -10,7 +10,7 @@ The medium is at rest for ``t < source_start`` (``f`` must vanish there).  This 
 the surface displacement or particle velocity ``(u_x, u_z)`` at a receiver ``(x, 0)``;
 ``u_z > 0`` is downwards (into the medium).
 
-Method (Cagniard-de Hoop, PHYSICS.md section 4.3)
+Method (Cagniard-de Hoop, docs/theory.md#lamb-problem)
 -------------------------------------------------
 With slownesses ``a = 1/cp``, ``b = 1/cs``, ``xi_R = 1/c_R``, ``X = |x|``, ``mu = rho cs^2``::
 
@@ -27,7 +27,7 @@ With slownesses ``a = 1/cp``, ``b = 1/cs``, ``xi_R = 1/c_R``, ``X = |x|``, ``mu 
 
 These formulas were re-derived here from the frequency-wavenumber solution of the surface
 problem (potentials, Laplace transform in t, Fourier transform in x, contour rotated onto the
-imaginary slowness axis) and agree with PHYSICS.md; they are checked independently by the tests
+imaginary slowness axis) and agree with docs/theory.md; they are checked independently by the tests
 (``tests/test_lamb_analytic.py``): Flamant static limits of both components, Rayleigh-pole
 amplitude ratio equal to the Rayleigh eigenmode H/V ratio, and a full-waveform comparison with
 a numerically evaluated frequency-wavenumber integral.
@@ -111,7 +111,7 @@ def rayleigh_speed(cp: float, cs: float) -> float:
 
     Root 0 < c_R < cs of the Rayleigh equation
     ``(2 - xi^2)^2 = 4 sqrt(1 - eta^2 xi^2) sqrt(1 - xi^2)``, ``xi = c_R/cs``, ``eta = cs/cp``
-    (PHYSICS.md section 4.2), solved to machine precision.
+    (docs/theory.md#rayleigh-waves), solved to machine precision.
     """
     cp, cs = _check_speeds(cp, cs)
     return cs * math.sqrt(_rayleigh_zeta((cs / cp) ** 2))
@@ -122,7 +122,7 @@ def rayleigh_hv_ratio(cp: float, cs: float) -> float:
 
     ``H/V = (2 - xi^2 - 2 p q) / (p xi^2)`` with ``xi = c_R/cs``, ``p = sqrt(1 - (c_R/cp)^2)``,
     ``q = sqrt(1 - xi^2)``, from the free-surface eigenvector of the potentials
-    (PHYSICS.md section 4.2).  About 0.68 for nu = 0.25.
+    (docs/theory.md#rayleigh-waves).  About 0.68 for nu = 0.25.
     """
     cp, cs = _check_speeds(cp, cs)
     cr = rayleigh_speed(cp, cs)
@@ -352,7 +352,7 @@ def lamb_surface_response(
     -------
     (u_x, u_z) : tuple of ndarray, each shape (nt,)
         Horizontal and vertical surface velocity (m/s) or displacement (m); ``u_z > 0`` is into
-        the medium (down), ``u_x`` is odd in ``x`` (``sgn(x)`` factor of PHYSICS.md 4.3: for a
+        the medium (down), ``u_x`` is odd in ``x`` (``sgn(x)`` factor of docs/theory.md#lamb-problem: for a
         static push it points towards the load).
     """
     cp, cs = _check_speeds(cp, cs)

@@ -1,6 +1,6 @@
 """Spectral analysis of sensor records: Welch PSD, Morlet scalogram, expected frequencies.
 
-The friction contact-spot runs (PHYSICS.md 4.6) record v_x, v_y, stress intensity and pressure
+The friction contact-spot runs (docs/theory.md#the-friction-contact-spot) record v_x, v_y, stress intensity and pressure
 at sensors in the lower body; the records are analysed the way nanotribospectroscopy does it:
 
 * remove the mean and the linear trend, Hann window, Welch PSD (:func:`welch_psd`);
@@ -24,7 +24,7 @@ uniform grid (:func:`resample_uniform`, step = median sample spacing unless give
 step (decimation) is preceded by a zero-phase Butterworth low-pass at 0.8 x the new Nyquist
 frequency unless ``lowpass=False``: lattice noise above the new Nyquist would otherwise alias
 into the GHz band. What was recorded above the *recording* Nyquist frequency has already
-aliased and cannot be removed here (record every <= 3 steps, PHYSICS.md 4.6).
+aliased and cannot be removed here (record every <= 3 steps, docs/theory.md#the-friction-contact-spot).
 """
 import math
 import re

@@ -38,7 +38,7 @@ class Material:
     yield_stress : sigma_y, Pa, > 0; ``inf`` = purely elastic (the default)
     hardening : linear hardening modulus H, Pa, >= 0 (default 0 = perfectly plastic)
 
-    Used by automata only (PHYSICS.md 1.12-1.14):
+    Used by automata only (docs/theory.md#fracture):
     fracture : link-breaking criterion "none" | "drucker_prager" (tensile_strength and
         compressive_strength) | "stress_intensity" (critical_stress_intensity) |
         "pair_strain" (break_distance, m)
@@ -312,7 +312,7 @@ class MCAOptions:
     skin : neighbour-list skin as a fraction of the automaton size, > 0
     inertia : moment of inertia of an automaton, "polygon" (its cell) or "disc"
     contacts : search for new contacts between unlinked automata
-    substeps : MCA sub-steps per grid step (sub-cycling, PHYSICS.md 3.2), 1..16: the grid
+    substeps : MCA sub-steps per grid step (sub-cycling, docs/theory.md#the-coupled-step), 1..16: the grid
         steps at up to ``substeps`` x the automata's stable step; coupled automata move
         kinematically in between and return their time-averaged force
     interface_damping : rate (1/s) at which free automata next to a grid interface relax

@@ -1,4 +1,4 @@
-"""Grid <-> MCA coupling at planar interfaces (PHYSICS.md §3.2), one time step:
+"""Grid <-> MCA coupling at planar interfaces (docs/theory.md#the-coupled-step), one time step:
 
 1. the coupled automata take R^n, V^{n-1/2} interpolated from the interface nodes around them
    (the *old* grid state; engine.stages.drive_coupled);

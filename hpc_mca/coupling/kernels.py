@@ -1,4 +1,4 @@
-"""Numba kernels of the grid <-> MCA coupling (PHYSICS.md §3.2); no MPI, no I/O.
+"""Numba kernels of the grid <-> MCA coupling (docs/theory.md#the-coupled-step); no MPI, no I/O.
 
 They replace numpy fancy-indexing sequences that cost more in Python dispatch than in
 arithmetic at the sizes of an interface (tens to thousands of automata per step). The

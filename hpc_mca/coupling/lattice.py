@@ -1,6 +1,6 @@
 """Automata of an ``mca`` block that touches a grid part: node-centred lattice, half automata.
 
-PHYSICS.md §3.1. The automata of such a block are laid from the faces it shares with the
+docs/theory.md#interface-nodes-and-half-automata. The automata of such a block are laid from the faces it shares with the
 grid, so that a row of them lies on every coupled face with spacing d = h/N along it, every
 N-th automaton on a grid node:
 

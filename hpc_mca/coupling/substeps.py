@@ -1,7 +1,7 @@
 """Sub-cycled automata at a grid interface (``[mca] substeps = N``): the interface nodes take
 the automata's sub-steps (impulse multiple time stepping, r-RESPA).
 
-One grid step dt = N dts (PHYSICS.md 3.2-3.3 set the problem; this is our scheme):
+One grid step dt = N dts (docs/theory.md#the-coupled-step set the problem; this is our scheme):
 
 * the grid's force on an interface node at t^n, F_g (the corner forces of its zones at
   sigma^n and the grid tractions at t^n), acts as one impulse dt_v F_g at t^n, exactly as on

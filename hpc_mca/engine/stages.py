@@ -1,6 +1,6 @@
 """The compiled step: the stages of one coupled time step, and K steps of them in one call.
 
-One step of a rank (PHYSICS.md §2.1, §1, §3.2), with the exchanges that separate the stages
+One step of a rank (docs/theory.md#grid-layout-and-cycle, #movable-cellular-automata, #the-coupled-step), with the exchanges that separate the stages
 on more than one rank (engine.stepper calls the stages and the exchanges one by one there;
 on one rank :func:`run_block` runs K whole steps in one compiled call, the exchanges being
 empty or a copy of the periodic seam):

@@ -1,7 +1,7 @@
 """Boundary conditions of grid parts: which owned nodes a job boundary acts on, and how.
 
 * ``fixed`` / ``velocity``: the listed velocity components are prescribed (set after the
-  velocity update, PHYSICS.md §2.9); a component that is not given stays free.
+  velocity update, docs/theory.md#boundary-conditions); a component that is not given stays free.
 * ``traction``: nominal traction t (Pa) on a segment of the side; each boundary node gets
   t times the part of its tributary reference length [s - h/2, s + h/2] that lies inside the
   segment (a segment spanning two zones around a node gives the 1/4, 1/2, 1/4 split); on

@@ -1,7 +1,7 @@
 """Movable cellular automata (MCA), many-body formulation, serial core.
 
 See ``hpc_mca/mca/README.md`` for the data layout and the stage order, and
-``shared/PHYSICS.md`` section 1 for the equations.
+docs/theory.md#movable-cellular-automata for the equations.
 """
 from .box import Box
 from .fields import (AUTOMATON_FIELDS, CONTACT, LINKED, NEAR, PAIR_FIELDS, field_names)

@@ -1,4 +1,4 @@
-"""Numba stage kernels of the MCA step (PHYSICS.md section 1).
+"""Numba stage kernels of the MCA step (docs/theory.md#movable-cellular-automata).
 
 All kernels are pure functions over arrays (no globals, no allocation inside the loops, no
 fastmath). Pair states are written as literals: 1 = LINKED, 0 = CONTACT, -1 = NEAR (see
@@ -1107,7 +1107,7 @@ def integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta, om
                      advance_coupled):
     """Stage (g). V^{n+1/2} = V^{n-1/2} + dt F/m, R^{n+1} = R^n + dt V^{n+1/2} for
     non-coupled automata; rotation (omega, theta) for all automata (coupled ones keep their
-    own rotation, PHYSICS.md 3.1). With ``advance_coupled`` != 0 coupled automata are moved
+    own rotation, docs/theory.md#interface-nodes-and-half-automata). With ``advance_coupled`` != 0 coupled automata are moved
     kinematically, R += dt V (V unchanged). Returns the kinetic energy at t^n in the leapfrog
     product form 1/2 sum m V^{n-1/2} . V^{n+1/2} + 1/2 sum J omega^{n-1/2} omega^{n+1/2}.
     """

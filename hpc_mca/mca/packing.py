@@ -1,4 +1,4 @@
-"""Regular MCA packings (PHYSICS.md 1.2): square, hex_x (close-packed rows along x, row
+"""Regular MCA packings (docs/theory.md#packings): square, hex_x (close-packed rows along x, row
 spacing sqrt(3)/2 d) and hex_y (close-packed columns along y).
 
 Reference geometry per automaton (size d): Omega = d^2 / (sqrt(3)/2) d^2, contact area

@@ -24,7 +24,7 @@ def _as_table(materials) -> MaterialTable:
 
 
 class MCASystem:
-    """Movable cellular automata, serial, many-body formulation (PHYSICS.md section 1).
+    """Movable cellular automata, serial, many-body formulation (docs/theory.md#movable-cellular-automata).
 
     Parameters
     ----------

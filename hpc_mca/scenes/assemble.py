@@ -143,7 +143,7 @@ def _assemble(job, world):
     model.sensors = Sensors(job.sensors, geoms, mca_gids)
     model.dt_grid0 = grid.initial_dt()
     if model.mca is not None:
-        # fixed for the run: min(d/c_p, dt_rot) over all automata (PHYSICS.md 1.9)
+        # fixed for the run: min(d/c_p, dt_rot) over all automata (docs/theory.md#automata-stable-time-step)
         local = model.mca.sys.stable_dt(1.0) if model.mca.sys.n else np.inf
         model.dt_mca = float(world.min_array([local])[0])
         _check_pair_damping(job, job.time.courant * model.dt_mca)

@@ -157,7 +157,7 @@ def mca_global_system(job, geoms=None):
     to grid parts (:func:`hpc_mca.coupling.lattice.coupling_table`), empty without grid.
     Blocks are packed separately: two mca blocks that touch meet as unlinked contacts. A
     block that touches a grid part gets the node-centred lattice with half automata on its
-    faces (PHYSICS.md 3.1): square on any faces, hex_x on one horizontal face, hex_y on one
+    faces (docs/theory.md#interface-nodes-and-half-automata): square on any faces, hex_x on one horizontal face, hex_y on one
     vertical face (:func:`hpc_mca.coupling.lattice.check_coupled_faces`).
     """
     from hpc_mca.coupling.lattice import (check_coupled_faces, coupling_table,

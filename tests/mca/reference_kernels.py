@@ -506,7 +506,7 @@ def integrate_kernel(coupled, mass, inertia, fx, fy, tq, x, y, vx, vy, theta, om
                      advance_coupled):
     """Stage (g). V^{n+1/2} = V^{n-1/2} + dt F/m, R^{n+1} = R^n + dt V^{n+1/2} for
     non-coupled automata; rotation (omega, theta) for all automata (coupled ones keep their
-    own rotation, PHYSICS.md 3.1). With ``advance_coupled`` != 0 coupled automata are moved
+    own rotation, docs/theory.md#interface-nodes-and-half-automata). With ``advance_coupled`` != 0 coupled automata are moved
     kinematically, R += dt V (V unchanged). Returns the kinetic energy at t^n in the leapfrog
     product form 1/2 sum m V^{n-1/2} . V^{n+1/2} + 1/2 sum J omega^{n-1/2} omega^{n+1/2}.
     """

@@ -1,4 +1,4 @@
-"""Unlinked contacts (PHYSICS.md 1.13), bonding (1.14) and the overlap guard."""
+"""Unlinked contacts (docs/theory.md#coulomb-contacts), bonding (1.14) and the overlap guard."""
 import numpy as np
 import pytest
 

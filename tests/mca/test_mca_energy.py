@@ -1,4 +1,4 @@
-"""Energy conservation and stable time step (PHYSICS.md 1.9, 4.5)."""
+"""Energy conservation and stable time step (docs/theory.md#automata-stable-time-step, #verification-problems)."""
 import numpy as np
 import pytest
 
@@ -57,7 +57,7 @@ def test_energy_conservation(kind, nu):
 
 def test_courant_sweep_square():
     """Bisection for dt_crit on white-noise initial data (V and omega), square packing,
-    J = m d^2/6, nu = 0.3: PHYSICS.md 1.9 gives 0.763 d/c_p (= the rotational limit
+    J = m d^2/6, nu = 0.3: docs/theory.md#automata-stable-time-step gives 0.763 d/c_p (= the rotational limit
     d/(sqrt(6) c_s) = 0.7637 d/c_p). Required within 3 %. Instability criterion: energy
     growth x1e3 within 3000 steps, which resolves dt_crit to ~1e-4 (growth rate ~ sqrt of
     the excess); bisection tolerance 1e-3."""
@@ -77,7 +77,7 @@ def test_courant_sweep_square():
 @pytest.mark.parametrize("kind,inertia,ref", [("square", "disc", 0.661), ("hex_x", "polygon", 0.697)])
 def test_stable_dt_formula_other_packings(kind, inertia, ref):
     """stable_dt(1) equals the rotational limit 2 sqrt(J/(2G sum q S)) for these packings at
-    nu = 0.3 (PHYSICS.md 1.9 measured 0.659 / 0.695; the formula gives 0.6614 / 0.6972, and
+    nu = 0.3 (docs/theory.md#automata-stable-time-step measured 0.659 / 0.695; the formula gives 0.6614 / 0.6972, and
     white noise is stable just below it and unstable 1 % above it)."""
     mat = Material.from_G_nu(1.0, 0.3, 1.0)
     s = MCASystem(mat, make_packing(kind, 4, 4, 1.0, periodic=(True, True), inertia=inertia),

@@ -1,4 +1,4 @@
-"""Uniaxial tension bar with fracture (PHYSICS.md 1.12).
+"""Uniaxial tension bar with fracture (docs/theory.md#fracture).
 
 Bar along x, periodic in y (so the interior is in uniaxial *strain*: sigma_yy = sigma_zz =
 beta sigma_xx, beta = lambda/(lambda+2G)), end columns coupled and pulled apart at constant

@@ -1,4 +1,4 @@
-"""Patch tests of the many-body MCA pair law (PHYSICS.md 1.4-1.7, 1.10, 4.5).
+"""Patch tests of the many-body MCA pair law (docs/theory.md#mean-stress-increment, #why-both-wave-speeds-are-right, #verification-problems).
 
 Periodic lattices, every automaton uniform ("interior", W = 2), so the discrete scheme must
 reproduce Hooke's law exactly (to round-off) for an affine increment.

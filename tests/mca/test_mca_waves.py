@@ -1,7 +1,7 @@
-"""Plane P and S standing waves in periodic lattices (PHYSICS.md 1.10).
+"""Plane P and S standing waves in periodic lattices (docs/theory.md#why-both-wave-speeds-are-right).
 
 lambda = 48 automata spacings along x (hex_y: 48 columns, lambda = 48 sqrt(3)/2 d = 41.6 d),
-dt = 0.3 d/c_p. Expected phase-speed errors are O((d/lambda)^2): PHYSICS.md 1.10 gives
+dt = 0.3 d/c_p. Expected phase-speed errors are O((d/lambda)^2): docs/theory.md#why-both-wave-speeds-are-right gives
 -0.09 ... -0.21 % for P and |err| <= 0.05 % for S at this resolution (this code: square P
 -0.12/-0.16/-0.21 %, hex_x P -0.09/-0.12/-0.15 %, hex_y P -0.12/-0.15/-0.21 % for
 nu = 0.2/0.3/0.4, S within 0.04 %).
@@ -27,7 +27,7 @@ def test_p_and_s_speed(kind, nu):
 
 
 def test_matches_prototype_table_nu03():
-    """PHYSICS.md 1.10, nu = 0.3, lambda/d = 48: sq-x P -0.16 %, S 0.00 %, hex-x P -0.12 %,
+    """docs/theory.md#why-both-wave-speeds-are-right, nu = 0.3, lambda/d = 48: sq-x P -0.16 %, S 0.00 %, hex-x P -0.12 %,
     S -0.03 %. The table is quoted to 0.01 %; allow 0.015 % absolute."""
     for kind, pol, ref in (("square", "P", -0.16e-2), ("square", "S", 0.0),
                            ("hex_x", "P", -0.12e-2), ("hex_x", "S", -0.03e-2)):
