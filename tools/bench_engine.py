@@ -117,6 +117,7 @@ def main():
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                     help="time per step from wall time (default) or CPU time")
     ap.add_argument("--out", help="CSV of the results")
+    ap.add_argument("--plot", help="with --curve: chart of time per step against items (PNG)")
     args = ap.parse_args()
     trees = [("new", ROOT)] + ([("base", os.path.abspath(args.base))] if args.base else [])
     cases = args.cases
@@ -157,6 +158,33 @@ def main():
             w = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}))
             w.writeheader()
             w.writerows(rows)
+    if args.plot and args.curve:
+        plot_curve(rows, args.plot)
+
+
+def plot_curve(rows, path):
+    """Time per step against items, one line per kind and rank count (log-log)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    styles = {"grid": "C0", "mca": "C1", "hybrid": "C2"}
+    for kind, colour in styles.items():
+        for ranks, ls in ((1, "-"), (2, "--")):
+            pts = sorted((int(r["case"].split("_")[1]), r["new_us"]) for r in rows
+                         if r["case"].startswith(kind + "_") and r["ranks"] == ranks)
+            if pts:
+                ax.plot(*zip(*pts), ls, color=colour, marker="o",
+                        label=f"{kind}, {ranks} rank{'s' if ranks > 1 else ''}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("items (zones + automata) of the job")
+    ax.set_ylabel("wall time per step (µs)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("per-step cost: overhead at small sizes, kernels at large", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 if __name__ == "__main__":
