@@ -787,29 +787,7 @@ def unload_interface_nodes_kernel(li, row, fext, fcpl, fcpl_ext, nodes, v_old, d
 
 
 # --------------------------------------------------------------------------------------------
-# halo columns and sensor samples of one part (engine.stages calls them)
-@njit(cache=True)
-def pack_columns_kernel(nodes, cols, buf):
-    """buf[c] <- the node column cols[c] of nodes (NODE_NF, nl, ny+1), as (NODE_NF*(ny+1),)."""
-    nf, ny1 = nodes.shape[0], nodes.shape[2]
-    for c in range(cols.shape[0]):
-        i = cols[c]
-        for f in range(nf):
-            for j in range(ny1):
-                buf[c, f * ny1 + j] = nodes[f, i, j]
-
-
-@njit(cache=True)
-def unpack_columns_kernel(buf, cols, nodes):
-    """The inverse of pack_columns_kernel."""
-    nf, ny1 = nodes.shape[0], nodes.shape[2]
-    for c in range(cols.shape[0]):
-        i = cols[c]
-        for f in range(nf):
-            for j in range(ny1):
-                nodes[f, i, j] = buf[c, f * ny1 + j]
-
-
+# sensor samples of one part (engine.stages calls it; the halo is grid/halo.py)
 @njit(cache=True)
 def sample_part_kernel(nodes, zones, li, row, lk, zrow, out):
     """One sensor of one part: out (4,) <- v_x, v_y of local node (li, row) and stress
