@@ -201,10 +201,14 @@ class Runner:
         st = self.stepper
         st.bind()
         b = self.samples
-        S.run_block(0, self.clk.copy(), st.report.copy(), st.err, st.GRID, st.GNUM, st.GBC,
-                    st.H, st.CPL, st.ABS, self.m.mca is not None, st.MCA, st.MX, st.MBC,
-                    st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.dt, b.fric)
-        if not st.fused:
+        if st.fused:
+            # one rank: the whole step is run_block (K = 0 steps: compiles, runs nothing)
+            S.run_block(0, self.clk.copy(), st.report.copy(), st.err, st.GRID, st.GNUM,
+                        st.GBC, st.H, st.CPL, st.ABS, self.m.mca is not None, st.MCA, st.MX,
+                        st.MBC, st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.dt, b.fric)
+        else:
+            # several ranks never call run_block: its compilation (the largest kernel) would
+            # only cost start-up time; the staged calls compile at the first step
             from hpc_mca.mca.distributed import pack_fields, unpack_fields
             f = (np.zeros(1), np.zeros(1))
             pack_fields(f, np.zeros(0, np.int64), np.zeros((0, 2)))
