@@ -31,6 +31,7 @@ class Progress:
         self.t_start = None
         self.t_last = None
         self.step_first = 0
+        self.warm = False
 
     def start(self, sim):
         self.t_start = self.t_last = self.t_logged = time.perf_counter()
@@ -48,6 +49,21 @@ class Progress:
         if not self.enabled:
             return
         now = time.perf_counter()
+        if not self.warm:
+            # the rate counts from the end of the first block: on several ranks the staged
+            # step's kernels compile during the first step of a first run
+            self.warm = True
+            took = now - self.t_start
+            if took > 5.0:
+                note = (f"first {sim.step - self.step_first} step(s) took {took:.1f} s "
+                        "(kernels compiled on first use); rate and ETA count from here\n")
+                if self.log is not None:
+                    self.log(note)
+                self.stream.write(note)
+                self.stream.flush()
+            self.t_start = self.t_last = self.t_logged = now
+            self.step_first = self.step_logged = sim.step
+            return
         due = (sim.step // self.interval > self.step_logged // self.interval) \
             if self.interval > 0 else \
             (sim.step // self.auto_every > self.step_logged // self.auto_every
