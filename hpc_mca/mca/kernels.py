@@ -1261,23 +1261,19 @@ def can_yield(mat_Y0):
 
 
 @njit(cache=True, error_model="numpy")
-def _stress_force_range(a0, a1, limit, KD, KF, KI, buf, integrate, dt, advance_coupled, ke,
-                        m2):
-    """Stages (d) and (f), and (g) with the displacement check if ``integrate``, of automata
-    a0..a1-1 in one pass along their rows, stopping before the first automaton whose row
+def _stress_force_range(a0, a1, limit, KD, KF, buf):
+    """Stages (d) and (f) of automata a0..a1-1 in one pass along their rows, stopping before the first automaton whose row
     holds a pair index >= ``limit``. Valid only when no automaton can yield (``can_yield``
     false) and no link can break or weld: then (d) changes no pair half and (f) of an
     automaton needs nothing but its own pairs after (c). Each automaton's Love sums, force
-    and torque sums run along its row in the order of the separate stages, and the kinetic
-    energy is summed in storage order (``ke``, ``m2`` carried in and returned), so the
-    results are bitwise those of (d), (f), (g) one after the other. Returns (the automaton it
-    stopped at (a1 if none), ke, m2)."""
+    and torque sums run along its row in the order of the separate stages, so the results
+    are bitwise those of (d) and (f) one after the other. Returns the automaton it stopped at
+    (a1 if none)."""
     (row_ptr, col_pair, col_side, state, nx, ny, w_ij, w_ji, sig_ij, sig_ji, tau_ij, tau_ji,
      mat, mat_G, mat_D, mat_Y0, mat_H, dsm, sxx, syy, sxy, szz, smean, sint, smean_acc, eps_p,
      rsm, rM) = KD
     (row_ptr, col_pair, col_side, state, nx, ny, S, q_ij, q_ji, sig_ij, sig_ji, tau_ij, tau_ji,
      fx_ext, fy_ext, tq_ext, fx, fy, tq) = KF
-    coupled, mass, inertia, x, y, vx, vy, theta, omega, xb, yb = KI
     C = _DSLOT
     one = mat_D.shape[0] == 1
     ulim = np.uint64(limit)
@@ -1357,42 +1353,6 @@ def _stress_force_range(a0, a1, limit, KD, KF, KI, buf, integrate, dt, advance_c
             fx[a] = fxt
             fy[a] = fyt
             tq[a] = tqt
-            if not integrate:
-                continue
-            # (g), as in _force_integrate_rows
-            w0 = omega[a]
-            w1 = w0 + dt * tqt / inertia[a]
-            omega[a] = w1
-            theta[a] += dt * w1
-            ke += 0.5 * inertia[a] * w0 * w1
-            xa = x[a]
-            ya = y[a]
-            if coupled[a] == 0:
-                ux0 = vx[a]
-                uy0 = vy[a]
-                ux1 = ux0 + dt * fxt / mass[a]
-                uy1 = uy0 + dt * fyt / mass[a]
-                vx[a] = ux1
-                vy[a] = uy1
-                xa += dt * ux1
-                ya += dt * uy1
-                x[a] = xa
-                y[a] = ya
-                ke += 0.5 * mass[a] * (ux0 * ux1 + uy0 * uy1)
-            else:
-                ux = vx[a]
-                uy = vy[a]
-                ke += 0.5 * mass[a] * (ux * ux + uy * uy)
-                if advance_coupled != 0:
-                    xa += dt * ux
-                    ya += dt * uy
-                    x[a] = xa
-                    y[a] = ya
-            ddx = xa - xb[a]
-            ddy = ya - yb[a]
-            d2 = ddx * ddx + ddy * ddy
-            if d2 > m2:
-                m2 = d2
         una = np.uint64(na)
         # the rest of (d), as in _stress_range (elastic: nobody yields)
         for k in range(una):
@@ -1424,8 +1384,8 @@ def _stress_force_range(a0, a1, limit, KD, KF, KI, buf, integrate, dt, advance_c
             rsm[ub + k] = buf[_D_SM * C + k]
             rM[ub + k] = 1.0
         if stop < a1:
-            return stop, ke, m2
-    return a1, ke, m2
+            return stop
+    return a1
 
 
 # --------------------------------------------------------------------------------------------
@@ -1537,9 +1497,8 @@ def stage_pair_stress_forces(A, P, C, M, n_owned):
     for lo in range(0, npair, PIPE):
         hi = min(lo + PIPE, npair)
         _update_range(lo, hi, KC, cbuf)
-        a, ke, m2 = _stress_force_range(a, n_owned, hi, KD, KF, KI, dbuf, False, 0.0, 0, 0.0,
-                                        0.0)
-    _stress_force_range(a, n_owned, npair, KD, KF, KI, dbuf, False, 0.0, 0, 0.0, 0.0)
+        a = _stress_force_range(a, n_owned, hi, KD, KF, dbuf)
+    _stress_force_range(a, n_owned, npair, KD, KF, dbuf)
 
 
 @njit(cache=True, error_model="numpy")
