@@ -75,10 +75,12 @@ def test_friction_bitwise_on_1_and_2_ranks(tmp_path):
     for k in states[0].files:
         assert np.array_equal(states[0][k], states[1][k]), k
     # the friction records too: the pair terms are summed in one global order (a reduction
-    # over ranks would differ in the 8th digit of F_x, a sum of terms of both signs)
+    # over ranks would differ in the 8th digit of F_x, a sum of terms of both signs), the
+    # layer's area is an exact sum over the ranks' free automata
     a, b = read_sensors(tmp_path / "o1"), read_sensors(tmp_path / "o2")
+    assert np.isfinite(a.qfl_thickness.values).sum() > 5
     for v in ("friction_force", "normal_force", "friction_coefficient", "links_broken",
-              "links_welded", "vx", "pressure"):
+              "links_welded", "vx", "pressure", "qfl_thickness"):
         assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
     # the link counts close the balance of linked pairs exactly: linked at the end = linked
     # at the start - broken + welded (a pair that spans two ranks is counted once)

@@ -13,12 +13,17 @@ thickness of the quasi-fluid layer (QFL).
   automata coupled to the grid bodies in a hybrid scene, those carrying the fixed support
   and the driven load in an all-automata scene).
   Its thickness is their area over the width of the domain. Evaluated every
-  ``qfl_every`` samples (default 50; it gathers the linked pairs on rank 0).
+  ``qfl_every`` samples (default 50) where the automata are: each rank labels the
+  components of its own linked pairs, and the ranks pass the automata they share (ghosts)
+  that turned out bonded to a body until no rank learns anything new
+  (:func:`bonded_to_body`); the area is an exact sum (:mod:`hpc_mca.engine.exactsum`), so
+  the record is the same on any number of ranks. No rank gathers the pairs.
 * The links broken and welded since the start of the run (all automata, each link event
   counted once over the ranks: mca.distributed) go with every sample.
 """
 import numpy as np
 
+from hpc_mca.engine.exactsum import combine_parts, exact_parts
 from hpc_mca.engine.stages import friction_terms, ordered_sum
 
 
@@ -84,27 +89,57 @@ class FrictionMonitor:
         return out
 
     def qfl_thickness(self):
-        """Area of the automata bonded to neither body / width, m (rank 0; NaN elsewhere;
-        collective)."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
+        """Area of the automata bonded to neither body / width, m (the same value on every
+        rank; collective)."""
+        mca = self.mca
+        a, p = mca.sys.a, mca.sys.p
+        n_local = len(a["gid"])
+        gid = a["gid"][:n_local]
+        linked = p["state"] == 1
+        bonded = bonded_to_body(self.world, mca.neighbours, gid, p["i"][linked],
+                                p["j"][linked], self.anchor[gid])
+        n = mca.n_owned
+        free_vol = a["vol"][:n][~bonded[:n]]
+        parts = self.world.allgather(exact_parts(free_vol))
+        return combine_parts(parts) / self.width
 
-        a, p = self.mca.sys.a, self.mca.sys.p
-        n = self.mca.n_owned
-        linked = (p["state"] == 1) & (p["i"] < n)      # the pairs this rank owns
-        mine = (a["gid"][:n].copy(), a["vol"][:n].copy(), p["gid_i"][linked],
-                p["gid_j"][linked])
-        parts = self.world.gather(mine, root=0)
-        if self.world.rank != 0:
-            return np.nan
-        gid = np.concatenate([q[0] for q in parts])
-        vol = np.concatenate([q[1] for q in parts])
-        gi = np.concatenate([q[2] for q in parts])
-        gj = np.concatenate([q[3] for q in parts])
-        n = int(gid.max()) + 1 if gid.size else 0
-        graph = coo_matrix((np.ones(len(gi)), (gi, gj)), shape=(n, n))
+
+def bonded_to_body(world, neighbours, gid, pi, pj, anchor):
+    """Which of this rank's automata are linked, through any chain of linked pairs on any
+    ranks, to an anchor automaton (collective).
+
+    gid : (n_local,) int64, the rank's automata (owned first, then ghosts; an automaton
+        held by several ranks has the same gid on each).
+    pi, pj : (m,) local indices of the linked pairs this rank holds (every linked pair of
+        an owned automaton is held by its owner).
+    anchor : (n_local,) bool, automata that belong to a body by construction.
+    neighbours : ranks that may hold some of the same automata.
+    Returns (n_local,) bool. Each round labels the components of the local pair graph,
+    marks those holding a bonded automaton, and sends the neighbours the gids newly marked;
+    it stops when no rank received a gid it had not marked (every chain that crosses ranks
+    crosses them through automata both ranks hold).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(gid)
+    bonded = np.asarray(anchor, dtype=bool).copy()
+    if n == 0:
+        label = np.zeros(0, dtype=np.int64)
+    else:
+        graph = coo_matrix((np.ones(len(pi)), (pi, pj)), shape=(n, n))
         _, label = connected_components(graph, directed=False)
-        body = np.zeros(label.max() + 1 if n else 0, dtype=bool)
-        body[label[gid[self.anchor[gid]]]] = True
-        free = ~body[label[gid]]
-        return float(vol[free].sum() / self.width)
+    told = np.zeros(n, dtype=bool)              # already sent to the neighbours
+    while True:
+        comp = np.zeros(label.max() + 1 if n else 0, dtype=bool)
+        comp[label[bonded]] = True
+        bonded = comp[label]
+        news = gid[bonded & ~told]
+        told |= bonded
+        got = world.exchange_objects({q: news for q in neighbours}, neighbours)
+        incoming = np.concatenate([np.asarray(v, dtype=np.int64) for v in got.values()]) \
+            if got else np.zeros(0, dtype=np.int64)
+        learnt = np.isin(gid, incoming) & ~bonded
+        bonded |= learnt
+        if world.sum_array([float(learnt.sum())])[0] == 0.0:
+            return bonded
