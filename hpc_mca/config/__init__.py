@@ -34,7 +34,8 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
     [mca]          skin (fraction of d, default 0.1), inertia "polygon"|"disc", contacts bool,
                    substeps int 1..16 (MCA sub-cycling), interface_damping 1/s >= 0,
                    interface_band m >= 0 (damping band next to grid interfaces),
-                   velocity_noise m/s >= 0, seed int >= 0 (random initial velocities)
+                   velocity_noise m/s >= 0, seed int >= 0 (random initial velocities),
+                   rebalance 0 | > 1 (re-cut automata strips above this imbalance, 1.25)
     materials, MCA-only keys: fracture "none"|"drucker_prager"|"stress_intensity"|
                    "pair_strain" (+ tensile_strength, compressive_strength,
                    critical_stress_intensity, break_distance), friction, bondable,

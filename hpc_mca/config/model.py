@@ -324,6 +324,9 @@ class MCAOptions:
         automata, 0 = none (scenes.build.add_velocity_noise): independent realisations
         of a chaotic run
     seed : seed of that random field, integer >= 0
+    rebalance : on several ranks, re-cut the automata strips when the estimated cost of the
+        busiest rank over the mean exceeds this (checked every 200 steps; 0 = never; the
+        results do not change, engine.rebalance)
     """
 
     skin: float = 0.1
@@ -334,6 +337,7 @@ class MCAOptions:
     interface_band: float = 0.0
     velocity_noise: float = 0.0
     seed: int = 0
+    rebalance: float = 1.25
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ MATERIAL_KEYS = ("name", "density", "young", "poisson", "yield_stress", "hardeni
                  "overlap_limit", "pair_damping")
 FRACTURE_KINDS = ("none", "drucker_prager", "stress_intensity", "pair_strain")
 MCA_KEYS = ("skin", "inertia", "contacts", "substeps", "interface_damping", "interface_band",
-            "velocity_noise", "seed")
+            "velocity_noise", "seed", "rebalance")
 BLOCK_KEYS = ("name", "kind", "material", "x", "y", "cell", "packing", "contact", "model")
 CONTACT_KEYS = ("y", "amplitude", "wavelength", "phase", "material", "layer")
 GRID_KEYS = ("viscosity_quadratic", "viscosity_linear", "hourglass")
@@ -268,7 +268,18 @@ def parse_mca(root: Table, blocks=()) -> MCAOptions:
                       interface_damping=t.number("interface_damping", 0.0, ge=0),
                       interface_band=t.number("interface_band", 0.0, ge=0),
                       velocity_noise=t.number("velocity_noise", 0.0, ge=0),
-                      seed=t.integer("seed", 0, ge=0))
+                      seed=t.integer("seed", 0, ge=0),
+                      rebalance=_rebalance(t))
+
+
+def _rebalance(t: Table) -> float:
+    """``[mca] rebalance``: 0 (never re-cut) or an imbalance threshold > 1."""
+    value = t.number("rebalance", 1.25, ge=0)
+    if 0.0 < value <= 1.0:
+        raise JobError("must be 0 (never re-cut the automata strips) or > 1 (the estimated "
+                       "largest/mean cost per rank that triggers a re-cut)",
+                       key=t.key("rebalance"), value=t.data["rebalance"])
+    return value
 
 
 def parse_grid(root: Table) -> GridOptions:

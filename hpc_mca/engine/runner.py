@@ -132,9 +132,11 @@ class Runner:
         self.wall_checkpoint_due = False  # set by the wall-clock cadence (rank 0)
         self._fault = _parse_fault(os.environ.get("HPC_MCA_FAULT", ""))
         self.stepper = Stepper(model)
-        self.balance = []               # (step, max/mean compute time over the ranks)
+        self.balance = []               # (step, max/mean compute time, max/mean estimate)
         self._balance_last = 0.0
         self._balance_step = 0
+        from hpc_mca.engine.rebalance import Rebalancer
+        self.rebalancer = Rebalancer(model, job.mca.rebalance, BALANCE_EVERY)
         self.samples = SampleBuffer(len(job.sensors))
         self.samples.runner = self
         self.recording = bool(job.sensors) or model.friction is not None
@@ -326,6 +328,8 @@ class Runner:
                 break
             if self.world.size > 1 and self.step - self._balance_step >= BALANCE_EVERY:
                 self._measure_balance()
+                if self.rebalancer.maybe_recut(self.step) is not None:
+                    st.bind()
             if self.out_dir is not None and self.snapshots.due(self.step, self.t):
                 self.save_snapshot()
             if self.ckpt_dir is not None and self.ckpt.enabled and \
@@ -354,6 +358,8 @@ class Runner:
             {"links_broken": 0, "links_welded": 0}
         comm = self._traffic_summary(done)
         comm["load_balance"] = {"every_steps": BALANCE_EVERY, "imbalance": self.balance,
+                                "recuts": [list(r) for r in self.rebalancer.recuts],
+                                "rebalance_threshold": self.rebalancer.threshold,
                                 "compute_s_per_rank": self.world.allgather(
                                     self.stepper.compute_s)}
         return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
@@ -370,14 +376,17 @@ class Runner:
 
     def _measure_balance(self):
         """Record the load imbalance since the last measurement: the largest rank's compute
-        time (step wall time outside communication) over the mean (collective)."""
+        time (step wall time outside communication) over the mean, and the same ratio of
+        the cost estimate that the automata re-cut uses (engine.rebalance) (collective)."""
         mine = self.stepper.compute_s - self._balance_last
         self._balance_last = self.stepper.compute_s
         self._balance_step = self.step
         times = self.world.allgather(mine)
         mean = sum(times) / len(times)
+        est = self.rebalancer.estimate() if self.m.mca is not None else None
+        est = float(est.max() / est.mean()) if est is not None and est.mean() > 0 else 1.0
         if mean > 0:
-            self.balance.append((self.step, max(times) / mean))
+            self.balance.append((self.step, max(times) / mean, est))
         if len(self.balance) > BALANCE_RECORDS:
             self.balance = self.balance[::2]
 

@@ -268,8 +268,8 @@ class GridSolver:
                 margin = HANDOVER_HYSTERESIS * g.h
                 cols = part.start + np.arange(n)
                 centre = g.node_x(cols) + part.nodes[L.N_DX, 1:n + 1].mean(axis=1)
-                beyond_l = d.distance_to_strip(centre, me) > margin
-                owner = d.owner_of(centre)
+                beyond_l = d.column_distance_to_strip(centre, me) > margin
+                owner = d.column_owner_of(centre)
                 while n_left < n - 1 and beyond_l[n_left] and owner[n_left] == left:
                     n_left += 1
                 while n_right < n - 1 - n_left and beyond_l[n - 1 - n_right] and \

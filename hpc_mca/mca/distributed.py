@@ -234,7 +234,11 @@ class DistributedMCA:
         strip edge); the partners of such an automaton must still be ghosts here."""
         if self.world.size == 1:
             return self.ghost_width
-        out = self.decomp.distance_to_strip(x_owned, self.world.rank)
+        d = self.decomp
+        if d.period is None:
+            # beyond the domain's outer edges there is no neighbour to reach
+            x_owned = np.clip(x_owned, d.mca_strip[0], d.mca_strip[-1])
+        out = d.distance_to_strip(x_owned, self.world.rank)
         offset = -float(self.world.min_array([-float(out.max(initial=0.0))])[0])
         width = self.ghost_width + offset
         if self.decomp.narrowest_strip() < width:

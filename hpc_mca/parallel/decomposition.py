@@ -53,6 +53,71 @@ def strip_bounds(x_lo, x_hi, cost_x, cost, nranks, periodic=False):
     return np.maximum.accumulate(bounds)
 
 
+def recut_strip(edges, grid_edges, lo, width, free, fixed, min_width, coupled=False):
+    """New automata strip edges that even out the estimated cost per rank.
+
+    Parameters
+    ----------
+    edges : (P + 1,) present automata strip edges, m; grid_edges : (P + 1,) grid strips, m.
+    lo, width : the histogram's first edge and bin width, m.
+    free : (n_bins,) cost of the free automata in each bin along x (summed over ranks).
+    fixed : (P,) cost each rank keeps whatever the cut (its grid zones, coupled automata).
+    min_width : narrowest allowed strip, m (the automata ghost layer and a margin).
+    coupled : coupled automata stay in their grid strip: the edges then keep within what
+        the ghost layer allows of the grid edges (strip width >= min_width + 2 x drift).
+
+    Returns the new edges (same first and last), or None when no admissible cut exists.
+    Each new edge lies between the present neighbouring edges, so every automaton moves at
+    most to a neighbouring rank (migration is neighbour-only); inside a bin the cut
+    interpolates the cumulative cost linearly.
+    """
+    edges = np.asarray(edges, dtype=float)
+    grid_edges = np.asarray(grid_edges, dtype=float)
+    fixed = np.asarray(fixed, dtype=float)
+    P = len(fixed)
+    cum = np.concatenate([[0.0], np.cumsum(free)])
+    total = fixed.sum() + cum[-1]
+    new = edges.copy()
+    for r in range(1, P):
+        target = min(max(total * r / P - fixed[:r].sum(), 0.0), cum[-1])
+        k = int(np.searchsorted(cum, target, side="left"))
+        if k == 0:
+            x = lo
+        else:
+            span = cum[k] - cum[k - 1]
+            frac = (target - cum[k - 1]) / span if span > 0 else 0.0
+            x = lo + (k - 1 + frac) * width
+        new[r] = min(max(x, edges[r - 1]), edges[r + 1])
+    for r in range(1, P):                                  # strips at least min_width
+        new[r] = max(new[r], new[r - 1] + min_width)
+    for r in range(P - 1, 0, -1):
+        new[r] = min(new[r], new[r + 1] - min_width)
+
+    def admissible(e):
+        tight = min_width * (1.0 - 1e-12)                  # rounding of the passes above
+        if np.any(np.diff(e) < tight) or np.any(e[1:-1] < edges[:-2]) or \
+                np.any(e[1:-1] > edges[2:]):
+            return False
+        if coupled:
+            drift = float(np.abs(e[1:-1] - grid_edges[1:-1]).max(initial=0.0))
+            return bool(np.diff(e).min() >= (min_width + 2.0 * drift) * (1.0 - 1e-12))
+        return True
+
+    if admissible(new):
+        return new
+    if not coupled:
+        return None
+    # pull the cut towards the grid strips until the drift fits
+    ok, step = 0.0, 0.5
+    for _ in range(30):
+        trial = ok + step
+        if admissible(grid_edges + trial * (new - grid_edges)):
+            ok = trial
+        step *= 0.5
+    out = grid_edges + ok * (new - grid_edges)
+    return out if ok > 0.0 and admissible(out) else None
+
+
 def owner_of(x, bounds, periodic_length=None):
     """Rank index of the strip holding each position ``x`` (wrapped if periodic)."""
     x = np.asarray(x, dtype=float)
@@ -101,17 +166,20 @@ class Decomposition:
     strip : (size + 1,) strip edges, m (see :func:`strip_bounds`).
     rank, size : this rank and the number of ranks.
 
-    Automata are owned by the strip holding their centre, except coupled automata, owned by
-    the owner of their interface column (set with :meth:`set_coupled`). Grid columns are
-    owned by contiguous (cyclic for periodic parts) ranges per part (``ranges[p][r]`` =
-    (start, stop) of rank r), first from their reference position, then moved by the column
-    hand-over (:meth:`set_ranges`).
+    Automata are owned by the automata strip holding their centre (``mca_strip``: the same
+    edges as ``strip`` at the start, re-cut by :meth:`set_automata_strip` when the automata's
+    load drifts, :mod:`hpc_mca.engine.rebalance`), except coupled automata, owned by the
+    owner of their interface column (set with :meth:`set_coupled`). Grid columns are owned by
+    contiguous (cyclic for periodic parts) ranges per part (``ranges[p][r]`` = (start, stop)
+    of rank r), first from their reference position in ``strip``, then moved by the column
+    hand-over (:meth:`set_ranges`; :meth:`column_owner_of`, :meth:`column_distance_to_strip`).
     """
 
     def __init__(self, bounds, periodic, strip, rank, size):
         self.x_lo, self.x_hi = float(bounds[0]), float(bounds[1])
         self.period = (self.x_hi - self.x_lo) if periodic else None
         self.strip = np.asarray(strip, dtype=float)
+        self.mca_strip = self.strip.copy()
         self.rank = int(rank)
         self.size = int(size)
         self.ranges = []                # per grid part: [(start, stop)] over ranks
@@ -125,7 +193,11 @@ class Decomposition:
 
     # -- strips --------------------------------------------------------------------------------
     def owner_of(self, x):
-        """Rank of the strip holding each position x (m), wrapped if periodic."""
+        """Rank of the automata strip holding each position x (m), wrapped if periodic."""
+        return owner_of(x, self.mca_strip, self.period)
+
+    def column_owner_of(self, x):
+        """Rank of the grid strip holding each column centre x (m), wrapped if periodic."""
         return owner_of(x, self.strip, self.period)
 
     def neighbours(self):
@@ -139,8 +211,15 @@ class Decomposition:
         return sorted({c for c in cand if 0 <= c < n and c != r})
 
     def distance_to_strip(self, x, q):
-        """Distance along x from positions (m) to rank q's strip (periodic aware), m."""
-        lo, hi = self.strip[q], self.strip[q + 1]
+        """Distance along x from positions (m) to rank q's automata strip (periodic aware),
+        m."""
+        return self._distance(x, self.mca_strip[q], self.mca_strip[q + 1])
+
+    def column_distance_to_strip(self, x, q):
+        """Distance along x from column centres (m) to rank q's grid strip, m."""
+        return self._distance(x, self.strip[q], self.strip[q + 1])
+
+    def _distance(self, x, lo, hi):
         x = np.asarray(x, dtype=float)
         if self.period is None:
             return np.maximum(np.maximum(lo - x, x - hi), 0.0)
@@ -152,7 +231,19 @@ class Decomposition:
         return d
 
     def narrowest_strip(self):
-        return float(np.diff(self.strip).min())
+        """Width of the narrowest automata strip, m."""
+        return float(np.diff(self.mca_strip).min())
+
+    def set_automata_strip(self, edges):
+        """New automata strip edges (size + 1,) m, same first and last edge (collective
+        callers pass the same edges on every rank; the automata move with
+        DistributedMCA.redistribute)."""
+        edges = np.asarray(edges, dtype=float)
+        if edges.shape != self.strip.shape or edges[0] != self.strip[0] or \
+                edges[-1] != self.strip[-1] or np.any(np.diff(edges) <= 0.0):
+            raise ValueError("automata strip edges must keep the domain's first and last "
+                             "edge and increase")
+        self.mca_strip = edges.copy()
 
     # -- grid columns --------------------------------------------------------------------------
     def column_ranges(self, geom, centre=None):
@@ -195,6 +286,11 @@ class Decomposition:
         part = np.asarray(part, dtype=np.int64)
         col = np.array([geoms[p].wrap(int(c)) for p, c in zip(part, left_col)], dtype=np.int64)
         self._coupled = (gid, part, col, geoms) if len(gid) else None
+
+    @property
+    def has_coupled(self):
+        """Whether some automata are coupled to grid columns (owned by the column's owner)."""
+        return self._coupled is not None
 
     def automaton_owner(self, x, gid):
         """Owning rank of automata at x (m) with ids gid."""
