@@ -122,6 +122,9 @@ def runs(tmp_path_factory):
 
     def get(key):
         if key not in cache:
+            import time
+
+            start = time.perf_counter()
             text, ranks = _job_text(key)
             d = tmp_path_factory.mktemp(key)
             if ranks:
@@ -134,6 +137,7 @@ def runs(tmp_path_factory):
             else:
                 out = run_inprocess(text, d).out_dir
             cache[key] = (out, read_sensors(out))
+            print(f"run {key}: {time.perf_counter() - start:.0f} s on {ranks or 1} rank(s)")
         return cache[key]
 
     return get
@@ -177,6 +181,25 @@ def _read_at(out_dir):
 
 def _rec(ds, name, comp):
     return ds[comp].values[:, _col(ds, name)]
+
+
+class _Checks:
+    """The measured values of one test against their bars: each is printed (``pytest -rP``
+    shows them, the numbers quoted in the README and docs/theory.md come from there) and
+    the test fails listing every value that missed its bar, not only the first."""
+
+    def __init__(self, variant):
+        self.variant = variant
+        self.missed = []
+
+    def add(self, label, value, ok, shown):
+        line = f"{self.variant}: {label}: {shown}"
+        print(line + ("" if ok else "  <- MISSED"))
+        if not ok:
+            self.missed.append(line)
+
+    def done(self):
+        assert not self.missed, "; ".join(self.missed)
 
 
 # ------------------------------------------------------------------------------------------
@@ -315,6 +338,7 @@ def test_arrivals_vs_analytic(runs, variant):
     at = _read_at(out)
     t = sa.velocity_times(ds.time.values)
     dt = 0.25 * (t[2] - t[1])
+    chk = _Checks(variant)
     for side, sgn in (("L", -1), ("R", 1)):
         for x0 in (0.05, 0.10):
             name = f"{side}{x0 * 1e3:.0f}"
@@ -326,8 +350,7 @@ def test_arrivals_vs_analytic(runs, variant):
                 checks.append(("P", sa.CP, "vy", vy_a, 0.8))
             for wave, c, comp, ana, half in checks:
                 err = sa.arrival_error(t, _rec(ds, name, comp), ana, x, c, half / sa.F0)
-                assert abs(err) < 0.02, \
-                    f"{variant}: {wave} at {name}: arrival off by {err:+.2%}"
+                chk.add(f"{wave} at {name}", err, abs(err) < 0.02, f"arrival {err:+.2%}")
         vx = np.stack([_rec(ds, f"ray{side}{r}", "vx") for r in (80, 100)], axis=1)
         vy = np.stack([_rec(ds, f"ray{side}{r}", "vy") for r in (80, 100)], axis=1)
         # ray direction e_r = (sgn cos 45, -sin 45), e_t perpendicular
@@ -337,8 +360,9 @@ def test_arrivals_vs_analytic(runs, variant):
         for wave, rec, c in (("P", vr, sa.CP), ("S", vt, sa.CS)):
             cm = _apparent_speed(t, rec[:, 0], rec[:, 1], r1, r2, c, sa.DELAY,
                                  0.7 / sa.F0, dt)
-            assert abs(cm / c - 1) < 0.02, \
-                f"{variant}: {wave} on ray {side}: {cm:.1f} vs {c:.1f} m/s"
+            chk.add(f"{wave} on ray {side}", cm, abs(cm / c - 1) < 0.02,
+                    f"{cm:.1f} m/s ({cm / c - 1:+.2%} of {c:.1f})")
+    chk.done()
 
 
 @pytest.mark.mpi
@@ -346,6 +370,7 @@ def test_arrivals_vs_analytic(runs, variant):
 def test_transmitted_rayleigh_arrives_on_time(runs, variant):
     # source 2 cm into one region: the receivers on the other side see the Rayleigh pulse
     # that crossed the interface (3 cm and 8 cm beyond it), on time within 2 %
+    chk = _Checks(variant)
     for job, side, sgn, c0 in (("src_grid", "R", 1, -S0), ("src_mca", "L", -1, S0)):
         key = _key(variant, job)
         out, ds = runs(key)
@@ -357,7 +382,9 @@ def test_transmitted_rayleigh_arrives_on_time(runs, variant):
             vx_a, vy_a = sa.analytic_surface(t, sgn * x, H1)
             for comp, ana in (("vy", vy_a), ("vx", vx_a)):
                 err = sa.arrival_error(t, _rec(ds, name, comp), ana, x, sa.CR, 1.0 / sa.F0)
-                assert abs(err) < 0.02, f"{key} {name} {comp}: Rayleigh off by {err:+.2%}"
+                chk.add(f"{job} {name} {comp}", err, abs(err) < 0.02,
+                        f"transmitted Rayleigh {err:+.2%}")
+    chk.done()
 
 
 @pytest.mark.mpi
@@ -377,6 +404,7 @@ def test_head_wave(runs, variant):
     t = sa.velocity_times(ds.time.values)
     theta_c = math.degrees(math.asin(sa.CS / sa.CP))
     slow = math.sqrt(1 / sa.CS ** 2 - 1 / sa.CP ** 2)
+    chk = _Checks(variant)
     for x0, _ in sa.JOB_HEAD:
         for side, sgn in (("L", -1), ("R", 1)):
             name = f"head{side}{x0 * 1e3:.0f}"
@@ -386,9 +414,10 @@ def test_head_wave(runs, variant):
             a = np.stack([sgn * _rec(ds, name, "vx")[w], _rec(ds, name, "vy")[w]], axis=1)
             _, sv, vt = np.linalg.svd(a, full_matrices=False)
             ang = math.degrees(math.atan2(vt[0, 1], vt[0, 0])) % 180.0
-            assert abs(ang - theta_c) < 3.0 and sv[1] / sv[0] < 0.15, \
-                f"{variant} {name}: polarised at {ang:.1f} deg (theta_c {theta_c:.1f}), " \
-                f"linearity {sv[1] / sv[0]:.2f}"
+            chk.add(name, ang, abs(ang - theta_c) < 3.0 and sv[1] / sv[0] < 0.15,
+                    f"polarised at {ang:.1f} deg (theta_c {theta_c:.1f}), minor/major "
+                    f"{sv[1] / sv[0]:.3f}")
+    chk.done()
 
 
 # ------------------------------------------------------------------------------------------
@@ -545,6 +574,7 @@ def test_no_secondary_waves_from_interface(runs, variant):
     # echo is 1.3-6.9 % (the surface P is 10x weaker than the Rayleigh pulse). Before the
     # first possible echo (P to the interface and back) the records agree to 1e-7 of the
     # peak; bar 1e-4 (the explicit schemes' numerical precursors).
+    chk = _Checks(variant)
     for job, ref_job, side in (("src_grid", "grid", "L"), ("src_mca", "mca", "R")):
         key = _key(variant, job)
         _, hyb = runs(key)
@@ -579,7 +609,8 @@ def test_no_secondary_waves_from_interface(runs, variant):
                                      ("Rayleigh echo", surf, rayleigh_echo, 0.01),
                                      ("before any echo", surf + rays, precursor, 1e-4)):
             for nm, v in _secondary(hyb, ref, names, fn).items():
-                assert v < bar, f"{key} {nm} {what}: {v:.3%} (bar {bar:.2%})"
+                chk.add(f"{job} {nm} {what}", v, v < bar, f"{v:.3%} (bar {bar:.2%})")
+    chk.done()
 
 
 @pytest.mark.mpi
@@ -602,9 +633,12 @@ def test_hybrid_energy_is_the_source_work(runs, variant):
         return (s["kinetic_energy"] + s["internal_energy"]) / w - 1.0
 
     pure = max(balance(_key(variant, "grid")), balance(_key(variant, "mca")))
+    chk = _Checks(variant)
     for job in ("hyb", "src_grid", "src_mca"):
         b = balance(_key(variant, job))
-        assert abs(b) < 2e-3 and b < pure + 2e-4, (variant, job, b, pure)
+        chk.add(f"{job} E/W - 1", b, abs(b) < 2e-3 and b < pure + 2e-4,
+                f"{b:+.2e} (pure runs {pure:+.2e})")
+    chk.done()
 
 
 # ------------------------------------------------------------------------------------------
