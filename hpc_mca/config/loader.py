@@ -31,6 +31,7 @@ def _build(data: dict, text: str, source: str) -> Job:
     output = sections.parse_output(root)
     checkpoint = sections.parse_checkpoint(root)
     mca = sections.parse_mca(root, blocks)
+    sections.check_substepped_courant(time, mca, blocks, root)
     absorbers = sections.parse_absorbers(root, bounds, periodic_x)
     return Job(name=name, description=description, source=source, text=text, time=time,
                periodic_x=periodic_x, materials=materials, blocks=blocks, grid=grid,

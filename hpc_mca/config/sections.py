@@ -49,6 +49,10 @@ COURANT_LIMIT_GRID = 1.0
 """Courant bound of the explicit Wilkins scheme (dt <= h / c_p)."""
 COURANT_LIMIT_MCA = 0.8
 """Courant bound when any block is MCA (rotational / translational stability of automata)."""
+COURANT_LIMIT_SUBSTEPPED = 0.75
+"""Courant bound of a sub-stepped grid/automata joint with ``[mca] substeps`` >= 3: the grid's
+impulse once per N automata steps makes it unstable from white noise at 0.8 for N = 3
+(stable at 0.75; N = 2 is stable to 0.95; tools/stability_map.py)."""
 
 
 def _unique(name: str, seen: dict[str, int], section: str, t: Table) -> None:
@@ -269,6 +273,18 @@ def parse_mca(root: Table, blocks=()) -> MCAOptions:
                       interface_band=t.number("interface_band", 0.0, ge=0),
                       velocity_noise=t.number("velocity_noise", 0.0, ge=0),
                       seed=t.integer("seed", 0, ge=0))
+
+
+def check_substepped_courant(time: TimeSpec, mca: MCAOptions, blocks, root: Table) -> None:
+    """A sub-stepped joint (``[mca] substeps`` >= 3 where an mca block meets a grid block)
+    is stable only up to ``time.courant`` = COURANT_LIMIT_SUBSTEPPED."""
+    limit = COURANT_LIMIT_SUBSTEPPED
+    if mca.substeps < 3 or time.courant <= limit or not _grid_meets_mca(blocks):
+        return
+    raise JobError(f"must be in (0, {limit:g}] with [mca] substeps = {mca.substeps}: the "
+                   "sub-stepped grid/automata joint is unstable above it "
+                   "(docs/theory.md#sub-cycling); lower time.courant or use substeps <= 2",
+                   key="time.courant", value=root.subtable("time").data["courant"])
 
 
 def parse_grid(root: Table) -> GridOptions:
