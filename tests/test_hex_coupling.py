@@ -303,8 +303,9 @@ cell = 0.0005
 
 
 @pytest.mark.slow
-def test_vertical_hex_y_interface_plane_p_wave(tmp_path):
-    # hex_y at a vertical interface (d = h), P pulse along x from the grid, against the bars
+@pytest.mark.parametrize("wave,comp", [("P", "vx"), ("S", "vy")])
+def test_vertical_hex_y_interface_plane_wave(tmp_path, wave, comp):
+    # hex_y at a vertical interface (d = h), P or S pulse along x from the grid, against the bars
     # of the horizontal case. The strip's long sides are zig-zag cuts of the lattice (the
     # shifted columns' cells end there), which the rollers do not turn into mirror planes,
     # so the strip is 180 zones wide and its centre line is reached by what the automata's
@@ -314,23 +315,42 @@ def test_vertical_hex_y_interface_plane_p_wave(tmp_path):
     # Bars 0.8 %, 1 %. (The other direction needs a source in the automata, whose sides
     # then radiate from the start: the corners of the source reach the centre line within
     # the echo window unless the strip is ~400 zones wide; MCA -> grid is checked on hex_x,
-    # the same joint, in tests/test_coupling.py, and S on hex_y in Lamb's problem.)
-    kw = dict(wave="P", packing="hex_y", axis="x", width=180, length=100)
+    # the same joint, in tests/test_coupling.py.) S: the rollers hold v_x on the long sides,
+    # the S pulse (v_y) runs 1.87 x longer; the strip is as wide as for P, whose corner
+    # arrivals come sooner. Measured S: see the printed values (pytest -rP).
+    kw = dict(wave=wave, packing="hex_y", axis="x", width=180, length=100)
     hyb = run_inprocess(plane_wave_job(kinds=("grid", "mca"), **kw), tmp_path, out="hyb")
     a = read_sensors(hyb.out_dir)
-    r = reflection(a, "P", "vx", 20, source_zones=100)
+    r = reflection(a, wave, comp, 20, source_zones=100)
+    print(f"hex_y vertical {wave}: reflected {r:.3%}")
     assert 1e-4 < r < 0.008, f"reflected {r:.3%}"
     ref = run_inprocess(plane_wave_job(kinds=("grid", "grid"),
                                        courant=0.4 * hyb.m.dt_mca / hyb.m.dt_grid0, **kw),
                         tmp_path, out="ref")
     b = read_sensors(ref.out_dir)
-    c, f, delay = pulse("P", 20, H)
+    c, f, delay = pulse(wave, 20, H)
     auto = hyb.mca.sys.a
     x_read = float(auto["x"][auto["gid"] == hyb.m.sensors.mca_gids[2]][0])
     shift = (102 * H - x_read) / c
     t0 = delay + 102 * H / c
     tt = np.linspace(t0 - 2 / f, t0 + 2 / f, 400)
-    va = CubicSpline(a.time.values, a["vx"].values[:, 2])(tt - shift)
-    vb = CubicSpline(b.time.values, b["vx"].values[:, 2])(tt)
+    va = CubicSpline(a.time.values, a[comp].values[:, 2])(tt - shift)
+    vb = CubicSpline(b.time.values, b[comp].values[:, 2])(tt)
     err = np.sqrt(np.sum((va - vb) ** 2) / np.sum(vb ** 2))
+    print(f"hex_y vertical {wave}: transmitted L2 misfit {err:.2%}")
     assert err < 0.01, f"transmitted L2 misfit {err:.2%}"
+
+
+# --- plane-wave cases of issue 12 not covered in tests/test_coupling.py --------------------
+@pytest.mark.parametrize("wave,comp,n_sub", [("P", "vy", 2), ("S", "vx", 2), ("P", "vy", 3),
+                                             ("S", "vx", 3)])
+def test_hex_x_automata_to_grid_small_automata(tmp_path, wave, comp, n_sub):
+    # MCA -> grid across the horizontal hex_x joint with automata d = h/2, h/3 (the pulse
+    # starts in the automata, 200 zones before the joint; the echo is read 100 zones into
+    # the automata). Bar of issue 12 for N = 2, 3: < 1 % at 20 zones per pulse width.
+    # Measured: see MEASURED below (printed; pytest -rP).
+    kw = dict(wave=wave, n_sub=n_sub, axis="y", kinds=("mca", "grid"), packing="hex_x")
+    sim = run_inprocess(plane_wave_job(**kw), tmp_path, out="o")
+    r = reflection(read_sensors(sim.out_dir), wave, comp, 20)
+    print(f"hex_x MCA -> grid {wave} N={n_sub}: reflected {r:.3%}")
+    assert 1e-4 < r < 0.01, f"hex_x MCA -> grid {wave} N={n_sub}: reflected {r:.3%}"

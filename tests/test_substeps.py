@@ -142,3 +142,75 @@ def test_previous_scheme_energy_did_not_come_back(monkeypatch):
     tau, err = _energy_balance(_with_end(text, 4.5 * 100 * H / c), 100)
     back = (tau > 3.7) & (tau < 4.4)
     assert np.abs(err[back]).min() > 1e-3, err[back]
+
+
+# --- the shipped friction job with small sub-stepped automata ------------------------------
+SMALL_FRICTION = os.path.join(ROOT, "jobs", "friction_small.toml")
+DEFAULT_JOB = os.path.join(ROOT, "hpc_mca", "jobs", "default.toml")
+
+
+def test_small_friction_job_is_accepted():
+    # jobs/friction_small.toml: the default contact spot with automata d = h/2 sub-stepped
+    # twice; `check` accepts it and reports what the job means: 80 x 13 automata (d = 1.25
+    # nm over 100 x 15 nm), 2 x 80 of them coupled to the two grid bodies, 2 sub-steps
+    from helpers import run_cli
+
+    res = run_cli(["check", SMALL_FRICTION, "--no-calibrate"])
+    assert res.returncode == 0, res.stderr
+    assert "automata: 1040 in 1 mca block(s), 160 coupled to the grid" in res.stdout
+    assert "2 automata sub-steps per step" in res.stdout
+    assert "output dir 'output/friction_small'" in res.stdout
+
+
+@pytest.mark.mpi
+def test_small_friction_job_short_run(tmp_path):
+    # 1500 grid steps (0.24 ns: the load ramp of 0.2 ns and a little after) on 1 and 2
+    # ranks, against the default job (d = h, common step, same grid step) on 2 ranks:
+    # * decomposition independent: every state array and record bitwise equal on 1 and 2
+    #   ranks (the sub-steps' exchanges between ranks change nothing);
+    # * the link balance closes exactly: linked at the end = linked at the start - broken +
+    #   welded (as tests/test_friction.py checks it for the default job);
+    # * the layer carries the load: mean normal force over (0.2, 0.24] ns within 10 % of
+    #   P W = 0.5 GPa x 100 nm = 50 N/m (quasi-static: the upper body's P transit, 4 ps, is
+    #   1/50 of the ramp; measured 50.2 N/m, the default job 50.7 N/m); mu finite;
+    # * no energy made: (E_kin + E_int) / W_ext <= 1 and within 0.05 of the default job's
+    #   (both lose ~10 % to the broken links and the Coulomb contacts; measured 0.911 and
+    #   0.900).
+    import json
+
+    from helpers import run_cli
+
+    from hpc_mca.config import load_job
+    from hpc_mca.scenes.build import mca_global_system
+
+    def run(path, ranks, name):
+        dump = tmp_path / f"{name}.npz"
+        res = run_cli(["run", path, "--out", str(tmp_path / name), "--steps", "1500",
+                       "--dump-state", str(dump)], ranks=ranks, cwd=tmp_path, timeout=900)
+        assert res.returncode == 0, res.stderr[-2000:]
+        with open(tmp_path / name / "summary.json") as f:
+            return np.load(dump), read_sensors(tmp_path / name), json.load(f)
+
+    s1, r1, _ = run(SMALL_FRICTION, 1, "small1")
+    s2, r2, sum2 = run(SMALL_FRICTION, 2, "small2")
+    _, rd, sumd = run(DEFAULT_JOB, 2, "default")
+    for k in s1.files:
+        assert np.array_equal(s1[k], s2[k]), k
+    for v in ("friction_force", "normal_force", "links_broken", "links_welded", "vx"):
+        assert np.array_equal(r1[v].values, r2[v].values, equal_nan=True), v
+    system, _ = mca_global_system(load_job(SMALL_FRICTION))
+    linked0 = int(np.sum(system.p["state"] == 1))
+    assert sum2["links_broken"] > 100
+    assert int(np.sum(s2["mca_p_state"] == 1)) == \
+        linked0 - sum2["links_broken"] + sum2["links_welded"]
+    ratio = {}
+    for name, ds, s in (("small", r2, sum2), ("default", rd, sumd)):
+        late = (ds.time.values > 0.2e-9) & (ds.time.values <= 0.24e-9)
+        fn = ds.normal_force.values[late].mean()
+        mu = ds.friction_coefficient.values[late]
+        ratio[name] = (s["kinetic_energy"] + s["internal_energy"]) / s["external_work"]
+        print(f"{name}: normal force {fn:.2f} N/m, mu {np.mean(mu):.3f}, E/W {ratio[name]:.4f}, "
+              f"{s['steps_per_s']:.1f} steps/s, links broken {s['links_broken']}")
+        assert abs(fn / 50.0 - 1.0) < 0.10, (name, fn)
+        assert np.all(np.isfinite(mu)), name
+    assert ratio["small"] <= 1.0 and abs(ratio["small"] - ratio["default"]) < 0.05, ratio
