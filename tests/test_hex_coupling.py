@@ -347,8 +347,11 @@ def test_vertical_hex_y_interface_plane_wave(tmp_path, wave, comp):
 def test_hex_x_automata_to_grid_small_automata(tmp_path, wave, comp, n_sub):
     # MCA -> grid across the horizontal hex_x joint with automata d = h/2, h/3 (the pulse
     # starts in the automata, 200 zones before the joint; the echo is read 100 zones into
-    # the automata). Bar of issue 12 for N = 2, 3: < 1 % at 20 zones per pulse width.
-    # Measured: see MEASURED below (printed; pytest -rP).
+    # the automata). Bar of issue 12 for N = 2, 3: < 1 % at 20 zones per pulse width; the
+    # joint and the pulse are those of grid -> MCA (tests/test_coupling.py: hex_x P 0.46 /
+    # 0.49 %, S 0.37 / 0.45 % for N = 2 / 3), the direction only swaps which lattice the
+    # echo runs back through. Measured: P 0.50 / 0.54 %, S 0.41 / 0.50 % (N = 2 / 3);
+    # lower bar 1e-4: a joint that reflects nothing would be suspect.
     kw = dict(wave=wave, n_sub=n_sub, axis="y", kinds=("mca", "grid"), packing="hex_x")
     sim = run_inprocess(plane_wave_job(**kw), tmp_path, out="o")
     r = reflection(read_sensors(sim.out_dir), wave, comp, 20)

@@ -14,7 +14,9 @@ the grid, min(d/c_p, dt_rot) for the automata (docs/theory.md#automata-stable-ti
 grid step is N times that), so C = 1 is the theoretical limit of all; jobs may ask for at
 most 1.0 (grid only) or 0.8 (with automata). The hex joint (hex_x rows on the interface)
 keeps the automata's limit (stable at 0.95, stopped at 1.0); sub-stepped joints are stable
-up to 0.95 (N = 2) and 0.75 (N = 3).
+up to 0.95 (N = 2) and 0.75 (N = 3 and 4, unstable at 0.8), which is why a job with a
+sub-stepped joint and substeps >= 3 may ask for at most time.courant = 0.75
+(hpc_mca.config.COURANT_LIMIT_SUBSTEPPED, tests/test_stability_map.py).
 """
 import argparse
 import csv

@@ -12,7 +12,8 @@ Schema (units: m, s, kg, Pa; ``*`` = required)::
 
     [job]          name = str (default: file stem), description = str
     [time]*        end = s > 0  |  steps = int > 0   (exactly one)
-                   courant* in (0, 1.0]; (0, 0.8] when any block is mca
+                   courant* in (0, 1.0]; (0, 0.8] when any block is mca; (0, 0.75] with
+                   [mca] substeps >= 3 where an mca block meets a grid block
     [domain]       periodic_x = bool (default false)
     [[materials]]* name*, density* kg/m^3 > 0, young* Pa > 0, poisson* in (-1, 0.5),
                    yield_stress Pa > 0 (default inf), hardening Pa >= 0 (default 0)
@@ -55,7 +56,7 @@ from .history import HISTORY_KINDS, History
 from .loader import load_job, parse_job
 from .model import (BLOCK_KINDS, BOUNDARY_TYPES, GRID_MODELS, PACKINGS, SIDES, Block, Boundary,
                     CheckpointSpec, GridOptions, Job, MCAOptions, Material, OutputSpec, Sensor, TimeSpec)
-from .sections import COURANT_LIMIT_GRID, COURANT_LIMIT_MCA
+from .sections import COURANT_LIMIT_GRID, COURANT_LIMIT_MCA, COURANT_LIMIT_SUBSTEPPED
 
 SCHEMA_VERSION = 1
 """Version of the job-file schema this loader implements."""
@@ -64,4 +65,4 @@ __all__ = ["load_job", "parse_job", "JobError", "Job", "Material", "Block", "Bou
            "History", "Sensor", "TimeSpec", "GridOptions", "OutputSpec", "CheckpointSpec", "MCAOptions",
            "SCHEMA_VERSION",
            "HISTORY_KINDS", "BLOCK_KINDS", "BOUNDARY_TYPES", "PACKINGS", "GRID_MODELS", "SIDES",
-           "COURANT_LIMIT_GRID", "COURANT_LIMIT_MCA"]
+           "COURANT_LIMIT_GRID", "COURANT_LIMIT_MCA", "COURANT_LIMIT_SUBSTEPPED"]
