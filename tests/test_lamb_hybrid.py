@@ -63,10 +63,14 @@ VARIANTS = {"square": ("square", 1, 1), "hex": ("hex_y", 1, 1),
             "hex_N2": ("hex_y", 2, 1), "hex_N2_sub": ("hex_y", 2, 2),
             "square_N3": ("square", 3, 1), "square_N3_sub": ("square", 3, 3),
             "hex_N3": ("hex_y", 3, 1), "hex_N3_sub": ("hex_y", 3, 3)}
-# the small automata (N = 2, 3) take ~5 min of runs each on 2 cores: the extended tier
-# (HPC_MCA_EXTENDED=1 pytest -m extended), outside the default suite's time budget
+# the small automata (N = 2, 3) are the extended tier (HPC_MCA_EXTENDED=1 pytest -m
+# extended), outside the default suite's time budget: square_N2_sub's five runs took 56 s
+# (grid reference) to 395 s (automata reference) each on 2 ranks of a loaded 2-core machine,
+# 18 min in all; the first test of a variant waits for up to two of them, hence its own
+# timeout (the suite's 600 s cut it off there)
 SLOW_VARIANTS = [pytest.param(v, marks=(pytest.mark.slow,) if v == "hex" else
-                              (pytest.mark.slow, pytest.mark.extended))
+                              (pytest.mark.slow, pytest.mark.extended,
+                               pytest.mark.timeout(3600)))
                  for v in VARIANTS if v != "square"]
 ALL_VARIANTS = ["square"] + SLOW_VARIANTS
 _SQUARE_KEYS = {"hyb": "hyb1", "src_grid": "src_grid1", "src_mca": "src_mca1",
