@@ -317,7 +317,8 @@ def test_vertical_hex_y_interface_plane_wave(tmp_path, wave, comp):
     # the echo window unless the strip is ~400 zones wide; MCA -> grid is checked on hex_x,
     # the same joint, in tests/test_coupling.py.) S: the rollers hold v_x on the long sides,
     # the S pulse (v_y) runs 1.87 x longer; the strip is as wide as for P, whose corner
-    # arrivals come sooner. Measured S: see the printed values (pytest -rP).
+    # arrivals come sooner. Measured S: R 0.18 %, transmitted vs pure grid 0.50 % (hex_x
+    # horizontal S: 0.076 %, 0.50 %).
     kw = dict(wave=wave, packing="hex_y", axis="x", width=180, length=100)
     hyb = run_inprocess(plane_wave_job(kinds=("grid", "mca"), **kw), tmp_path, out="hyb")
     a = read_sensors(hyb.out_dir)

@@ -54,3 +54,21 @@ def test_substepped_joint_is_stable_where_the_previous_scheme_was_not(monkeypatc
     monkeypatch.setattr(Stepper, "_mca_substeps", previous_scheme())
     ok, why = probe("hybrid", 0.5, n_sub, **kw)
     assert not ok and any(w in why for w in STOPS), why
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_sub,unstable", [(3, 0.8), (4, 0.8), (6, 0.75), (8, 0.6)])
+def test_job_limit_of_the_substepped_joint_is_its_measured_limit(n_sub, unstable):
+    # the Courant factor a job may ask for with [mca] substeps = N at a grid/automata joint
+    # (hpc_mca.config SUBSTEP_COURANT_LIMITS; a larger one is an input error) is stable from
+    # white noise, and the next step of 0.05 above it is not (so the bound is no looser than
+    # it must be, and the job-file limit of 0.8 for automata would let these grow): the
+    # bound falls with N (measured stable / growing: 0.77 / 0.8, 0.75 / 0.8, 0.7 / 0.75,
+    # 0.55 / 0.6 for N = 3, 4, 6, 8)
+    from hpc_mca.config.sections import SUBSTEP_COURANT_LIMITS
+
+    limit = SUBSTEP_COURANT_LIMITS[n_sub]
+    assert abs(unstable - limit - 0.05) < 1e-12
+    assert probe("hybrid", limit, n_sub, substeps=n_sub)[0], (n_sub, limit)
+    ok, why = probe("hybrid", unstable, n_sub, substeps=n_sub)
+    assert not ok and any(w in why for w in STOPS), (n_sub, unstable, why)

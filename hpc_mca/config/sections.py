@@ -49,10 +49,16 @@ COURANT_LIMIT_GRID = 1.0
 """Courant bound of the explicit Wilkins scheme (dt <= h / c_p)."""
 COURANT_LIMIT_MCA = 0.8
 """Courant bound when any block is MCA (rotational / translational stability of automata)."""
-COURANT_LIMIT_SUBSTEPPED = 0.75
-"""Courant bound of a sub-stepped grid/automata joint with ``[mca] substeps`` >= 3: the grid's
-impulse once per N automata steps makes it unstable from white noise at 0.8 for N = 3
-(stable at 0.75; N = 2 is stable to 0.95; tools/stability_map.py)."""
+SUBSTEP_COURANT_LIMITS = {3: 0.75, 4: 0.75, 5: 0.7, 6: 0.7, 7: 0.55, 8: 0.55}
+"""Courant bound of a sub-stepped grid/automata joint by ``[mca] substeps`` = N >= 3 (N = 2 and
+1 keep COURANT_LIMIT_MCA). The grid's single impulse per N automata steps resonates with the
+automata's fastest modes; from white noise (tools/stability_map.py, d = h/N, 2000 steps) the
+joint is stable / grows at: N = 2 0.95 / 1.1, N = 3 0.77 / 0.8, N = 4 0.75 / 0.8, N = 5 0.75 /
+-, N = 6 0.7 / 0.75, N = 8 0.55 / 0.6 (N = 5 and 7 take the bound of the next N measured)."""
+COURANT_LIMIT_SUBSTEPPED = SUBSTEP_COURANT_LIMITS[3]
+"""The bound for N = 3, the largest sub-stepped one."""
+MAX_SUBSTEPS_AT_JOINT = max(SUBSTEP_COURANT_LIMITS)
+"""Largest ``[mca] substeps`` measured stable at a grid/automata joint (the bound falls with N)."""
 
 
 def _unique(name: str, seen: dict[str, int], section: str, t: Table) -> None:
@@ -276,14 +282,23 @@ def parse_mca(root: Table, blocks=()) -> MCAOptions:
 
 
 def check_substepped_courant(time: TimeSpec, mca: MCAOptions, blocks, root: Table) -> None:
-    """A sub-stepped joint (``[mca] substeps`` >= 3 where an mca block meets a grid block)
-    is stable only up to ``time.courant`` = COURANT_LIMIT_SUBSTEPPED."""
-    limit = COURANT_LIMIT_SUBSTEPPED
-    if mca.substeps < 3 or time.courant <= limit or not _grid_meets_mca(blocks):
+    """A sub-stepped joint (``[mca] substeps`` = N >= 3 where an mca block meets a grid block)
+    is stable only up to ``time.courant`` = SUBSTEP_COURANT_LIMITS[N], and only N <=
+    MAX_SUBSTEPS_AT_JOINT is measured."""
+    n = mca.substeps
+    if n < 3 or not _grid_meets_mca(blocks):
         return
-    raise JobError(f"must be in (0, {limit:g}] with [mca] substeps = {mca.substeps}: the "
-                   "sub-stepped grid/automata joint is unstable above it "
-                   "(docs/theory.md#sub-cycling); lower time.courant or use substeps <= 2",
+    if n > MAX_SUBSTEPS_AT_JOINT:
+        raise JobError(f"must be <= {MAX_SUBSTEPS_AT_JOINT} where an mca block meets a grid "
+                       "block: the stable Courant factor of the sub-stepped joint falls with "
+                       f"the sub-steps and is measured up to {MAX_SUBSTEPS_AT_JOINT} "
+                       "(docs/theory.md#sub-cycling)", key="mca.substeps", value=n)
+    limit = SUBSTEP_COURANT_LIMITS[n]
+    if time.courant <= limit:
+        return
+    raise JobError(f"must be in (0, {limit:g}] with [mca] substeps = {n}: the sub-stepped "
+                   "grid/automata joint is unstable above it (docs/theory.md#sub-cycling); "
+                   "lower time.courant or use fewer substeps",
                    key="time.courant", value=root.subtable("time").data["courant"])
 
 
