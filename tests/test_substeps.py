@@ -214,3 +214,41 @@ def test_small_friction_job_short_run(tmp_path):
         assert abs(fn / 50.0 - 1.0) < 0.10, (name, fn)
         assert np.all(np.isfinite(mu)), name
     assert ratio["small"] <= 1.0 and abs(ratio["small"] - ratio["default"]) < 0.05, ratio
+
+
+def test_substepped_automaton_velocity_is_its_last_substep(tmp_path):
+    # docs/theory.md#sub-cycling: a sensor on a sub-stepped automaton records the half-step
+    # velocity of its own last sub-step, t^{n+1} - dt/(2N), (N - 1) dt/(2N) later than the
+    # sample's velocity_time (t^{n+1} - dt/2). P pulse grid -> automata (d = h/2, N = 2),
+    # sensor 20 zones into the automata. The same job at the common step dt/2 steps the
+    # automata as the sub-steps do; its record, interpolated to the sub-stepped run's
+    # velocity_time + dt/4, must match far better than at velocity_time itself (an offset
+    # of dt/4 is ~4 % of the peak at 20 zones per pulse width). What is left is the grid's
+    # dispersion at the two Courant numbers (a phase shift of ~3e-4 of the travel time per
+    # zone, ~0.1 dt/4 over the 40 grid zones here; 0.3 dt/4 over 100 zones gave 1.7 %) and
+    # the joint's sub-stepped vs common-step difference. Measured: 3.07 % at velocity_time,
+    # 0.72 % at + dt/4, the best of 41 shifts in [-dt/2, dt/2] at +0.325 dt (what is left
+    # of the grid's and the joint's phase). Bars: < 0.3 x the misfit at velocity_time, best
+    # shift within (0.15, 0.4) dt (a velocity at velocity_time would put it at 0).
+    from scipy.interpolate import CubicSpline
+
+    kw = dict(wave="P", n_sub=2, kinds=("grid", "mca"), length=40, courant=0.5)
+    common = read_sensors(run_inprocess(plane_wave_job(**kw), tmp_path, out="c").out_dir)
+    sub = read_sensors(run_inprocess(plane_wave_job(substeps=2, **kw), tmp_path,
+                                     out="s").out_dir)
+    k = 3                                                    # "far": 1.5 L, in the automata
+    ref = CubicSpline(common.velocity_time.values, common["vy"].values[:, k])
+    t_v = sub.velocity_time.values
+    dt = np.diff(sub.time.values)
+    assert np.allclose(dt[1:-1], dt[1], rtol=1e-9)
+    v = sub["vy"].values[:, k]
+    inside = (t_v > common.velocity_time.values[2]) & (t_v < common.velocity_time.values[-2])
+    peak = np.abs(v).max()
+    at_stamp = np.abs(v - ref(t_v))[inside].max() / peak
+    at_last_substep = np.abs(v - ref(t_v + dt[1] / 4))[inside].max() / peak
+    shifts = np.linspace(-0.5, 0.5, 41)
+    best = shifts[np.argmin([np.abs(v - ref(t_v + f * dt[1]))[inside].max() for f in shifts])]
+    print(f"sub-stepped automaton vs common step: at velocity_time {at_stamp:.3%}, "
+          f"at velocity_time + dt/4 {at_last_substep:.3%}; best shift {best:+.3f} dt")
+    assert at_last_substep < 0.3 * at_stamp, (at_stamp, at_last_substep)
+    assert 0.15 < best < 0.4, best
