@@ -370,7 +370,9 @@ def test_oblique_p_onto_small_hex_automata(tmp_path, n_sub):
     # little_p_to_s: hybrid minus pure grid of the same step at 3 sensors 50 zones below the
     # joint; reflected P and converted S in 105..205 zones of travel after the incident,
     # the S-polarised part in the S window) onto hex_x automata of d = h/N. Bar of issue 12
-    # for N = 2, 3: 1 % of the incident. Measured (N = 2): see the printed values.
+    # for N = 2, 3: 1 % of the incident. Measured (N = 2): interface field 0.71-0.83 %,
+    # converted S 0.79-0.94 % (N = 1, tests/test_coupling.py: 0.39-0.60 %); N = 3 not run
+    # (~415 000 automata).
     from interface_jobs import oblique_job
 
     hyb = run_inprocess(oblique_job(packing="hex_x", n_sub=n_sub), tmp_path, out="hyb")
