@@ -68,8 +68,7 @@ VARIANTS = {"square": ("square", 1, 1), "hex": ("hex_y", 1, 1),
 # (grid reference) to 395 s (automata reference) each on 2 ranks of a loaded 2-core machine,
 # 18 min in all (square_N2: 15 min); the first test of a variant waits for up to two of
 # them, hence its own timeout (the suite's 600 s cut it off there). Measured values of
-# square_N2 and square_N2_sub (all checks met): docs/theory.md#lamb-problem is silent on
-# them, the README's verification table and the branch handoff carry them.
+# square_N2 and square_N2_sub (all checks met): docs/theory.md#lamb-problem.
 SLOW_VARIANTS = [pytest.param(v, marks=(pytest.mark.slow,) if v == "hex" else
                               (pytest.mark.slow, pytest.mark.extended,
                                pytest.mark.timeout(3600)))
