@@ -142,3 +142,113 @@ def test_previous_scheme_energy_did_not_come_back(monkeypatch):
     tau, err = _energy_balance(_with_end(text, 4.5 * 100 * H / c), 100)
     back = (tau > 3.7) & (tau < 4.4)
     assert np.abs(err[back]).min() > 1e-3, err[back]
+
+
+# --- the shipped friction job with small sub-stepped automata ------------------------------
+SMALL_FRICTION = os.path.join(ROOT, "jobs", "friction_small.toml")
+DEFAULT_JOB = os.path.join(ROOT, "hpc_mca", "jobs", "default.toml")
+
+
+def test_small_friction_job_is_accepted():
+    # jobs/friction_small.toml: the default contact spot with automata d = h/2 sub-stepped
+    # twice; `check` accepts it and reports what the job means: 80 x 13 automata (d = 1.25
+    # nm over 100 x 15 nm), 2 x 80 of them coupled to the two grid bodies, 2 sub-steps
+    from helpers import run_cli
+
+    res = run_cli(["check", SMALL_FRICTION, "--no-calibrate"])
+    assert res.returncode == 0, res.stderr
+    assert "automata: 1040 in 1 mca block(s), 160 coupled to the grid" in res.stdout
+    assert "2 automata sub-steps per step" in res.stdout
+    assert "output dir 'output/friction_small'" in res.stdout
+
+
+@pytest.mark.mpi
+def test_small_friction_job_short_run(tmp_path):
+    # 1500 grid steps (0.24 ns: the load ramp of 0.2 ns and a little after) on 1 and 2
+    # ranks, against the default job (d = h, common step, same grid step) on 2 ranks:
+    # * decomposition independent: every state array and record bitwise equal on 1 and 2
+    #   ranks (the sub-steps' exchanges between ranks change nothing);
+    # * the link balance closes exactly: linked at the end = linked at the start - broken +
+    #   welded (as tests/test_friction.py checks it for the default job);
+    # * the layer carries the load: mean normal force over (0.2, 0.24] ns within 10 % of
+    #   P W = 0.5 GPa x 100 nm = 50 N/m (quasi-static: the upper body's P transit, 4 ps, is
+    #   1/50 of the ramp; measured 50.2 N/m, the default job 50.7 N/m); mu finite;
+    # * no energy made: (E_kin + E_int) / W_ext <= 1 and within 0.05 of the default job's
+    #   (both lose ~10 % to the broken links and the Coulomb contacts; measured 0.911 and
+    #   0.900).
+    import json
+
+    from helpers import run_cli
+
+    from hpc_mca.config import load_job
+    from hpc_mca.scenes.build import mca_global_system
+
+    def run(path, ranks, name):
+        dump = tmp_path / f"{name}.npz"
+        res = run_cli(["run", path, "--out", str(tmp_path / name), "--steps", "1500",
+                       "--dump-state", str(dump)], ranks=ranks, cwd=tmp_path, timeout=900)
+        assert res.returncode == 0, res.stderr[-2000:]
+        with open(tmp_path / name / "summary.json") as f:
+            return np.load(dump), read_sensors(tmp_path / name), json.load(f)
+
+    s1, r1, _ = run(SMALL_FRICTION, 1, "small1")
+    s2, r2, sum2 = run(SMALL_FRICTION, 2, "small2")
+    _, rd, sumd = run(DEFAULT_JOB, 2, "default")
+    for k in s1.files:
+        assert np.array_equal(s1[k], s2[k]), k
+    for v in ("friction_force", "normal_force", "links_broken", "links_welded", "vx"):
+        assert np.array_equal(r1[v].values, r2[v].values, equal_nan=True), v
+    system, _ = mca_global_system(load_job(SMALL_FRICTION))
+    linked0 = int(np.sum(system.p["state"] == 1))
+    assert sum2["links_broken"] > 100
+    assert int(np.sum(s2["mca_p_state"] == 1)) == \
+        linked0 - sum2["links_broken"] + sum2["links_welded"]
+    ratio = {}
+    for name, ds, s in (("small", r2, sum2), ("default", rd, sumd)):
+        late = (ds.time.values > 0.2e-9) & (ds.time.values <= 0.24e-9)
+        fn = ds.normal_force.values[late].mean()
+        mu = ds.friction_coefficient.values[late]
+        ratio[name] = (s["kinetic_energy"] + s["internal_energy"]) / s["external_work"]
+        print(f"{name}: normal force {fn:.2f} N/m, mu {np.mean(mu):.3f}, E/W {ratio[name]:.4f}, "
+              f"{s['steps_per_s']:.1f} steps/s, links broken {s['links_broken']}")
+        assert abs(fn / 50.0 - 1.0) < 0.10, (name, fn)
+        assert np.all(np.isfinite(mu)), name
+    assert ratio["small"] <= 1.0 and abs(ratio["small"] - ratio["default"]) < 0.05, ratio
+
+
+def test_substepped_automaton_velocity_is_its_last_substep(tmp_path):
+    # docs/theory.md#sub-cycling: a sensor on a sub-stepped automaton records the half-step
+    # velocity of its own last sub-step, t^{n+1} - dt/(2N), (N - 1) dt/(2N) later than the
+    # sample's velocity_time (t^{n+1} - dt/2). P pulse grid -> automata (d = h/2, N = 2),
+    # sensor 20 zones into the automata. The same job at the common step dt/2 steps the
+    # automata as the sub-steps do; its record, interpolated to the sub-stepped run's
+    # velocity_time + dt/4, must match far better than at velocity_time itself (an offset
+    # of dt/4 is ~4 % of the peak at 20 zones per pulse width). What is left is the grid's
+    # dispersion at the two Courant numbers (a phase shift of ~3e-4 of the travel time per
+    # zone, ~0.1 dt/4 over the 40 grid zones here; 0.3 dt/4 over 100 zones gave 1.7 %) and
+    # the joint's sub-stepped vs common-step difference. Measured: 3.07 % at velocity_time,
+    # 0.72 % at + dt/4, the best of 41 shifts in [-dt/2, dt/2] at +0.325 dt (what is left
+    # of the grid's and the joint's phase). Bars: < 0.3 x the misfit at velocity_time, best
+    # shift within (0.15, 0.4) dt (a velocity at velocity_time would put it at 0).
+    from scipy.interpolate import CubicSpline
+
+    kw = dict(wave="P", n_sub=2, kinds=("grid", "mca"), length=40, courant=0.5)
+    common = read_sensors(run_inprocess(plane_wave_job(**kw), tmp_path, out="c").out_dir)
+    sub = read_sensors(run_inprocess(plane_wave_job(substeps=2, **kw), tmp_path,
+                                     out="s").out_dir)
+    k = 3                                                    # "far": 1.5 L, in the automata
+    ref = CubicSpline(common.velocity_time.values, common["vy"].values[:, k])
+    t_v = sub.velocity_time.values
+    dt = np.diff(sub.time.values)
+    assert np.allclose(dt[1:-1], dt[1], rtol=1e-9)
+    v = sub["vy"].values[:, k]
+    inside = (t_v > common.velocity_time.values[2]) & (t_v < common.velocity_time.values[-2])
+    peak = np.abs(v).max()
+    at_stamp = np.abs(v - ref(t_v))[inside].max() / peak
+    at_last_substep = np.abs(v - ref(t_v + dt[1] / 4))[inside].max() / peak
+    shifts = np.linspace(-0.5, 0.5, 41)
+    best = shifts[np.argmin([np.abs(v - ref(t_v + f * dt[1]))[inside].max() for f in shifts])]
+    print(f"sub-stepped automaton vs common step: at velocity_time {at_stamp:.3%}, "
+          f"at velocity_time + dt/4 {at_last_substep:.3%}; best shift {best:+.3f} dt")
+    assert at_last_substep < 0.3 * at_stamp, (at_stamp, at_last_substep)
+    assert 0.15 < best < 0.4, best
