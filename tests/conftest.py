@@ -1,5 +1,8 @@
 import os
+import resource
+import subprocess
 import sys
+import time
 
 import pytest
 
@@ -38,3 +41,50 @@ def pytest_collection_modifyitems(config, items):
         if (item.get_closest_marker("mpi") or name in SLOW_MODULES
                 or base_id in SLOW_TESTS):
             item.add_marker(slow)
+
+
+# --- where the time goes (opt-in): HPC_MCA_TEST_PROFILE=FILE.json writes, for every test, its
+# wall seconds, its CPU seconds in this process and in the subprocesses it waited for (mpiexec
+# and its ranks included: RUSAGE_CHILDREN counts every waited-for descendant), and how many
+# subprocesses it launched. CPU seconds rank the tests fairly on a loaded machine, where wall
+# seconds do not. `python tests/profile_report.py FILE.json*` groups them by test file.
+PROFILE = os.environ.get("HPC_MCA_TEST_PROFILE", "")
+_profile_rows = []
+
+
+def _cpu_seconds(who):
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
+if PROFILE:
+    _launches = [0]
+    _popen_init = subprocess.Popen.__init__
+
+    def _counting_popen_init(self, *args, **kwargs):
+        _launches[0] += 1
+        _popen_init(self, *args, **kwargs)
+
+    subprocess.Popen.__init__ = _counting_popen_init
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        start = (time.perf_counter(), _cpu_seconds(resource.RUSAGE_SELF),
+                 _cpu_seconds(resource.RUSAGE_CHILDREN), _launches[0], os.getloadavg()[0])
+        yield
+        _profile_rows.append({
+            "nodeid": item.nodeid,
+            "wall_s": time.perf_counter() - start[0],
+            "cpu_self_s": _cpu_seconds(resource.RUSAGE_SELF) - start[1],
+            "cpu_children_s": _cpu_seconds(resource.RUSAGE_CHILDREN) - start[2],
+            "launches": _launches[0] - start[3],
+            "load_1min": start[4],
+        })
+
+    def pytest_sessionfinish(session, exitstatus):
+        import json
+
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+        path = PROFILE + (f".{worker}" if worker else "")
+        with open(path, "w") as f:
+            json.dump({"load_end": os.getloadavg(), "tests": _profile_rows}, f, indent=1)
