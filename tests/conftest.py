@@ -26,6 +26,13 @@ SLOW_TESTS = {
 }
 
 
+def pytest_configure(config):
+    # with xdist (-n N) the controlling process prints a line per finished test file
+    if getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput"):
+        from file_progress import FileProgress
+        config.pluginmanager.register(FileProgress(config), "hpc_mca_file_progress")
+
+
 EXTENDED = os.environ.get("HPC_MCA_EXTENDED", "") not in ("", "0")
 
 
@@ -43,13 +50,14 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(slow)
 
 
-# --- where the time goes (opt-in): HPC_MCA_TEST_PROFILE=FILE.json writes, for every test, its
-# wall seconds, its CPU seconds in this process and in the subprocesses it waited for (mpiexec
-# and its ranks included: RUSAGE_CHILDREN counts every waited-for descendant), and how many
-# subprocesses it launched. CPU seconds rank the tests fairly on a loaded machine, where wall
-# seconds do not. `python tests/profile_report.py FILE.json*` groups them by test file.
+# --- where the time goes (opt-in): HPC_MCA_TEST_PROFILE=FILE appends to FILE one JSON line per
+# test: its wall seconds, its CPU seconds in this process and in the subprocesses it waited
+# for (mpiexec and its ranks included: RUSAGE_CHILDREN counts every waited-for descendant),
+# how many subprocesses it launched and the 1-min load average at its start. CPU seconds rank
+# the tests fairly on a loaded machine, where wall seconds do not. Written line by line, so
+# an interrupted run keeps what it measured; with xdist every worker appends to the same
+# file. `python tests/profile_report.py FILE` groups the lines by test file.
 PROFILE = os.environ.get("HPC_MCA_TEST_PROFILE", "")
-_profile_rows = []
 
 
 def _cpu_seconds(who):
@@ -69,22 +77,17 @@ if PROFILE:
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
+        import json
+
         start = (time.perf_counter(), _cpu_seconds(resource.RUSAGE_SELF),
                  _cpu_seconds(resource.RUSAGE_CHILDREN), _launches[0], os.getloadavg()[0])
         yield
-        _profile_rows.append({
-            "nodeid": item.nodeid,
-            "wall_s": time.perf_counter() - start[0],
-            "cpu_self_s": _cpu_seconds(resource.RUSAGE_SELF) - start[1],
-            "cpu_children_s": _cpu_seconds(resource.RUSAGE_CHILDREN) - start[2],
-            "launches": _launches[0] - start[3],
-            "load_1min": start[4],
-        })
-
-    def pytest_sessionfinish(session, exitstatus):
-        import json
-
-        worker = os.environ.get("PYTEST_XDIST_WORKER", "")
-        path = PROFILE + (f".{worker}" if worker else "")
-        with open(path, "w") as f:
-            json.dump({"load_end": os.getloadavg(), "tests": _profile_rows}, f, indent=1)
+        row = {"nodeid": item.nodeid,
+               "wall_s": time.perf_counter() - start[0],
+               "cpu_self_s": _cpu_seconds(resource.RUSAGE_SELF) - start[1],
+               "cpu_children_s": _cpu_seconds(resource.RUSAGE_CHILDREN) - start[2],
+               "launches": _launches[0] - start[3],
+               "load_1min": start[4],
+               "worker": os.environ.get("PYTEST_XDIST_WORKER", "")}
+        with open(PROFILE, "a") as f:              # one short write: lines stay whole
+            f.write(json.dumps(row) + "\n")

@@ -47,6 +47,59 @@ def run_cli(args, ranks=None, cwd=None, timeout=MPI_TIMEOUT):
                           timeout=timeout)
 
 
+class BatchResult:
+    """One command of a :func:`run_cli_batch` launch: its exit code and its part of the
+    launch's stdout and stderr (split at the batch's marker lines)."""
+
+    def __init__(self, returncode, stdout, stderr):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def _split_at_markers(text, n):
+    from mpi_batch import MARKER
+
+    parts = [""] * n
+    i = None
+    for line in text.splitlines(keepends=True):
+        if line.startswith(MARKER):
+            i = int(line[len(MARKER):].split(":")[0])
+        elif i is not None:
+            parts[i] += line
+    return parts
+
+
+def run_cli_batch(commands, ranks, cwd, timeout=None):
+    """Run several ``hpc-mca ARGS`` command lines one after the other in ONE launch of
+    ``mpiexec -n ranks`` (tests/mpi_batch.py); returns a :class:`BatchResult` per command.
+
+    Each launch costs 1-3 CPU seconds per rank in imports and kernel loading; a test
+    module that compares 1, 2 and 3 ranks for several jobs pays it once per rank count.
+    If the launch dies before a command's exit code was written (an uncaught exception
+    aborts all ranks) every result carries that code and the whole launch's output.
+    The time limit is MPI_TIMEOUT per command unless `timeout` (s, for all) is given."""
+    import json
+
+    plan = os.path.join(str(cwd), f"mpi_batch_{ranks}.json")
+    with open(plan, "w") as f:
+        json.dump([[str(a) for a in c] for c in commands], f)
+    if os.path.exists(plan + ".codes"):
+        os.remove(plan + ".codes")                 # never read a previous launch's codes
+    cmd = [mpiexec(), "-n", str(ranks), sys.executable,
+           os.path.join(ROOT, "tests", "mpi_batch.py"), plan]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True,
+                         timeout=timeout or MPI_TIMEOUT * len(commands))
+    try:
+        with open(plan + ".codes") as f:
+            codes = json.load(f)
+    except (OSError, ValueError):
+        return [BatchResult(res.returncode or 1, res.stdout, res.stderr) for _ in commands]
+    outs = _split_at_markers(res.stdout, len(commands))
+    errs = _split_at_markers(res.stderr, len(commands))
+    return [BatchResult(c, o, e) for c, o, e in zip(codes, outs, errs)]
+
+
 def read_sensors(out_dir):
     import xarray as xr
 

@@ -1,6 +1,6 @@
-"""Group a test-time profile (HPC_MCA_TEST_PROFILE=FILE.json pytest ...) by test file.
+"""Group a test-time profile (HPC_MCA_TEST_PROFILE=FILE pytest ...) by test file.
 
-    python tests/profile_report.py FILE.json [FILE.json.gw0 ...] [--tests N]
+    python tests/profile_report.py FILE [FILE ...] [--tests N]
 
 Prints, per test file, ranked by CPU seconds: the number of tests, the wall seconds, the CPU
 seconds of the pytest process and of the subprocesses it waited for (mpiexec and its ranks),
@@ -12,14 +12,16 @@ import json
 
 
 def load(paths):
-    """The rows of all files (one per xdist worker), and the load averages they recorded."""
-    rows, loads = [], []
+    """The rows (one JSON object per line) of all files; a test measured twice (a file
+    given twice, a rerun appended) counts once, its last measurement."""
+    rows = {}
     for p in paths:
         with open(p) as f:
-            d = json.load(f)
-        rows += d["tests"]
-        loads.append(d["load_end"])
-    return rows, loads
+            for line in f:
+                if line.strip():
+                    r = json.loads(line)
+                    rows[r["nodeid"]] = r
+    return list(rows.values())
 
 
 def main(argv=None):
@@ -27,7 +29,7 @@ def main(argv=None):
     ap.add_argument("files", nargs="+")
     ap.add_argument("--tests", type=int, default=25, help="how many single tests to list")
     a = ap.parse_args(argv)
-    rows, loads = load(a.files)
+    rows = load(a.files)
     by_file = collections.defaultdict(lambda: collections.Counter())
     for r in rows:
         f = by_file[r["nodeid"].split("::")[0]]
@@ -46,7 +48,7 @@ def main(argv=None):
               f"{c['cpu_children_s']:8.1f} {c['launches']:6d} {share:7.0f}")
     ld = [r["load_1min"] for r in rows]
     print(f"load average (1 min) at test starts: min {min(ld):.2f} mean {sum(ld)/len(ld):.2f} "
-          f"max {max(ld):.2f}; at the end: {loads}")
+          f"max {max(ld):.2f}")
     print(f"\n{a.tests} costliest tests by CPU seconds:")
     for r in sorted(rows, key=lambda r: -(r["cpu_self_s"] + r["cpu_children_s"]))[:a.tests]:
         print(f"{r['cpu_self_s'] + r['cpu_children_s']:8.1f} cpu {r['wall_s']:7.1f} wall "

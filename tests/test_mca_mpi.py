@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from helpers import ROOT, read_sensors, run_cli
+from helpers import ROOT, read_sensors, run_cli, run_cli_batch
 
 pytestmark = pytest.mark.mpi
 
@@ -53,23 +53,61 @@ y = 0.006
 """
 
 
-def _run(tmp_path, job, ranks, tag):
-    dump = tmp_path / f"state_{tag}_{ranks}.npz"
-    res = run_cli(["run", str(job), "--out", str(tmp_path / f"out_{tag}_{ranks}"),
-                   "--dump-state", str(dump)], ranks=ranks, cwd=tmp_path)
-    assert res.returncode == 0, res.stdout + res.stderr
-    return np.load(dump), tmp_path / f"out_{tag}_{ranks}"
+# The shear jobs of the tests below run from one module fixture: one mpiexec launch per
+# rank count runs every job that rank count needs (tests/mpi_batch.py), 3 launches instead
+# of 12. The restarts stay launches of their own: they must read the checkpoint in fresh
+# processes.
+RESTART_JOB = SHEAR.format(steps=600, packing="square") + \
+    "[checkpoint]\nevery_steps = 150\nkeep = 2\n"
+RESTART_CASES = [(2, 2), (3, 1)]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """{(tag, ranks): (state npz or None, output dir)} of the shear runs, or an error text
+    where a run failed (the test of that run reports it). Tags: the packings (600 steps),
+    "cons" (300 steps, 2 ranks), "ref" (the restart job, 600 steps, 1 rank) and
+    "seg{first}{second}" (its first 300 steps on `first` ranks, no state dump)."""
+    tmp = tmp_path_factory.mktemp("mca_mpi")
+    jobs = {p: SHEAR.format(steps=600, packing=p) for p in ("square", "hex_x")}
+    jobs["cons"] = SHEAR.format(steps=300, packing="square")
+    jobs["ref"] = RESTART_JOB
+    for tag, text in jobs.items():
+        (tmp / f"{tag}.toml").write_text(text)
+    plan = {1: ["square", "hex_x", "ref"], 2: ["square", "hex_x", "cons"], 3: ["square", "hex_x"]}
+    for first, second in RESTART_CASES:
+        plan[first].append(f"seg{first}{second}")
+    out = {"dir": tmp}
+    for ranks, tags in plan.items():
+        cmds = []
+        for tag in tags:
+            d = tmp / f"out_{tag}_{ranks}"
+            if tag.startswith("seg"):
+                cmds.append(["run", str(tmp / "ref.toml"), "--out", str(d), "--steps", "300"])
+            else:
+                cmds.append(["run", str(tmp / f"{tag}.toml"), "--out", str(d),
+                             "--dump-state", str(tmp / f"state_{tag}_{ranks}.npz")])
+        for tag, res in zip(tags, run_cli_batch(cmds, ranks, cwd=tmp)):
+            dump = tmp / f"state_{tag}_{ranks}.npz"
+            out[tag, ranks] = ((np.load(dump) if dump.exists() else None,
+                                tmp / f"out_{tag}_{ranks}") if res.returncode == 0
+                               else res.stdout + res.stderr)
+    return out
+
+
+def _run(runs, tag, ranks):
+    res = runs[tag, ranks]
+    assert not isinstance(res, str), res
+    return res
 
 
 @pytest.mark.parametrize("packing", ["square", "hex_x"])
-def test_mca_bitwise_identical_on_1_2_3_ranks(tmp_path, packing):
-    job = tmp_path / "shear.toml"
-    job.write_text(SHEAR.format(steps=600, packing=packing))
-    ref, out1 = _run(tmp_path, job, 1, packing)
+def test_mca_bitwise_identical_on_1_2_3_ranks(runs, packing):
+    ref, out1 = _run(runs, packing, 1)
     assert np.any(ref["mca_p_state"] == 0), "no contacts formed: the test would be weak"
     assert np.sum(ref["mca_p_state"] == 1) < 0.99 * len(ref["mca_a_gid"]) * 2, "nothing broke"
     for n in (2, 3):
-        st, out = _run(tmp_path, job, n, packing)
+        st, out = _run(runs, packing, n)
         assert st.files == ref.files
         for k in ref.files:
             assert np.array_equal(st[k], ref[k]), f"{k} differs on {n} ranks"
@@ -77,10 +115,8 @@ def test_mca_bitwise_identical_on_1_2_3_ranks(tmp_path, packing):
         assert np.array_equal(a.vx.values, b.vx.values)
 
 
-def test_mca_mass_and_automata_conserved(tmp_path):
-    job = tmp_path / "shear.toml"
-    job.write_text(SHEAR.format(steps=300, packing="square"))
-    st, _ = _run(tmp_path, job, 2, "cons")
+def test_mca_mass_and_automata_conserved(runs):
+    st, _ = _run(runs, "cons", 2)
     assert len(st["mca_a_gid"]) == 40 * 12
     assert np.array_equal(st["mca_a_gid"], np.arange(40 * 12))     # none lost, none doubled
     assert np.isclose(st["mca_a_mass"].sum(), 7800.0 * 0.04 * 0.012, rtol=1e-12)
@@ -129,20 +165,15 @@ def test_lamb_mca_arrivals_within_2_percent(tmp_path):
     assert stats["automata"] == 601 * 200
 
 
-@pytest.mark.parametrize("ranks_first,ranks_second", [(2, 2), (3, 1)])
-def test_mca_restart_bitwise(tmp_path, ranks_first, ranks_second):
+@pytest.mark.parametrize("ranks_first,ranks_second", RESTART_CASES)
+def test_mca_restart_bitwise(runs, ranks_first, ranks_second):
     # 300 steps, checkpoint, restart (on another rank count too), 300 more steps: the same
     # automata, pairs (incl. broken links and contacts) and sensor record as 600 steps
-    job = tmp_path / "shear.toml"
-    job.write_text(SHEAR.format(steps=600, packing="square") +
-                   "[checkpoint]\nevery_steps = 150\nkeep = 2\n")
-    ref, out_ref = _run(tmp_path, job, 1, "ref")
-    out = tmp_path / "seg"
-    res = run_cli(["run", str(job), "--out", str(out), "--steps", "300"], ranks=ranks_first,
-                  cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
-    dump = tmp_path / "seg.npz"
-    res = run_cli(["run", str(job), "--out", str(out), "--restart", "latest",
+    tmp_path = runs["dir"]
+    ref, out_ref = _run(runs, "ref", 1)
+    _, out = _run(runs, f"seg{ranks_first}{ranks_second}", ranks_first)
+    dump = tmp_path / f"seg{ranks_first}{ranks_second}.npz"
+    res = run_cli(["run", str(tmp_path / "ref.toml"), "--out", str(out), "--restart", "latest",
                    "--dump-state", str(dump)], ranks=ranks_second, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     st = np.load(dump)

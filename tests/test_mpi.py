@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from helpers import ROOT, run_cli
+from helpers import ROOT, run_cli_batch
 
 pytestmark = pytest.mark.mpi
 
@@ -101,15 +101,39 @@ y = 0.004
 """
 
 
-def _run(tmp_path, job_path, ranks, steps=None, extra=()):
-    out = tmp_path / f"out{ranks}"
-    dump = tmp_path / f"state{ranks}.npz"
-    args = ["run", str(job_path), "--out", str(out), "--dump-state", str(dump)]
-    if steps:
-        args += ["--steps", str(steps)]
-    res = run_cli(args + list(extra), ranks=ranks, cwd=tmp_path)
-    assert res.returncode == 0, res.stdout + res.stderr
-    return np.load(dump), out
+# The three bitwise comparisons below run their jobs from one module fixture: one mpiexec
+# launch per rank count runs all three jobs (tests/mpi_batch.py), 3 launches instead of 9.
+JOBS = {
+    "lamb": (f"{ROOT}/jobs/lamb_grid.toml", ["--steps", "300"]),
+    "slide": ("slide.toml", []),
+    "shear": ("shear.toml", []),
+}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """{(job, ranks): (state npz, output dir)} of every job of JOBS on 1, 2 and 3 ranks, or
+    {(job, ranks): error text} where a run failed (the test of that job reports it)."""
+    tmp = tmp_path_factory.mktemp("mpi")
+    (tmp / "slide.toml").write_text(SLIDE.format(steps=3000))
+    (tmp / "shear.toml").write_text(SHEAR.format(steps=500))
+    out = {}
+    for ranks in (1, 2, 3):
+        cmds = []
+        for name, (job, extra) in JOBS.items():
+            cmds.append(["run", str(tmp / job), "--out", str(tmp / f"{name}_out{ranks}"),
+                         "--dump-state", str(tmp / f"{name}_state{ranks}.npz"), *extra])
+        for name, res in zip(JOBS, run_cli_batch(cmds, ranks, cwd=tmp)):
+            out[name, ranks] = ((np.load(tmp / f"{name}_state{ranks}.npz"),
+                                 tmp / f"{name}_out{ranks}") if res.returncode == 0
+                                else res.stdout + res.stderr)
+    return out
+
+
+def _run(runs, job, ranks):
+    res = runs[job, ranks]
+    assert not isinstance(res, str), res
+    return res
 
 
 def _assert_same(a, b):
@@ -118,26 +142,23 @@ def _assert_same(a, b):
         assert np.array_equal(a[k], b[k]), f"{k} differs (max {np.abs(a[k] - b[k]).max()})"
 
 
-def test_lamb_bitwise_identical_on_1_2_3_ranks(tmp_path):
-    job = f"{ROOT}/jobs/lamb_grid.toml"
-    ref, _ = _run(tmp_path, job, 1, steps=300)
+def test_lamb_bitwise_identical_on_1_2_3_ranks(runs):
+    ref, _ = _run(runs, "lamb", 1)
     for n in (2, 3):
-        st, _ = _run(tmp_path, job, n, steps=300)
+        st, _ = _run(runs, "lamb", n)
         _assert_same(ref, st)
 
 
-def test_sliding_periodic_block_bitwise_and_hands_over_columns(tmp_path):
+def test_sliding_periodic_block_bitwise_and_hands_over_columns(runs):
     import json
     import xarray as xr
 
-    job = tmp_path / "slide.toml"
-    job.write_text(SLIDE.format(steps=3000))
-    ref, out1 = _run(tmp_path, job, 1)
+    ref, out1 = _run(runs, "slide", 1)
     # displacement of the block: > 1/3 of the period (one strip width on 3 ranks)
     dx = ref["part0_nodes"][..., 0]
     assert dx.mean() > 0.012, dx.mean()
     for n in (2, 3):
-        st, out = _run(tmp_path, job, n)
+        st, out = _run(runs, "slide", n)
         _assert_same(ref, st)
         stats = json.loads((out / "summary.json").read_text())
         assert stats["columns_handed_over"] >= 10, stats
@@ -146,18 +167,16 @@ def test_sliding_periodic_block_bitwise_and_hands_over_columns(tmp_path):
             assert np.array_equal(a.stress_intensity.values, b.stress_intensity.values)
 
 
-def test_sheared_interface_row_keeps_automata_with_their_columns(tmp_path):
+def test_sheared_interface_row_keeps_automata_with_their_columns(runs):
     # regression: coupled automata used to migrate by their own x and grid columns by their
     # centre; once the interface row ran more than one column ahead of the centres the
     # rank owning an automaton no longer held its node column (CouplingError)
-    job = tmp_path / "shear.toml"
-    job.write_text(SHEAR.format(steps=500))
-    ref, _ = _run(tmp_path, job, 1)
+    ref, _ = _run(runs, "shear", 1)
     dx = ref["part0_nodes"][..., 0] / 1e-3                 # in columns (h = 1 mm)
     offset = dx[:, -1].mean() - dx.mean(axis=1).mean()
     assert offset > 1.5, offset                             # the case that used to fail
     for n in (2, 3):
-        st, _ = _run(tmp_path, job, n)
+        st, _ = _run(runs, "shear", n)
         _assert_same(ref, st)
 
 
