@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
 
-from helpers import ROOT, read_sensors, run_cli, run_inprocess
+from helpers import ROOT, read_sensors, run_cli_batch, run_inprocess
 
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 from interface_jobs import plane_wave_job, pulse  # noqa: E402
@@ -139,24 +139,40 @@ def test_hybrid_energy_balance(tmp_path, packing, n_sub):
     assert err < 1e-6, err
 
 
-@pytest.mark.mpi
-@pytest.mark.parametrize("packing,substeps", [("square", 1), ("hex_x", 2)])
-def test_coupled_run_bitwise_identical_on_1_2_3_ranks(tmp_path, packing, substeps):
-    # 12 zones wide so that 3 strips are wider than the MCA ghost layer (h + skin); the
-    # hex case sub-steps its half-size automata (the interface nodes' sub-steps cross the
-    # strip edges through the automata on the nodes; 300 steps carry its pulse across)
-    job = tmp_path / "cpl.toml"
-    length, steps = (60, 500) if substeps == 1 else (40, 300)
-    job.write_text(plane_wave_job(wave="P", n_sub=2, kinds=("grid", "mca"), width=12,
-                                  length=length, steps=steps, packing=packing,
-                                  substeps=substeps))
-    states = []
+BITWISE_CASES = [("square", 1), ("hex_x", 2)]
+
+
+@pytest.fixture(scope="module")
+def bitwise_states(tmp_path_factory):
+    """{(packing, substeps): [state on 1, 2, 3 ranks] or an error text}: both jobs of the
+    test below run in one mpiexec launch per rank count (3 launches instead of 6)."""
+    tmp = tmp_path_factory.mktemp("cpl")
+    for packing, substeps in BITWISE_CASES:
+        # 12 zones wide so that 3 strips are wider than the MCA ghost layer (h + skin); the
+        # hex case sub-steps its half-size automata (the interface nodes' sub-steps cross
+        # the strip edges through the automata on the nodes; 300 steps carry its pulse
+        # across)
+        length, steps = (60, 500) if substeps == 1 else (40, 300)
+        (tmp / f"cpl_{packing}.toml").write_text(plane_wave_job(
+            wave="P", n_sub=2, kinds=("grid", "mca"), width=12, length=length, steps=steps,
+            packing=packing, substeps=substeps))
+    states = {case: [] for case in BITWISE_CASES}
     for n in (1, 2, 3):
-        dump = tmp_path / f"s{n}.npz"
-        res = run_cli(["run", str(job), "--out", str(tmp_path / f"o{n}"), "--dump-state",
-                       str(dump)], ranks=n, cwd=tmp_path)
-        assert res.returncode == 0, res.stderr
-        states.append(np.load(dump))
+        cmds = [["run", str(tmp / f"cpl_{p}.toml"), "--out", str(tmp / f"o_{p}_{n}"),
+                 "--dump-state", str(tmp / f"s_{p}_{n}.npz")] for p, _ in BITWISE_CASES]
+        for case, res in zip(BITWISE_CASES, run_cli_batch(cmds, n, cwd=tmp)):
+            if isinstance(states[case], list):
+                states[case] = (states[case] + [np.load(tmp / f"s_{case[0]}_{n}.npz")]
+                                if res.returncode == 0 else res.stderr)
+    return states
+
+
+@pytest.mark.mpi
+@pytest.mark.timeout(1200)       # the first case's setup runs all 6 jobs (3 launches)
+@pytest.mark.parametrize("packing,substeps", BITWISE_CASES)
+def test_coupled_run_bitwise_identical_on_1_2_3_ranks(bitwise_states, packing, substeps):
+    states = bitwise_states[packing, substeps]
+    assert not isinstance(states, str), states
     for st in states[1:]:
         for k in states[0].files:
             assert np.array_equal(st[k], states[0][k]), k

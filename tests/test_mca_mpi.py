@@ -8,7 +8,9 @@ import pytest
 
 from helpers import ROOT, read_sensors, run_cli, run_cli_batch
 
-pytestmark = pytest.mark.mpi
+# the module fixture below runs 11 jobs in the first test's setup: the per-test limit
+# (600 s) covers that setup, so it is raised here; each launch keeps its own limit
+pytestmark = [pytest.mark.mpi, pytest.mark.timeout(1800)]
 
 SHEAR = """
 # a periodic layer of automata sheared by its top row at 80 m/s: links break under the

@@ -4,7 +4,9 @@ import pytest
 
 from helpers import ROOT, run_cli_batch
 
-pytestmark = pytest.mark.mpi
+# the module fixture below runs 9 jobs in the first test's setup: the per-test limit
+# (600 s) covers that setup, so it is raised here; each launch keeps its own limit
+pytestmark = [pytest.mark.mpi, pytest.mark.timeout(1800)]
 
 SLIDE = """
 # a periodic block pushed along x at 60 m/s by its top and bottom rows: it slides by more
