@@ -27,10 +27,19 @@ SLOW_TESTS = {
 
 
 def pytest_configure(config):
-    # with xdist (-n N) the controlling process prints a line per finished test file
-    if getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput"):
-        from file_progress import FileProgress
-        config.pluginmanager.register(FileProgress(config), "hpc_mca_file_progress")
+    if not getattr(config.option, "numprocesses", None) or hasattr(config, "workerinput"):
+        return
+    # with xdist (-n N), in the controlling process: unless --dist was given, each worker
+    # takes whole test files (a module fixture runs once, not once per worker), in the
+    # order _order_by_file_cost gives them (xdist would sort them by number of tests); set
+    # here, not in pyproject's addopts, so that a venv without xdist still runs the suite
+    if not any(a.startswith(("--dist", "-d")) for a in config.invocation_params.args):
+        config.option.dist = "loadfile"
+        config.option.loadscopereorder = False
+    # and a line per finished test file (pytest's own progress lines are per file only
+    # without xdist)
+    from file_progress import FileProgress
+    config.pluginmanager.register(FileProgress(config), "hpc_mca_file_progress")
 
 
 # CPU seconds per test file (the tests a default run selects), measured with
