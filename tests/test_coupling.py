@@ -16,9 +16,19 @@ H = 1e-3
 L = 200           # zones of each half
 
 
+# runs of this module by job text: several tests run the same plane-wave job (the N = 1
+# reflection cases are the hybrid runs of the transmission test, the 20-zone run of the
+# resolution test is the square P case); the run is deterministic, so each job runs once
+# and the tests read its (read-only) Simulation and sensor records
+_RUNS = {}
+
+
 def _records(tmp_path, name, **kw):
-    sim = run_inprocess(plane_wave_job(**kw), tmp_path, out=name)
-    return sim, read_sensors(sim.out_dir)
+    text = plane_wave_job(**kw)
+    if text not in _RUNS:
+        sim = run_inprocess(text, tmp_path, out=name)
+        _RUNS[text] = (sim, read_sensors(sim.out_dir))
+    return _RUNS[text]
 
 
 def reflection(ds, wave, comp, zones_per_width, source_zones=L):
