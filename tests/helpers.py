@@ -76,7 +76,10 @@ def run_cli_batch(commands, ranks, cwd, timeout=None):
     module that compares 1, 2 and 3 ranks for several jobs pays it once per rank count.
     If the launch dies before a command's exit code was written (an uncaught exception
     aborts all ranks) every result carries that code and the whole launch's output.
-    The time limit is MPI_TIMEOUT per command unless `timeout` (s, for all) is given."""
+    The time limit is MPI_TIMEOUT per command unless `timeout` (s, for all) is given.
+    Output is split at markers rank 0 prints: lines other ranks print can land in a
+    neighbouring command's part (the launcher forwards the ranks' streams in no fixed
+    order), so read a command's result from its exit code, its files and rank 0's lines."""
     import json
 
     plan = os.path.join(str(cwd), f"mpi_batch_{ranks}.json")
