@@ -52,11 +52,15 @@ FILE_CPU_S = {
 
 
 def _order_by_file_cost(config, items):
-    """Under xdist, the items sorted by their file's FILE_CPU_S, costliest first (stable)."""
+    """Under xdist, the items sorted by their file's FILE_CPU_S, costliest first (stable:
+    a file's tests stay together and in order). A file not in the table counts 50 s if
+    any of its tests is marked slow, else 5 s."""
     if not hasattr(config, "workerinput"):
         return
-    cost = lambda item: FILE_CPU_S.get(item.nodeid.split("::")[0], 10.0)
-    items.sort(key=lambda item: -cost(item))
+    file_of = lambda item: item.nodeid.split("::")[0]
+    has_slow = {file_of(i) for i in items if i.get_closest_marker("slow")}
+    cost = {f: FILE_CPU_S.get(f, 50.0 if f in has_slow else 5.0) for f in map(file_of, items)}
+    items.sort(key=lambda item: -cost[file_of(item)])
 
 
 EXTENDED = os.environ.get("HPC_MCA_EXTENDED", "") not in ("", "0")
