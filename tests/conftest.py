@@ -43,22 +43,24 @@ def pytest_configure(config):
 
 
 # CPU seconds per test file (the tests a default run selects), measured with
-# HPC_MCA_TEST_PROFILE (see below) on 2026-12-18 under `-n 2` at load 12-24; the files the
-# profile did not reach before it was stopped are not listed. Used only to ORDER the files when xdist
+# HPC_MCA_TEST_PROFILE (see below) on 2026-12-18, whole suite under `-n 2` at load 7-24. Used only to ORDER the files when xdist
 # runs them (`-n 2`, one file per worker at a time: --dist loadfile): the costliest first, so
 # that no long file starts last while the other worker idles. A file not listed (new) or a
 # stale figure changes the order, never what runs.
 FILE_CPU_S = {
     "tests/test_lamb_hybrid.py": 236,
     "tests/test_coupling.py": 199,
-    "tests/test_mpi.py": 119,
+    "tests/test_friction.py": 98,
     "tests/test_mca_mpi.py": 87,
-    "tests/test_friction.py": 80,
     "tests/test_restart.py": 74,
+    "tests/test_mpi.py": 40,
     "tests/test_batch_scripts.py": 37,
     "tests/test_analysis.py": 36,
+    "tests/test_faults.py": 36,
     "tests/test_config_fuzz.py": 30,
     "tests/test_sizes.py": 26,
+    "tests/test_strip_memory.py": 18,
+    "tests/test_grid_handover.py": 16,
     "tests/mca/test_mca_pair_damping.py": 14,
     "tests/test_hex_coupling.py": 10,
     "tests/test_cli.py": 9,
@@ -66,12 +68,14 @@ FILE_CPU_S = {
     "tests/test_grid_linear.py": 9,
     "tests/test_plot.py": 9,
     "tests/test_stability_map.py": 7,
+    "tests/test_substeps.py": 7,
     "tests/test_checkpoint_io.py": 6,
     "tests/test_interface_band.py": 6,
     "tests/test_absorbers.py": 3,
     "tests/test_grid_stability.py": 3,
     "tests/test_lamb_analytic.py": 3,
     "tests/test_compat.py": 3,
+    "tests/test_lamb_grid.py": 3,
     "tests/test_ridge.py": 3,
     "tests/mca/test_mca_energy.py": 1,
     "tests/test_config.py": 1,
@@ -83,8 +87,13 @@ FILE_CPU_S = {
     "tests/mca/test_mca_fracture.py": 1,
     "tests/test_preflight.py": 1,
     "tests/test_sensor_format.py": 1,
+    "tests/test_grid_waves.py": 1,
     "tests/test_cli_suggest.py": 0,
     "tests/mca/test_mca_determinism.py": 0,
+    "tests/test_paraview.py": 0,
+    "tests/test_grid_plasticity.py": 0,
+    "tests/test_grid_kernels.py": 0,
+    "tests/test_sensor_time.py": 0,
 }
 
 
