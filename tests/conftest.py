@@ -1,5 +1,8 @@
 import os
+import resource
+import subprocess
 import sys
+import time
 
 import pytest
 
@@ -23,6 +26,89 @@ SLOW_TESTS = {
 }
 
 
+def pytest_configure(config):
+    if not getattr(config.option, "numprocesses", None) or hasattr(config, "workerinput"):
+        return
+    # with xdist (-n N), in the controlling process: unless --dist was given, each worker
+    # takes whole test files (a module fixture runs once, not once per worker), in the
+    # order _order_by_file_cost gives them (xdist would sort them by number of tests); set
+    # here, not in pyproject's addopts, so that a venv without xdist still runs the suite
+    if not any(a.startswith(("--dist", "-d")) for a in config.invocation_params.args):
+        config.option.dist = "loadfile"
+        config.option.loadscopereorder = False
+    # and a line per finished test file (pytest's own progress lines are per file only
+    # without xdist)
+    from file_progress import FileProgress
+    config.pluginmanager.register(FileProgress(config), "hpc_mca_file_progress")
+
+
+# CPU seconds per test file (the tests a default run selects), measured with
+# HPC_MCA_TEST_PROFILE (see below) on 2026-12-18, whole suite under `-n 2` at load 7-24. Used only to ORDER the files when xdist
+# runs them (`-n 2`, one file per worker at a time: --dist loadfile): the costliest first, so
+# that no long file starts last while the other worker idles. A file not listed (new) or a
+# stale figure changes the order, never what runs.
+FILE_CPU_S = {
+    "tests/test_lamb_hybrid.py": 236,
+    "tests/test_coupling.py": 199,
+    "tests/test_friction.py": 98,
+    "tests/test_mca_mpi.py": 87,
+    "tests/test_restart.py": 74,
+    "tests/test_mpi.py": 40,
+    "tests/test_batch_scripts.py": 37,
+    "tests/test_analysis.py": 36,
+    "tests/test_faults.py": 36,
+    "tests/test_config_fuzz.py": 30,
+    "tests/test_sizes.py": 26,
+    "tests/test_strip_memory.py": 18,
+    "tests/test_grid_handover.py": 16,
+    "tests/mca/test_mca_pair_damping.py": 14,
+    "tests/test_hex_coupling.py": 10,
+    "tests/test_cli.py": 9,
+    "tests/test_grid_kernels_bitwise.py": 9,
+    "tests/test_grid_linear.py": 9,
+    "tests/test_plot.py": 9,
+    "tests/test_stability_map.py": 7,
+    "tests/test_substeps.py": 7,
+    "tests/test_checkpoint_io.py": 6,
+    "tests/test_interface_band.py": 6,
+    "tests/test_absorbers.py": 3,
+    "tests/test_grid_stability.py": 3,
+    "tests/test_lamb_analytic.py": 3,
+    "tests/test_compat.py": 3,
+    "tests/test_lamb_grid.py": 3,
+    "tests/test_ridge.py": 3,
+    "tests/mca/test_mca_energy.py": 1,
+    "tests/test_config.py": 1,
+    "tests/mca/test_mca_patch.py": 1,
+    "tests/mca/test_mca_waves.py": 1,
+    "tests/test_launcher.py": 1,
+    "tests/mca/test_mca_contact.py": 1,
+    "tests/mca/test_mca_kernels_reference.py": 1,
+    "tests/mca/test_mca_fracture.py": 1,
+    "tests/test_preflight.py": 1,
+    "tests/test_sensor_format.py": 1,
+    "tests/test_grid_waves.py": 1,
+    "tests/test_cli_suggest.py": 0,
+    "tests/mca/test_mca_determinism.py": 0,
+    "tests/test_paraview.py": 0,
+    "tests/test_grid_plasticity.py": 0,
+    "tests/test_grid_kernels.py": 0,
+    "tests/test_sensor_time.py": 0,
+}
+
+
+def _order_by_file_cost(config, items):
+    """Under xdist, the items sorted by their file's FILE_CPU_S, costliest first (stable:
+    a file's tests stay together and in order). A file not in the table counts 50 s if
+    any of its tests is marked slow, else 5 s."""
+    if not hasattr(config, "workerinput"):
+        return
+    file_of = lambda item: item.nodeid.split("::")[0]
+    has_slow = {file_of(i) for i in items if i.get_closest_marker("slow")}
+    cost = {f: FILE_CPU_S.get(f, 50.0 if f in has_slow else 5.0) for f in map(file_of, items)}
+    items.sort(key=lambda item: -cost[file_of(item)])
+
+
 EXTENDED = os.environ.get("HPC_MCA_EXTENDED", "") not in ("", "0")
 
 
@@ -38,3 +124,47 @@ def pytest_collection_modifyitems(config, items):
         if (item.get_closest_marker("mpi") or name in SLOW_MODULES
                 or base_id in SLOW_TESTS):
             item.add_marker(slow)
+    _order_by_file_cost(config, items)
+
+
+# --- where the time goes (opt-in): HPC_MCA_TEST_PROFILE=FILE appends to FILE one JSON line per
+# test: its wall seconds, its CPU seconds in this process and in the subprocesses it waited
+# for (mpiexec and its ranks included: RUSAGE_CHILDREN counts every waited-for descendant),
+# how many subprocesses it launched and the 1-min load average at its start. CPU seconds rank
+# the tests fairly on a loaded machine, where wall seconds do not. Written line by line, so
+# an interrupted run keeps what it measured; with xdist every worker appends to the same
+# file. `python tests/profile_report.py FILE` groups the lines by test file.
+PROFILE = os.environ.get("HPC_MCA_TEST_PROFILE", "")
+
+
+def _cpu_seconds(who):
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
+if PROFILE:
+    _launches = [0]
+    _popen_init = subprocess.Popen.__init__
+
+    def _counting_popen_init(self, *args, **kwargs):
+        _launches[0] += 1
+        _popen_init(self, *args, **kwargs)
+
+    subprocess.Popen.__init__ = _counting_popen_init
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        import json
+
+        start = (time.perf_counter(), _cpu_seconds(resource.RUSAGE_SELF),
+                 _cpu_seconds(resource.RUSAGE_CHILDREN), _launches[0], os.getloadavg()[0])
+        yield
+        row = {"nodeid": item.nodeid,
+               "wall_s": time.perf_counter() - start[0],
+               "cpu_self_s": _cpu_seconds(resource.RUSAGE_SELF) - start[1],
+               "cpu_children_s": _cpu_seconds(resource.RUSAGE_CHILDREN) - start[2],
+               "launches": _launches[0] - start[3],
+               "load_1min": start[4],
+               "worker": os.environ.get("PYTEST_XDIST_WORKER", "")}
+        with open(PROFILE, "a") as f:              # one short write: lines stay whole
+            f.write(json.dumps(row) + "\n")
