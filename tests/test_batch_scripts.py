@@ -14,6 +14,7 @@ through the whole Slurm chain.
 """
 import glob
 import json
+import math
 import os
 import shutil
 import signal
@@ -491,7 +492,9 @@ def _pbs(tmp_path, *plan, walltime="01:00:00", variables=""):
 
 def test_pbs_chain_resubmits_with_a_dependency(tmp_path):
     c, script = _pbs(tmp_path, "stop the-wall-time-limit 40", "finish 100")
+    t0 = time.monotonic()
     logs = c.run_queue("pbs")
+    queue_s = time.monotonic() - t0
     assert [rc for rc, _ in logs.values()] == [0, 0], logs
     qsubs = c.calls("qsub")
     assert len(qsubs) == 2
@@ -505,9 +508,11 @@ def test_pbs_chain_resubmits_with_a_dependency(tmp_path):
     assert len(runs) == 2 and runs[1]["argv"][-2:] == ["--restart", "latest"]
     assert runs[0]["cwd"] == str(c.work)         # ran in PBS_O_WORKDIR, not $HOME
     # --walltime = the job's walltime (1 h from qstat) minus MARGIN (600 s) minus the
-    # seconds the script has run (0 or 1 here)
+    # seconds the script has run before it computed it: at most the queue's whole run (+1 s
+    # of rounding to whole seconds), however loaded the machine
     wall = runs[0]["argv"][runs[0]["argv"].index("--walltime") + 1]
-    assert wall in ("00:50:00", "00:49:59"), wall
+    h, m, s = (int(v) for v in wall.split(":"))
+    assert 3000 - math.ceil(queue_s) - 1 <= 3600 * h + 60 * m + s <= 3000, (wall, queue_s)
 
 
 def test_pbs_finished_run_is_not_resubmitted(tmp_path):

@@ -1,6 +1,5 @@
 """Pictures of a run (hpc_mca.analysis.plots): wave-field maps and seismograms as PNG."""
 import os
-import time
 
 import numpy as np
 import pytest
@@ -233,7 +232,8 @@ def test_colour_limits_and_interfaces():
 
 
 def test_many_automata_render_fast(tmp_path):
-    """1e5 automata (a 500 x 200 square packing) render to PNG in a few seconds."""
+    """1e5 automata (a 500 x 200 square packing) render as ONE collection (what keeps the
+    render to seconds: one artist per automaton would take minutes) and show the field."""
     import xarray as xr
 
     from hpc_mca.analysis.plots import plot_snapshot
@@ -247,11 +247,13 @@ def test_many_automata_render_fast(tmp_path):
          "mca_vx": ("automaton", (np.sin(r / 0.01) * np.exp(-r / 0.1)).ravel()),
          "mca_vy": ("automaton", np.zeros(gx.size)), "mca_d": ("automaton", np.full(gx.size, d))},
         attrs={"time": 1e-5, "step": 1, "job_name": "many", "grid_parts": 0})
-    t0 = time.perf_counter()
+    from matplotlib.collections import EllipseCollection
+
     fig = plot_snapshot(ds, component="vx")
+    colls = [c for ax in fig.axes for c in ax.collections if isinstance(c, EllipseCollection)]
+    assert len(colls) == 1 and len(colls[0].get_offsets()) == gx.size
+    assert sum(len(ax.patches) for ax in fig.axes) < 10        # no per-automaton patches
     fig.savefig(tmp_path / "many.png", dpi=120)
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 10.0, elapsed
     n, _ = _distinct_colours(str(tmp_path / "many.png"))
     assert n > 100
 
