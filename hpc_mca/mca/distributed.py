@@ -119,8 +119,10 @@ class DistributedMCA:
 
     Parameters
     ----------
-    global_system : MCASystem with every automaton of the job (built identically on every
-        rank, contacts off); only the strip's automata and their pairs are kept.
+    global_system : MCASystem (contacts off) holding at least every automaton this rank
+        owns and their linked partners, with the job's gids: the strip built by
+        :func:`hpc_mca.scenes.strip_automata.build_strip`, or the whole job; only the
+        owned automata and their pairs are kept.
     world : communicator wrapper; decomp : the run's Decomposition.
     skin, contacts : neighbour-list settings of the local systems.
     boundaries : :class:`~hpc_mca.mca.boundary.MCABoundaries` of the job.
@@ -139,7 +141,10 @@ class DistributedMCA:
         self.skin = skin
         self.contacts = contacts
         a = global_system.a
-        self.d_max = float(a["d"].max()) if a["d"].size else 0.0
+        # the largest automaton of the job (the strip may hold none of a block's)
+        local_d = float(a["d"].max()) if a["d"].size else 0.0
+        self.d_max = local_d if world.size == 1 else \
+            -float(world.min_array([-local_d])[0])
         # a linked pair may stretch a little beyond d before it breaks; the ghost layer
         # must hold every partner of every owned automaton, and every contact candidate
         self.ghost_width = max(1.5 * self.d_max, min_ghost_width) + skin

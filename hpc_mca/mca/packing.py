@@ -70,6 +70,57 @@ def lattice_pairs(x, y, d, box: Box, tol=0.01):
         cap = cnt
 
 
+def packing_position(kind, k, m, d, ox, oy):
+    """Centre (x, y), m, of automaton (k, m) of a :func:`make_packing` lattice (k along x,
+    m along y, int arrays) of size d with lower-left corner (ox, oy)."""
+    h = 0.5 * SQ3 * d
+    if kind == "square":
+        return ox + (k + 0.5) * d, oy + (m + 0.5) * d
+    if kind == "hex_x":
+        return ox + (k + 0.5 + 0.5 * (m % 2)) * d, oy + 0.5 * d + m * h
+    return ox + 0.5 * d + k * h, oy + (m + 0.5 + 0.5 * (k % 2)) * d
+
+
+def cell_geometry(kind, d):
+    """(Omega, S_ref) of one automaton of size d: its area (m^2) and its reference contact
+    length (m)."""
+    if kind == "square":
+        return d * d, d
+    h = 0.5 * SQ3 * d
+    return h * d, d / SQ3
+
+
+def block_counts(kind, x0, x1, y0, y1, d, periodic=(False, False)):
+    """(nx, ny) of the :func:`make_packing` lattice that :func:`block` lays in the rectangle
+    (raises ValueError where a periodic extent is not a whole number of spacings)."""
+    h = 0.5 * SQ3 * d
+    sx = d if kind in ("square", "hex_x") else h
+    sy = d if kind in ("square", "hex_y") else h
+
+    def count(L, s, per, first):
+        if per:
+            c = int(round(L / s))
+            if abs(c * s - L) > 1e-9 * L:
+                raise ValueError(f"periodic extent {L} is not a multiple of the spacing {s}")
+            return c
+        return int(math.floor((L - first) / s + 1e-9)) + 1
+
+    # first and last centre d/2 inside the block
+    return count(x1 - x0, sx, periodic[0], d), count(y1 - y0, sy, periodic[1], d)
+
+
+def block_inside(x, y, x1, y1, d, periodic=(False, False)):
+    """Which centres lie wholly inside a :func:`block` ending at (x1, y1): the shifted rows
+    / columns of the hex packings may stick out by d/2 (bool array)."""
+    tol = 1e-9 * d
+    ok = np.ones(np.shape(x), bool)
+    if not periodic[0]:
+        ok &= x <= x1 - 0.5 * d + tol
+    if not periodic[1]:
+        ok &= y <= y1 - 0.5 * d + tol
+    return ok
+
+
 def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), material: int = 0,
                  periodic=(False, False), inertia="polygon", mask=None) -> Packing:
     """Lattice of ``nx`` x ``ny`` automata of size ``d`` (counts along x and y).
@@ -88,23 +139,16 @@ def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), mater
     k = k.ravel()
     m = m.ravel()
     h = 0.5 * SQ3 * d
+    x, y = packing_position(kind, k, m, d, ox, oy)
+    vol, sref = cell_geometry(kind, d)
     if kind == "square":
-        x = ox + (k + 0.5) * d
-        y = oy + (m + 0.5) * d
         Lx, Ly = nx * d, ny * d
-        vol, sref = d * d, d
     elif kind == "hex_x":
-        x = ox + (k + 0.5 + 0.5 * (m % 2)) * d
-        y = oy + 0.5 * d + m * h
         Lx, Ly = nx * d, ny * h
-        vol, sref = h * d, d / SQ3
         if periodic[1] and ny % 2:
             raise ValueError("hex_x periodic in y needs an even number of rows")
     else:
-        x = ox + 0.5 * d + k * h
-        y = oy + (m + 0.5 + 0.5 * (k % 2)) * d
         Lx, Ly = nx * h, ny * d
-        vol, sref = h * d, d / SQ3
         if periodic[0] and nx % 2:
             raise ValueError("hex_y periodic in x needs an even number of columns")
     if mask is not None:
@@ -129,31 +173,10 @@ def block(kind: str, x0: float, x1: float, y0: float, y1: float, d: float, mater
     In a periodic direction the extent must be a whole number of lattice periods (relative
     tolerance 1e-9); the period is then exactly that extent.
     """
-    h = 0.5 * SQ3 * d
-    sx = d if kind in ("square", "hex_x") else h
-    sy = d if kind in ("square", "hex_y") else h
-    Lx, Ly = x1 - x0, y1 - y0
-
-    def count(L, s, per, first):
-        if per:
-            c = int(round(L / s))
-            if abs(c * s - L) > 1e-9 * L:
-                raise ValueError(f"periodic extent {L} is not a multiple of the spacing {s}")
-            return c
-        return int(math.floor((L - first) / s + 1e-9)) + 1
-
-    nx = count(Lx, sx, periodic[0], d)      # first and last centre d/2 inside the block
-    ny = count(Ly, sy, periodic[1], d)
-    # shifted rows/columns of the hex packings may stick out by d/2: drop those automata
-    tol = 1e-9 * d
+    nx, ny = block_counts(kind, x0, x1, y0, y1, d, periodic)
 
     def inside(x, y):
-        ok = np.ones(x.shape, bool)
-        if not periodic[0]:
-            ok &= x <= x1 - 0.5 * d + tol
-        if not periodic[1]:
-            ok &= y <= y1 - 0.5 * d + tol
-        return ok
+        return block_inside(x, y, x1, y1, d, periodic)
 
     pk = make_packing(kind, nx, ny, d, (x0, y0), material, periodic, inertia, mask=inside)
     return pk

@@ -13,8 +13,8 @@ import numpy as np
 from hpc_mca.engine.histories import HistoryTable
 from hpc_mca.grid.solver import GridError, GridSolver
 from hpc_mca.parallel.decomposition import Decomposition, strip_bounds
-from hpc_mca.scenes.build import (SceneError, column_costs, grid_parts, material_table,
-                                  mca_global_system)
+from hpc_mca.scenes.build import SceneError, column_costs, grid_parts, material_table
+from hpc_mca.scenes import strip_automata as SA
 
 # per-item cost estimates for the strip decomposition, s per step (measured kernel rates:
 # ~1.5e7 zone-steps/s and ~5e6 automaton-steps/s per core, tools/bench_*.py)
@@ -50,6 +50,7 @@ class Model:
     empty_cpl: tuple = ()
     empty_abs: tuple = ()
     counts: dict = field(default_factory=dict)
+    mca_strip: dict = None          # the strip's automata while the run is assembled
 
     def release(self):
         """Free the persistent communication requests of the parts (before MPI ends)."""
@@ -87,11 +88,6 @@ def _empty_mca():
     return (A, P, C, M, B), MX, MBC
 
 
-def _box_b(mca_global):
-    b = mca_global.box
-    return (b.arr, b.px, b.py)
-
-
 def assemble(job, world, ranks_for_check=None):
     """The model of this rank. Raises AssemblyError for a job that cannot be built."""
     try:
@@ -112,17 +108,22 @@ def _assemble(job, world):
     from hpc_mca.coupling.band import empty_bundle as empty_band
     from hpc_mca.coupling.interface import empty_bundle as empty_cpl
     from hpc_mca.engine.absorbers import Absorbers
-    from hpc_mca.engine.sensors import Sensors, nearest_automata
+    from hpc_mca.engine.sensors import Sensors
 
     mats = material_table(job)
     geoms = grid_parts(job)
-    mca_global, cpl_table = mca_global_system(job, geoms)
+    # the automata's index rules only (no automaton is built before the strips are cut)
+    specs = SA.block_indices(job, geoms) if job.mca_blocks else []
     bounds = job.bounds
     cx, cost = column_costs(geoms, zone_cost=ZONE_COST)
-    if mca_global is not None:
-        cx = np.concatenate([cx, mca_global.a["x"]])
-        cost = np.concatenate([cost, np.full(mca_global.n, AUTOMATON_COST)])
-    decomp = Decomposition.balanced(bounds, job.periodic_x, cx, cost, world.rank, world.size)
+    if specs:
+        gx, gn = SA.strip_costs(specs, AUTOMATON_COST)
+        strip = SA.strip_bounds_grouped(bounds[0], bounds[1], cx, cost, gx, gn,
+                                        AUTOMATON_COST, world.size, job.periodic_x)
+        decomp = Decomposition(bounds, job.periodic_x, strip, world.rank, world.size)
+    else:
+        decomp = Decomposition.balanced(bounds, job.periodic_x, cx, cost, world.rank,
+                                        world.size)
     histories = HistoryTable()
     grid = GridSolver(geoms, mats, job.grid, job.boundaries, bounds, world, decomp, histories)
     model = Model(job=job, world=world, decomp=decomp, histories=histories, grid=grid,
@@ -133,10 +134,11 @@ def _assemble(job, world):
     model.empty_abs = Absorbers.empty_args() + (np.zeros((0, 3), np.int64), np.zeros(0),
                                                 np.zeros(0, np.int64), np.zeros((0, 2)))
     mca_gids = {}
-    if mca_global is not None:
-        _attach_automata(model, job, world, geoms, mca_global, cpl_table)
-        mca_gids = nearest_automata(job.sensors, geoms, mca_global.a)
-        model.counts["automata"] = mca_global.n
+    if specs:
+        _attach_automata(model, job, world, geoms, specs)
+        mca_gids = _nearest_automata(job, world, geoms, model.decomp, model.mca_strip)
+        model.mca_strip = None
+        model.counts["automata"] = SA.total_automata(specs)
     if job.absorbers:
         model.absorbers = Absorbers(job.absorbers, bounds, histories)
     grid.finish_setup()
@@ -152,29 +154,51 @@ def _assemble(job, world):
     return model
 
 
-def _attach_automata(model, job, world, geoms, mca_global, cpl_table):
+def _attach_automata(model, job, world, geoms, specs):
+    """The automata of this rank's strip (built here, :mod:`hpc_mca.scenes.strip_automata`)
+    and the parts that act on them: coupling, boundaries, friction monitor, interface band.
+    The tables that span the job (coupled automata, boundary automata, band) are built from
+    the automata near their lines only, identically on every rank."""
     from hpc_mca.coupling.interface import Coupling
     from hpc_mca.engine.friction import FrictionMonitor
     from hpc_mca.mca.boundary import MCABoundaries, boundary_table
     from hpc_mca.mca.distributed import DistributedMCA
 
-    coupled = cpl_table is not None and len(cpl_table["gid"])
+    x_lo, x_hi, y_lo, y_hi = job.bounds
+    cpl = SA.coupled_selection(job, geoms, specs)
+    table = cpl.table if cpl is not None else None
+    coupled = table is not None and len(table["gid"])
     if coupled:
-        model.decomp.set_coupled(cpl_table["gid"], cpl_table["part"], cpl_table["lc"], geoms)
+        model.decomp.set_coupled(table["gid"], table["part"], table["lc"], geoms)
     h_max = max([g.h for g in geoms] + [0.0])
-    boundaries = MCABoundaries(*boundary_table(job, mca_global.a), model.histories)
-    model.mca = DistributedMCA(mca_global, world, model.decomp, skin=mca_global.skin,
+    d_max = max(s.d for s in specs)
+    skin = job.mca.skin * min(s.d for s in specs)
+    # owned automata: in the strip, or (coupled) up to a grid cell out of it; their linked
+    # partners one automaton further
+    margin = h_max + 2.0 * d_max + skin
+    strip = SA.build_strip(job, geoms, specs, model.decomp, world.rank, margin)
+    side, anchor = SA.contact_bodies(specs, SA.total_automata(specs))
+    if job.mca.velocity_noise > 0.0:
+        SA.add_velocity_noise_local(job, geoms, specs, strip.system.a,
+                                    len(table["gid"]) if table is not None else 0,
+                                    job.mca.velocity_noise, job.mca.seed)
+    if any(b.type != "free" for b in job.boundaries):
+        sides = SA.near_lines(job, geoms, specs, [] if job.periodic_x else [x_lo, x_hi],
+                              [y_lo, y_hi], 2.0 * d_max).system.a
+    else:
+        sides = strip.system.a
+    boundaries = MCABoundaries(*boundary_table(job, sides), model.histories)
+    model.mca = DistributedMCA(strip.system, world, model.decomp, skin=strip.system.skin,
                                contacts=job.mca.contacts, boundaries=boundaries,
-                               min_ghost_width=h_max if cpl_table is not None else 0.0)
+                               min_ghost_width=h_max if table is not None else 0.0)
+    model.mca_strip = strip.system.a
     if coupled:
-        masses = mca_global.a["mass"][cpl_table["gid"]]
-        model.coupling = Coupling(cpl_table, geoms, masses)
+        ca = cpl.system.a
+        masses = ca["mass"][np.searchsorted(ca["gid"], table["gid"])]
+        model.coupling = Coupling(table, geoms, masses)
         model.grid.extra_mass = model.coupling.add_masses
-    side = getattr(mca_global, "contact_side", None)
     if side is not None:
-        x_lo, x_hi, _, _ = job.bounds
-        model.friction = FrictionMonitor(model.mca, world, side, mca_global.contact_anchor,
-                                         x_hi - x_lo)
+        model.friction = FrictionMonitor(model.mca, world, side, anchor, x_hi - x_lo)
     rate = job.mca.interface_damping
     if rate > 0.0:
         if model.coupling is None:
@@ -182,9 +206,36 @@ def _attach_automata(model, job, world, geoms, mca_global, cpl_table):
                                 "automata coupled to a grid part; allowed only with a "
                                 "grid-automata interface (or 0)")
         from hpc_mca.coupling.band import InterfaceBand, band_table
-        a = mca_global.a
-        thickness = job.mca.interface_band or 3.0 * float(a["d"][a["coupled"] != 0].max())
-        model.band = InterfaceBand(band_table(a, thickness, rate))
+        ca = cpl.system.a
+        thickness = job.mca.interface_band or 3.0 * float(ca["d"][ca["coupled"] != 0].max())
+        xl = [f.line for s in specs for f in s.faces if f.axis == "y"]
+        yl = [f.line for s in specs for f in s.faces if f.axis == "x"]
+        band = SA.near_lines(job, geoms, specs, xl, yl, thickness + d_max)
+        model.band = InterfaceBand(band_table(band.system.a, thickness, rate))
+
+
+def _nearest_automata(job, world, geoms, decomp, a):
+    """Sensor index -> gid of the automaton nearest to it, for sensors outside the grid
+    (collective): each rank searches the automata whose centre lies in its strip, the
+    nearest over all ranks wins, the smaller gid on a tie (as the search over the whole job
+    in gid order, hpc_mca.engine.sensors.nearest_automata)."""
+    from hpc_mca.grid.probe import locate
+
+    mine = decomp.owner_of(a["x"]) == world.rank
+    x, y, gid = a["x"][mine], a["y"][mine], a["gid"][mine]
+    best = {}
+    for s, sen in enumerate(job.sensors):
+        if locate(geoms, sen.x, sen.y) is not None:
+            continue
+        if len(x):
+            k = int(np.argmin((x - sen.x) ** 2 + (y - sen.y) ** 2))
+            best[s] = (float((x[k] - sen.x) ** 2 + (y[k] - sen.y) ** 2), int(gid[k]))
+    out = {}
+    for row in world.allgather(best):
+        for s, cand in row.items():
+            if s not in out or cand < out[s]:
+                out[s] = cand
+    return {s: g for s, (_, g) in out.items()}
 
 
 def _check_pair_damping(job, dt):
