@@ -48,9 +48,10 @@ WORKER = textwrap.dedent("""
 # 1.2: the strips are cut at equal cost, not equal size, and a rank holds ghost columns or
 # a ghost layer and the tables of its strip (measured for the grid job: P x peak(P) =
 # 1.00 peak(1) on 2 and 3 ranks); + 2 MiB: per-rank tables that do not shrink with P
-# (decomposition costs per column, boundary and sensor tables) at these sizes. The hybrid
-# job today: P x peak(P) = 1.2 peak(1) on 2 ranks (within the bar: the replicated global
-# system is ~1/5 of its set-up), 1.4 on 3 ranks (the test that shows the limitation)
+# (decomposition costs per column, coupling, boundary and sensor tables: one row or column
+# of the job) at these sizes. The hybrid job with the builder that built the whole automata
+# system on every rank: P x peak(P) = 1.4 peak(1) on 3 ranks, over the bar; with the
+# per-strip builder (scenes/strip_automata.py) see HANDOFF / docs/performance.md
 FACTOR, SLACK = 1.2, 2 * 2 ** 20
 
 
@@ -91,9 +92,7 @@ def test_grid_setup_holds_only_the_strip(peaks, ranks):
                           f"(1 rank: {one / 2**20:.1f} MiB)")
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation (README, Parallel layout): every rank "
-                   "builds the whole automata system before it keeps its strip")
-@pytest.mark.parametrize("ranks", [3])
+@pytest.mark.parametrize("ranks", [2, 3])
 def test_automata_setup_holds_only_the_strip(peaks, ranks):
     one = peaks[1]["hybrid"][0]
     bar = FACTOR * one / ranks + SLACK

@@ -438,9 +438,11 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
     ghost = (max(1.5 * d_max, h if coupled else 0.0)
              + job.mca.skin * min((b.cell for b in job.blocks if b.kind == "mca"),
                                   default=0.0))
-    setup = (sizes.domain_cells * ib["domain_cell"]
-             + sum(b.automata * ib["setup_automaton"] + b.pairs * ib["setup_pair"]
-                   for b in sizes.blocks))
+    # the margin around a strip within which a rank builds automata
+    # (scenes.assemble._attach_automata: a grid cell + 2 automata + the skin)
+    margin = h + 2.0 * d_max + job.mca.skin * min((b.cell for b in job.blocks
+                                                   if b.kind == "mca"), default=0.0)
+    setup_fixed = sizes.domain_cells * ib["domain_cell"]
     ckpt_global = sizes.automata * ib["checkpoint_automaton_global"]
     largest = max([b.automata * 8 for b in sizes.blocks]
                   + [b.zones * ib["zone"] for b in sizes.blocks] + [0])
@@ -450,6 +452,7 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
     for r in range(ranks):
         lo, hi = float(cuts[r]), float(cuts[r + 1])
         state, ckpt_copy, ckpt_copy_mca, per_block = 0, 0, 0, {}
+        setup_r = setup_fixed
         for b in sizes.blocks:
             f = _share(b, lo, hi)
             if b.kind == "grid":
@@ -458,21 +461,26 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
                     else 0
                 nbytes = (f * b.zones * ib["zone"] + (f * b.nodes + ghost_nodes) * ib["node"]
                           + b.zones * ib["part_zone"])
-                ckpt_copy += f * b.zones * ib["zone"]
+                # the grid is written in chunks of at most CHUNK_BYTES (io.checkpoint)
+                ckpt_copy = max(ckpt_copy, min(f * b.zones * ib["zone"], CHUNK_BYTES))
             else:
                 sides = 2 if ranks > 1 else 0
                 g = min(1.0, f + sides * ghost / (b.x1 - b.x0)) if f > 0 else 0.0
                 pairs = b.pairs + b.candidates
                 nbytes = g * b.automata * ib["automaton"] + f * pairs * ib["pair"]
                 copy = f * (b.automata * ib["state_automaton"] + pairs * ib["state_pair"])
-                ckpt_copy += copy
                 ckpt_copy_mca += copy
+                # set-up: the rank builds its strip and a margin around it
+                sel = min(1.0, f + sides * margin / (b.x1 - b.x0)) if f > 0 else 0.0
+                setup_r += sel * (b.automata * ib["setup_automaton"]
+                                  + b.pairs * ib["setup_pair"])
             state += nbytes
             per_block[b.index] = nbytes
-        # set-up: besides the global system, the rank's automata and pairs are copied
+        # set-up: besides the strip's selection, the rank's automata and pairs are copied
         # twice more (the owned subset, then joined with the ghosts) before the local
         # system is made from them
-        setup_r = setup + 2 * ckpt_copy_mca
+        setup_r += 2 * ckpt_copy_mca
+        ckpt_copy += ckpt_copy_mca
         # checkpoint: the automata and pairs are copied twice (owned_state, then sorted
         # into global order), the grid zones once (the existing columns)
         ckpt_r = ckpt_copy + ckpt_copy_mca + ckpt_global + (root_buffers if r == 0 else 0)
@@ -481,9 +489,6 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
         if worst is None or total > worst[0]:
             worst = (total, state, transient, per_block)
     total, state, transient, per_block = worst
-    for b in sizes.blocks:                   # replicated set-up, attributed to its block
-        if b.kind == "mca":
-            per_block[b.index] += b.automata * ib["setup_automaton"] + b.pairs * ib["setup_pair"]
     dump = 0
     if dump_state:                           # rank 0 gathers and assembles the whole state
         dump = 2 * sum(b.zones * ib["zone"] + b.nodes * ib["node"]
