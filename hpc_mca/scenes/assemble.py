@@ -12,7 +12,7 @@ import numpy as np
 
 from hpc_mca.engine.histories import HistoryTable
 from hpc_mca.grid.solver import GridError, GridSolver
-from hpc_mca.parallel.decomposition import Decomposition, strip_bounds
+from hpc_mca.parallel.decomposition import Decomposition
 from hpc_mca.scenes.build import SceneError, column_costs, grid_parts, material_table
 from hpc_mca.scenes import strip_automata as SA
 
@@ -259,6 +259,7 @@ def check_ranks(job, ranks):
         return
     try:
         geoms = grid_parts(job)
+        specs = SA.block_indices(job, geoms) if job.mca_blocks else []
     except SceneError as exc:
         raise AssemblyError(str(exc)) from None
     for g in geoms:
@@ -270,13 +271,10 @@ def check_ranks(job, ranks):
         return
     cx, cost = column_costs(geoms, zone_cost=ZONE_COST)
     x_lo, x_hi = job.bounds[0], job.bounds[1]
-    for b in blocks:
-        nx = max(int(round(b.width / b.cell)), 1)
-        xs = b.x0 + (np.arange(nx) + 0.5) * b.cell
-        ny = max(int(round(b.height / b.cell)), 1)
-        cx = np.concatenate([cx, np.repeat(xs, ny)])
-        cost = np.concatenate([cost, np.full(nx * ny, AUTOMATON_COST)])
-    strip = strip_bounds(x_lo, x_hi, cx, cost, ranks, job.periodic_x)
+    # the run's own cut (per-column counts of the automata, nothing of the job's size)
+    gx, gn = SA.strip_costs(specs, AUTOMATON_COST)
+    strip = SA.strip_bounds_grouped(x_lo, x_hi, cx, cost, gx, gn, AUTOMATON_COST, ranks,
+                                    job.periodic_x)
     d_max = max(b.cell for b in blocks)
     h_max = max([g.h for g in geoms] + [0.0])
     touches_grid = bool(geoms)
