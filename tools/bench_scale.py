@@ -3,6 +3,8 @@
 
     python tools/bench_scale.py                        # P = 1 2 4 8, ~4e6 items, grid + automata
     python tools/bench_scale.py --zones 4e6 --automata 0 --ranks 1 2 4 8 --out docs/scale
+    python tools/bench_scale.py --zones 1e6 --automata 1e6 --reestimate docs/memory_scale_hybrid.csv
+                                                       # new check estimate, same measurements
     python tools/bench_scale.py --worker JOB.toml OUT  # (internal) one measurement, under mpiexec
 
 For each P the job runs on P ranks launched with the venv's ``mpiexec``, and every rank reports
@@ -111,9 +113,15 @@ def main():
     ap.add_argument("--automata", type=float, default=2e6)
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--out", help="PREFIX of PREFIX.csv and PREFIX.png")
+    ap.add_argument("--reestimate", metavar="CSV",
+                    help="no runs: rewrite --out from the measured CSV with the present "
+                         "estimate of hpc-mca check (same --zones / --automata)")
     args = ap.parse_args()
     if args.worker:
         return worker(*args.worker)
+    if args.reestimate:
+        return reestimate(args.reestimate, args.zones, args.automata, args.out or
+                          os.path.splitext(args.reestimate)[0])
     from hpc_mca.config import load_job
     from hpc_mca.config.sizes import estimate_memory
     rows = []
@@ -147,33 +155,53 @@ def main():
                   f"bar {bar / MiB:8.1f}, check's estimate {est / MiB:8.1f} "
                   f"({(est - peak) / peak:+.0%}), set-up {setup:6.2f} s, load {row['load']:.1f}", flush=True)
     if args.out:
-        with open(args.out + ".csv", "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        P = [r["ranks"] for r in rows]
-        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-        a.plot(P, [r["peak_MiB"] for r in rows], "o-", label="measured peak, largest rank")
-        a.plot(P, [r["bar_MiB"] for r in rows], "k--", label="1.2 x strip share + fixed")
-        a.plot(P, [r["estimate_MiB"] for r in rows], "s:", label="hpc-mca check estimate")
-        a.plot(P, [r["fixed_MiB"] for r in rows], "g-", lw=0.8, label="fixed cost of a process")
-        a.set_xscale("log", base=2)
-        a.set_yscale("log")
-        a.set_xlabel("ranks P")
-        a.set_ylabel("peak resident memory per rank (MiB)")
-        a.legend(fontsize=8)
-        b.plot(P, [r["setup_s"] for r in rows], "o-")
-        b.set_xscale("log", base=2)
-        b.set_xlabel("ranks P")
-        b.set_ylabel("set-up time, largest rank (s)")
-        fig.suptitle(f"{args.zones:.0e} zones + {args.automata:.0e} automata")
-        fig.tight_layout()
-        fig.savefig(args.out + ".png", dpi=110)
-        print("wrote", args.out + ".csv", args.out + ".png")
+        write_outputs(rows, args.out, f"{args.zones:.0e} zones + {args.automata:.0e} automata")
 
+
+def write_outputs(rows, prefix, title):
+    """PREFIX.csv (one row per P) and PREFIX.png (peak, bar, estimate, fixed; set-up)."""
+    with open(prefix + ".csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    P = [r["ranks"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.plot(P, [r["peak_MiB"] for r in rows], "o-", label="measured peak, largest rank")
+    a.plot(P, [r["bar_MiB"] for r in rows], "k--", label="1.2 x strip share + fixed")
+    a.plot(P, [r["estimate_MiB"] for r in rows], "s:", label="hpc-mca check estimate")
+    a.plot(P, [r["fixed_MiB"] for r in rows], "g-", lw=0.8, label="fixed cost of a process")
+    a.set_xscale("log", base=2)
+    a.set_yscale("log")
+    a.set_xlabel("ranks P")
+    a.set_ylabel("peak resident memory per rank (MiB)")
+    a.legend(fontsize=8)
+    b.plot(P, [r["setup_s"] for r in rows], "o-")
+    b.set_xscale("log", base=2)
+    b.set_xlabel("ranks P")
+    b.set_ylabel("set-up time, largest rank (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(prefix + ".png", dpi=110)
+    print("wrote", prefix + ".csv", prefix + ".png")
+
+
+def reestimate(csv_path, zones, automata, prefix):
+    """Rewrite a measured PREFIX.csv / .png with the present ``hpc-mca check`` estimate (the
+    measurements unchanged): for a change of the estimate alone, without rerunning."""
+    from hpc_mca.config import parse_job
+    from hpc_mca.config.sizes import estimate_memory
+    job = parse_job(job_text(int(zones), int(automata)))
+    with open(csv_path) as f:
+        rows = [{k: (int(v) if k == "ranks" else float(v)) for k, v in r.items()}
+                for r in csv.DictReader(f)]
+    for r in rows:
+        r["estimate_MiB"] = estimate_memory(job, r["ranks"]).per_rank / MiB
+        print(f"P = {r['ranks']:3d}: peak {r['peak_MiB']:8.1f} MiB, check's estimate "
+              f"{r['estimate_MiB']:8.1f} ({(r['estimate_MiB'] - r['peak_MiB']) / r['peak_MiB']:+.0%})")
+    write_outputs(rows, prefix, f"{zones:.0e} zones + {automata:.0e} automata")
 
 if __name__ == "__main__":
     sys.exit(main())

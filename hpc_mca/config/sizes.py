@@ -24,15 +24,16 @@ Counts (per block; ``d`` = cell, ``h = sqrt(3)/2 d``):
 Memory per rank (bytes), the largest over the ranks:
 
 ``FIXED_PROCESS_BYTES`` (interpreter, numpy, numba kernels, MPI, HDF5; measured; less
-without automata) + the
-rank's strip of the state (zones, nodes, automata, pairs with their adjacency and
-neighbour-search buffers, ghost layers) + the larger of two transients: the set-up, when
-every rank builds the whole automata system and the grid's material map, and a checkpoint
-write (copies of the rank's state, per-automaton pair offsets of the whole system, and on
-rank 0 the gather and checksum buffers). The set-up holds, besides the global system, two
-more copies of the rank's automata and pairs (the owned subset, then joined with the
-ghosts, before the local system is made from them). Strips are cut as the engine cuts them, at equal
-estimated cost along x (each block's items spread evenly over its width).
+without automata) + the rank's strip of the state (zones, nodes, automata, pairs with their
+adjacency and neighbour-search buffers, ghost layers) + the larger of two transients: the
+set-up, when the rank builds the automata of its strip and a margin around it
+(``scenes.strip_automata``) and copies its owned automata and pairs twice more (the owned
+subset, then joined with the ghosts) before the local system is made from them; and a
+checkpoint write (two copies of the rank's automata and pairs, per-automaton pair offsets
+of the whole system; the grid and rank 0's gather go in bounded blocks, not counted).
+Strips are cut as the engine cuts them, at equal estimated cost along x (each block's
+items spread evenly over its width). Checked against tools/bench_scale.py (4e6 zones;
+1e6 zones + 1e6 automata) on 1 to 8 ranks: within -12 % / +5 % of the measured peaks.
 
 Sizes that no memory can hold are refused in any case, ``force`` or not: any count above
 2**53 (counts are summed over ranks in float64, exact only up to 2**53) and a run of more
@@ -58,11 +59,12 @@ MAX_COUNT = 2**53
 """Largest count of anything (zones, automata, pairs, cells) that is accepted."""
 MAX_STEPS = 2**52
 """Largest number of time steps that is accepted (t + dt must still differ from t)."""
-FIXED_PROCESS_BYTES = 320 * 2**20
+FIXED_PROCESS_BYTES = 282 * 2**20
 """Memory of one process before any state: Python, numpy, scipy, numba and its compiled
 kernels, mpi4py, h5py, netCDF4. The default job (1200 zones, 280 automata, < 1 MiB of
-state) peaks at 282 MiB resident on one rank; rounded up."""
-FIXED_GRID_ONLY_BYTES = 224 * 2**20
+state) peaks at 282 MiB resident on one rank (a ~100-item job of tools/bench_scale.py,
+fewer kernels loaded, at 212 MiB)."""
+FIXED_GRID_ONLY_BYTES = 216 * 2**20
 """The same for a job without automata (the automata's kernels are never loaded):
 jobs/lamb_grid.toml (60 000 zones, 15 MiB of state) peaks at 216 MiB."""
 FORCE_HINT = "pass --force to try anyway"
@@ -84,8 +86,10 @@ def _item_bytes():
 
     adjacency = 2 * (8 + 1 + 8)        # per pair, both sides: col_pair, col_side, _col_gid
     return {
-        # GridPart: nodes + fext, bc_val, fcpl, fcpl_ext (2 float64 each) + bc_flag (2 int8)
-        "node": 8 * L.NODE_NF + 4 * 2 * 8 + 2,
+        # GridPart: nodes + bc_flag (2 int8); its fext, bc_val, fcpl, fcpl_ext (2 float64
+        # each) are zeros that stay untouched (never resident) except on the few boundary
+        # and interface nodes (measured: 4e6 zones, 215 B per zone and node all told)
+        "node": 8 * L.NODE_NF + 2,
         "zone": 8 * L.ZONE_NW,          # state fields + the stable-step scratch
         # every registry field + row_ptr + the neighbour search's candidate buffers
         # (2 int64 arrays of 8 n)
@@ -393,7 +397,7 @@ class MemoryEstimate:
     rank 0's checkpoint buffers included), with its parts ``fixed``, ``state`` (that rank's
     strip, ghosts included), ``transient`` (the larger of set-up and checkpoint write),
     ``dump`` (rank 0, ``--dump-state``); ``by_block`` bytes per block index (its state on
-    that rank plus its replicated set-up), ``dominant`` the index of the largest."""
+    that rank), ``dominant`` the index of the largest."""
 
     ranks: int
     per_rank: int
@@ -444,9 +448,6 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
                                                    if b.kind == "mca"), default=0.0)
     setup_fixed = sizes.domain_cells * ib["domain_cell"]
     ckpt_global = sizes.automata * ib["checkpoint_automaton_global"]
-    largest = max([b.automata * 8 for b in sizes.blocks]
-                  + [b.zones * ib["zone"] for b in sizes.blocks] + [0])
-    root_buffers = min(3 * CHUNK_BYTES, 3 * largest)
     fixed = FIXED_PROCESS_BYTES if sizes.automata else FIXED_GRID_ONLY_BYTES
     worst = None
     for r in range(ranks):
@@ -461,8 +462,6 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
                     else 0
                 nbytes = (f * b.zones * ib["zone"] + (f * b.nodes + ghost_nodes) * ib["node"]
                           + b.zones * ib["part_zone"])
-                # the grid is written in chunks of at most CHUNK_BYTES (io.checkpoint)
-                ckpt_copy = max(ckpt_copy, min(f * b.zones * ib["zone"], CHUNK_BYTES))
             else:
                 sides = 2 if ranks > 1 else 0
                 g = min(1.0, f + sides * ghost / (b.x1 - b.x0)) if f > 0 else 0.0
@@ -483,7 +482,10 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
         ckpt_copy += ckpt_copy_mca
         # checkpoint: the automata and pairs are copied twice (owned_state, then sorted
         # into global order), the grid zones once (the existing columns)
-        ckpt_r = ckpt_copy + ckpt_copy_mca + ckpt_global + (root_buffers if r == 0 else 0)
+        # (rank 0's gather blocks of <= CHUNK_BYTES are not counted: they are views of
+        # contiguous strips or reuse what the set-up freed; tools/bench_scale.py measures
+        # no rise of rank 0's peak for them at 4e6 items on 1 to 8 ranks)
+        ckpt_r = ckpt_copy + ckpt_copy_mca + ckpt_global
         transient = max(setup_r, ckpt_r)
         total = fixed + state + transient
         if worst is None or total > worst[0]:
@@ -605,11 +607,7 @@ def check_fits(job, ranks, force=False, *, ranks_per_node=None, dump_state=False
                 f"{100.0 * est.by_block[est.dominant] / max(est.per_rank, 1):.0f} % of it")
     else:
         what = "the fixed cost of a process"
-    if est.transient > est.state and sizes.automata:
-        advice = ("use a larger cell (every rank builds the whole automata system first, "
-                  "so more ranks do not help)")
-    else:
-        advice = "use more ranks or a larger cell"
+    advice = "use more ranks or a larger cell"
     problem = (f"the run needs {here}: {what}; {format_bytes(avail)} is available "
                f"({source}); {advice}, or {FORCE_HINT}")
     if b is None:
