@@ -101,7 +101,7 @@ def _assert_same(ref_a, ref_p, a, p, what):
 def _decomp(job, geoms, specs, ranks, rank):
     from hpc_mca.parallel.decomposition import Decomposition
     cx, cost = column_costs(geoms, zone_cost=ZONE_COST)
-    gx, gn = SA.strip_costs(specs, AUTOMATON_COST)
+    gx, gn = SA.strip_costs(specs)
     strip = SA.strip_bounds_grouped(job.bounds[0], job.bounds[1], cx, cost, gx, gn,
                                     AUTOMATON_COST, ranks, job.periodic_x)
     return Decomposition(job.bounds, job.periodic_x, strip, rank, ranks)

@@ -117,7 +117,7 @@ def _assemble(job, world):
     bounds = job.bounds
     cx, cost = column_costs(geoms, zone_cost=ZONE_COST)
     if specs:
-        gx, gn = SA.strip_costs(specs, AUTOMATON_COST)
+        gx, gn = SA.strip_costs(specs)
         strip = SA.strip_bounds_grouped(bounds[0], bounds[1], cx, cost, gx, gn,
                                         AUTOMATON_COST, world.size, job.periodic_x)
         decomp = Decomposition(bounds, job.periodic_x, strip, world.rank, world.size)
@@ -272,7 +272,7 @@ def check_ranks(job, ranks):
     cx, cost = column_costs(geoms, zone_cost=ZONE_COST)
     x_lo, x_hi = job.bounds[0], job.bounds[1]
     # the run's own cut (per-column counts of the automata, nothing of the job's size)
-    gx, gn = SA.strip_costs(specs, AUTOMATON_COST)
+    gx, gn = SA.strip_costs(specs)
     strip = SA.strip_bounds_grouped(x_lo, x_hi, cx, cost, gx, gn, AUTOMATON_COST, ranks,
                                     job.periodic_x)
     d_max = max(b.cell for b in blocks)

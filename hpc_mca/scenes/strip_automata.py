@@ -347,8 +347,8 @@ def _contact_layer(system, sl, contact, material):
         p[k][cut] = 0.0
 
 
-def select_all(specs, spec_index, k, m):
-    """Picks with (k, m) for one spec and nothing for the others."""
+def picks_of_one(specs, spec_index, k, m):
+    """Selection picks: (k, m) of one block, nothing of the others."""
     e = np.zeros(0, np.int64)
     return [(k, m) if i == spec_index else (e, e) for i in range(len(specs))]
 
@@ -373,10 +373,10 @@ def coupled_selection(job, geoms, specs):
     return near_lines(job, geoms, specs, xl, yl, d)
 
 
-def strip_costs(specs, cost):
-    """Automata as cost groups for the strip cut: (x (g,), count (g,)) of the automata
-    sharing one x (a column, or one parity of a hex_x column); every automaton costs
-    ``cost``."""
+def strip_costs(specs):
+    """Automata as cost groups for the strip cut: (x (g,) m, count (g,)) of the automata
+    sharing one x (a column, or one parity of a hex_x column), from the per-column counts
+    (the cut gives every automaton the same cost, :func:`strip_bounds_grouped`)."""
     xs, ns = [], []
     for s in specs:
         cx = s.column_x()
@@ -564,7 +564,7 @@ def add_velocity_noise_local(job, geoms, specs, local_a, n_coupled, sigma, seed)
     def chunks():
         for si, s in enumerate(specs):
             for k, m in s.chunks():
-                sel = Selection(job, geoms, specs, select_all(specs, si, k, m))
+                sel = Selection(job, geoms, specs, picks_of_one(specs, si, k, m))
                 a = sel.system.a
                 noise = rng.normal(0.0, sigma, size=(len(k), 2))
                 g = a["gid"]
