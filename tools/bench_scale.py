@@ -12,14 +12,15 @@ For each P the job runs on P ranks launched with the venv's ``mpiexec``, and eve
 * the peak resident memory of the process (``ru_maxrss``) before the job is read — the fixed
   cost of one process (Python, numpy, numba, mpi4py) — and after ``hpc-mca run JOB --steps
   10`` in the same process (set-up, kernel loading and ten steps: every page of the state
-  touched);
+  touched; the job has 10 steps, so the run ends without a checkpoint);
 * the time of that run outside its time loop (set-up, kernel loading, outputs).
 
 Oversubscribing the cores is fine: memory does not depend on timing (set-up times are then
 only indicative). Printed next to each P: the largest rank's peak, the bar
 1.2 x (peak at P = 1 - fixed) / P + fixed (fixed: the peak of the same run of a ~100-item job
 of the same kinds: interpreter, libraries, MPI, the loaded kernels), and what ``hpc-mca check --ranks P`` predicts
-(``hpc_mca.config.sizes.estimate_memory``). ``--out PREFIX`` writes PREFIX.csv and PREFIX.png.
+(``hpc_mca.config.sizes.estimate_memory`` for a run without a checkpoint; ``check`` itself
+also counts one). ``--out PREFIX`` writes PREFIX.csv and PREFIX.png.
 
 The job: a grid block with an automata layer on top (square packing, d = h, coupled), the
 automata fraction set by ``--automata``; periodic along x, elastic steel, so the strips are
@@ -146,7 +147,7 @@ def main():
             if base is None:
                 base = (peak, P)
             bar = 1.2 * (base[0] - fixed) * base[1] / P + fixed
-            est = estimate_memory(job, P).per_rank
+            est = estimate_memory(job, P, checkpoint=False).per_rank
             row = {"ranks": P, "peak_MiB": peak / MiB, "fixed_MiB": fixed / MiB,
                    "bar_MiB": bar / MiB, "estimate_MiB": est / MiB, "setup_s": setup,
                    "load": os.getloadavg()[0]}
@@ -198,7 +199,7 @@ def reestimate(csv_path, zones, automata, prefix):
         rows = [{k: (int(v) if k == "ranks" else float(v)) for k, v in r.items()}
                 for r in csv.DictReader(f)]
     for r in rows:
-        r["estimate_MiB"] = estimate_memory(job, r["ranks"]).per_rank / MiB
+        r["estimate_MiB"] = estimate_memory(job, r["ranks"], checkpoint=False).per_rank / MiB
         print(f"P = {r['ranks']:3d}: peak {r['peak_MiB']:8.1f} MiB, check's estimate "
               f"{r['estimate_MiB']:8.1f} ({(r['estimate_MiB'] - r['peak_MiB']) / r['peak_MiB']:+.0%})")
     write_outputs(rows, prefix, f"{zones:.0e} zones + {automata:.0e} automata")

@@ -30,10 +30,11 @@ set-up, when the rank builds the automata of its strip and a margin around it
 (``scenes.strip_automata``) and copies its owned automata and pairs twice more (the owned
 subset, then joined with the ghosts) before the local system is made from them; and a
 checkpoint write (two copies of the rank's automata and pairs, per-automaton pair offsets
-of the whole system; the grid and rank 0's gather go in bounded blocks, not counted).
+of the whole system; the grid in blocks of at most CHUNK_BYTES, gathered on rank 0).
 Strips are cut as the engine cuts them, at equal estimated cost along x (each block's
 items spread evenly over its width). Checked against tools/bench_scale.py (4e6 zones;
-1e6 zones + 1e6 automata) on 1 to 8 ranks: within -12 % / +5 % of the measured peaks.
+1e6 zones + 1e6 automata; runs without a checkpoint) on 1 to 8 ranks: within -12 % / +5 %
+of the measured peaks.
 
 Sizes that no memory can hold are refused in any case, ``force`` or not: any count above
 2**53 (counts are summed over ranks in float64, exact only up to 2**53) and a run of more
@@ -430,8 +431,9 @@ def _share(b, lo, hi):
 
 
 def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
-                    dump_state: bool = False) -> MemoryEstimate:
-    """Peak memory per rank on ``ranks`` ranks (see the module docstring)."""
+                    dump_state: bool = False, checkpoint: bool = True) -> MemoryEstimate:
+    """Peak memory per rank on ``ranks`` ranks (see the module docstring); ``checkpoint``:
+    count a checkpoint write (False: a run that writes none, as tools/bench_scale.py's)."""
     sizes = count(job) if sizes is None else sizes
     ib = _item_bytes()
     ranks = max(int(ranks), 1)
@@ -448,6 +450,9 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
                                                    if b.kind == "mca"), default=0.0)
     setup_fixed = sizes.domain_cells * ib["domain_cell"]
     ckpt_global = sizes.automata * ib["checkpoint_automaton_global"]
+    largest = max([b.automata * 8 for b in sizes.blocks]
+                  + [b.zones * ib["zone"] for b in sizes.blocks] + [0])
+    root_buffers = min(3 * CHUNK_BYTES, 3 * largest)
     fixed = FIXED_PROCESS_BYTES if sizes.automata else FIXED_GRID_ONLY_BYTES
     worst = None
     for r in range(ranks):
@@ -481,11 +486,11 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
         setup_r += 2 * ckpt_copy_mca
         ckpt_copy += ckpt_copy_mca
         # checkpoint: the automata and pairs are copied twice (owned_state, then sorted
-        # into global order), the grid zones once (the existing columns)
-        # (rank 0's gather blocks of <= CHUNK_BYTES are not counted: they are views of
-        # contiguous strips or reuse what the set-up freed; tools/bench_scale.py measures
-        # no rise of rank 0's peak for them at 4e6 items on 1 to 8 ranks)
-        ckpt_r = ckpt_copy + ckpt_copy_mca + ckpt_global
+        # into global order); the grid goes in blocks of <= CHUNK_BYTES, gathered on rank
+        # 0 (measured: 5e5 zones, 2 steps: 317 MiB without a checkpoint, 554 with one)
+        ckpt_r = ckpt_copy + ckpt_copy_mca + ckpt_global + (root_buffers if r == 0 else 0)
+        if not checkpoint:
+            ckpt_r = 0
         transient = max(setup_r, ckpt_r)
         total = fixed + state + transient
         if worst is None or total > worst[0]:
