@@ -250,3 +250,45 @@ def test_unresolved_contact_surface_has_the_global_message():
     with pytest.raises(SceneError) as got:
         SA.contact_bodies(SA.block_indices(job, geoms), 10 ** 6)
     assert str(got.value) == str(ref.value)
+
+
+class _GatherWorld:
+    """Stands in for the communicator of one rank of ``size``: allgather returns the rows
+    given (all ranks' contributions, collected beforehand)."""
+
+    def __init__(self, rank, size, rows=None):
+        self.rank, self.size, self.rows, self.sent = rank, size, rows, None
+
+    def allgather(self, obj):
+        self.sent = obj
+        return self.rows if self.rows is not None else [obj]
+
+
+@pytest.mark.parametrize("ranks", [1, 2, 3])
+def test_sensor_automata_are_the_global_search(ranks):
+    # each rank searches the automata of its strip; the nearest over the ranks (smaller
+    # gid on a tie) is the automaton the search over the whole job in gid order finds
+    from hpc_mca.engine.sensors import nearest_automata
+    from hpc_mca.scenes.assemble import _nearest_automata
+    b = parse_job(_read("friction.toml")).mca_blocks[0]
+    # inside the automata layer: on an automaton, between two, at the seam of periodic x
+    where = [(b.x0 + f * (b.x1 - b.x0), b.y0 + g * (b.y1 - b.y0))
+             for f, g in ((0.31, 0.5), (0.62, 0.37), (0.001, 0.8), (0.999, 0.2))]
+    text = _read("friction.toml") + "".join(
+        f'\n[[sensors]]\nname = "s{k}"\nx = {x!r}\ny = {y!r}\n'
+        for k, (x, y) in enumerate(where))
+    job, geoms, system, _, specs = _build(text)
+    ref = nearest_automata(job.sensors, geoms, system.a)
+    assert len(ref) >= 4
+    rows, worlds = [], []
+    for r in range(ranks):
+        decomp = _decomp(job, geoms, specs, ranks, r)
+        sel = SA.build_strip(job, geoms, specs, decomp, r, 0.0)
+        w = _GatherWorld(r, ranks)
+        _nearest_automata(job, w, geoms, decomp, sel.system.a)
+        rows.append(w.sent)
+        worlds.append((decomp, sel))
+    for r, (decomp, sel) in enumerate(worlds):
+        got = _nearest_automata(job, _GatherWorld(r, ranks, rows), geoms, decomp,
+                                sel.system.a)
+        assert got == ref

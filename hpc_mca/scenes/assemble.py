@@ -50,7 +50,6 @@ class Model:
     empty_cpl: tuple = ()
     empty_abs: tuple = ()
     counts: dict = field(default_factory=dict)
-    mca_strip: dict = None          # the strip's automata while the run is assembled
 
     def release(self):
         """Free the persistent communication requests of the parts (before MPI ends)."""
@@ -135,9 +134,9 @@ def _assemble(job, world):
                                                 np.zeros(0, np.int64), np.zeros((0, 2)))
     mca_gids = {}
     if specs:
-        _attach_automata(model, job, world, geoms, specs)
-        mca_gids = _nearest_automata(job, world, geoms, model.decomp, model.mca_strip)
-        model.mca_strip = None
+        strip_a = _attach_automata(model, job, world, geoms, specs)
+        mca_gids = _nearest_automata(job, world, geoms, model.decomp, strip_a)
+        del strip_a
         model.counts["automata"] = SA.total_automata(specs)
     if job.absorbers:
         model.absorbers = Absorbers(job.absorbers, bounds, histories)
@@ -158,7 +157,8 @@ def _attach_automata(model, job, world, geoms, specs):
     """The automata of this rank's strip (built here, :mod:`hpc_mca.scenes.strip_automata`)
     and the parts that act on them: coupling, boundaries, friction monitor, interface band.
     The tables that span the job (coupled automata, boundary automata, band) are built from
-    the automata near their lines only, identically on every rank."""
+    the automata near their lines only, identically on every rank. Returns the strip's
+    automaton arrays as built (for the sensors)."""
     from hpc_mca.coupling.interface import Coupling
     from hpc_mca.engine.friction import FrictionMonitor
     from hpc_mca.mca.boundary import MCABoundaries, boundary_table
@@ -191,7 +191,6 @@ def _attach_automata(model, job, world, geoms, specs):
     model.mca = DistributedMCA(strip.system, world, model.decomp, skin=strip.system.skin,
                                contacts=job.mca.contacts, boundaries=boundaries,
                                min_ghost_width=h_max if table is not None else 0.0)
-    model.mca_strip = strip.system.a
     if coupled:
         ca = cpl.system.a
         masses = ca["mass"][np.searchsorted(ca["gid"], table["gid"])]
@@ -212,6 +211,7 @@ def _attach_automata(model, job, world, geoms, specs):
         yl = [f.line for s in specs for f in s.faces if f.axis == "x"]
         band = SA.near_lines(job, geoms, specs, xl, yl, thickness + d_max)
         model.band = InterfaceBand(band_table(band.system.a, thickness, rate))
+    return strip.system.a
 
 
 def _nearest_automata(job, world, geoms, decomp, a):
