@@ -462,7 +462,10 @@ def strip_columns(spec, decomp, rank, margin):
     """Columns of ``spec`` with an automaton within ``margin`` (m) of rank's strip, and the
     x (m) around which they are unwrapped for the pair search (None: every column, as for
     a periodic strip whose margins nearly meet round the domain)."""
-    lo, hi = decomp.strip[rank], decomp.strip[rank + 1]
+    # the automata's strips (main's Decomposition keeps them apart from the grid's as
+    # mca_strip, equal to strip when a run is assembled)
+    edges = getattr(decomp, "mca_strip", decomp.strip)
+    lo, hi = edges[rank], edges[rank + 1]
     if decomp.period is not None and (hi - lo) + 2 * margin + 2 * spec.d >= decomp.period:
         return np.arange(spec.nk), None
     cx = spec.column_x()
