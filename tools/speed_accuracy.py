@@ -467,18 +467,19 @@ def arrival_error(t, num, ana, x, c, half):
     return xcorr_lag(wa, wn, dt) / (abs(x) / c)
 
 
-def misfits(t, records, h):
-    """Error measures of surface v_y records.
+def misfits(t, records, h, comp="vy"):
+    """Error measures of surface velocity records.
 
-    records : {offset x from the source (m, signed): v_y array on t}. Returns a dict with
-    l2, l2_pre (all records), dt_rayleigh, dt_p (mean over the records at the largest
-    |x|) and per-record l2 ("l2_<x mm>")."""
+    records : {offset x from the source (m, signed): v_y (comp "vy") or v_x (comp "vx")
+    array (m/s) on t (s)}. Returns a dict with l2, l2_pre (all records), dt_rayleigh, dt_p
+    (mean over the records at the largest |x|) and per-record l2 ("l2_<x mm>"), all
+    against the analytic component ``comp`` (:func:`analytic_surface`)."""
     num2 = den2 = pnum2 = pden2 = 0.0
     out = {}
     far = max(abs(x) for x in records)
     dr, dp = [], []
     for x, v in records.items():
-        _, va = analytic_surface(t, x, h)
+        va = analytic_surface(t, x, h)[0 if comp == "vx" else 1]
         w = (t <= record_end(x)).astype(float)
         wp = _taper_window(t, DELAY + abs(x) / CR - 0.75 / F0, 0.25 / F0)
         e2, a2 = np.sum(w * (v - va) ** 2), np.sum(w * va ** 2)
@@ -515,15 +516,16 @@ def velocity_times(t, step=None):
     return 0.5 * (t + np.concatenate([[0.0], t[:-1]]))
 
 
-def surface_records(ds, src_x=0.0, names=None):
-    """{signed offset from the source: v_y} of the surface sensors named L<mm>/R<mm>."""
+def surface_records(ds, src_x=0.0, names=None, comp="vy"):
+    """{signed offset from the source (m): velocity component ``comp`` ("vy" or "vx", m/s)}
+    of the surface sensors named L<mm>/R<mm>."""
     out = {}
     for k, nm in enumerate(ds.sensor_name.values):
         nm = str(nm)
         if names is not None and nm not in names:
             continue
         if nm[:1] in "LR" and nm[1:].isdigit():
-            out[float(ds.x.values[k]) - src_x] = ds.vy.values[:, k]
+            out[float(ds.x.values[k]) - src_x] = ds[comp].values[:, k]
     return out
 
 
@@ -666,6 +668,9 @@ def run_case(key, h_mm, work_dir, ranks=2):
              else velocity_times(ds.time.values, ds.step.values))
         recs = surface_records(ds)
         row["ranks_or_threads"] = ranks
+        # v_x: the same whole-record L2 (devito records only v_z at the surface; its v_x
+        # lives half a cell below it, so it has no l2_vx)
+        row["l2_vx"] = misfits(t, surface_records(ds, comp="vx"), h, comp="vx")["l2"]
         if key.startswith("hybrid"):
             row["mirror_asym"] = hybrid_asymmetry(ds)
     m = misfits(t, recs, h)
@@ -679,7 +684,7 @@ def run_case(key, h_mm, work_dir, ranks=2):
 
 
 CSV_FIELDS = ["method", "h_mm", "zones_per_lambda_s", "ranks_or_threads", "steps", "zones",
-              "automata", "work", "wall_s", "l2", "l2_pre", "dt_rayleigh", "dt_p",
+              "automata", "work", "wall_s", "l2", "l2_vx", "l2_pre", "dt_rayleigh", "dt_p",
               "l2_-50", "l2_+50", "l2_-100", "l2_+100", "mirror_asym"]
 
 

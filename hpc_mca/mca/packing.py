@@ -6,6 +6,12 @@ S = d / (d/sqrt(3)), q0 = d/2, Love weight w = q0 S / Omega = 1/2 / 1/3 (sum W =
 J = jfac m d^2 with jfac = 1/6 / 5/36 (polygon, default) or 1/8 (disc).
 Linked pairs are the lattice neighbours at distance d (periodic images included where the
 packing is periodic).
+
+Close-packed free faces of the hex packings (the first and last row of hex_x, the first and
+last column of hex_y, in a direction that is not periodic) get the contact area
+FACE_AREA_FACTOR x d/sqrt(3), so that the pairs along the face carry
+the stiffness the missing outer neighbours would have carried; without it the hex lattice's
+surface (Rayleigh) wave is slow by an error of first order in d.
 """
 from __future__ import annotations
 
@@ -19,6 +25,19 @@ from .kernels import candidate_pairs_kernel
 
 SQ3 = math.sqrt(3.0)
 KINDS = ("square", "hex_x", "hex_y")
+
+
+# Contact-area factor of the automata on a close-packed free face of a hex packing. An
+# automaton on such a face (hex_x top row: two neighbours along the face, n = +-e_x, and two
+# inside, n = (+-1/2, -sqrt(3)/2), each w = q0 S / Omega = 1/3) has the Love tensor
+# sum_c w_c n_c (x) n_c = diag(5/6, 1/2) (along, across the face) instead of the half cell's
+# diag(1, 1/2), which the square packing's face automaton has. It thus carries 5/6 of the
+# along-face stiffness of the layer it stands for, and the surface (Rayleigh) wave is slow
+# by an error of first order in d (c_R -1.8 / -0.76 / -0.31 % at 16 / 32 / 64 automata per
+# Rayleigh wavelength, nu = 0.3; tests/test_hex_waves.py). Raising the area of the two
+# along-face pairs by f makes the along-face weight 2 f/3 + 1/6: f = 5/4 gives the half
+# cell's 1 and leaves the across-face weight 1/2 (and W = sum w = 3/2, the square face's).
+FACE_AREA_FACTOR = 1.25
 
 
 @dataclass
@@ -71,7 +90,8 @@ def lattice_pairs(x, y, d, box: Box, tol=0.01):
 
 
 def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), material: int = 0,
-                 periodic=(False, False), inertia="polygon", mask=None) -> Packing:
+                 periodic=(False, False), inertia="polygon", mask=None,
+                 face_area: bool = True) -> Packing:
     """Lattice of ``nx`` x ``ny`` automata of size ``d`` (counts along x and y).
 
     square: x = ox + (k+1/2) d, y = oy + (m+1/2) d, period (nx d, ny d).
@@ -80,6 +100,12 @@ def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), mater
     hex_y : columns k at x = ox + d/2 + k sqrt(3)/2 d, y = oy + (m + 1/2 + (k%2)/2) d,
             period (nx sqrt(3)/2 d, ny d); nx must be even if periodic in x.
     ``mask(x, y) -> bool array`` optionally removes automata (before pairing).
+    ``face_area``: hex packings only - the automata of the outer close-packed rows (hex_x:
+    rows 0 and ny-1 unless periodic in y; hex_y: columns 0 and nx-1 unless periodic in x)
+    get the reference contact area ``sref = FACE_AREA_FACTOR d/sqrt(3)``; a pair's area is
+    the smaller sref of its two automata, so only the pairs along the face change
+    (see FACE_AREA_FACTOR). False: every automaton d/sqrt(3) (the lattice before this
+    correction). The square packing is never changed.
     """
     if kind not in KINDS:
         raise ValueError(f"packing kind must be one of {KINDS}, got {kind!r}")
@@ -107,27 +133,34 @@ def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), mater
         vol, sref = h * d, d / SQ3
         if periodic[0] and nx % 2:
             raise ValueError("hex_y periodic in x needs an even number of columns")
+    sref = np.full(x.shape, sref)
+    if face_area and kind != "square":
+        # along-face pairs of the outer close-packed rows (hex_x) / columns (hex_y)
+        line, count, per = (m, ny, periodic[1]) if kind == "hex_x" else (k, nx, periodic[0])
+        if not per:
+            sref[(line == 0) | (line == count - 1)] *= FACE_AREA_FACTOR
     if mask is not None:
         keep = np.asarray(mask(x, y), dtype=bool)
-        x, y, k, m = x[keep], y[keep], k[keep], m[keep]
+        x, y, k, m, sref = x[keep], y[keep], k[keep], m[keep], sref[keep]
     x = np.ascontiguousarray(x, dtype=np.float64)
     y = np.ascontiguousarray(y, dtype=np.float64)
     n = x.shape[0]
     period = (Lx if periodic[0] else None, Ly if periodic[1] else None)
     box = Box.rectangular(*period)
     pi, pj = lattice_pairs(x, y, d, box)
-    return Packing(kind=kind, d=d, x=x, y=y, vol=np.full(n, vol), sref=np.full(n, sref),
+    return Packing(kind=kind, d=d, x=x, y=y, vol=np.full(n, vol), sref=sref,
                    dsize=np.full(n, d), jfac=np.full(n, _jfac(kind, inertia)),
                    mat=np.full(n, material, dtype=np.int64), pair_i=pi, pair_j=pj,
                    period=period, index={"col": k.copy(), "row": m.copy()})
 
 
 def block(kind: str, x0: float, x1: float, y0: float, y1: float, d: float, material: int = 0,
-          periodic=(False, False), inertia="polygon") -> Packing:
+          periodic=(False, False), inertia="polygon", face_area: bool = True) -> Packing:
     """Packing filling the rectangle x0..x1, y0..y1 (automata wholly inside it).
 
     In a periodic direction the extent must be a whole number of lattice periods (relative
-    tolerance 1e-9); the period is then exactly that extent.
+    tolerance 1e-9); the period is then exactly that extent. ``face_area``: see
+    :func:`make_packing` (the block's close-packed faces are its outer rows / columns).
     """
     h = 0.5 * SQ3 * d
     sx = d if kind in ("square", "hex_x") else h
@@ -155,5 +188,6 @@ def block(kind: str, x0: float, x1: float, y0: float, y1: float, d: float, mater
             ok &= y <= y1 - 0.5 * d + tol
         return ok
 
-    pk = make_packing(kind, nx, ny, d, (x0, y0), material, periodic, inertia, mask=inside)
+    pk = make_packing(kind, nx, ny, d, (x0, y0), material, periodic, inertia, mask=inside,
+                      face_area=face_area)
     return pk
