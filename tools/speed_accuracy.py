@@ -613,7 +613,8 @@ METHODS = {
     "linear09": ("grid, model = \"linear\", Courant 0.9",
                  dict(method="grid", model="linear", courant=0.9)),
     "mca": ("MCA square", dict(method="mca")),
-    "mca_hex": ("MCA hex_x", dict(method="mca_hex")),
+    "mca_hex": ("MCA hex_x (face rows with area 5/4)", dict(method="mca_hex")),
+    "mca_hex_plain": ("MCA hex_x, plain face rows (before)", None),
     "mca_nc": ("MCA square, node-centred (hybrid's lattice)",
                dict(method="mca", reference_lattice=True)),
     "hybrid": ("hybrid grid|MCA, load on the interface", dict(method="hybrid")),
@@ -622,6 +623,9 @@ METHODS = {
     "devito": ("devito O(2,2) staggered, image surface", None),
     "devito4": ("devito O(2,4) staggered, image surface", None),
 }
+PLAIN_ROWS = ("mca_hex_plain",)
+"""Methods the chart shows from an earlier version's CSV rows (this version cannot run them:
+the hex face-row area is no job option)."""
 DEFAULT_METHODS = ("grid", "linear", "mca", "mca_hex", "mca_nc", "hybrid", "devito",
                    "devito4")
 DEFAULT_LEVELS = (4.0, 2.0, 1.0, 0.5)          # h in mm: 6.4, 12.9, 25.7, 51.5 zones/lambda_S
@@ -685,7 +689,7 @@ def run_case(key, h_mm, work_dir, ranks=2):
 
 CSV_FIELDS = ["method", "h_mm", "zones_per_lambda_s", "ranks_or_threads", "steps", "zones",
               "automata", "work", "wall_s", "l2", "l2_vx", "l2_pre", "dt_rayleigh", "dt_p",
-              "l2_-50", "l2_+50", "l2_-100", "l2_+100", "mirror_asym"]
+              "l2_-50", "l2_+50", "l2_-100", "l2_+100", "mirror_asym", "measured"]
 
 
 def write_csv(rows, path):
@@ -704,7 +708,7 @@ def read_csv(path):
             for k, v in r.items():
                 if v in ("", None):
                     continue
-                if k == "method":
+                if k in ("method", "measured"):
                     row[k] = v
                 elif k in ("ranks_or_threads", "steps", "zones", "automata"):
                     row[k] = int(float(v))
@@ -715,35 +719,55 @@ def read_csv(path):
 
 
 def plot(rows, path, cores="2 cores", note=""):
+    """The chart: accuracy against resolution (top row: does not depend on the machine's
+    load) and against the run's wall time (bottom row), for v_y and v_x."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2))
-    panels = (("l2", "whole-record L2 misfit of v_y"),
-              ("l2_pre", "L2 misfit before the Rayleigh pulse"),
-              ("dt_rayleigh", "|Rayleigh arrival-time error| at 10 cm"))
+    fig, axes = plt.subplots(2, 3, figsize=(17, 10))
+    misfit = "relative L2 misfit (-)"
+    top = (("l2", "whole-record L2 of v_y", misfit),
+           ("l2_vx", "whole-record L2 of v_x (devito: not recorded)", misfit),
+           ("dt_rayleigh", "Rayleigh arrival-time error at 10 cm",
+            "|arrival-time error| / travel time (-)"))
+    bottom = (("l2", "whole-record L2 of v_y", misfit),
+              ("l2_vx", "whole-record L2 of v_x (devito: not recorded)", misfit),
+              ("l2_pre", "L2 of v_y before the Rayleigh pulse", misfit))
     keys = [k for k in METHODS if any(r["method"] == k for r in rows)]
-    for ax, (col, title) in zip(axes, panels):
-        for k in keys:
-            rr = sorted((r for r in rows if r["method"] == k), key=lambda r: -r["h_mm"])
-            xs = [r["wall_s"] for r in rr]
-            ys = [max(abs(r[col]), 1e-5) for r in rr]
-            ax.loglog(xs, ys, "o-", label=METHODS[k][0])
-            for r, xv, yv in zip(rr, xs, ys):
-                ax.annotate(f"{r['zones_per_lambda_s']:.0f}", (xv, yv), fontsize=7,
-                            textcoords="offset points", xytext=(3, 3))
-        ax.set_xlabel(f"wall time of the run (s), {cores}")
-        ax.set_ylabel(title)
-        ax.set_title(title, fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].axhline(0.05, color="k", lw=0.8, ls=":")
-    axes[0].axhline(0.03, color="r", lw=0.8, ls=":")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Lamb problem, steel, Ricker 125 kHz, receivers at 1.9 and 3.9 lambda_S "
-                 "(labels: zones per lambda_S)" + (f"; {note}" if note else ""), fontsize=11)
+    styles = {}
+    for n, k in enumerate(keys):
+        styles[k] = dict(marker="os^vD<>ph*"[n % 10], ls="--" if k in PLAIN_ROWS else "-")
+    for axrow, panels, xcol, xlabel in (
+            (axes[0], top, "zones_per_lambda_s",
+             "zones (automata, grid points) per dominant S wavelength lambda_S (-)"),
+            (axes[1], bottom, "wall_s", f"wall time of the run (s), {cores}")):
+        for ax, (col, title, ylabel) in zip(axrow, panels):
+            for k in keys:
+                rr = sorted((r for r in rows if r["method"] == k and col in r),
+                            key=lambda r: -r["h_mm"])
+                if not rr:
+                    continue
+                xs = [r[xcol] for r in rr]
+                ys = [max(abs(r[col]), 1e-5) for r in rr]
+                ax.loglog(xs, ys, label=METHODS[k][0], **styles[k])
+                if xcol == "wall_s":
+                    for r, xv, yv in zip(rr, xs, ys):
+                        ax.annotate(f"{r['zones_per_lambda_s']:.0f}", (xv, yv), fontsize=7,
+                                    textcoords="offset points", xytext=(3, 3))
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            ax.set_title(title, fontsize=10)
+            ax.grid(True, which="both", alpha=0.3)
+            if col in ("l2", "l2_vx"):
+                ax.axhline(0.10, color="k", lw=0.8, ls=":")
+                ax.axhline(0.03, color="r", lw=0.8, ls=":")
+    axes[0][0].legend(fontsize=8, title="dotted: 10 % and 3 %", title_fontsize=8)
+    fig.suptitle("Lamb problem, steel, Ricker 125 kHz, surface receivers at 1.9 and 3.9 "
+                 "lambda_S (bottom-row labels: zones per lambda_S)"
+                 + (f"\n{note}" if note else ""), fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -805,6 +829,9 @@ def main(argv=None):
     for m in methods:
         if m not in METHODS:
             ap.error(f"unknown method {m!r}")
+        if m in PLAIN_ROWS:
+            ap.error(f"method {m!r} is only charted from an earlier version's CSV rows "
+                     "(--replot); it cannot be run with this version")
     levels = ([float(v) for v in args.levels.split(",")] if args.levels else
               list(QUICK_LEVELS if args.quick else DEFAULT_LEVELS))
     global DEVITO_PYTHON
