@@ -736,8 +736,11 @@ def plot(rows, path, cores="2 cores", note=""):
               ("l2_pre", "L2 of v_y before the Rayleigh pulse", misfit))
     keys = [k for k in METHODS if any(r["method"] == k for r in rows)]
     styles = {}
-    for n, k in enumerate(keys):
-        styles[k] = dict(marker="os^vD<>ph*"[n % 10], ls="--" if k in PLAIN_ROWS else "-")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, k in enumerate(k for k in METHODS if k not in PLAIN_ROWS):
+        styles[k] = dict(marker="os^vD<>ph*"[n % 10], color=colors[n % len(colors)], ls="-")
+    # a chart-only "before" curve: its method's colour and marker, dashed, open symbols
+    styles["mca_hex_plain"] = dict(styles["mca_hex"], ls="--", mfc="none")
     for axrow, panels, xcol, xlabel in (
             (axes[0], top, "zones_per_lambda_s",
              "zones (automata, grid points) per dominant S wavelength lambda_S (-)"),
@@ -762,12 +765,15 @@ def plot(rows, path, cores="2 cores", note=""):
             if col in ("l2", "l2_vx"):
                 ax.axhline(0.10, color="k", lw=0.8, ls=":")
                 ax.axhline(0.03, color="r", lw=0.8, ls=":")
-    axes[0][0].legend(fontsize=8, title="dotted: 10 % and 3 %", title_fontsize=8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=9,
+               title="dotted lines: 10 % and 3 %; devito O(2,2) and O(2,4) from h = 2 mm "
+               "(at 4 mm its grid has no point on the receivers)", title_fontsize=9)
     fig.suptitle("Lamb problem, steel, Ricker 125 kHz, surface receivers at 1.9 and 3.9 "
                  "lambda_S (bottom-row labels: zones per lambda_S)"
                  + (f"\n{note}" if note else ""), fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
