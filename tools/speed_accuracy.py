@@ -25,7 +25,10 @@ Error measures, against the analytic Cagniard-de Hoop solution of
 * ``dt_rayleigh``: Rayleigh arrival-time error at the far receiver (10 cm), the lag of the
   cross-correlation peak of v_y with the analytic v_y in a tapered window +-1/f0 around the
   theoretical arrival, relative to the travel time x/c_R (negative = early);
-* ``dt_p``: the same for the P arrival (window +-0.8/f0).
+* ``dt_p``: the same for the P arrival (window +-0.8/f0);
+* ``l2_vx``: the whole-record L2 of the surface horizontal velocity v_x, as ``l2``
+  (devito records only v_z at the surface - its v_x lives half a cell below - so its rows
+  have none).
 
 hpc_mca's sensor velocities are leapfrog half-step values stamped with the end of the step;
 they are compared at their own time, (t^n + t^{n+1})/2 (:func:`velocity_times`).
@@ -35,7 +38,10 @@ machine's 2 cores are shared, timings are noisy), and the work ``zones x steps``
 ``automata x steps`` (devito: grid points x steps).
 
 Every method's job is built by :func:`lamb_job`; tests/test_lamb_hybrid.py uses it too.
-Output: ``OUT/speed_accuracy.csv`` and ``OUT/speed_accuracy.png`` (error vs cost, log axes).
+Output: ``OUT/speed_accuracy.csv`` and ``OUT/speed_accuracy.png`` (top row: error against
+zones per lambda_S; bottom row: against wall time; log axes). The chart-only method
+``mca_hex_plain`` (hex_x before its close-packed face rows got the area 5/4 d/sqrt 3) comes
+from CSV rows of an earlier version (``--replot``); this version cannot run it.
 """
 from __future__ import annotations
 
