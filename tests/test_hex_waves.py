@@ -151,6 +151,12 @@ def test_square_and_periodic_packings_unchanged():
         a = make_packing(kind, 6, 6, 1e-3, periodic=per)
         b = make_packing(kind, 6, 6, 1e-3, periodic=per, face_area=False)
         assert np.array_equal(a.sref, b.sref), (kind, per)
+    # layers of 1 or 2 close-packed lines have no half-cell face (in 2 lines the pairs
+    # across the layer would join two face automata): left as they were
+    for kind, nx, ny in (("hex_x", 6, 2), ("hex_x", 6, 1), ("hex_y", 2, 6)):
+        a = make_packing(kind, nx, ny, 1e-3)
+        b = make_packing(kind, nx, ny, 1e-3, face_area=False)
+        assert np.array_equal(a.sref, b.sref), (kind, nx, ny)
     # and where there is such a face, only its rows / columns change
     for kind, per, line in (("hex_x", (True, False), "row"), ("hex_y", (False, True), "col")):
         a = make_packing(kind, 6, 6, 1e-3, periodic=per)

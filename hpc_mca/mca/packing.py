@@ -101,8 +101,8 @@ def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), mater
             period (nx sqrt(3)/2 d, ny d); nx must be even if periodic in x.
     ``mask(x, y) -> bool array`` optionally removes automata (before pairing).
     ``face_area``: hex packings only - the automata of the outer close-packed rows (hex_x:
-    rows 0 and ny-1 unless periodic in y; hex_y: columns 0 and nx-1 unless periodic in x)
-    get the reference contact area ``sref = FACE_AREA_FACTOR d/sqrt(3)``; a pair's area is
+    rows 0 and ny-1 unless periodic in y; hex_y: columns 0 and nx-1 unless periodic in x;
+    only with at least 3 rows / columns) get the reference contact area ``sref = FACE_AREA_FACTOR d/sqrt(3)``; a pair's area is
     the smaller sref of its two automata, so only the pairs along the face change
     (see FACE_AREA_FACTOR). False: every automaton d/sqrt(3) (the lattice before this
     correction). The square packing is never changed.
@@ -137,7 +137,9 @@ def make_packing(kind: str, nx: int, ny: int, d: float, origin=(0.0, 0.0), mater
     if face_area and kind != "square":
         # along-face pairs of the outer close-packed rows (hex_x) / columns (hex_y)
         line, count, per = (m, ny, periodic[1]) if kind == "hex_x" else (k, nx, periodic[0])
-        if not per:
+        # (at least 3 lines: in a 2-line layer the pairs across it join two face automata
+        # and would take the face area too; a 1- or 2-line layer has no half-cell face)
+        if not per and count >= 3:
             sref[(line == 0) | (line == count - 1)] *= FACE_AREA_FACTOR
     if mask is not None:
         keep = np.asarray(mask(x, y), dtype=bool)
