@@ -25,7 +25,10 @@ Error measures, against the analytic Cagniard-de Hoop solution of
 * ``dt_rayleigh``: Rayleigh arrival-time error at the far receiver (10 cm), the lag of the
   cross-correlation peak of v_y with the analytic v_y in a tapered window +-1/f0 around the
   theoretical arrival, relative to the travel time x/c_R (negative = early);
-* ``dt_p``: the same for the P arrival (window +-0.8/f0).
+* ``dt_p``: the same for the P arrival (window +-0.8/f0);
+* ``l2_vx``: the whole-record L2 of the surface horizontal velocity v_x, as ``l2``
+  (devito records only v_z at the surface - its v_x lives half a cell below - so its rows
+  have none).
 
 hpc_mca's sensor velocities are leapfrog half-step values stamped with the end of the step;
 they are compared at their own time, (t^n + t^{n+1})/2 (:func:`velocity_times`).
@@ -35,7 +38,10 @@ machine's 2 cores are shared, timings are noisy), and the work ``zones x steps``
 ``automata x steps`` (devito: grid points x steps).
 
 Every method's job is built by :func:`lamb_job`; tests/test_lamb_hybrid.py uses it too.
-Output: ``OUT/speed_accuracy.csv`` and ``OUT/speed_accuracy.png`` (error vs cost, log axes).
+Output: ``OUT/speed_accuracy.csv`` and ``OUT/speed_accuracy.png`` (top row: error against
+zones per lambda_S; bottom row: against wall time; log axes). The chart-only method
+``mca_hex_plain`` (hex_x before its close-packed face rows got the area 5/4 d/sqrt 3) comes
+from CSV rows of an earlier version (``--replot``); this version cannot run it.
 """
 from __future__ import annotations
 
@@ -467,18 +473,19 @@ def arrival_error(t, num, ana, x, c, half):
     return xcorr_lag(wa, wn, dt) / (abs(x) / c)
 
 
-def misfits(t, records, h):
-    """Error measures of surface v_y records.
+def misfits(t, records, h, comp="vy"):
+    """Error measures of surface velocity records.
 
-    records : {offset x from the source (m, signed): v_y array on t}. Returns a dict with
-    l2, l2_pre (all records), dt_rayleigh, dt_p (mean over the records at the largest
-    |x|) and per-record l2 ("l2_<x mm>")."""
+    records : {offset x from the source (m, signed): v_y (comp "vy") or v_x (comp "vx")
+    array (m/s) on t (s)}. Returns a dict with l2, l2_pre (all records), dt_rayleigh, dt_p
+    (mean over the records at the largest |x|) and per-record l2 ("l2_<x mm>"), all
+    against the analytic component ``comp`` (:func:`analytic_surface`)."""
     num2 = den2 = pnum2 = pden2 = 0.0
     out = {}
     far = max(abs(x) for x in records)
     dr, dp = [], []
     for x, v in records.items():
-        _, va = analytic_surface(t, x, h)
+        va = analytic_surface(t, x, h)[0 if comp == "vx" else 1]
         w = (t <= record_end(x)).astype(float)
         wp = _taper_window(t, DELAY + abs(x) / CR - 0.75 / F0, 0.25 / F0)
         e2, a2 = np.sum(w * (v - va) ** 2), np.sum(w * va ** 2)
@@ -515,15 +522,16 @@ def velocity_times(t, step=None):
     return 0.5 * (t + np.concatenate([[0.0], t[:-1]]))
 
 
-def surface_records(ds, src_x=0.0, names=None):
-    """{signed offset from the source: v_y} of the surface sensors named L<mm>/R<mm>."""
+def surface_records(ds, src_x=0.0, names=None, comp="vy"):
+    """{signed offset from the source (m): velocity component ``comp`` ("vy" or "vx", m/s)}
+    of the surface sensors named L<mm>/R<mm>."""
     out = {}
     for k, nm in enumerate(ds.sensor_name.values):
         nm = str(nm)
         if names is not None and nm not in names:
             continue
         if nm[:1] in "LR" and nm[1:].isdigit():
-            out[float(ds.x.values[k]) - src_x] = ds.vy.values[:, k]
+            out[float(ds.x.values[k]) - src_x] = ds[comp].values[:, k]
     return out
 
 
@@ -611,7 +619,8 @@ METHODS = {
     "linear09": ("grid, model = \"linear\", Courant 0.9",
                  dict(method="grid", model="linear", courant=0.9)),
     "mca": ("MCA square", dict(method="mca")),
-    "mca_hex": ("MCA hex_x", dict(method="mca_hex")),
+    "mca_hex": ("MCA hex_x (face rows with area 5/4)", dict(method="mca_hex")),
+    "mca_hex_plain": ("MCA hex_x, plain face rows (before)", None),
     "mca_nc": ("MCA square, node-centred (hybrid's lattice)",
                dict(method="mca", reference_lattice=True)),
     "hybrid": ("hybrid grid|MCA, load on the interface", dict(method="hybrid")),
@@ -620,6 +629,9 @@ METHODS = {
     "devito": ("devito O(2,2) staggered, image surface", None),
     "devito4": ("devito O(2,4) staggered, image surface", None),
 }
+PLAIN_ROWS = ("mca_hex_plain",)
+"""Methods the chart shows from an earlier version's CSV rows (this version cannot run them:
+the hex face-row area is no job option)."""
 DEFAULT_METHODS = ("grid", "linear", "mca", "mca_hex", "mca_nc", "hybrid", "devito",
                    "devito4")
 DEFAULT_LEVELS = (4.0, 2.0, 1.0, 0.5)          # h in mm: 6.4, 12.9, 25.7, 51.5 zones/lambda_S
@@ -666,6 +678,9 @@ def run_case(key, h_mm, work_dir, ranks=2):
              else velocity_times(ds.time.values, ds.step.values))
         recs = surface_records(ds)
         row["ranks_or_threads"] = ranks
+        # v_x: the same whole-record L2 (devito records only v_z at the surface; its v_x
+        # lives half a cell below it, so it has no l2_vx)
+        row["l2_vx"] = misfits(t, surface_records(ds, comp="vx"), h, comp="vx")["l2"]
         if key.startswith("hybrid"):
             row["mirror_asym"] = hybrid_asymmetry(ds)
     m = misfits(t, recs, h)
@@ -679,8 +694,8 @@ def run_case(key, h_mm, work_dir, ranks=2):
 
 
 CSV_FIELDS = ["method", "h_mm", "zones_per_lambda_s", "ranks_or_threads", "steps", "zones",
-              "automata", "work", "wall_s", "l2", "l2_pre", "dt_rayleigh", "dt_p",
-              "l2_-50", "l2_+50", "l2_-100", "l2_+100", "mirror_asym"]
+              "automata", "work", "wall_s", "l2", "l2_vx", "l2_pre", "dt_rayleigh", "dt_p",
+              "l2_-50", "l2_+50", "l2_-100", "l2_+100", "mirror_asym", "measured"]
 
 
 def write_csv(rows, path):
@@ -699,7 +714,7 @@ def read_csv(path):
             for k, v in r.items():
                 if v in ("", None):
                     continue
-                if k == "method":
+                if k in ("method", "measured"):
                     row[k] = v
                 elif k in ("ranks_or_threads", "steps", "zones", "automata"):
                     row[k] = int(float(v))
@@ -710,35 +725,61 @@ def read_csv(path):
 
 
 def plot(rows, path, cores="2 cores", note=""):
+    """The chart: accuracy against resolution (top row: does not depend on the machine's
+    load) and against the run's wall time (bottom row), for v_y and v_x."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2))
-    panels = (("l2", "whole-record L2 misfit of v_y"),
-              ("l2_pre", "L2 misfit before the Rayleigh pulse"),
-              ("dt_rayleigh", "|Rayleigh arrival-time error| at 10 cm"))
+    fig, axes = plt.subplots(2, 3, figsize=(17, 10))
+    misfit = "relative L2 misfit (-)"
+    top = (("l2", "whole-record L2 of v_y", misfit),
+           ("l2_vx", "whole-record L2 of v_x (devito: not recorded)", misfit),
+           ("dt_rayleigh", "Rayleigh arrival-time error at 10 cm",
+            "|arrival-time error| / travel time (-)"))
+    bottom = (("l2", "whole-record L2 of v_y", misfit),
+              ("l2_vx", "whole-record L2 of v_x (devito: not recorded)", misfit),
+              ("l2_pre", "L2 of v_y before the Rayleigh pulse", misfit))
     keys = [k for k in METHODS if any(r["method"] == k for r in rows)]
-    for ax, (col, title) in zip(axes, panels):
-        for k in keys:
-            rr = sorted((r for r in rows if r["method"] == k), key=lambda r: -r["h_mm"])
-            xs = [r["wall_s"] for r in rr]
-            ys = [max(abs(r[col]), 1e-5) for r in rr]
-            ax.loglog(xs, ys, "o-", label=METHODS[k][0])
-            for r, xv, yv in zip(rr, xs, ys):
-                ax.annotate(f"{r['zones_per_lambda_s']:.0f}", (xv, yv), fontsize=7,
-                            textcoords="offset points", xytext=(3, 3))
-        ax.set_xlabel(f"wall time of the run (s), {cores}")
-        ax.set_ylabel(title)
-        ax.set_title(title, fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].axhline(0.05, color="k", lw=0.8, ls=":")
-    axes[0].axhline(0.03, color="r", lw=0.8, ls=":")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Lamb problem, steel, Ricker 125 kHz, receivers at 1.9 and 3.9 lambda_S "
-                 "(labels: zones per lambda_S)" + (f"; {note}" if note else ""), fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    styles = {}
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, k in enumerate(k for k in METHODS if k not in PLAIN_ROWS):
+        styles[k] = dict(marker="os^vD<>ph*"[n % 10], color=colors[n % len(colors)], ls="-")
+    # a chart-only "before" curve: its method's colour and marker, dashed, open symbols
+    styles["mca_hex_plain"] = dict(styles["mca_hex"], ls="--", mfc="none")
+    for axrow, panels, xcol, xlabel in (
+            (axes[0], top, "zones_per_lambda_s",
+             "zones (automata, grid points) per dominant S wavelength lambda_S (-)"),
+            (axes[1], bottom, "wall_s", f"wall time of the run (s), {cores}")):
+        for ax, (col, title, ylabel) in zip(axrow, panels):
+            for k in keys:
+                rr = sorted((r for r in rows if r["method"] == k and col in r),
+                            key=lambda r: -r["h_mm"])
+                if not rr:
+                    continue
+                xs = [r[xcol] for r in rr]
+                ys = [max(abs(r[col]), 1e-5) for r in rr]
+                ax.loglog(xs, ys, label=METHODS[k][0], **styles[k])
+                if xcol == "wall_s":
+                    for r, xv, yv in zip(rr, xs, ys):
+                        ax.annotate(f"{r['zones_per_lambda_s']:.0f}", (xv, yv), fontsize=7,
+                                    textcoords="offset points", xytext=(3, 3))
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            ax.set_title(title, fontsize=10)
+            ax.grid(True, which="both", alpha=0.3)
+            if col in ("l2", "l2_vx"):
+                ax.axhline(0.10, color="k", lw=0.8, ls=":")
+                ax.axhline(0.03, color="r", lw=0.8, ls=":")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=9,
+               title="dotted lines: 10 % and 3 %; devito O(2,2) and O(2,4) from h = 2 mm "
+               "(at 4 mm its grid has no point on the receivers)", title_fontsize=9)
+    fig.suptitle("Lamb problem, steel, Ricker 125 kHz, surface receivers at 1.9 and 3.9 "
+                 "lambda_S (bottom-row labels: zones per lambda_S)"
+                 + (f"\n{note}" if note else ""), fontsize=11)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -800,6 +841,9 @@ def main(argv=None):
     for m in methods:
         if m not in METHODS:
             ap.error(f"unknown method {m!r}")
+        if m in PLAIN_ROWS:
+            ap.error(f"method {m!r} is only charted from an earlier version's CSV rows "
+                     "(--replot); it cannot be run with this version")
     levels = ([float(v) for v in args.levels.split(",")] if args.levels else
               list(QUICK_LEVELS if args.quick else DEFAULT_LEVELS))
     global DEVITO_PYTHON
