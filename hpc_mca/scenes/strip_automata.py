@@ -35,6 +35,20 @@ CHUNK = 1 << 18
 _LEAF = 4096
 
 
+def _face_areas(spec, k, m, sref):
+    """The free close-packed faces' contact area of a plain hex block, in place, as
+    :func:`hpc_mca.mca.packing.make_packing` sets it (outer rows of hex_x, outer columns of
+    hex_y, not across a periodic direction, layers of at least 3 lines)."""
+    from hpc_mca.mca.packing import FACE_AREA_FACTOR
+
+    if spec.kind == "hex_x":
+        line, count, per = m, spec.nm, False
+    else:
+        line, count, per = k, spec.nk, spec.periodic
+    if not per and count >= 3:
+        sref[(line == 0) | (line == count - 1)] *= FACE_AREA_FACTOR
+
+
 @dataclass
 class BlockIndex:
     """Index rules of one mca block as the global builder lays it.
@@ -285,8 +299,11 @@ class Selection:
                     xs, box = x, Box.rectangular(s.period, None)
                 pi, pj = lattice_pairs(np.ascontiguousarray(xs), y, s.d, box)
             vol, sref = cell_geometry(s.kind, s.d)
+            sref = np.full(n, sref)
+            if s.lat is None and s.kind != "square":
+                _face_areas(s, k, m, sref)
             packings.append(Packing(kind=s.kind, d=s.d, x=x, y=y, vol=np.full(n, vol),
-                                    sref=np.full(n, sref), dsize=np.full(n, s.d),
+                                    sref=sref, dsize=np.full(n, s.d),
                                     jfac=np.full(n, s.jfac),
                                     mat=np.full(n, s.mat, dtype=np.int64),
                                     pair_i=pi, pair_j=pj))
