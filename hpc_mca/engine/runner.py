@@ -213,6 +213,7 @@ class Runner:
             f = (np.zeros(1), np.zeros(1))
             pack_fields(f, np.zeros(0, np.int64), np.zeros((0, 2)))
             unpack_fields(np.zeros((0, 2)), f, 0)
+            st.warm_up(self.clk, b)      # the compiled several-rank block (not cacheable)
         seconds = _time.perf_counter() - t0
         return -float(self.world.min_array([-seconds])[0])
 
@@ -358,6 +359,7 @@ class Runner:
                                     self.stepper.compute_s)}
         return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
                 "zones": zones, "automata": automata, "ranks": self.world.size,
+                "step_path": self.stepper.path,
                 "steps_per_s": done / wall if wall > 0 else float("nan"),
                 "automaton_steps_per_s": automata * done / wall if wall > 0 else 0.0,
                 "columns_handed_over": moved, "handover_s": -hand_s,

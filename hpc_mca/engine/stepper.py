@@ -5,14 +5,19 @@ arrays change) and advances the run:
 
 * on one rank without sub-steps, :meth:`Stepper.block` runs up to K whole steps in one
   compiled call (:func:`hpc_mca.engine.stages.run_block`);
-* otherwise :meth:`Stepper.block` runs :meth:`Stepper.step` K times: the same compiled
-  stages with the ghost exchanges between them and one reduction per step (the next stable
-  step and every rank's flags, :class:`StepReport`).
+* on several ranks without sub-steps, :meth:`Stepper.block` runs up to K whole steps in one
+  compiled call too (:func:`hpc_mca.engine.rank_block.run_block_ranks`): the stages with
+  the ghost exchanges between them (numba-mpi, :mod:`hpc_mca.parallel.jitcomm`) and one
+  reduction per step (the next stable step and every rank's flags, :class:`StepReport`);
+* with sub-steps, or where the compiled exchanges cannot be used (or are switched off by
+  ``HPC_MCA_STAGED=1`` in the environment), :meth:`Stepper.block` runs :meth:`Stepper.step`
+  K times: the same stages, exchanges and reduction called one by one from Python.
 
-Both paths call the same compiled stages in the same order, so a run is bitwise the same on
-any number of ranks. The loop around it (schedules, output, checkpoints) is
+All paths call the same compiled stages in the same order, so a run is bitwise the same on
+any number of ranks and on either several-rank path. The loop around it (schedules, output, checkpoints) is
 :mod:`hpc_mca.engine.runner`.
 """
+import os
 from dataclasses import dataclass
 from time import perf_counter
 
@@ -33,6 +38,10 @@ class StepReport:
     mca_failed: bool          # some rank met overlapping automata (or a lost band foot)
 
 
+STAGED_ENV = "HPC_MCA_STAGED"     # "1": several ranks step through Stepper.step (Python)
+TERMS_SPARE_SAMPLES = 16         # friction terms buffer: room for this many samples' terms
+
+
 def step_size(courant, dt_stable, dt_mca, substeps):
     """The time step of a run, s: C min(dt_grid, substeps dt_mca) (dt_grid, dt_mca: the
     stable steps of the grid and the automata before the Courant factor; inf if absent).
@@ -48,6 +57,10 @@ class Stepper:
         self.world = model.world
         self.substeps = model.job.mca.substeps
         self.fused = self.world.size == 1 and self.substeps == 1
+        # several ranks: K steps in one compiled call unless sub-steps or the user say not
+        self.compiled_ranks = (self.world.size > 1 and self.substeps == 1 and
+                               os.environ.get(STAGED_ENV, "") != "1")
+        self._plans = None               # jitcomm plans of the compiled several-rank block
         self.rebuild_pending = False
         self.report = np.zeros(S.R_N)
         self.err = np.zeros(5, dtype=np.int64)
@@ -61,6 +74,14 @@ class Stepper:
         self._collapsed = False
         self._checked = False
         self.bind()
+
+    @property
+    def path(self):
+        """How blocks are stepped: "fused" (one rank), "compiled" (several ranks, K steps
+        in one call) or "staged" (Stepper.step from Python)."""
+        if self.fused:
+            return "fused"
+        return "compiled" if self.compiled_ranks and self._plans is not None else "staged"
 
     # -- kernel arguments ------------------------------------------------------------------------
     def bind(self):
@@ -103,6 +124,60 @@ class Stepper:
         self._XF = (m.mca.descriptor("forces") if m.mca is not None
                     else (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), 0))
         self.FR = m.friction.side if m.friction is not None else np.zeros(0, np.int8)
+        if self.compiled_ranks:
+            self._bind_plans()
+
+    def _bind_plans(self):
+        """Exchange descriptors and jitcomm plans of the compiled several-rank block (None
+        where an exchange cannot be compiled: that rank's blocks take the staged path)."""
+        from hpc_mca.parallel import jitcomm as J
+
+        m = self.m
+
+        def plan(triple):
+            return J.plan_of(*triple) if triple is not None else J.empty_plan()
+
+        def empty(nf):
+            n = m.mca.n_owned if m.mca is not None else 0
+            return (np.zeros(0, np.int64), np.zeros((0, nf)), np.zeros((0, nf)), n)
+        try:
+            if m.mca is not None:
+                mca = m.mca
+                X = {w: mca.descriptor(w) for w in ("kinematics", "mean_stress", "stress")}
+                X["forces"] = self._XF
+                X["velocities"] = mca.descriptor("velocities") if self.MX[4] else empty(2)
+                P = {w: plan(mca.exchange_plan(w)) for w in X
+                     if w != "velocities" or self.MX[4]}
+                P.setdefault("velocities", J.empty_plan())
+            else:
+                X = {"kinematics": empty(6), "velocities": empty(2), "mean_stress": empty(2),
+                     "stress": empty(8), "forces": self._XF}
+                P = {w: J.empty_plan() for w in X}
+            order = ("kinematics", "velocities", "mean_stress", "stress", "forces")
+            self._plans = (tuple(X[w] for w in order),
+                           tuple(P[w] for w in order) + (plan(m.grid.halo_exchange()),))
+        except J.PlanError:
+            self._plans = None
+        if self._plans is not None and getattr(self, "_counters", None) is None:
+            self._traffic, self._seconds = J.new_counters()
+            self._flags = np.zeros(3)
+            self._red = np.zeros(6)
+            self._counters = True
+        if m.friction is not None and self._plans is not None:
+            self._size_terms()
+
+    def _size_terms(self, seen=0):
+        """Buffers of the friction pair terms of a block's samples (several ranks): room for
+        one sample of every pair held here plus TERMS_SPARE_SAMPLES of the most seen."""
+        n_pairs = self.MCA[1][0].shape[0]
+        per = max(seen, getattr(self, "_terms_seen", 0), 64)
+        self._terms_seen = per
+        need = n_pairs + TERMS_SPARE_SAMPLES * per
+        cur = getattr(self, "_t_key", None)
+        if cur is None or cur.shape[0] < need or cur.shape[0] > 4 * need:
+            self._t_key = np.zeros(need, np.int64)
+            self._t_fx = np.zeros(need)
+            self._t_fy = np.zeros(need)
 
     # -- one rank: K steps compiled ----------------------------------------------------------------
     def block(self, K, clk, samples):
@@ -113,6 +188,8 @@ class Stepper:
             self.rebuild_pending = False
         self.bind()
         if not self.fused:
+            if self.compiled_ranks and self._plans is not None:
+                return self._compiled_block(K, clk, samples)
             return self._staged_block(K, clk, samples)
         b = samples
         done = S.run_block(K, clk, self.report, self.err, self.GRID, self.GNUM, self.GBC,
@@ -123,6 +200,97 @@ class Stepper:
         if self.report[S.R_STATUS] == S.ST_REBUILD:
             self.rebuild_pending = True
         return done
+
+    # -- P ranks: K steps compiled, with the exchanges ----------------------------------------------
+    def _rank_block_args(self, samples):
+        """The arguments of rank_block.run_block_ranks after (K, clk, report)."""
+        from hpc_mca.parallel import jitcomm as J
+
+        m = self.m
+        (XK, XV, XD, XS, XF), (PK, PV, PD, PS, PF, PH) = self._plans
+        cap = samples.values.shape[0]
+        if getattr(self, "_t_ptr", None) is None or self._t_ptr.shape[0] != cap + 1:
+            self._t_ptr = np.zeros(cap + 1, np.int64)
+            self._s_ev = np.zeros((cap, 2))
+        if m.friction is None:
+            self._t_key = np.zeros(0, np.int64)
+            self._t_fx = self._t_fy = np.zeros(0)
+        coupled = m.mca is not None and m.coupling is not None
+        follow = m.follow_interval if m.grid_follow else 0
+        return (self.err, self._flags, self._red, self.GRID, self.GNUM, self.GBC, self.H,
+                self.CPL, self.ABS, m.mca is not None, coupled, self.MCA, self.MX, self.MBC,
+                self.BAND, self.SENS, self.FR, XK, XV, XD, XS, XF, self.XH, PK, PV,
+                PD, PS, PF, PH, self._traffic, self._seconds, J.OP_MIN, follow, True,
+                samples.values, samples.t, samples.step, samples.dt, self._s_ev,
+                self._t_key, self._t_fx, self._t_fy, self._t_ptr)
+
+    def warm_up(self, clk, samples):
+        """Compile the several-rank block now (K = 0: runs nothing, sends nothing)."""
+        if self.compiled_ranks and self._plans is not None:
+            from hpc_mca.engine import rank_block as RB
+            RB.run_block_ranks(0, clk.copy(), self.report.copy(),
+                               *self._rank_block_args(samples))
+
+    def _compiled_block(self, K, clk, samples):
+        """Up to K steps in one compiled call (collective), then what the staged path does
+        between its steps in Python: the samples' friction terms and QFL, the column
+        hand-over (see Stepper._after_step)."""
+        from hpc_mca.engine import rank_block as RB
+        from hpc_mca.parallel import jitcomm as J
+
+        m = self.m
+        if self.poll is not None:
+            self.poll()
+        if self.stop_source is not None and self.stop_source():
+            self.stop_flag = True
+        fl = self._flags
+        fl[RB.F_STOP] = float(self.stop_flag)
+        fl[RB.F_WALL] = float(self.wall_checkpoint_flag)
+        fl[RB.F_MCA_ERR] = float(m.mca is not None and m.mca.error is not None)
+        t0 = perf_counter()
+        done = RB.run_block_ranks(K, clk, self.report, *self._rank_block_args(samples))
+        wall = perf_counter() - t0
+        self.compute_s += wall - float(self._seconds[0])
+        J.add_counters(self.world.traffic, self._traffic, self._seconds)
+        self.wall_checkpoint_flag = False
+        n = int(self.report[S.R_NSAMPLES])
+        samples.n = n
+        if done == 0:
+            return 0
+        red = self._red
+        self.last = StepReport(dt_stable=float(red[RB.RED_DT]), zone_failed=red[RB.RED_ZONE] < 0,
+                               stop=red[RB.RED_STOP] < 0, wall_checkpoint=red[RB.RED_WALL] < 0,
+                               rebuild=-red[RB.RED_REBUILD] > 1.0,
+                               mca_failed=red[RB.RED_MCA] < 0)
+        self.rebuild_pending = self.last.rebuild
+        status = int(self.report[S.R_STATUS])
+        if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE):
+            return done
+        fr = m.friction
+        if fr is not None and n:
+            p, ev = self._t_ptr, self._s_ev
+            samples.terms = [(self._t_key[p[k]:p[k + 1]].copy(),
+                              self._t_fx[p[k]:p[k + 1]].copy(),
+                              self._t_fy[p[k]:p[k + 1]].copy(), int(ev[k, 0]), int(ev[k, 1]))
+                             for k in range(n)]
+            self._size_terms(int(np.max(np.diff(p[:n + 1]))))
+            # a sample with a QFL evaluation closes its block (Runner._block_limits)
+            if samples.runner is not None and \
+                    fr.qfl_due(samples.runner.sample_index(int(samples.step[n - 1]))):
+                samples.qfl[n - 1] = fr.qfl_thickness()
+        if m.grid_follow and int(clk[S.C_STEP]) % m.follow_interval == 0:
+            self._follow()
+        return done
+
+    def _follow(self):
+        """The column hand-over of a follow step (collective)."""
+        m = self.m
+        if m.grid.follow_positions() and m.mca is not None and m.coupling is not None:
+            # coupled automata follow their columns to the new owners now, before the
+            # next step drives them (every rank sees the same moved flag)
+            m.mca.redistribute()
+            self.rebuild_pending = False
+        self.bind()
 
     # -- P ranks (or sub-steps): the stages with their exchanges ------------------------------------
     def _staged_block(self, K, clk, samples):
@@ -161,12 +329,7 @@ class Stepper:
             samples.take_staged(self, clk)
         if m.grid_follow and self.world.size > 1 and \
                 int(clk[S.C_STEP]) % m.follow_interval == 0:
-            if m.grid.follow_positions() and m.mca is not None and m.coupling is not None:
-                # coupled automata follow their columns to the new owners now, before the
-                # next step drives them (every rank sees the same moved flag)
-                m.mca.redistribute()
-                self.rebuild_pending = False
-            self.bind()
+            self._follow()
         if rep.stop:
             return S.ST_STOP
         if self._checked:

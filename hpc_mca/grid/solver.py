@@ -185,6 +185,14 @@ class GridSolver:
             return (z, np.zeros(0), z, np.zeros(0))
         return self._halo_tables
 
+    def halo_exchange(self):
+        """(persistent exchange, send buffer, receive buffer) of the ghost-column exchange,
+        for the compiled block on several ranks (parallel.jitcomm.plan_of); None on one
+        rank."""
+        if self._halo is None:
+            return None
+        return self._halo, self._halo_tables[1], self._halo_tables[3]
+
     def halo_run(self):
         """Move the packed ghost columns (collective among neighbours)."""
         if self._halo is not None:

@@ -297,6 +297,15 @@ class DistributedMCA:
         plan = self._plan(what)
         return (plan.idx, plan.sendbuf, plan.recvbuf, plan.first)
 
+    def exchange_plan(self, what):
+        """(persistent exchange, send buffer, receive buffer) of the exchange ``what``, for
+        the compiled block on several ranks (parallel.jitcomm.plan_of); None without
+        neighbours."""
+        if not self.neighbours:
+            return None
+        plan = self._plan(what)
+        return plan.plan, plan.sendbuf, plan.recvbuf
+
     def transfer(self, what):
         """Move the packed buffers of ``what`` (after the compiled stage packed them)."""
         if self.neighbours:

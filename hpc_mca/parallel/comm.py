@@ -188,10 +188,14 @@ class PersistentExchange:
         self._requests = []
         self._traffic = world.traffic
         self._sent = {}
+        # the messages to other ranks, as given (parallel.jitcomm moves the same buffers
+        # from compiled code), and the copies to this rank itself
+        self.sends, self.recvs, self.copies = [], [], self._copies
         for dest, tag, buf in sends:
             if dest == world.rank:
                 local[tag] = buf
             else:
+                self.sends.append((dest, tag, buf))
                 self._requests.append(world.comm.Send_init(buf, dest=dest, tag=tag))
                 c = self._sent.setdefault(tags.kind_of(tag), [0, 0])
                 c[0] += 1
@@ -201,6 +205,7 @@ class PersistentExchange:
             if src == world.rank:
                 self._copies.append((local[tag], buf))
             else:
+                self.recvs.append((src, tag, buf))
                 self._requests.append(world.comm.Recv_init(buf, source=src, tag=tag))
 
     def run(self):
