@@ -22,7 +22,8 @@ The block returns to Python for everything that is not fixed-size (see ST_* of
 engine.stages; the stepper does the rest): a neighbour rebuild, a column hand-over step
 (``follow_every``), energy checks, a full sample buffer, failures, a stop. A stop or
 wall-checkpoint request of this rank (``flags``) enters the reductions of this block.
-This module calls no MPI itself (jitcomm does) and does no I/O.
+This module calls no MPI itself (jitcomm's callbacks, handed in as COMM, do) and does no
+I/O; its functions are cached on disk like the stages.
 """
 import numpy as np
 from numba import njit
@@ -37,30 +38,30 @@ RED_DT, RED_ZONE, RED_STOP, RED_WALL, RED_REBUILD, RED_MCA = 0, 1, 2, 3, 4, 5
 RED_N = 6
 
 
-@njit
+@njit(cache=True)
 def _mca_step(MCA, MX, MBC, ABS, BAND, H, GRID, CPL, XK, XV, XD, XS, XF, PK, PV, PD, PS,
-              dt, t, report, traffic, seconds):
+              dt, t, report, traffic, seconds, COMM):
     """S0-S4 with their exchanges (Stepper._mca_stages and the driving of the coupled
     automata): (ke less the coupled automata's share, work, md2)."""
     ke_c = S.drive_coupled(GRID, CPL, MCA[0])
     S.pack_kinematics(MCA, XK)
-    J.exchange(PK, traffic, seconds)
+    J.exchange(PK, traffic, seconds, COMM)
     if MX[4]:
         S.staged_damping(MCA, MX, XK, XV, dt)
-        J.exchange(PV, traffic, seconds)
+        J.exchange(PV, traffic, seconds, COMM)
         bad = S.staged_kinematics(MCA, MX, MBC, H, XV, XD, dt, t, MX[4])
     else:
         bad = S.staged_kinematics(MCA, MX, MBC, H, XK, XD, dt, t, MX[4])
     if bad >= 0 and report[S.R_BAD_PAIR] < 0:
         report[S.R_BAD_PAIR] = bad
-    J.exchange(PD, traffic, seconds)
+    J.exchange(PD, traffic, seconds, COMM)
     S.staged_pair_stress(MCA, MX, XD, XS)
-    J.exchange(PS, traffic, seconds)
+    J.exchange(PS, traffic, seconds, COMM)
     ke, work, md2 = S.staged_finish(MCA, MX, MBC, ABS, BAND, H, XS, XF, dt, t)
     return ke - ke_c, work, md2
 
 
-@njit
+@njit(cache=True)
 def _sample(clk, report, GRID, SENS, MCA, MX, FR, samples, s_t, s_step, s_dt, s_ev, t_key,
             t_fx, t_fy, t_ptr):
     """The sensor sample of this step and this rank's friction pair terms (summed in one
@@ -88,16 +89,17 @@ def _sample(clk, report, GRID, SENS, MCA, MX, FR, samples, s_t, s_step, s_dt, s_
         (FR.shape[0] > 0 and t_key.shape[0] - o < MCA[1][0].shape[0])
 
 
-@njit
+@njit(cache=True)
 def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, ABS, has_mca,
                     coupled, MCA, MX, MBC, BAND, SENS, FR, XK, XV, XD, XS, XF, XH, PK, PV,
-                    PD, PS, PF, PH, traffic, seconds, op_min, follow_every, sampling,
+                    PD, PS, PF, PH, traffic, seconds, op_min, COMM, follow_every, sampling,
                     samples, s_t, s_step, s_dt, s_ev, t_key, t_fx, t_fy, t_ptr):
     """Up to K whole steps of this rank (collective: every rank takes the same steps and
     returns with the same status, report[R_STATUS]). Arguments as engine.stages.run_block,
     and: flags (3,) this rank's stop / wall-checkpoint requests and MCA error (F_*); red (6,)
     the last step's reduction (RED_*); X*: the compiled stages' exchange descriptors; P*:
-    the jitcomm plans of the same exchanges; traffic, seconds: jitcomm's counters; op_min:
+    the jitcomm plans of the same exchanges; traffic, seconds: jitcomm's counters; COMM:
+    jitcomm.calls(); op_min:
     jitcomm.OP_MIN; follow_every: steps between two column hand-overs (0: none); sampling:
     whether samples are recorded; s_ev (cap, 2) links broken and welded at each sample;
     t_key, t_fx, t_fy: the friction pair terms of the samples, those of sample k at
@@ -120,19 +122,19 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
         if has_mca:
             ke_m, w_m, md2 = _mca_step(MCA, MX, MBC, ABS, BAND, H, GRID, CPL, XK, XV, XD,
                                        XS, XF, PK, PV, PD, PS, dt, t, report, traffic,
-                                       seconds)
+                                       seconds, COMM)
             clk[S.C_WORK] += w_m
             if check:
                 ie += S.mca_elastic_energy(MCA, MX[1])
             if coupled:
-                J.exchange(PF, traffic, seconds)
+                J.exchange(PF, traffic, seconds, COMM)
         ke_g, w_g = S.staged_nodes(GRID, GBC, H, CPL, ABS, MCA, XF, XH, t, dt_v, dt,
                                    coupled)
         clk[S.C_WORK] += w_g
         clk[S.C_KE_LAST] = ke_g + ke_m
         if check:
             ie += S.grid_internal_energy(GRID)
-        J.exchange(PH, traffic, seconds)
+        J.exchange(PH, traffic, seconds, COMM)
         dt_local = S.staged_zones(GRID, GNUM, XH, dt, err, report)
         mca_err = 1.0 if (report[S.R_BAD_PAIR] >= 0 or flags[F_MCA_ERR] != 0.0) else 0.0
         vals[RED_DT] = dt_local
@@ -141,7 +143,7 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
         vals[RED_WALL] = -flags[F_WALL]
         vals[RED_REBUILD] = -md2 / clk[S.C_MD2_LIMIT]
         vals[RED_MCA] = -mca_err
-        J.min_reduce(vals, red, op_min, traffic, seconds)
+        J.min_reduce(vals, red, op_min, traffic, seconds, COMM)
         flags[F_WALL] = 0.0
         done += 1
         report[S.R_DT_LOCAL] = dt_local

@@ -220,7 +220,8 @@ class Stepper:
         return (self.err, self._flags, self._red, self.GRID, self.GNUM, self.GBC, self.H,
                 self.CPL, self.ABS, m.mca is not None, coupled, self.MCA, self.MX, self.MBC,
                 self.BAND, self.SENS, self.FR, XK, XV, XD, XS, XF, self.XH, PK, PV,
-                PD, PS, PF, PH, self._traffic, self._seconds, J.OP_MIN, follow, True,
+                PD, PS, PF, PH, self._traffic, self._seconds, J.OP_MIN, J.calls(), follow,
+                True,
                 samples.values, samples.t, samples.step, samples.dt, self._s_ev,
                 self._t_key, self._t_fx, self._t_fy, self._t_ptr)
 

@@ -16,14 +16,13 @@ kinds of :data:`KINDS`, the same kinds as :class:`~hpc_mca.parallel.comm.Traffic
 wall seconds spent in them into ``seconds[0]`` (numba-mpi's ``wtime``), so summary.json's
 counts and its compute vs communication split stay what they are on the staged path.
 
-numba-mpi binds MPI through ctypes pointers, which numba cannot write to its on-disk cache:
-functions that call these are compiled at the first block of every run (a few seconds).
 Only ``COMM_WORLD`` is used, as by :class:`~hpc_mca.parallel.comm.World`.
 """
 import numba_mpi as nm
 import numpy as np
-from numba import njit
+from numba import carray, cfunc, njit, types
 from numba_mpi.common import RequestType
+from numba_mpi.utils import _address_as_void_pointer as _void_ptr
 
 from hpc_mca.parallel import tags
 
@@ -87,46 +86,89 @@ def add_counters(world_traffic, traffic, seconds):
     seconds[0] = 0.0
 
 
-@njit
-def exchange(plan, traffic, seconds):
-    """Run the plan's messages (receives posted first) and wait for all of them. Returns
-    the first non-zero MPI status, or 0."""
-    sends, recvs, sbuf, rbuf, kind = plan
-    n = sends.shape[0] + recvs.shape[0]
+# The MPI calls are C callbacks (numba cfunc, compiled when this module is imported: about a
+# second) that the cached compiled code calls through a function pointer handed in at run
+# time. numba-mpi binds MPI through ctypes pointers, which numba cannot write to its cache:
+# a block calling numba-mpi directly would be recompiled, with every stage it calls, at the
+# start of every run (minutes); through the pointer the block is cached like the others.
+_EXCHANGE_SIG = types.int32(types.uintp, types.int64, types.uintp, types.int64, types.uintp,
+                            types.uintp, types.uintp, types.int64, types.uintp)
+_REDUCE_SIG = types.int32(types.uintp, types.uintp, types.int64, types.int64, types.uintp,
+                          types.uintp)
+
+
+@cfunc(_EXCHANGE_SIG)
+def _c_exchange(s_tab, n_s, r_tab, n_r, sbuf, rbuf, traffic, kind, seconds):
+    """Post the receives, then the sends of an exchange; wait for all (see exchange)."""
+    n = n_s + n_r
     if n == 0:
         return 0
     t0 = nm.wtime()
+    sends = carray(_void_ptr(s_tab), (n_s, 4), np.int64)
+    recvs = carray(_void_ptr(r_tab), (n_r, 4), np.int64)
+    cnt = carray(_void_ptr(traffic), (N_KINDS, 2), np.int64)
+    sec = carray(_void_ptr(seconds), (1,), np.float64)
     reqs = np.empty(n, dtype=RequestType)
     err = 0
-    for m in range(recvs.shape[0]):
+    for m in range(n_r):
         q, lo, size, tag = recvs[m, 0], recvs[m, 1], recvs[m, 2], recvs[m, 3]
-        st, req = nm.irecv(rbuf[lo:lo + size], q, tag)
+        r = carray(_void_ptr(rbuf + 8 * lo), (size,), np.float64)
+        st, req = nm.irecv(r, q, tag)
         reqs[m] = req[0]
         if st != 0 and err == 0:
             err = st
-    o = recvs.shape[0]
-    for m in range(sends.shape[0]):
+    for m in range(n_s):
         q, lo, size, tag = sends[m, 0], sends[m, 1], sends[m, 2], sends[m, 3]
-        st, req = nm.isend(sbuf[lo:lo + size], q, tag)
-        reqs[o + m] = req[0]
+        b = carray(_void_ptr(sbuf + 8 * lo), (size,), np.float64)
+        st, req = nm.isend(b, q, tag)
+        reqs[n_r + m] = req[0]
         if st != 0 and err == 0:
             err = st
-        traffic[kind, 0] += 1
-        traffic[kind, 1] += 8 * size
+        cnt[kind, 0] += 1
+        cnt[kind, 1] += 8 * size
     st = nm.waitall(reqs)
     if st != 0 and err == 0:
         err = st
-    seconds[0] += nm.wtime() - t0
+    sec[0] += nm.wtime() - t0
     return err
 
 
-@njit
-def min_reduce(values, out, op_min, traffic, seconds):
-    """out <- element-wise minimum of ``values`` (float64) over all ranks (exact, order
-    free); op_min: OP_MIN. Returns the MPI status."""
+@cfunc(_REDUCE_SIG)
+def _c_min_reduce(values, out, n, op_min, traffic, seconds):
+    """out[:n] <- the element-wise minimum over all ranks of values[:n] (see min_reduce)."""
     t0 = nm.wtime()
-    st = nm.allreduce(values, out, op_min)
-    seconds[0] += nm.wtime() - t0
-    traffic[K_REDUCTIONS, 0] += 1
-    traffic[K_REDUCTIONS, 1] += 8 * values.shape[0]
+    v = carray(_void_ptr(values), (n,), np.float64)
+    o = carray(_void_ptr(out), (n,), np.float64)
+    cnt = carray(_void_ptr(traffic), (N_KINDS, 2), np.int64)
+    sec = carray(_void_ptr(seconds), (1,), np.float64)
+    st = nm.allreduce(v, o, op_min)
+    sec[0] += nm.wtime() - t0
+    cnt[K_REDUCTIONS, 0] += 1
+    cnt[K_REDUCTIONS, 1] += 8 * n
     return st
+
+
+def calls():
+    """COMM = (exchange callback, min-reduce callback): hand it to the compiled block."""
+    return (_c_exchange, _c_min_reduce)
+
+
+@njit(cache=True)
+def exchange(plan, traffic, seconds, COMM):
+    """Run the plan's messages (receives posted first) and wait for all of them; counts
+    into traffic (N_KINDS, 2) and seconds (1,). Returns the first non-zero MPI status, or
+    0. COMM: :func:`calls`."""
+    sends, recvs, sbuf, rbuf, kind = plan
+    if sends.shape[0] + recvs.shape[0] == 0:
+        return 0
+    return COMM[0](sends.ctypes.data, sends.shape[0], recvs.ctypes.data, recvs.shape[0],
+                   sbuf.ctypes.data, rbuf.ctypes.data, traffic.ctypes.data, kind,
+                   seconds.ctypes.data)
+
+
+@njit(cache=True)
+def min_reduce(values, out, op_min, traffic, seconds, COMM):
+    """out <- element-wise minimum of ``values`` (float64 (n,)) over all ranks (exact,
+    order free); op_min: OP_MIN. Returns the MPI status."""
+    return COMM[1](values.ctypes.data, out.ctypes.data, values.shape[0], op_min,
+                   traffic.ctypes.data, seconds.ctypes.data)
