@@ -3,6 +3,8 @@
 
     python tools/bench_engine.py --base /path/to/old/checkout         # the issue's ratios
     python tools/bench_engine.py --curve --out docs/overhead.csv       # time per step vs items
+    python tools/bench_engine.py --base . --base-env HPC_MCA_STAGED=1 --ranks 2
+                                        # several ranks: compiled block vs step-by-step
 
 Each case runs ``hpc-mca run JOB --steps N`` (and 3N) as a user would, on 1 or 2 ranks, and
 takes the time per step from the difference of the two runs' ``wall_s`` in ``summary.json``
@@ -73,9 +75,9 @@ def set_steps(text, steps):
     return re.sub(r"^steps = .*$", f"steps = {steps}", text, count=1, flags=re.M)
 
 
-def run_once(tree, text, steps, ranks, work):
+def run_once(tree, text, steps, ranks, work, extra_env=None):
     """(wall_s of the run, CPU seconds of the whole process tree) of one run of ``text`` to
-    ``steps`` steps with the code of ``tree``."""
+    ``steps`` steps with the code of ``tree`` (and ``extra_env`` in its environment)."""
     job = os.path.join(work, "job.toml")
     with open(job, "w") as f:
         f.write(set_steps(text, steps))
@@ -84,7 +86,7 @@ def run_once(tree, text, steps, ranks, work):
     cmd = [py, "-m", "hpc_mca", "run", job, "--out", out, "--overwrite"]
     if ranks > 1:
         cmd = [os.path.join(tree, ".venv", "bin", "mpiexec"), "-n", str(ranks)] + cmd
-    env = dict(os.environ, PYTHONPATH=tree)
+    env = dict(os.environ, PYTHONPATH=tree, **(extra_env or {}))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=work, env=env,
                    timeout=3600)
@@ -94,12 +96,12 @@ def run_once(tree, text, steps, ranks, work):
         return json.load(f)["wall_s"], cpu
 
 
-def per_step(tree, text, steps, ranks, work, clock="wall"):
+def per_step(tree, text, steps, ranks, work, clock="wall", extra_env=None):
     """Seconds per step from runs of N and 3N steps: wall time of the run, or (``clock =
     "cpu"``) CPU time of all ranks / ranks (less sensitive to other load on the machine, but
     on several ranks it counts the busy-polling of MPI while a rank waits)."""
-    w1, c1 = run_once(tree, text, steps, ranks, work)
-    w3, c3 = run_once(tree, text, 3 * steps, ranks, work)
+    w1, c1 = run_once(tree, text, steps, ranks, work, extra_env)
+    w3, c3 = run_once(tree, text, 3 * steps, ranks, work, extra_env)
     if clock == "cpu":
         return (c3 - c1) / (2 * steps) / ranks
     return (w3 - w1) / (2 * steps)
@@ -108,6 +110,9 @@ def per_step(tree, text, steps, ranks, work, clock="wall"):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", help="checkout of the code to compare with (its own .venv)")
+    ap.add_argument("--base-env", action="append", default=[], metavar="NAME=VALUE",
+                    help="environment of the base runs only, e.g. HPC_MCA_STAGED=1 with "
+                         "--base . to time the step-by-step path of this tree (repeatable)")
     ap.add_argument("--cases", nargs="+", default=["default", "friction", "hybrid_N3",
                                                      "mca_core"])
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
@@ -119,6 +124,12 @@ def main():
     ap.add_argument("--out", help="CSV of the results")
     ap.add_argument("--plot", help="with --curve: chart of time per step against items (PNG)")
     args = ap.parse_args()
+    base_env = {}
+    for item in args.base_env:
+        name, eq, value = item.partition("=")
+        if not eq or not name:
+            ap.error(f"--base-env: expected NAME=VALUE, got {item!r}")
+        base_env[name] = value
     trees = [("new", ROOT)] + ([("base", os.path.abspath(args.base))] if args.base else [])
     cases = args.cases
     if args.curve:
@@ -134,8 +145,9 @@ def main():
                 times = {name: [] for name, _ in trees}
                 for _ in range(args.rounds):
                     for name, tree in reversed(trees):          # base first, then new
-                        times[name].append(per_step(tree, text, steps, ranks, work,
-                                                    args.clock))
+                        times[name].append(per_step(
+                            tree, text, steps, ranks, work, args.clock,
+                            base_env if name == "base" else None))
                 load = os.getloadavg()[0]
                 new = statistics.median(times["new"])
                 line = (f"{case:>14} {ranks} rank(s): new {new * 1e6:9.1f} us/step "
