@@ -39,7 +39,6 @@ class StepReport:
 
 
 STAGED_ENV = "HPC_MCA_STAGED"     # "1": several ranks step through Stepper.step (Python)
-TERMS_SPARE_SAMPLES = 16         # friction terms buffer: room for this many samples' terms
 
 
 def step_size(courant, dt_stable, dt_mca, substeps):
@@ -74,6 +73,13 @@ class Stepper:
         self._collapsed = False
         self._checked = False
         self.bind()
+        if self.world.size > 1:
+            # every rank on the same path (their blocks must end at the same steps); on both
+            # paths, so that they count the same messages
+            ok = self.world.min_array([0.0 if self.compiled_ranks and self._plans is None
+                                       else 1.0])[0]
+            self.compiled_ranks = self.compiled_ranks and ok > 0.0
+            self._plans = self._plans if self.compiled_ranks else None
 
     @property
     def path(self):
@@ -129,7 +135,9 @@ class Stepper:
 
     def _bind_plans(self):
         """Exchange descriptors and jitcomm plans of the compiled several-rank block (None
-        where an exchange cannot be compiled: that rank's blocks take the staged path)."""
+        where an exchange cannot be compiled at the start: then every rank takes the staged
+        path; a PlanError at a later rebuild is raised: the paths end blocks at other steps,
+        so the ranks must not mix them)."""
         from hpc_mca.parallel import jitcomm as J
 
         m = self.m
@@ -157,27 +165,27 @@ class Stepper:
             self._plans = (tuple(X[w] for w in order),
                            tuple(P[w] for w in order) + (plan(m.grid.halo_exchange()),))
         except J.PlanError:
+            if self._plans is not None:
+                raise
             self._plans = None
         if self._plans is not None and getattr(self, "_counters", None) is None:
             self._traffic, self._seconds = J.new_counters()
             self._flags = np.zeros(3)
             self._red = np.zeros(6)
             self._counters = True
-        if m.friction is not None and self._plans is not None:
-            self._size_terms()
+        self._terms_bound = self._contact_pairs() if m.friction is not None else 0
+        self._t_key = None                  # sized for the block (_rank_block_args)
 
-    def _size_terms(self, seen=0):
-        """Buffers of the friction pair terms of a block's samples (several ranks): room for
-        one sample of every pair held here plus TERMS_SPARE_SAMPLES of the most seen."""
-        n_pairs = self.MCA[1][0].shape[0]
-        per = max(seen, getattr(self, "_terms_seen", 0), 64)
-        self._terms_seen = per
-        need = n_pairs + TERMS_SPARE_SAMPLES * per
-        cur = getattr(self, "_t_key", None)
-        if cur is None or cur.shape[0] < need or cur.shape[0] > 4 * need:
-            self._t_key = np.zeros(need, np.int64)
-            self._t_fx = np.zeros(need)
-            self._t_fy = np.zeros(need)
+    def _contact_pairs(self):
+        """The most friction pair terms one sample can give on this rank until the next
+        rebuild: the owned pairs whose members started on opposite sides of the contact
+        surface (engine.stages.contact_terms takes those that are still active)."""
+        A, P = self.MCA[0], self.MCA[1]
+        gid, pi, pj = A[0], P[0], P[1]
+        own = pi < self.MX[1]
+        si = self.FR[gid[pi[own]]]
+        sj = self.FR[gid[pj[own]]]
+        return int(np.count_nonzero((si >= 0) & (sj >= 0) & (si != sj)))
 
     # -- one rank: K steps compiled ----------------------------------------------------------------
     def block(self, K, clk, samples):
@@ -212,9 +220,14 @@ class Stepper:
         if getattr(self, "_t_ptr", None) is None or self._t_ptr.shape[0] != cap + 1:
             self._t_ptr = np.zeros(cap + 1, np.int64)
             self._s_ev = np.zeros((cap, 2))
-        if m.friction is None:
-            self._t_key = np.zeros(0, np.int64)
-            self._t_fx = self._t_fy = np.zeros(0)
+        if self._t_key is None:
+            # room for every sample of the block: a block must not end at a step where the
+            # other ranks' blocks go on (run_block_ranks also ends it when the room left is
+            # under the pairs held; with this size that never happens)
+            n = cap * self._terms_bound + (self.MCA[1][0].shape[0] if m.friction is not None else 0)
+            self._t_key = np.zeros(n, np.int64)
+            self._t_fx = np.zeros(n)
+            self._t_fy = np.zeros(n)
         coupled = m.mca is not None and m.coupling is not None
         follow = m.follow_interval if m.grid_follow else 0
         return (self.err, self._flags, self._red, self.GRID, self.GNUM, self.GBC, self.H,
@@ -274,7 +287,6 @@ class Stepper:
                               self._t_fx[p[k]:p[k + 1]].copy(),
                               self._t_fy[p[k]:p[k + 1]].copy(), int(ev[k, 0]), int(ev[k, 1]))
                              for k in range(n)]
-            self._size_terms(int(np.max(np.diff(p[:n + 1]))))
             # a sample with a QFL evaluation closes its block (Runner._block_limits)
             if samples.runner is not None and \
                     fr.qfl_due(samples.runner.sample_index(int(samples.step[n - 1]))):
