@@ -6,8 +6,8 @@ several ranks (:mod:`hpc_mca.engine.rank_block`) moves the *same* buffers, with 
 tags, from nopython code through numba-mpi, so that K steps run in one call:
 
 * :func:`plan_of` turns a persistent exchange into a *plan*, a tuple of arrays a compiled
-  function can take: per message the peer rank and the [lo, hi) range of the flat send or
-  receive buffer, the tag, the two flat buffers and the traffic kind;
+  function can take: per message (peer rank, offset, size, tag) in the flat send or
+  receive buffer, the two flat buffers and the traffic kind;
 * :func:`exchange` posts the plan's receives and sends and waits for them;
 * :func:`min_reduce` is the step's one element-wise global minimum.
 
