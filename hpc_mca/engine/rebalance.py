@@ -53,9 +53,7 @@ class Rebalancer:
     def estimate(self):
         """Estimated cost per step of every rank now, (P,) s (collective)."""
         fixed, x = self._local()
-        mine = np.zeros(self.m.world.size)
-        mine[self.m.world.rank] = fixed + len(x) * self.automaton_cost
-        return self.m.world.sum_array(mine)
+        return np.array(self.m.world.allgather(fixed + len(x) * self.automaton_cost))
 
     def maybe_recut(self, step):
         """Re-cut the automata strips if the estimated imbalance exceeds the threshold
@@ -75,9 +73,7 @@ class Rebalancer:
         hist, _ = np.histogram(np.clip(x, lo, d.mca_strip[-1]), bins=BINS,
                                range=(lo, d.mca_strip[-1]))
         free = world.sum_array(hist.astype(np.float64) * self.automaton_cost)
-        fixed_all = np.zeros(world.size)
-        fixed_all[world.rank] = fixed
-        fixed_all = world.sum_array(fixed_all)
+        fixed_all = np.array(world.allgather(fixed))
         mca = self.m.mca
         # coupled automata sit in their column's grid strip: the automata strips may not
         # drift further from the grid strips than the ghost layer has room for

@@ -285,6 +285,7 @@ class Runner:
                                 log=self.log_write)
         self.progress = progress
         t0 = _time.perf_counter()
+        self._comm_s0 = self.world.traffic.seconds      # the loop's communication time only
         step0 = self.step
         progress.start(self)
         stopped = None
@@ -396,7 +397,8 @@ class Runner:
         """Messages and bytes per step by kind (the busiest rank's, and the mean over ranks)
         and the time in communication calls (collective)."""
         counts = self.world.allgather(self.world.traffic.snapshot())
-        secs = self.world.allgather(self.world.traffic.seconds)
+        secs = self.world.allgather(self.world.traffic.seconds -
+                                    getattr(self, "_comm_s0", 0.0))
         steps = max(steps, 1)
         kinds = sorted({k for c in counts for k in c})
         out = {}

@@ -1,4 +1,7 @@
-"""All MPI communication of hpc_mca (the only module that imports mpi4py).
+"""MPI communication of hpc_mca from Python.
+
+With :mod:`hpc_mca.parallel.jitcomm` (the same exchanges called from compiled code) and
+:mod:`hpc_mca.parallel.launcher` (the launcher check) these are the only modules that talk MPI.
 
 Physics kernels never see a communicator: solvers call the small, buffer-based operations
 below (halo exchange of column blocks, column hand-over between neighbours, reductions).
