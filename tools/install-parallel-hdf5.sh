@@ -35,6 +35,13 @@ assert h5py.get_config().mpi
 EOF
 }
 
+install_pure_deps() {
+    # pure-Python dependencies added after the venv was first built (a cached venv gets them
+    # too); --no-deps keeps the source-built mpi4py and h5py in place
+    step "install pure-Python dependencies (numba-mpi psutil)" \
+        "$VENV/bin/python" -m pip install -q --no-deps "numba-mpi>=1.1,<2" psutil
+}
+
 install_project() {
     # from a staged copy, so that setuptools' build/ and *.egg-info stay out of the work tree
     local stage
@@ -47,6 +54,7 @@ install_project() {
 
 if venv_is_ready; then
     say "$VENV already has h5py with MPI and mpi4py: reinstalling only the project"
+    install_pure_deps
     install_project
     say "ready in $(( $(date +%s) - T0 )) s; use: $VENV/bin/python, launcher mpiexec.mpich"
     exit 0
@@ -82,6 +90,7 @@ step "build h5py from source against HDF5-mpich (HDF5_MPI=ON)" \
 step "install the other dependencies (numba netCDF4 xarray scipy pytest pytest-timeout)" \
     "${PIP[@]}" numba netCDF4 xarray scipy pytest pytest-timeout
 venv_is_ready || die "the new venv still cannot import h5py with MPI support"
+install_pure_deps
 install_project
 "$VENV/bin/python" -c "import h5py, mpi4py; from mpi4py import MPI; \
 print('[install-parallel-hdf5] h5py', h5py.version.version, 'HDF5', h5py.version.hdf5_version, \
