@@ -18,13 +18,21 @@ counts and its compute vs communication split stay what they are on the staged p
 
 Only ``COMM_WORLD`` is used, as by :class:`~hpc_mca.parallel.comm.World`.
 """
+import warnings
+
 import numba_mpi as nm
 import numpy as np
 from numba import carray, cfunc, njit, types
+from numba.core.errors import NumbaExperimentalFeatureWarning
 from numba_mpi.common import RequestType
 from numba_mpi.utils import _address_as_void_pointer as _void_ptr
 
 from hpc_mca.parallel import tags
+
+# the compiled block takes these callbacks as first-class function arguments, which numba
+# flags as experimental whenever it types such a call: not a message for the user
+warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning,
+                        message="First-class function type")
 
 KINDS = ("halo", "stages", "reductions")
 K_HALO, K_STAGES, K_REDUCTIONS = 0, 1, 2
