@@ -264,8 +264,6 @@ def apply_contact_surface(system, sl, contact, material):
     within ``contact.layer`` of the surface get ``material`` (density, so mass and inertia,
     follow it).
     """
-    from hpc_mca.mca.fields import NEAR
-
     a, p = system.a, system.p
     idx = np.arange(sl.start, sl.stop)
     ys = contact.height(a["x"][idx])
@@ -294,6 +292,20 @@ def apply_contact_surface(system, sl, contact, material):
     anchor = np.zeros(len(side), dtype=bool)
     anchor[a["gid"][idx][outer]] = True
     system.contact_anchor = anchor
+    cut = contact_layer_and_cut(system, idx, ys, above, inside, contact, material)
+    system.build_adjacency()
+    return cut
+
+
+def contact_layer_and_cut(system, idx, ys, above, inside, contact, material):
+    """The contact block's layer within ``contact.layer`` of y_s gets ``material`` (mass and
+    inertia follow its density), and its linked pairs across the surface become unlinked
+    neighbours (state NEAR, stresses zero). idx : the block's automata; ys : y_s at them;
+    above, inside : (n,) per automaton of the system. Returns the number of links cut (the
+    adjacency is the caller's to rebuild)."""
+    from hpc_mca.mca.fields import NEAR
+
+    a, p = system.a, system.p
     layer = idx[np.abs(a["y"][idx] - ys) <= contact.layer]
     rho_old = system.mt.rho[a["mat"][layer]]
     rho_new = system.mt.rho[material]
@@ -305,7 +317,6 @@ def apply_contact_surface(system, sl, contact, material):
     p["state"][cut] = NEAR
     for k in ("sig_ij", "sig_ji", "tau_ij", "tau_ji"):
         p[k][cut] = 0.0
-    system.build_adjacency()
     return int(cut.sum())
 
 

@@ -340,28 +340,18 @@ class Selection:
 
 
 def _contact_layer(system, sl, contact, material):
-    """The local part of scenes.build.apply_contact_surface: the layer's material (mass and
-    inertia follow its density) and the links cut across the surface (state NEAR)."""
-    from hpc_mca.mca.fields import NEAR
+    """The local part of scenes.build.apply_contact_surface: the layer's material and the
+    links cut across the surface (scenes.build.contact_layer_and_cut)."""
+    from hpc_mca.scenes.build import contact_layer_and_cut
 
-    a, p = system.a, system.p
+    a = system.a
     idx = np.arange(sl.start, sl.stop)
     ys = contact.height(a["x"][idx])
     above = np.zeros(len(a["gid"]), dtype=np.int8)
     inside = np.zeros(len(a["gid"]), dtype=bool)
     above[idx] = (a["y"][idx] > ys).astype(np.int8)
     inside[idx] = True
-    layer = idx[np.abs(a["y"][idx] - ys) <= contact.layer]
-    rho_old = system.mt.rho[a["mat"][layer]]
-    rho_new = system.mt.rho[material]
-    for k in ("mass", "inertia"):
-        a[k][layer] = a[k][layer] * rho_new / rho_old
-    a["mat"][layer] = material
-    i, j = p["i"], p["j"]
-    cut = inside[i] & inside[j] & (above[i] != above[j]) & (p["state"] == 1)
-    p["state"][cut] = NEAR
-    for k in ("sig_ij", "sig_ji", "tau_ij", "tau_ji"):
-        p[k][cut] = 0.0
+    contact_layer_and_cut(system, idx, ys, above, inside, contact, material)
 
 
 def picks_of_one(specs, spec_index, k, m):
