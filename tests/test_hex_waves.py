@@ -61,7 +61,6 @@ def rayleigh_speed_error(kind, wavelength, face_area=True, depth_wavelengths=1.5
     a(t) = sum m v . mode is fitted with A cos(w t) + B sin(w t); c = w / k against the
     continuum c_R of the material. Returns (c - c_R) / c_R.
     """
-    from scipy.optimize import minimize_scalar
 
     mat = Material.from_G_nu(1.0, NU, 1.0)
     L = float(wavelength)
@@ -86,16 +85,9 @@ def rayleigh_speed_error(kind, wavelength, face_area=True, depth_wavelengths=1.5
     for n in range(nsteps):
         s.run(1, dt)
         a[n] = np.sum(m * (s.a["vx"] * mx + s.a["vy"] * my))
-    t = (np.arange(nsteps) + 0.5) * dt          # velocities live at half steps
+    from hpc_mca.mca.verify import mode_frequency
 
-    def resid(w):
-        B = np.c_[np.cos(w * t), np.sin(w * t)]
-        co = np.linalg.lstsq(B, a, rcond=None)[0]
-        return float(np.sum((B @ co - a) ** 2))
-
-    c = np.sum(a[1:-1] * (a[2:] + a[:-2])) / (2.0 * np.sum(a[1:-1] ** 2))
-    w0 = np.arccos(np.clip(c, -1.0, 1.0)) / dt
-    w = minimize_scalar(resid, bracket=(0.995 * w0, w0, 1.005 * w0), tol=1e-12).x
+    w = mode_frequency(a, dt)                   # velocities live at half steps
     return (w / k) / cr - 1.0
 
 

@@ -35,7 +35,6 @@ def standing_wave_error(kind: str, nu: float, pol: str, n_along_x: int = 48, D=N
     pair-spring variant the material's continuum c_p is still the reference).
     dt = courant d/c_p. Returns (c - c_ref)/c_ref and the wavelength in units of d.
     """
-    from scipy.optimize import minimize_scalar
 
     mat = Material.from_G_nu(1.0, nu, 1.0, D=D)
     s = MCASystem(mat, periodic_lattice(kind, n_along_x), contacts=False)
@@ -61,19 +60,27 @@ def standing_wave_error(kind: str, nu: float, pol: str, n_along_x: int = 48, D=N
     for m in range(nsteps):
         s.run(1, dt)
         a[m] = s.a[comp] @ ph
-    t = (np.arange(nsteps) + 0.5) * dt     # velocities live at half steps
+    w = mode_frequency(a, dt)
+    return (w / k) / c_ref - 1.0, Lx
+
+
+def mode_frequency(a, dt):
+    """Angular frequency (rad/s) of a single standing mode recorded as a[n] at the half
+    steps (n + 1/2) dt: the three-term recurrence a_{n+1} + a_{n-1} = 2 cos(w dt) a_n gives
+    the start, a least-squares fit of cos/sin at w the value."""
+    from scipy.optimize import minimize_scalar
+
+    a = np.asarray(a, dtype=float)
+    t = (np.arange(len(a)) + 0.5) * dt     # velocities live at half steps
 
     def resid(w):
         B = np.c_[np.cos(w * t), np.sin(w * t)]
         co = np.linalg.lstsq(B, a, rcond=None)[0]
         return float(np.sum((B @ co - a) ** 2))
 
-    # start from the three-term recurrence estimate a_{n+1} + a_{n-1} = 2 cos(w dt) a_n
     c = np.sum(a[1:-1] * (a[2:] + a[:-2])) / (2.0 * np.sum(a[1:-1] ** 2))
     w0 = np.arccos(np.clip(c, -1.0, 1.0)) / dt
-    w = minimize_scalar(resid, bracket=(0.995 * w0, w0, 1.005 * w0),
-                        tol=1e-12).x
-    return (w / k) / c_ref - 1.0, Lx
+    return minimize_scalar(resid, bracket=(0.995 * w0, w0, 1.005 * w0), tol=1e-12).x
 
 
 def is_unstable(dt_over, kind="square", nu=0.3, inertia="polygon", n=12, nsteps=3000,
