@@ -1,6 +1,7 @@
 """Make the method's figures in docs/ from small runs (a few minutes of one core in all).
 
     python tools/analysis_figures.py [--out docs] [--work /tmp/hpc_mca_figures]
+                                     [--only compare lamb friction]
 
 * ``friction_scene.png``: the embedded default job (contact spot, 100 nm periodic) at
   1.5 ns: automata coloured by the body their links reach (the quasi-fluid layer in
@@ -9,8 +10,9 @@
   over the default job's 3 ns (running-in: the correlations are a demonstration of the
   machinery on a short run, not a result);
 * ``lamb_hybrid_fronts.png``: v_y of jobs/lamb_hybrid.toml and lamb_hybrid_src_grid.toml
-  (symmetric and shifted source) on a coarser copy (h = d = 2 mm) at 30 µs, the interface
-  line and the analytic P, S, head and Rayleigh fronts;
+  (square automata) and of their hex_y twins lamb_hybrid_hex.toml and
+  lamb_hybrid_hex_src_grid.toml (symmetric and shifted source) on a coarser copy
+  (h = d = 2 mm) at 30 µs, the interface line and the analytic P, S, head and Rayleigh fronts;
 * ``friction_compare.png``: redrawn from docs/friction_compare.csv (no run needed).
 
 Each run goes through ``hpc-mca run`` in a scratch directory.
@@ -98,11 +100,14 @@ def lamb_figure(out, work):
 
     from hpc_mca.analysis.plots import plot_snapshot
 
-    fig = Figure(figsize=(10.0, 8.6), dpi=110, layout="constrained")
+    fig = Figure(figsize=(10.0, 17.0), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(2, 1)
-    for ax, name, what in zip(axes, ("lamb_hybrid", "lamb_hybrid_src_grid"),
-                              ("load on the interface", "load 2 cm into the grid")):
+    axes = fig.subplots(4, 1)
+    panels = [("lamb_hybrid", "square automata, load on the interface"),
+              ("lamb_hybrid_src_grid", "square automata, load 2 cm into the grid"),
+              ("lamb_hybrid_hex", "hex_y automata, load on the interface"),
+              ("lamb_hybrid_hex_src_grid", "hex_y automata, load 2 cm into the grid")]
+    for ax, (name, what) in zip(axes.flat, panels):
         text = _coarse_lamb(name)
         run_dir = _run(text, work, name)
         snap = sorted(glob.glob(os.path.join(run_dir, "snapshots", "snap_*.nc")))[-1]
@@ -128,18 +133,24 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=os.path.join(ROOT, "docs"))
     ap.add_argument("--work", default="/tmp/hpc_mca_figures")
+    ap.add_argument("--only", nargs="+", choices=("compare", "lamb", "friction"),
+                    default=("compare", "lamb", "friction"), help="which figures to make")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    compare_figure(args.out)
-    lamb_figure(args.out, args.work)
-    res = friction_figures(args.out, args.work)
-    for (s, a), c in res["correlations"].items():
-        print(f"probe v_x {s} vs {a}: r = {c['best_r']:+.2f} at {c['best_lag'] * 1e9:+.3f} ns,"
-              f" p = {c['p_value']:.3f}")
-    print("wrote", ", ".join(f"{args.out}/{n}" for n in ("friction_compare.png",
-                                                         "lamb_hybrid_fronts.png",
-                                                         "friction_scene.png",
-                                                         "friction_layer.png")))
+    wrote = []
+    if "compare" in args.only:
+        compare_figure(args.out)
+        wrote.append("friction_compare.png")
+    if "lamb" in args.only:
+        lamb_figure(args.out, args.work)
+        wrote.append("lamb_hybrid_fronts.png")
+    if "friction" in args.only:
+        res = friction_figures(args.out, args.work)
+        for (s, a), c in res["correlations"].items():
+            print(f"probe v_x {s} vs {a}: r = {c['best_r']:+.2f} at "
+                  f"{c['best_lag'] * 1e9:+.3f} ns, p = {c['p_value']:.3f}")
+        wrote += ["friction_scene.png", "friction_layer.png"]
+    print("wrote", ", ".join(f"{args.out}/{n}" for n in wrote))
 
 
 if __name__ == "__main__":
