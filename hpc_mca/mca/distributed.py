@@ -80,6 +80,21 @@ def unpack_fields(buf, fields, first):
 READ_CHUNK = 1 << 20          # rows read at a time where a restart scans a dataset
 
 
+def _take(arrays, idx, names, consume):
+    """{name: arrays[name][idx]} for ``names``; ``consume``: each source array leaves
+    ``arrays`` (the dict is emptied) as its selection is made, so at most one field is held
+    twice (an ``idx`` that selects everything, as a bool mask, keeps the array itself)."""
+    every = idx.dtype == np.bool_ and bool(idx.all())
+    out = {}
+    for k in names:
+        v = arrays.pop(k) if consume else arrays[k]
+        out[k] = v if (consume and every) else v[idx]
+        del v
+    if consume:
+        arrays.clear()
+    return out
+
+
 def _pair_key(p):
     return p["gid_i"].astype(np.int64), p["gid_j"].astype(np.int64)
 
@@ -128,10 +143,13 @@ class DistributedMCA:
     boundaries : :class:`~hpc_mca.mca.boundary.MCABoundaries` of the job.
     min_ghost_width : the ghost layer is at least this wide (m): with a grid coupling, every
         automaton attached to an owned interface node (up to one grid cell away) must be here.
+    consume : take ``global_system``'s arrays apart while copying the owned ones out of it
+        (its dicts are left empty): set-up then holds about one copy of the rank's automata
+        and pairs at any time instead of four.
     """
 
     def __init__(self, global_system, world, decomp, skin, contacts, boundaries,
-                 min_ghost_width=0.0):
+                 min_ghost_width=0.0, consume=False):
         self.world = world
         self.decomp = decomp
         self._damped = has_damping(global_system.mt)
@@ -152,12 +170,16 @@ class DistributedMCA:
             raise MCAError(f"strips of {decomp.narrowest_strip():.4g} m are narrower than the "
                            f"MCA ghost layer ({self.ghost_width:.4g} m): use fewer ranks")
         self.neighbours = decomp.neighbours()
-        owner = decomp.automaton_owner(a["x"], a["gid"])
-        mine = np.flatnonzero(owner == world.rank)
-        aa = {k: a[k][mine] for k in a}
+        mine = np.flatnonzero(decomp.automaton_owner(a["x"], a["gid"]) == world.rank)
         p = global_system.p
-        pmask = np.isin(p["gid_i"], aa["gid"]) | np.isin(p["gid_j"], aa["gid"])
-        pp = {k: p[k][pmask] for k in p}
+        own_gid = a["gid"][mine]
+        pmask = np.isin(p["gid_i"], own_gid) | np.isin(p["gid_j"], own_gid)
+        del own_gid
+        if consume:                       # the caller's system is taken apart from here
+            global_system.release_adjacency()
+        aa = _take(a, mine, STATE_A, consume)
+        pp = _take(p, pmask, list(p), consume)
+        del mine, pmask
         self.nstep = 0
         self.version = 0                # bumped when the local automata change (index maps)
         self.pairs_version = 0          # bumped when only the pair list changes
@@ -173,9 +195,16 @@ class DistributedMCA:
 
     # -- (re)building the local system -------------------------------------------------------
     def _rebuild_local(self, owned, pairs):
-        """Ghost exchange of full automata, then a fresh local MCASystem (collective)."""
+        """Ghost exchange of full automata, then a fresh local MCASystem (collective).
+
+        ``owned`` (the STATE_A fields of the owned automata) and ``pairs`` are consumed:
+        the dicts are emptied and their arrays become the new system's or are freed, one
+        field at a time, so no second copy of the state is held."""
         order = np.argsort(owned["gid"], kind="stable")
-        owned = {k: v[order] for k, v in owned.items()}
+        if np.any(order != np.arange(len(order))):
+            for k in list(owned):
+                owned[k] = owned[k][order]
+        del order
         n_own = len(owned["gid"])
         width = self._ghost_width_now(owned["x"])
         sends, send_idx = [], {}
@@ -189,12 +218,16 @@ class DistributedMCA:
             sends.append((q, tags.MCA_GHOST, _pack(owned, STATE_A, send_idx[q])))
             recvs[q] = np.empty((counts[q], len(STATE_A)))
         self.world.exchange(sends, [(q, tags.MCA_GHOST, recvs[q]) for q in self.neighbours])
-        ghost_cols = {}
+        a = {}
         for c, k in enumerate(STATE_A):
+            mine = owned.pop(k)
             parts = [recvs[q][:, c] for q in self.neighbours]
-            ghost_cols[k] = np.concatenate(parts).astype(owned[k].dtype) if parts else \
-                owned[k][:0]
-        a = {k: np.concatenate([owned[k], ghost_cols[k]]) for k in STATE_A}
+            # (without ghosts the owned array itself: fresh, and this system's alone)
+            a[k] = np.concatenate([mine] + [np.concatenate(parts).astype(mine.dtype)]) \
+                if sum(len(v) for v in parts) else mine
+            del mine, parts
+        owned.clear()
+        del recvs
         # ghost ranges per neighbour (for the per-stage exchanges)
         self.recv_slices = {}
         off = n_own
@@ -205,23 +238,23 @@ class DistributedMCA:
         self.n_owned = n_own
         # keep pairs with an owned member whose both members are here
         gids = a["gid"]
-        owned_g = owned["gid"]
+        owned_g = gids[:n_own]
         gi, gj = _pair_key(pairs)
         keep = np.isin(gi, owned_g) | np.isin(gj, owned_g)
-        pairs = {k: v[keep] for k, v in pairs.items()}
-        gi, gj = _pair_key(pairs)
         present = np.isin(gi, gids) & np.isin(gj, gids)
         # a neighbour-list candidate whose partner left the ghost layer is simply dropped
-        pairs = {k: v[present | (pairs["state"] >= 0)] for k, v in pairs.items()}
-        gi, gj = _pair_key(pairs)
-        present = np.isin(gi, gids) & np.isin(gj, gids)
-        if not present.all():
-            bad = np.flatnonzero(~present)[0]
+        keep &= present | (pairs["state"] >= 0)
+        if not present[keep].all():
+            bad = np.flatnonzero(keep & ~present)[0]
             raise MCAError(f"pair ({gi[bad]}, {gj[bad]}) reaches beyond the ghost layer of rank "
                            f"{self.world.rank} ({width:.4g} m): a linked pair was "
                            "stretched far beyond the automaton size")
-        sysm = MCASystem.from_state(self.mt, a, pairs, self.box, skin=self.skin,
-                                    contacts=self.contacts, nstep=self.nstep)
+        del gi, gj, present
+        pairs_here = _take(pairs, keep, list(pairs), True)
+        del keep
+        sysm = MCASystem.from_state(self.mt, a, pairs_here, self.box, skin=self.skin,
+                                    contacts=self.contacts, nstep=self.nstep, copy=False)
+        del a, pairs_here
         self.sys = sysm
         self._drop_ghost_pairs()
         self._index = None

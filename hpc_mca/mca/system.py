@@ -23,6 +23,29 @@ def _as_table(materials) -> MaterialTable:
     return MaterialTable(list(materials))
 
 
+def _adopt(registry, given, n, copy):
+    """Every field of ``registry`` with ``n`` rows: the arrays of ``given`` (cast to the
+    field's dtype), zeros for the fields it lacks. ``copy=False``: ``given`` is emptied as
+    it is read, and an array that already has the field's dtype, shape and a contiguous
+    layout is taken as it is."""
+    out = {}
+    for k, v in registry.items():
+        if k not in given:
+            out[k] = np.zeros(n, dtype=v[0])
+            continue
+        src = given[k] if copy else given.pop(k)
+        if not copy and isinstance(src, np.ndarray) and src.dtype == v[0] and \
+                src.shape == (n,) and src.flags.c_contiguous and src.flags.writeable:
+            out[k] = src
+        else:
+            out[k] = np.zeros(n, dtype=v[0])
+            out[k][:] = src
+        del src
+    if not copy:
+        given.clear()
+    return out
+
+
 class MCASystem:
     """Movable cellular automata, serial, many-body formulation (docs/theory.md#movable-cellular-automata).
 
@@ -142,17 +165,16 @@ class MCASystem:
 
     @classmethod
     def from_state(cls, materials, a: dict, p: dict, box: Box, skin=None, contacts=True,
-                   nstep=0, time=0.0) -> "MCASystem":
-        """System from arrays in any storage order (local ``i``/``j`` rebuilt from gids)."""
+                   nstep=0, time=0.0, copy=True) -> "MCASystem":
+        """System from arrays in any storage order (local ``i``/``j`` rebuilt from gids).
+
+        ``copy=False``: the arrays of ``a`` and ``p`` that already have their field's dtype
+        become the system's own (no copy; the caller must not use them afterwards), and the
+        dicts are emptied as they are read, so set-up holds one copy of the state."""
         self = cls.__new__(cls)
-        aa = allocate(AUTOMATON_FIELDS, a["gid"].shape[0])
-        for k in aa:
-            if k in a:
-                aa[k][:] = a[k]
-        pp = allocate(PAIR_FIELDS, p["gid_i"].shape[0])
-        for k in pp:
-            if k in p:
-                pp[k][:] = p[k]
+        self.a = self.p = {}
+        aa = _adopt(AUTOMATON_FIELDS, a, a["gid"].shape[0], copy)
+        pp = _adopt(PAIR_FIELDS, p, p["gid_i"].shape[0], copy)
         self._setup(_as_table(materials), aa, pp, box, skin, contacts)
         self.nstep = nstep
         self.time = time
@@ -181,8 +203,14 @@ class MCASystem:
     def npairs(self) -> int:
         return self.p["gid_i"].shape[0]
 
+    def release_adjacency(self):
+        """Drop the adjacency tables (a system about to be taken apart; build_adjacency
+        makes them again)."""
+        self.row_ptr = self.col_pair = self.col_side = self._col_gid = None
+
     def build_adjacency(self):
         n, m = self.n, self.npairs
+        self.release_adjacency()          # the old tables are not held while new ones fill
         self.row_ptr = np.zeros(n + 1, np.int64)
         self.col_pair = np.zeros(2 * m, np.int64)
         self.col_side = np.zeros(2 * m, np.int8)
@@ -204,14 +232,24 @@ class MCASystem:
             if cnt <= cap:
                 break
             cap = cnt
-        oi, oj = oi[:cnt], oj[:cnt]
+        oi, oj = oi[:cnt].copy(), oj[:cnt].copy()       # the 8 n buffers go
         keep = p["state"] >= 0
         gmax = int(a["gid"].max()) + 1 if self.n else 1
         kk = p["gid_i"][keep] * gmax + p["gid_j"][keep]
         kc = a["gid"][oi] * gmax + a["gid"][oj]          # candidates have gid[oi] < gid[oj]
         new = ~np.isin(kc, kk)
+        del kk, kc
         q = self._new_pairs(a, oi[new], oj[new], self.box, NEAR)
-        self.p = {k: np.concatenate([p[k][keep], q[k]]) for k in p}
+        del oi, oj, new
+        if keep.all() and not q["i"].shape[0]:
+            self.p = p                               # nothing dropped, nothing new
+        else:
+            # field by field, each old array freed once its successor is made
+            self.p = {}
+            for k in list(p):
+                old = p.pop(k)
+                self.p[k] = np.concatenate([old if keep.all() else old[keep], q.pop(k)])
+                del old
         a["xb"][:] = a["x"]
         a["yb"][:] = a["y"]
         self.n_rebuilds += 1

@@ -134,9 +134,7 @@ def _assemble(job, world):
                                                 np.zeros(0, np.int64), np.zeros((0, 2)))
     mca_gids = {}
     if specs:
-        strip_a = _attach_automata(model, job, world, geoms, specs)
-        mca_gids = _nearest_automata(job, world, geoms, model.decomp, strip_a)
-        del strip_a
+        mca_gids = _attach_automata(model, job, world, geoms, specs)
         model.counts["automata"] = SA.total_automata(specs)
     if job.absorbers:
         model.absorbers = Absorbers(job.absorbers, bounds, histories)
@@ -157,8 +155,9 @@ def _attach_automata(model, job, world, geoms, specs):
     """The automata of this rank's strip (built here, :mod:`hpc_mca.scenes.strip_automata`)
     and the parts that act on them: coupling, boundaries, friction monitor, interface band.
     The tables that span the job (coupled automata, boundary automata, band) are built from
-    the automata near their lines only, identically on every rank. Returns the strip's
-    automaton arrays as built (for the sensors)."""
+    the automata near their lines only, identically on every rank. Returns the sensors'
+    automata (:func:`_nearest_automata`, searched in the strip as built, before the
+    DistributedMCA takes the strip apart as it copies its automata out)."""
     from hpc_mca.coupling.interface import Coupling
     from hpc_mca.engine.friction import FrictionMonitor
     from hpc_mca.mca.boundary import MCABoundaries, boundary_table
@@ -188,9 +187,14 @@ def _attach_automata(model, job, world, geoms, specs):
     else:
         sides = strip.system.a
     boundaries = MCABoundaries(*boundary_table(job, sides), model.histories)
-    model.mca = DistributedMCA(strip.system, world, model.decomp, skin=strip.system.skin,
+    mca_gids = _nearest_automata(job, world, geoms, model.decomp, strip.system.a)
+    system, sides = strip.system, None
+    del strip
+    model.mca = DistributedMCA(system, world, model.decomp, skin=system.skin,
                                contacts=job.mca.contacts, boundaries=boundaries,
-                               min_ghost_width=h_max if table is not None else 0.0)
+                               min_ghost_width=h_max if table is not None else 0.0,
+                               consume=True)
+    del system
     if coupled:
         ca = cpl.system.a
         masses = ca["mass"][np.searchsorted(ca["gid"], table["gid"])]
@@ -211,7 +215,7 @@ def _attach_automata(model, job, world, geoms, specs):
         yl = [f.line for s in specs for f in s.faces if f.axis == "x"]
         band = SA.near_lines(job, geoms, specs, xl, yl, thickness + d_max)
         model.band = InterfaceBand(band_table(band.system.a, thickness, rate))
-    return strip.system.a
+    return mca_gids
 
 
 def _nearest_automata(job, world, geoms, decomp, a):
