@@ -260,3 +260,24 @@ def test_steps_bound_and_counts_are_exact_integers():
     assert s.dt_max == pytest.approx(dt, rel=1e-12)
     assert s.steps == math.ceil(1e-3 / dt) < MAX_STEPS
     assert isinstance(s.automata, int) and isinstance(s.pairs, int)
+
+
+def test_check_describes_a_job_too_big_for_one_process_without_building_it(monkeypatch):
+    # hpc-mca check --ranks P builds the job on one process; a job meant for many ranks
+    # that would not fit there is described from its counts instead (nothing built)
+    from hpc_mca.engine import estimate
+    import hpc_mca.scenes.assemble as A
+    job = load_job(os.path.join(ROOT, "jobs", "lamb_mca.toml"))
+    sizes = count(job)
+    one = estimate_memory(job, 1).per_rank
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("assembled")
+
+    monkeypatch.setattr(A, "assemble", refuse)
+    text = estimate.describe_job(job, ranks=4, calibrate_rate=False,
+                                 available=(one - 1, "test"))
+    assert "not built here" in text and "available (test)" in text
+    assert f"zones {sizes.zones}, automata {sizes.automata}," in text
+    with pytest.raises(AssertionError, match="assembled"):      # enough memory: built
+        estimate.describe_job(job, ranks=4, calibrate_rate=False, available=(one, "test"))

@@ -92,21 +92,26 @@ def _item_bytes():
         # and interface nodes (measured: 4e6 zones, 215 B per zone and node all told)
         "node": 8 * L.NODE_NF + 2,
         "zone": 8 * L.ZONE_NW,          # state fields + the stable-step scratch
-        # every registry field + row_ptr + the neighbour search's candidate buffers
-        # (2 int64 arrays of 8 n)
-        "automaton": _registry_bytes(AUTOMATON_FIELDS) + 8 + 2 * 8 * 8,
+        # every registry field + row_ptr
+        "automaton": _registry_bytes(AUTOMATON_FIELDS) + 8,
         "pair": _registry_bytes(PAIR_FIELDS) + adjacency,
-        # set-up of the global system on every rank: the registries, the packings' arrays
-        # (x, y, vol, sref, d, jfac, mat, col, row), lattice search (2 x 4n int64) and the
-        # meshgrid indices
-        "setup_automaton": _registry_bytes(AUTOMATON_FIELDS) + 8 + 9 * 8 + 2 * 4 * 8 + 2 * 8,
-        "setup_pair": _registry_bytes(PAIR_FIELDS) + adjacency + 2 * 8,
+        # a neighbour search (set-up and every rebuild; transient): the candidate buffers
+        # (2 int64 arrays of 8 n), and per pair the keys compared and np.isin's sort
+        "search_automaton": 2 * 8 * 8,
+        "search_pair": 6 * 8,
+        # set-up of the strip's selection (scenes.strip_automata.Selection), besides its
+        # system: the packings' arrays (x, y, vol, sref, d, jfac, mat) and the lattice
+        # indices (k, m); per pair the lattice search's (i, j), their ordered copies and
+        # the reference-state temporaries of MCASystem._new_pairs (measured with
+        # tools/profile_setup.py: 2e5 automata, 4e5 pairs, 56 MiB in all)
+        "setup_automaton": 9 * 8,
+        "setup_pair": 13 * 8,
         # scenes.build.grid_parts joins block rectangles (no map of the domain's cells), and a
         # part's materials are looked up per strip from its rectangles
         "domain_cell": 0,
         "part_zone": 0,
-        # engine.checkpointing.mca_datasets: float64 pair counts, int64 offsets, cumsum
-        "checkpoint_automaton_global": 3 * 8,
+        # parallel.prefix.exclusive_offsets: three float64 arrays of one chunk of gids
+        "checkpoint_automaton_chunk": 3 * 8,
         "state_automaton": _registry_bytes({k: v for k, v in AUTOMATON_FIELDS.items()
                                             if v[2] == "state"}),
         "state_pair": _registry_bytes({k: v for k, v in PAIR_FIELDS.items()
@@ -448,8 +453,9 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
     # (scenes.assemble._attach_automata: a grid cell + 2 automata + the skin)
     margin = h + 2.0 * d_max + job.mca.skin * min((b.cell for b in job.blocks
                                                    if b.kind == "mca"), default=0.0)
+    from hpc_mca.parallel.prefix import CHUNK_KEYS
     setup_fixed = sizes.domain_cells * ib["domain_cell"]
-    ckpt_global = sizes.automata * ib["checkpoint_automaton_global"]
+    ckpt_global = min(sizes.automata, CHUNK_KEYS) * ib["checkpoint_automaton_chunk"]
     largest = max([b.automata * 8 for b in sizes.blocks]
                   + [b.zones * ib["zone"] for b in sizes.blocks] + [0])
     root_buffers = min(3 * CHUNK_BYTES, 3 * largest)
@@ -457,8 +463,8 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
     worst = None
     for r in range(ranks):
         lo, hi = float(cuts[r]), float(cuts[r + 1])
-        state, ckpt_copy, ckpt_copy_mca, per_block = 0, 0, 0, {}
-        setup_r = setup_fixed
+        state, ckpt_copy, per_block = 0, 0, {}
+        selection, search, mca_state = 0.0, 0.0, 0.0
         for b in sizes.blocks:
             f = _share(b, lo, hi)
             if b.kind == "grid":
@@ -472,23 +478,26 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
                 g = min(1.0, f + sides * ghost / (b.x1 - b.x0)) if f > 0 else 0.0
                 pairs = b.pairs + b.candidates
                 nbytes = g * b.automata * ib["automaton"] + f * pairs * ib["pair"]
-                copy = f * (b.automata * ib["state_automaton"] + pairs * ib["state_pair"])
-                ckpt_copy_mca += copy
+                mca_state += nbytes
+                # checkpoint: the owned pairs' state fields, copied once into global order
+                ckpt_copy += f * pairs * ib["state_pair"]
+                search += g * b.automata * ib["search_automaton"] + \
+                    f * pairs * ib["search_pair"]
                 # set-up: the rank builds its strip and a margin around it
                 sel = min(1.0, f + sides * margin / (b.x1 - b.x0)) if f > 0 else 0.0
-                setup_r += sel * (b.automata * ib["setup_automaton"]
-                                  + b.pairs * ib["setup_pair"])
+                selection += sel * (b.automata * (ib["automaton"] + ib["setup_automaton"])
+                                    + b.pairs * (ib["pair"] + ib["setup_pair"]))
             state += nbytes
             per_block[b.index] = nbytes
-        # set-up: besides the strip's selection, the rank's automata and pairs are copied
-        # twice more (the owned subset, then joined with the ghosts) before the local
-        # system is made from them
-        setup_r += 2 * ckpt_copy_mca
-        ckpt_copy += ckpt_copy_mca
-        # checkpoint: the automata and pairs are copied twice (owned_state, then sorted
-        # into global order); the grid goes in blocks of <= CHUNK_BYTES, gathered on rank
-        # 0 (measured: 5e5 zones, 2 steps: 317 MiB without a checkpoint, 554 with one)
-        ckpt_r = ckpt_copy + ckpt_copy_mca + ckpt_global + (root_buffers if r == 0 else 0)
+        # set-up: the strip's selection is built (with its temporaries) and then taken
+        # apart field by field into the rank's local system (mca.distributed: one copy
+        # at a time), whose first neighbour search follows; the larger of the two peaks,
+        # less the local system counted in the state
+        setup_r = setup_fixed + max(selection - mca_state, search)
+        # checkpoint: the pairs in global order, the chunked prefix sums of the pair rows;
+        # the grid in blocks of <= CHUNK_BYTES, gathered on rank 0 (measured: 5e5 zones,
+        # 2 steps: 317 MiB without a checkpoint, 554 with one)
+        ckpt_r = ckpt_copy + ckpt_global + (root_buffers if r == 0 else 0)
         if not checkpoint:
             ckpt_r = 0
         transient = max(setup_r, ckpt_r)

@@ -1,7 +1,9 @@
 """What a job costs before it runs: sizes, time step, steps, memory and wall time.
 
-``hpc-mca check`` builds the job exactly as ``run`` does (scenes.assemble, on one process),
-so a job that ``run`` refuses is refused here with the same message, and takes the step
+``hpc-mca check`` builds the job exactly as ``run`` does (scenes.assemble, on one process;
+a job whose one-process build would not fit in this machine's memory is described from its
+counts instead, :func:`_describe_unbuilt`), so a job that ``run`` refuses is refused here
+with the same message, and takes the step
 size from the same formula (engine.stepper.step_size, sub-steps included). The wall time
 comes from a short calibration: a few steps of the job itself on this machine (after the
 kernels are compiled), so its per-step overheads are in the figure.
@@ -35,6 +37,28 @@ def _model_bytes(model):
     return total
 
 
+def _describe_unbuilt(job, ranks, one, avail, source):
+    """The summary of a job too large to build in one process here (a job meant for many
+    ranks): counts and the step bound from the job description alone (config.sizes), the
+    nominal rate; nothing is built, so what only building can check is left to ``run``."""
+    from hpc_mca.config.sizes import count, format_bytes
+
+    sizes = count(job)
+    steps = job.time.steps if job.time.steps is not None else sizes.steps
+    per_step = max(sizes.zones + sizes.automata, 1) / NOMINAL_STEP_RATE
+    wall = per_step * steps
+    lines = [f"job '{job.name}': {job.description}".rstrip(": "),
+             f"not built here: one process would need ~{format_bytes(one)}, "
+             f"{format_bytes(avail)} is available ({source}); counted from the job "
+             "description (run builds and checks it)",
+             f"zones {sizes.zones}, automata {sizes.automata}, linked pairs {sizes.pairs}",
+             f"time step <= {sizes.dt_max:.4e} s, {steps} steps",
+             f"cost ~{per_step * 1e3:.3g} ms per step on 1 core (nominal); wall "
+             f"~{_fmt_time(wall)} on 1 core, ~{_fmt_time(wall / ranks / PARALLEL_EFFICIENCY)}"
+             f" on {ranks} rank(s) (assuming {PARALLEL_EFFICIENCY:.0%} parallel efficiency)"]
+    return "\n".join(lines)
+
+
 def calibrate(model, seconds=0.3, max_steps=200):
     """Wall seconds per step of the model on this process (after 2 warm-up steps that
     compile or load the kernels); None when the job cannot be stepped (e.g. it is empty)."""
@@ -55,14 +79,21 @@ def calibrate(model, seconds=0.3, max_steps=200):
     return (time.perf_counter() - t0) / n
 
 
-def describe_job(job, ranks=1, calibrate_rate=True):
+def describe_job(job, ranks=1, calibrate_rate=True, available=None):
     """Multi-line summary of a validated job (what ``hpc-mca check`` prints). Raises
-    scenes.assemble.AssemblyError for a job that cannot be built."""
+    scenes.assemble.AssemblyError for a job that cannot be built. ``available``: (bytes,
+    source) of memory instead of config.sizes.available_memory() (a job whose one-process
+    build needs more is described from its counts, without building it)."""
     from hpc_mca.engine.stepper import step_size
     from hpc_mca.parallel.comm import SerialWorld
     from hpc_mca.scenes.assemble import assemble, check_ranks
 
     check_ranks(job, ranks)
+    from hpc_mca.config.sizes import available_memory, estimate_memory
+    one = estimate_memory(job, 1).per_rank
+    avail, source = available_memory() if available is None else available
+    if avail is not None and one > avail:
+        return _describe_unbuilt(job, ranks, one, avail, source)
     model = assemble(job, SerialWorld())
     x0, x1, y0, y1 = job.bounds
     lines = [f"job '{job.name}': {job.description}".rstrip(": "),

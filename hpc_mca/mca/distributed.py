@@ -496,7 +496,14 @@ class DistributedMCA:
         from hpc_mca.parallel.prefix import exclusive_offsets
 
         world = self.world
-        a, p = self.owned_state()
+        # the owned automata are the first n_owned rows: views, written before the state
+        # changes (the checkpoint is written synchronously); the owned pairs are copied
+        # once, straight into global order
+        n = self.n_owned
+        a = {k: self.sys.a[k][:n] for k in STATE_A}
+        sp = self.sys.p
+        own = np.flatnonzero(sp["i"] < n)
+        own = own[np.lexsort((sp["gid_j"][own], sp["gid_i"][own]))]
         n_total = int(world.sum_array([len(a["gid"])])[0])
         out = {}
         rows = a["gid"].astype(np.int64)
@@ -504,8 +511,7 @@ class DistributedMCA:
             if k in ("xb", "yb"):
                 continue
             out[f"mca/automata/{k}"] = Distributed((n_total,), rows, np.ascontiguousarray(a[k]))
-        order = np.lexsort((p["gid_j"], p["gid_i"]))
-        gi = p["gid_i"][order].astype(np.int64)
+        gi = sp["gid_i"][own].astype(np.int64)
         own_g = np.sort(rows)
         counts = np.searchsorted(gi, own_g, side="right") - np.searchsorted(gi, own_g)
         start, n_pairs = exclusive_offsets(world, own_g, counts, n_total)
@@ -513,8 +519,7 @@ class DistributedMCA:
         first = np.searchsorted(gi, gi, side="left")          # start of each gid_i group
         prow = start[np.searchsorted(own_g, gi)] + (np.arange(len(gi)) - first)
         for k in STATE_P:
-            out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow.astype(np.int64),
-                                                np.ascontiguousarray(p[k][order]))
+            out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow.astype(np.int64), sp[k][own])
         return out
 
     def restore(self, read, attrs):
