@@ -25,16 +25,16 @@ Memory per rank (bytes), the largest over the ranks:
 
 ``FIXED_PROCESS_BYTES`` (interpreter, numpy, numba kernels, MPI, HDF5; measured; less
 without automata) + the rank's strip of the state (zones, nodes, automata, pairs with their
-adjacency and neighbour-search buffers, ghost layers) + the larger of two transients: the
-set-up, when the rank builds the automata of its strip and a margin around it
-(``scenes.strip_automata``) and copies its owned automata and pairs twice more (the owned
-subset, then joined with the ghosts) before the local system is made from them; and a
-checkpoint write (two copies of the rank's automata and pairs, per-automaton pair offsets
-of the whole system; the grid in blocks of at most CHUNK_BYTES, gathered on rank 0).
-Strips are cut as the engine cuts them, at equal estimated cost along x (each block's
-items spread evenly over its width). Checked against tools/bench_scale.py (4e6 zones;
-1e6 zones + 1e6 automata; runs without a checkpoint) on 1 to 8 ranks: within -12 % / +5 %
-of the measured peaks.
+adjacency, ghost layers) + the larger of two transients: the set-up, when the rank builds
+the automata of its strip and a margin around it (``scenes.strip_automata``, with the
+packings' arrays and the pair construction's temporaries) and then takes that selection
+apart field by field into its local system (``mca.distributed``: at most one field held
+twice), whose first neighbour search follows (candidate buffers); and a checkpoint write
+(the owned pairs copied once into global order, chunked prefix sums of the pair rows; the
+grid in blocks of at most CHUNK_BYTES, gathered on rank 0). Strips are cut as the engine
+cuts them, at equal estimated cost along x (each block's items spread evenly over its
+width). Checked against tools/bench_scale.py (1e6 zones + 1e6 automata, runs without a
+checkpoint) on 1 to 8 ranks: see docs/performance.md.
 
 Sizes that no memory can hold are refused in any case, ``force`` or not: any count above
 2**53 (counts are summed over ranks in float64, exact only up to 2**53) and a run of more

@@ -290,7 +290,8 @@ class DistributedMCA:
         s = self.sys
         keep = (s.p["i"] < self.n_owned) | (s.p["j"] < self.n_owned)
         if not keep.all():
-            s.p = {k: v[keep] for k, v in s.p.items()}
+            s.release_adjacency()
+            s.p = _take(s.p, keep, list(s.p), True)      # one field at a time
             s.build_adjacency()
 
     # -- kernel arguments and exchanges --------------------------------------------------------
