@@ -99,13 +99,17 @@ def _item_bytes():
         # (2 int64 arrays of 8 n), and per pair the keys compared and np.isin's sort
         "search_automaton": 2 * 8 * 8,
         "search_pair": 6 * 8,
-        # set-up of the strip's selection (scenes.strip_automata.Selection), besides its
-        # system: the packings' arrays (x, y, vol, sref, d, jfac, mat) and the lattice
-        # indices (k, m); per pair the lattice search's (i, j), their ordered copies and
-        # the reference-state temporaries of MCASystem._new_pairs (measured with
-        # tools/profile_setup.py: 2e5 automata, 4e5 pairs, 56 MiB in all)
-        "setup_automaton": 9 * 8,
-        "setup_pair": 13 * 8,
+        # set-up: the strip's selection (scenes.strip_automata.Selection) as resident
+        # memory. Its system's fields are zero-filled (calloc: pages stay unmapped until
+        # written) and only those the builder writes are resident: per automaton gid, x,
+        # y, vol, d, sref, mat, inertia, mass, xb, yb and row_ptr, with the packings'
+        # arrays (x, y, vol, sref, d, jfac, mat) and the lattice indices (k, m); per pair
+        # i, j, gid_i, gid_j, state, q0 and q (2 each), S, w (2), strength, r_prev, the
+        # adjacency, and the lattice search's (i, j), their ordered copies and the
+        # reference-state temporaries of MCASystem._new_pairs (tools/profile_setup.py:
+        # 56 MiB of temporaries for 2e5 automata and 4e5 pairs)
+        "setup_automaton": 12 * 8 + 9 * 8,
+        "setup_pair": 13 * 8 + 1 + adjacency + 13 * 8,
         # scenes.build.grid_parts joins block rectangles (no map of the domain's cells), and a
         # part's materials are looked up per strip from its rectangles
         "domain_cell": 0,
@@ -485,8 +489,8 @@ def estimate_memory(job, ranks, sizes: JobSizes | None = None, *,
                     f * pairs * ib["search_pair"]
                 # set-up: the rank builds its strip and a margin around it
                 sel = min(1.0, f + sides * margin / (b.x1 - b.x0)) if f > 0 else 0.0
-                selection += sel * (b.automata * (ib["automaton"] + ib["setup_automaton"])
-                                    + b.pairs * (ib["pair"] + ib["setup_pair"]))
+                selection += sel * (b.automata * ib["setup_automaton"]
+                                    + b.pairs * ib["setup_pair"])
             state += nbytes
             per_block[b.index] = nbytes
         # set-up: the strip's selection is built (with its temporaries) and then taken
