@@ -3,6 +3,7 @@
 
     python tools/profile_setup.py --zones 2e5 --automata 2e5      # the bench_scale job
     python tools/profile_setup.py --zones 1e6 --automata 1e6
+    python tools/profile_setup.py --job JOB.toml
 
 Wraps the set-up's main builders (strip selection, pair search, local systems, adjacency,
 the DistributedMCA, the grid, the coupling) and prints for each call, in call order and
@@ -98,6 +99,10 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--zones", type=float, default=2e5)
     ap.add_argument("--automata", type=float, default=2e5)
+    ap.add_argument("--job", help="a job file instead of the bench_scale job")
+    ap.add_argument("--steps", type=int, default=0,
+                    help="then run N steps (engine.runner.Runner, no output) and print "
+                         "their traced peak and the resident memory")
     args = ap.parse_args()
     from bench_scale import job_text
     from hpc_mca.config import load_job
@@ -110,8 +115,11 @@ def main():
         path = os.path.join(work, "job.toml")
         with open(tiny, "w") as f:
             f.write(job_text(100, 100))
-        with open(path, "w") as f:
-            f.write(job_text(int(args.zones), int(args.automata)))
+        if args.job:
+            path = args.job
+        else:
+            with open(path, "w") as f:
+                f.write(job_text(int(args.zones), int(args.automata)))
         assemble(load_job(tiny), world).release()
         _rows.clear()
         job = load_job(path)
@@ -126,6 +134,17 @@ def main():
                   f"{pk / MiB:8.1f} {rss / MiB:8.1f}")
         print(f"assemble: held {cur / MiB:.1f} MiB after (peak: the _assemble row); "
               f"RSS {rss0 / MiB:.1f} -> {rss1 / MiB:.1f} MiB")
+        if args.steps:
+            from hpc_mca.engine.runner import Runner
+            tracemalloc.reset_peak()
+            runner = Runner(model, out_dir=None, log=lambda *a, **k: None)
+            n = 0
+            while n < args.steps and not runner.finished():
+                runner.advance()
+                n += 1
+            cur, peak = tracemalloc.get_traced_memory()
+            print(f"{n} steps: held {cur / MiB:.1f} MiB, traced peak {peak / MiB:.1f} MiB; "
+                  f"RSS {_rss() / MiB:.1f} MiB")
         tracemalloc.stop()
         model.release()
 

@@ -179,14 +179,26 @@ class _Local:
     data: np.ndarray
 
 
-def _prepare_local(name, d):
-    """(_Local, error text or None): sort this rank's rows once, refuse repeated rows."""
-    rows = np.asarray(d.rows, dtype=np.int64)
-    if np.all(rows[1:] > rows[:-1]):                 # common case: already ascending
-        order = np.arange(len(rows))
+def _prepare_local(name, d, sorted_cache=None):
+    """(_Local, error text or None): sort this rank's rows once, refuse repeated rows.
+
+    ``sorted_cache``: {id(rows array): (rows, order, sorted rows)} shared by the datasets of
+    one write, so datasets that share one rows array (every field of the automata, of the
+    pairs) share its permutation instead of holding one each (16 B per row and dataset)."""
+    hit = sorted_cache.get(id(d.rows)) if sorted_cache is not None else None
+    if hit is not None and hit[0] is d.rows:
+        _, order, srt = hit
+        rows = np.asarray(d.rows, dtype=np.int64)
     else:
-        order = np.argsort(rows, kind="stable")
-    loc = _Local(rows, order, rows[order], np.asarray(d.data))
+        rows = np.asarray(d.rows, dtype=np.int64)
+        if np.all(rows[1:] > rows[:-1]):                 # common case: already ascending
+            order = np.arange(len(rows))
+        else:
+            order = np.argsort(rows, kind="stable")
+        srt = rows[order]
+        if sorted_cache is not None:
+            sorted_cache[id(d.rows)] = (d.rows, order, srt)
+    loc = _Local(rows, order, srt, np.asarray(d.data))
     if np.any(loc.sorted_rows[1:] == loc.sorted_rows[:-1]):
         return loc, f"dataset {name!r}: a row is listed twice on one rank"
     return loc, None
@@ -272,11 +284,11 @@ def _global_error(metas):
 
 def _plan(group, path, attrs, datasets):
     """Collective validation. Returns (specs sorted by name, {name: _Local})."""
-    local, meta = {}, {}
+    local, meta, sorted_cache = {}, {}, {}
     try:                                             # any local failure must reach all ranks
         error = _local_error(attrs, datasets)
         for name, d in ({} if error else datasets).items():
-            local[name], error = _prepare_local(name, d)
+            local[name], error = _prepare_local(name, d, sorted_cache)
             if error:
                 break
             meta[name] = (tuple(int(n) for n in d.global_shape), local[name].data.dtype,

@@ -518,9 +518,10 @@ class DistributedMCA:
         start, n_pairs = exclusive_offsets(world, own_g, counts, n_total)
         out["mca/automata/pair_start"] = Distributed((n_total,), own_g, start)
         first = np.searchsorted(gi, gi, side="left")          # start of each gid_i group
-        prow = start[np.searchsorted(own_g, gi)] + (np.arange(len(gi)) - first)
-        for k in STATE_P:
-            out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow.astype(np.int64), sp[k][own])
+        prow = (start[np.searchsorted(own_g, gi)] + (np.arange(len(gi)) - first)).astype(
+            np.int64)
+        for k in STATE_P:                 # one rows array for all (the writer sorts it once)
+            out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow, sp[k][own])
         return out
 
     def restore(self, read, attrs):
