@@ -30,8 +30,9 @@ the automata of its strip and a margin around it (``scenes.strip_automata``, wit
 packings' arrays and the pair construction's temporaries) and then takes that selection
 apart field by field into its local system (``mca.distributed``: at most one field held
 twice), whose first neighbour search follows (candidate buffers); and a checkpoint write
-(the owned pairs copied once into global order, chunked prefix sums of the pair rows; the
-grid in blocks of at most CHUNK_BYTES, gathered on rank 0). Strips are cut as the engine
+(the owned pairs copied once into global order, chunked prefix sums of the pair rows, the
+writer's sort of each shared rows array; the grid in blocks of at most CHUNK_BYTES, gathered
+on rank 0). Strips are cut as the engine
 cuts them, at equal estimated cost along x (each block's items spread evenly over its
 width). Checked against tools/bench_scale.py (1e6 zones + 1e6 automata, runs without a
 checkpoint) on 1 to 8 ranks: see docs/performance.md.
