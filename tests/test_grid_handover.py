@@ -2,6 +2,7 @@
 hand-over moves columns without building anything from the reference state again."""
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -73,13 +74,18 @@ def table_displacement(text):
     return u.max()
 
 
-def probe(job_path, ranks, hysteresis=None):
-    """tests/handover_probe.py under mpiexec: its JSON record."""
+def probe(job_path, ranks, hysteresis=None, check_flag=False):
+    """tests/handover_probe.py under mpiexec: its JSON record (check_flag: on the staged
+    path, with the hand-over flag checked against the exact decision)."""
     cmd = [mpiexec(), "-n", str(ranks), sys.executable, f"{ROOT}/tests/handover_probe.py",
            str(job_path)]
     if hysteresis is not None:
         cmd += ["--hysteresis", str(hysteresis)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=MPI_TIMEOUT)
+    env = None
+    if check_flag:
+        cmd += ["--check-flag"]
+        env = dict(os.environ, HPC_MCA_STAGED="1")
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=MPI_TIMEOUT, env=env)
     assert res.returncode == 0, res.stdout + res.stderr
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -158,3 +164,17 @@ def test_handover_moves_columns_without_rebuilding_from_the_reference_state(tmp_
     # nothing of the set-up runs again during the run: no assembly, no reference state, no
     # node masses or start-up corner forces (masses and forces travel with their columns)
     assert all(n == 0 for n in r["setup_calls"].values()), r["setup_calls"]
+
+
+def test_the_handover_flag_never_misses_a_moving_column(tmp_path):
+    """The step's hand-over flag (engine.stages.columns_may_move) lets the several-rank
+    block skip the Python hand-over where no column can move: it must be True at every
+    check where the exact decision moves a column (else a column would be handed over
+    late), and False at some (else it saves nothing)."""
+    job = tmp_path / "slide.toml"
+    job.write_text(SLIDE)
+    f = probe(job, 2, check_flag=True)["flag"]
+    assert f["checks"] >= 2 * (1500 // 20), f          # both ranks, every 20 steps
+    assert f["moving"] > 0, f
+    assert f["missed"] == 0, f
+    assert f["flagged"] < f["checks"], f

@@ -19,8 +19,9 @@ S6      staged_zones                                     min-reduction of the st
 ======  ===============================================  ===================================
 
 The block returns to Python for everything that is not fixed-size (see ST_* of
-engine.stages; the stepper does the rest): a neighbour rebuild, a column hand-over step
-(``follow_every``), energy checks, a full sample buffer, failures, a stop. A stop or
+engine.stages; the stepper does the rest): a neighbour rebuild, a column hand-over (checked
+every ``follow_every`` steps in the step's reduction: it returns only where some rank's
+columns may move), energy checks, a full sample buffer, failures, a stop. A stop or
 wall-checkpoint request of this rank (``flags``) enters the reductions of this block.
 This module calls no MPI itself (jitcomm's callbacks, handed in as COMM, do) and does no
 I/O; its functions are cached on disk like the stages.
@@ -34,8 +35,10 @@ from hpc_mca.parallel import jitcomm as J
 # flags (float64) handed in: this rank's stop request, wall-checkpoint request, MCA error
 F_STOP, F_WALL, F_MCA_ERR = 0, 1, 2
 # the reduction of a step (float64, all negated but dt: the minimum is the "any" of a flag)
-RED_DT, RED_ZONE, RED_STOP, RED_WALL, RED_REBUILD, RED_MCA = 0, 1, 2, 3, 4, 5
-RED_N = 6
+RED_DT, RED_ZONE, RED_STOP, RED_WALL, RED_REBUILD, RED_MCA, RED_FOLLOW = range(7)
+RED_N = 7
+# where each exchange's time is counted (jitcomm.SLOTS)
+SL_K, SL_V, SL_D, SL_S, SL_F, SL_H, SL_R = range(J.N_SLOTS)
 
 
 @njit(cache=True)
@@ -45,18 +48,18 @@ def _mca_step(MCA, MX, MBC, ABS, BAND, H, GRID, CPL, XK, XV, XD, XS, XF, PK, PV,
     automata): (ke less the coupled automata's share, work, md2)."""
     ke_c = S.drive_coupled(GRID, CPL, MCA[0])
     S.pack_kinematics(MCA, XK)
-    J.exchange(PK, traffic, seconds, COMM)
+    J.exchange(PK, traffic, seconds[SL_K:], COMM)
     if MX[4]:
         S.staged_damping(MCA, MX, XK, XV, dt)
-        J.exchange(PV, traffic, seconds, COMM)
+        J.exchange(PV, traffic, seconds[SL_V:], COMM)
         bad = S.staged_kinematics(MCA, MX, MBC, H, XV, XD, dt, t, MX[4])
     else:
         bad = S.staged_kinematics(MCA, MX, MBC, H, XK, XD, dt, t, MX[4])
     if bad >= 0 and report[S.R_BAD_PAIR] < 0:
         report[S.R_BAD_PAIR] = bad
-    J.exchange(PD, traffic, seconds, COMM)
+    J.exchange(PD, traffic, seconds[SL_D:], COMM)
     S.staged_pair_stress(MCA, MX, XD, XS)
-    J.exchange(PS, traffic, seconds, COMM)
+    J.exchange(PS, traffic, seconds[SL_S:], COMM)
     ke, work, md2 = S.staged_finish(MCA, MX, MBC, ABS, BAND, H, XS, XF, dt, t)
     return ke - ke_c, work, md2
 
@@ -92,7 +95,7 @@ def _sample(clk, report, GRID, SENS, MCA, MX, FR, samples, s_t, s_step, s_dt, s_
 @njit(cache=True)
 def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, ABS, has_mca,
                     coupled, MCA, MX, MBC, BAND, SENS, FR, XK, XV, XD, XS, XF, XH, PK, PV,
-                    PD, PS, PF, PH, traffic, seconds, op_min, COMM, follow_every, sampling,
+                    PD, PS, PF, PH, traffic, seconds, op_min, COMM, follow_every, FOL, sampling,
                     samples, s_t, s_step, s_dt, s_ev, t_key, t_fx, t_fy, t_ptr):
     """Up to K whole steps of this rank (collective: every rank takes the same steps and
     returns with the same status, report[R_STATUS]). Arguments as engine.stages.run_block,
@@ -100,7 +103,9 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
     the last step's reduction (RED_*); X*: the compiled stages' exchange descriptors; P*:
     the jitcomm plans of the same exchanges; traffic, seconds: jitcomm's counters; COMM:
     jitcomm.calls(); op_min:
-    jitcomm.OP_MIN; follow_every: steps between two column hand-overs (0: none); sampling:
+    jitcomm.OP_MIN; follow_every: steps between two column hand-over checks (0: none), FOL:
+    this rank's strip (engine.stages.FOL_*; the block returns for the hand-over only where
+    some rank's columns may move, engine.stages.columns_may_move); sampling:
     whether samples are recorded; s_ev (cap, 2) links broken and welded at each sample;
     t_key, t_fx, t_fy: the friction pair terms of the samples, those of sample k at
     [t_ptr[k], t_ptr[k + 1]). Returns the number of steps taken."""
@@ -127,14 +132,14 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
             if check:
                 ie += S.mca_elastic_energy(MCA, MX[1])
             if coupled:
-                J.exchange(PF, traffic, seconds, COMM)
+                J.exchange(PF, traffic, seconds[SL_F:], COMM)
         ke_g, w_g = S.staged_nodes(GRID, GBC, H, CPL, ABS, MCA, XF, XH, t, dt_v, dt,
                                    coupled)
         clk[S.C_WORK] += w_g
         clk[S.C_KE_LAST] = ke_g + ke_m
         if check:
             ie += S.grid_internal_energy(GRID)
-        J.exchange(PH, traffic, seconds, COMM)
+        J.exchange(PH, traffic, seconds[SL_H:], COMM)
         dt_local = S.staged_zones(GRID, GNUM, XH, dt, err, report)
         mca_err = 1.0 if (report[S.R_BAD_PAIR] >= 0 or flags[F_MCA_ERR] != 0.0) else 0.0
         vals[RED_DT] = dt_local
@@ -143,7 +148,10 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
         vals[RED_WALL] = -flags[F_WALL]
         vals[RED_REBUILD] = -md2 / clk[S.C_MD2_LIMIT]
         vals[RED_MCA] = -mca_err
-        J.min_reduce(vals, red, op_min, traffic, seconds, COMM)
+        vals[RED_FOLLOW] = -1.0 if follow_every > 0 and \
+            (int(clk[S.C_STEP]) + 1) % follow_every == 0 and \
+            S.columns_may_move(GRID, FOL) else 0.0
+        J.min_reduce(vals, red, op_min, traffic, seconds[SL_R:], COMM)
         flags[F_WALL] = 0.0
         done += 1
         report[S.R_DT_LOCAL] = dt_local
@@ -179,7 +187,7 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
                 clk[S.C_STEP] >= clk[S.C_STOP_STEP] or red[RED_WALL] < 0:
             report[S.R_STATUS] = S.ST_STOP
             break
-        if follow_every > 0 and int(clk[S.C_STEP]) % follow_every == 0:
+        if red[RED_FOLLOW] < 0:
             break                              # the column hand-over (Python), ST_DONE
         if -red[RED_REBUILD] > 1.0:
             report[S.R_STATUS] = S.ST_REBUILD

@@ -337,6 +337,7 @@ class Runner:
             if self.ckpt_dir is not None and self.ckpt.enabled and \
                     self.checkpoints.due(self.step, self.t, wall_ckpt):
                 self.save_checkpoint()
+        loop_s = _time.perf_counter() - t0
         if stopped is None and self.max_steps is not None and not self.job_finished():
             stopped = f"--steps {self.max_steps}"
         ie = S.grid_internal_energy(st.GRID)
@@ -364,6 +365,7 @@ class Runner:
                                 "rebalance_threshold": self.rebalancer.threshold,
                                 "compute_s_per_rank": self.world.allgather(
                                     self.stepper.compute_s)}
+        comm["step_split"] = self._step_split(loop_s)
         return {"steps": self.step, "segment_steps": done, "time": self.t, "wall_s": wall,
                 "zones": zones, "automata": automata, "ranks": self.world.size,
                 "step_path": self.stepper.path,
@@ -392,6 +394,20 @@ class Runner:
             self.balance.append((self.step, max(times) / mean, est))
         if len(self.balance) > BALANCE_RECORDS:
             self.balance = self.balance[::2]
+
+    def _step_split(self, loop_s):
+        """Where the loop's wall time went on each rank (compiled several-rank path; None
+        otherwise): seconds in compiled blocks, waiting in each exchange of the step
+        (jitcomm.SLOTS), in the blocks' compute (the rest of them) and in Python between
+        the blocks (the loop's wall less the blocks) (collective)."""
+        st = self.stepper
+        if st.exchange_s is None or st.path != "compiled":
+            return None
+        from hpc_mca.parallel import jitcomm as J
+        mine = {"block_s": st.block_s, "python_s": loop_s - st.block_s,
+                "compute_s": st.block_s - float(st.exchange_s.sum()),
+                "exchange_s": dict(zip(J.SLOTS, map(float, st.exchange_s)))}
+        return self.world.allgather(mine)
 
     def _traffic_summary(self, steps):
         """Messages and bytes per step by kind (the busiest rank's, and the mean over ranks)

@@ -415,6 +415,48 @@ def grid_zones(GRID, GNUM, dt, err, report):
     return dt_min
 
 
+# --- column hand-over ---------------------------------------------------------------------------
+# FOL (float64 (5,)): this rank's grid strip [lo, hi) (m), the strips' first edge and the
+# period of the domain (m; 0: not periodic), the hand-over hysteresis (zones)
+FOL_LO, FOL_HI, FOL_X0, FOL_PERIOD, FOL_HYST = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def _strip_distance(x, lo, hi, x0, period):
+    """Distance along x from x (m) to the strip [lo, hi), periodic aware (as
+    Decomposition._distance), m."""
+    if period <= 0.0:
+        return max(lo - x, x - hi, 0.0)
+    xw = x0 + np.mod(x - x0, period)
+    d = max(lo - xw, xw - hi, 0.0)
+    d = min(d, max(lo - (xw - period), (xw - period) - hi, 0.0))
+    return min(d, max(lo - (xw + period), (xw + period) - hi, 0.0))
+
+
+@njit(cache=True)
+def columns_may_move(GRID, FOL):
+    """Whether grid.solver.Grid.follow_positions might hand a column of this rank over
+    now: a periodic part's first or last owned column (the hand-over takes columns from
+    the ends only) has its centre more than half the hysteresis outside this rank's strip.
+    Conservative (half the margin, less 1e-9 zone for a zero hysteresis): never False
+    where follow_positions moves one, so the steps where no rank says True can skip it."""
+    nodes, ptab, pgeo, off = GRID[0], GRID[7], GRID[8], GRID[9]
+    for p in range(ptab.shape[0]):
+        n = ptab[p, L.P_NOWN]
+        if ptab[p, L.P_PERIODIC] == 0 or n < 2:
+            continue
+        ny1 = ptab[p, L.P_NY] + 1
+        nd = part_view(nodes, off[p, 0], L.NODE_NF, n + 2, ny1)
+        h = pgeo[p, L.G_H]
+        for i in (1, n):
+            c = pgeo[p, L.G_X0] + (ptab[p, L.P_START] + i - 1) * h + \
+                np.mean(nd[L.N_DX, i, :])
+            if _strip_distance(c, FOL[FOL_LO], FOL[FOL_HI], FOL[FOL_X0],
+                               FOL[FOL_PERIOD]) > (0.5 * FOL[FOL_HYST] - 1e-9) * h:
+                return True
+    return False
+
+
 # --- sensors -------------------------------------------------------------------------------------
 @njit(cache=True)
 def sample_sensors(GRID, SENS, A, out):

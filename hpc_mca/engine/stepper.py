@@ -36,6 +36,7 @@ class StepReport:
     wall_checkpoint: bool     # the wall-clock checkpoint cadence is due
     rebuild: bool             # the automata's neighbour lists are stale
     mca_failed: bool          # some rank met overlapping automata (or a lost band foot)
+    follow: bool = False      # a hand-over check step where some rank's columns may move
 
 
 STAGED_ENV = "HPC_MCA_STAGED"     # "1": several ranks step through Stepper.step (Python)
@@ -70,6 +71,8 @@ class Stepper:
         self.stop_source = None         # callable: whether this rank was asked to stop
         self.last = None                # StepReport of the last staged step
         self.compute_s = 0.0            # wall seconds of staged steps outside communication
+        self.block_s = 0.0              # wall seconds in compiled several-rank blocks
+        self.exchange_s = None          # their seconds in each exchange (jitcomm.SLOTS)
         self._collapsed = False
         self._checked = False
         self.bind()
@@ -138,6 +141,7 @@ class Stepper:
         where an exchange cannot be compiled at the start: then every rank takes the staged
         path; a PlanError at a later rebuild is raised: the paths end blocks at other steps,
         so the ranks must not mix them)."""
+        from hpc_mca.engine import rank_block as RB
         from hpc_mca.parallel import jitcomm as J
 
         m = self.m
@@ -170,8 +174,9 @@ class Stepper:
             self._plans = None
         if self._plans is not None and getattr(self, "_counters", None) is None:
             self._traffic, self._seconds = J.new_counters()
+            self.exchange_s = np.zeros(J.N_SLOTS)
             self._flags = np.zeros(3)
-            self._red = np.zeros(6)
+            self._red = np.zeros(RB.RED_N)
             self._counters = True
         self._terms_bound = self._contact_pairs() if m.friction is not None else 0
         self._t_key = None                  # sized for the block (_rank_block_args)
@@ -234,7 +239,7 @@ class Stepper:
                 self.CPL, self.ABS, m.mca is not None, coupled, self.MCA, self.MX, self.MBC,
                 self.BAND, self.SENS, self.FR, XK, XV, XD, XS, XF, self.XH, PK, PV,
                 PD, PS, PF, PH, self._traffic, self._seconds, J.OP_MIN, J.calls(), follow,
-                True,
+                self._follow_strip(), True,
                 samples.values, samples.t, samples.step, samples.dt, self._s_ev,
                 self._t_key, self._t_fx, self._t_fy, self._t_ptr)
 
@@ -264,8 +269,9 @@ class Stepper:
         t0 = perf_counter()
         done = RB.run_block_ranks(K, clk, self.report, *self._rank_block_args(samples))
         wall = perf_counter() - t0
-        self.compute_s += wall - float(self._seconds[0])
-        J.add_counters(self.world.traffic, self._traffic, self._seconds)
+        self.compute_s += wall - float(self._seconds.sum())
+        self.block_s += wall
+        J.add_counters(self.world.traffic, self._traffic, self._seconds, self.exchange_s)
         self.wall_checkpoint_flag = False
         n = int(self.report[S.R_NSAMPLES])
         samples.n = n
@@ -275,7 +281,8 @@ class Stepper:
         self.last = StepReport(dt_stable=float(red[RB.RED_DT]), zone_failed=red[RB.RED_ZONE] < 0,
                                stop=red[RB.RED_STOP] < 0, wall_checkpoint=red[RB.RED_WALL] < 0,
                                rebuild=-red[RB.RED_REBUILD] > 1.0,
-                               mca_failed=red[RB.RED_MCA] < 0)
+                               mca_failed=red[RB.RED_MCA] < 0,
+                               follow=red[RB.RED_FOLLOW] < 0)
         self.rebuild_pending = self.last.rebuild
         status = int(self.report[S.R_STATUS])
         if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE):
@@ -291,9 +298,25 @@ class Stepper:
             if samples.runner is not None and \
                     fr.qfl_due(samples.runner.sample_index(int(samples.step[n - 1]))):
                 samples.qfl[n - 1] = fr.qfl_thickness()
-        if m.grid_follow and int(clk[S.C_STEP]) % m.follow_interval == 0:
+        if self.last.follow:
             self._follow()
         return done
+
+    def _follow_strip(self):
+        """FOL of engine.stages.columns_may_move: this rank's grid strip."""
+        from hpc_mca.grid.solver import HANDOVER_HYSTERESIS
+
+        d, r = self.m.grid.decomp, self.world.rank
+        return np.array([d.strip[r], d.strip[r + 1], d.strip[0], d.period or 0.0,
+                         HANDOVER_HYSTERESIS])
+
+    def _may_follow(self, clk):
+        """Whether the step being taken ends on a hand-over check (the step counter is
+        advanced after the reduction) and a column of this rank may move then."""
+        m = self.m
+        return bool(m.grid_follow and self.world.size > 1 and
+                    (int(clk[S.C_STEP]) + 1) % m.follow_interval == 0 and
+                    S.columns_may_move(self.GRID, self._follow_strip()))
 
     def _follow(self):
         """The column hand-over of a follow step (collective)."""
@@ -340,8 +363,7 @@ class Stepper:
             return S.ST_COLLAPSE
         if samples is not None and clk[S.C_STEP] % clk[S.C_S_EVERY] == 0.0:
             samples.take_staged(self, clk)
-        if m.grid_follow and self.world.size > 1 and \
-                int(clk[S.C_STEP]) % m.follow_interval == 0:
+        if rep.follow:
             self._follow()
         if rep.stop:
             return S.ST_STOP
@@ -583,11 +605,12 @@ class Stepper:
                         (m.mca is not None and m.mca.error is not None))
         red = self.world.min_array([dt_local, -self.report[S.R_ZONE_CODE],
                                     -float(self.stop_flag), -float(self.wall_checkpoint_flag),
-                                    -md2 / self._md2_limit(clk), -mca_err])
+                                    -md2 / self._md2_limit(clk), -mca_err,
+                                    -float(self._may_follow(clk))])
         self.wall_checkpoint_flag = False
         rep = StepReport(dt_stable=float(red[0]), zone_failed=red[1] < 0, stop=red[2] < 0,
                          wall_checkpoint=red[3] < 0, rebuild=-red[4] > 1.0,
-                         mca_failed=red[5] < 0)
+                         mca_failed=red[5] < 0, follow=red[6] < 0)
         self.report[S.R_DT_LOCAL] = dt_local
         self.report[S.R_MD2] = md2
         self.rebuild_pending = rep.rebuild

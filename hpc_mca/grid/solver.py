@@ -252,20 +252,10 @@ class GridSolver:
         return int(sum(g.n_active() for g in self.geoms))
 
     # -- ownership follows position -------------------------------------------------------
-    def follow_positions(self):
-        """Hand columns carried well into a neighbour's strip to that neighbour (collective).
-
-        Only periodic parts translate far enough to need it (a sliding block). A column moves
-        when its centre lies more than HANDOVER_HYSTERESIS zones inside the neighbour's
-        strip, to the owner of the adjacent column only, so communication stays
-        neighbour-only however far the block slides. Returns whether any column moved.
-        """
-        import time as _time
-        world, d = self.world, self.decomp
-        if world.size == 1 or not any(g.periodic for g in self.geoms):
-            return False
-        t0 = _time.perf_counter()
-        me = world.rank
+    def handover_counts(self):
+        """[(n_left, n_right)] per part: the columns this rank would hand to its left and
+        right neighbour now (local; follow_positions agrees on them with the others)."""
+        d, me = self.decomp, self.world.rank
         counts_local = []
         for p, part in enumerate(self.parts):
             g = part.geom
@@ -284,7 +274,23 @@ class GridSolver:
                         owner[n - 1 - n_right] == right:
                     n_right += 1
             counts_local.append((n_left, n_right))
-        counts = world.allgather(counts_local)
+        return counts_local
+
+    def follow_positions(self):
+        """Hand columns carried well into a neighbour's strip to that neighbour (collective).
+
+        Only periodic parts translate far enough to need it (a sliding block). A column moves
+        when its centre lies more than HANDOVER_HYSTERESIS zones inside the neighbour's
+        strip, to the owner of the adjacent column only, so communication stays
+        neighbour-only however far the block slides. Returns whether any column moved.
+        """
+        import time as _time
+        world, d = self.world, self.decomp
+        if world.size == 1 or not any(g.periodic for g in self.geoms):
+            return False
+        t0 = _time.perf_counter()
+        me = world.rank
+        counts = world.allgather(self.handover_counts())
         if all(a == 0 and b == 0 for c in counts for a, b in c):
             return False
         old = self.arrays

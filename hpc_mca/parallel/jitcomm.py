@@ -13,8 +13,10 @@ tags, from nopython code through numba-mpi, so that K steps run in one call:
 
 Both count what they send into ``traffic`` (int64 (N_KINDS, 2): messages, bytes, by the
 kinds of :data:`KINDS`, the same kinds as :class:`~hpc_mca.parallel.comm.Traffic`) and the
-wall seconds spent in them into ``seconds[0]`` (numba-mpi's ``wtime``), so summary.json's
-counts and its compute vs communication split stay what they are on the staged path.
+wall seconds spent in them into ``seconds[0]`` (numba-mpi's ``wtime``; the caller hands in
+``seconds[slot:]`` to time each exchange of the step on its own, :data:`SLOTS`), so
+summary.json's counts and its compute vs communication split stay what they are on the
+staged path, and the compiled path also says where a rank waits.
 
 Only ``COMM_WORLD`` is used, as by :class:`~hpc_mca.parallel.comm.World`.
 """
@@ -37,6 +39,10 @@ warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning,
 KINDS = ("halo", "stages", "reductions")
 K_HALO, K_STAGES, K_REDUCTIONS = 0, 1, 2
 N_KINDS = len(KINDS)
+# the time counters of the compiled block, one per exchange of the step (rank_block) and the
+# step's reduction: the wait at each (load imbalance) and the transfers
+SLOTS = ("kinematics", "velocities", "mean_stress", "stress", "forces", "halo", "reduction")
+N_SLOTS = len(SLOTS)
 OP_MIN = int(nm.Operator.MIN)       # the MPI_Op handle's address (passed in: not cached)
 
 
@@ -80,18 +86,21 @@ def empty_plan():
 
 
 def new_counters():
-    """(traffic (N_KINDS, 2) int64, seconds (1,) float64), zero."""
-    return np.zeros((N_KINDS, 2), np.int64), np.zeros(1)
+    """(traffic (N_KINDS, 2) int64, seconds (N_SLOTS,) float64), zero."""
+    return np.zeros((N_KINDS, 2), np.int64), np.zeros(N_SLOTS)
 
 
-def add_counters(world_traffic, traffic, seconds):
-    """Add the compiled counters to a comm.Traffic and zero them."""
+def add_counters(world_traffic, traffic, seconds, by_slot=None):
+    """Add the compiled counters to a comm.Traffic (and the seconds of each slot to the
+    (N_SLOTS,) array ``by_slot``, if given) and zero them."""
     for k, name in enumerate(KINDS):
         if traffic[k, 0]:
             world_traffic.add(name, int(traffic[k, 0]), int(traffic[k, 1]))
-    world_traffic.seconds += float(seconds[0])
+    world_traffic.seconds += float(seconds.sum())
+    if by_slot is not None:
+        by_slot += seconds
     traffic[:] = 0
-    seconds[0] = 0.0
+    seconds[:] = 0.0
 
 
 # The MPI calls are C callbacks (numba cfunc, compiled when this module is imported: about a
@@ -164,7 +173,7 @@ def calls():
 @njit(cache=True)
 def exchange(plan, traffic, seconds, COMM):
     """Run the plan's messages (receives posted first) and wait for all of them; counts
-    into traffic (N_KINDS, 2) and seconds (1,). Returns the first non-zero MPI status, or
+    into traffic (N_KINDS, 2) and seconds[0] (a view at the exchange's slot). Returns the first non-zero MPI status, or
     0. COMM: :func:`calls`."""
     sends, recvs, sbuf, rbuf, kind = plan
     if sends.shape[0] + recvs.shape[0] == 0:
@@ -177,6 +186,7 @@ def exchange(plan, traffic, seconds, COMM):
 @njit(cache=True)
 def min_reduce(values, out, op_min, traffic, seconds, COMM):
     """out <- element-wise minimum of ``values`` (float64 (n,)) over all ranks (exact,
-    order free); op_min: OP_MIN. Returns the MPI status."""
+    order free); op_min: OP_MIN; counts into seconds[0] as exchange. Returns the MPI
+    status."""
     return COMM[1](values.ctypes.data, out.ctypes.data, values.shape[0], op_min,
                    traffic.ctypes.data, seconds.ctypes.data)
