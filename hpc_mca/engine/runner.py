@@ -397,14 +397,15 @@ class Runner:
 
     def _step_split(self, loop_s):
         """Where the loop's wall time went on each rank (compiled several-rank path; None
-        otherwise): seconds in compiled blocks, waiting in each exchange of the step
-        (jitcomm.SLOTS), in the blocks' compute (the rest of them) and in Python between
-        the blocks (the loop's wall less the blocks) (collective)."""
+        otherwise): the compiled blocks (their number and seconds), the seconds waiting in
+        each exchange of the step (jitcomm.SLOTS), in the blocks' compute (the rest of
+        them) and in Python between the blocks (the loop's wall less the blocks)
+        (collective)."""
         st = self.stepper
         if st.exchange_s is None or st.path != "compiled":
             return None
         from hpc_mca.parallel import jitcomm as J
-        mine = {"block_s": st.block_s, "python_s": loop_s - st.block_s,
+        mine = {"blocks": st.blocks, "block_s": st.block_s, "python_s": loop_s - st.block_s,
                 "compute_s": st.block_s - float(st.exchange_s.sum()),
                 "exchange_s": dict(zip(J.SLOTS, map(float, st.exchange_s)))}
         return self.world.allgather(mine)

@@ -72,6 +72,7 @@ class Stepper:
         self.last = None                # StepReport of the last staged step
         self.compute_s = 0.0            # wall seconds of staged steps outside communication
         self.block_s = 0.0              # wall seconds in compiled several-rank blocks
+        self.blocks = 0                 # and their number (returns to Python)
         self.exchange_s = None          # their seconds in each exchange (jitcomm.SLOTS)
         self._collapsed = False
         self._checked = False
@@ -271,6 +272,7 @@ class Stepper:
         wall = perf_counter() - t0
         self.compute_s += wall - float(self._seconds.sum())
         self.block_s += wall
+        self.blocks += 1
         J.add_counters(self.world.traffic, self._traffic, self._seconds, self.exchange_s)
         self.wall_checkpoint_flag = False
         n = int(self.report[S.R_NSAMPLES])
