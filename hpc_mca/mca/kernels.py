@@ -1601,9 +1601,11 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
     n = x.shape[0]
     B = (box, px, py)
     links_change = links_can_change(M[4], M[10])
-    # (a one-pass driver of (c), (d), (f), (g) for elastic steps measured ~8 % slower than
-    # these groups on one core at 1e6 automata, 2026-12-18: the engine's fused group
-    # stage_pair_stress_forces is used in staged steps only)
+    # elastic steps (nothing yields, breaks or welds) run the engine's sequence of groups
+    # (engine.stages.step_mca): (c) (d) (f) in one pass, then (g) and the displacement check
+    # over the contiguous automaton arrays (bitwise the general sequence; a one-pass driver
+    # of (c), (d), (f), (g) measured ~8 % slower on one core at 1e6 automata, 2026-12-18)
+    elastic = not links_change and not can_yield(M[2])
     ntr = ke_trace.shape[0]
     nbt = 0
     nwt = 0
@@ -1615,11 +1617,16 @@ def run_steps_kernel(nsteps, dt, advance_coupled, half_skin2, check_rebuild, box
         bad = stage_kinematics_mean(A, P, C, M, B, dt, n)
         if bad >= 0:
             return step, 2, bad, nbt, nwt, ke
-        stage_pair_stress(A, P, C, M, n)
-        nb, nw, ke, m2 = _fracture_forces_integrate(A, P, C, M, dt, advance_coupled,
-                                                    links_change)
-        nbt += nb
-        nwt += nw
+        if elastic:
+            stage_pair_stress_forces(A, P, C, M, n)
+            ke = stage_integrate(A, dt, advance_coupled, n)
+            m2 = stage_max_disp2(A, n) if check_rebuild != 0 else 0.0
+        else:
+            stage_pair_stress(A, P, C, M, n)
+            nb, nw, ke, m2 = _fracture_forces_integrate(A, P, C, M, dt, advance_coupled,
+                                                        links_change)
+            nbt += nb
+            nwt += nw
         if step < ntr:
             ke_trace[step] = ke
             ee_trace[step] = pair_energy_kernel(state, work)
