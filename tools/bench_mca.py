@@ -563,6 +563,51 @@ def stage_model(p):
             "(f)+(g) forces, leapfrog": (fg_bytes, fg_flops, fg_div)}
 
 
+def group_model(p):
+    """{group: (bytes, flops, divides_and_sqrts)} per automaton-step of the stage groups of
+    an elastic step, in the order MCASystem.run and the engine call them, counted with the
+    conventions of stage_model: (a)+(b) pipelined; (c) pipelined with (d) and (f) in one
+    pass along the rows (the pair data after (c) in cache, the CSR read once, (f) adds the
+    external loads read (24) and fx, fy, tq written (48)); (g) over the contiguous automaton
+    arrays (coupled 1, mass, inertia 16, fx, fy, tq 24, omega, theta, x, y, vx, vy read and
+    written 6 x 16) and the displacement check (x, y, xb, yb: 32)."""
+    st = stage_model(p)
+    a, b, c, d, fg = (st[k] for k in st)
+    e = 2 * p
+    f_flops = 18 * e + 3               # the (f) terms of fg_flops: per entry, external loads
+    g_flops = fg[1] - f_flops          # rotation, translation, kinetic energy, check
+    return {"(a)+(b) group": (a[0] + b[0], a[1] + b[1], a[2] + b[2]),
+            "(c)+(d)+(f) group": (c[0] + d[0] + 24 + 48, c[1] + d[1] + f_flops, c[2] + d[2]),
+            "(g) + check": (1 + 16 + 24 + 6 * 16 + 32, g_flops, fg[2])}
+
+
+def time_groups(s, M, dt, reps):
+    """Median and minimum ns per automaton-step of the stage groups of an elastic step (what
+    MCASystem.run calls per step, engine.stages.step_mca the same on one rank) on system
+    ``s``. Advances ``s`` by ``reps`` steps."""
+    K = M.kernels
+    A = tuple(s.a[k] for k in K.DRIVER_A)
+    P = tuple(s.p[k] for k in K.DRIVER_P)
+    C = (s.row_ptr, s.col_pair, s.col_side)
+    Mt = tuple(getattr(s.mt, k) for k in K.DRIVER_M)
+    B = (s.box.arr, s.box.px, s.box.py)
+    n = s.n
+    groups = {"(a)+(b) group": lambda: K.stage_kinematics_mean(A, P, C, Mt, B, dt, n),
+              "(c)+(d)+(f) group": lambda: K.stage_pair_stress_forces(A, P, C, Mt, n),
+              "(g) + check": lambda: (K.stage_integrate(A, dt, 0, n),
+                                      K.stage_max_disp2(A, n))}
+    for f in groups.values():             # load the numba cache
+        f()
+    t = {k: [] for k in groups}
+    for _ in range(reps):
+        for k, f in groups.items():
+            t0 = time.perf_counter()
+            f()
+            t[k].append(time.perf_counter() - t0)
+    return {k: (1e9 * float(np.median(v)) / n, 1e9 * float(np.min(v)) / n)
+            for k, v in t.items()}
+
+
 def time_stages(M, kind, n, reps, vel):
     """Median and minimum ns per automaton-step of each stage (the stage methods of
     MCASystem: one kernel each) and of the serial step (run)."""
@@ -582,6 +627,8 @@ def time_stages(M, kind, n, reps, vel):
               "(c) pair update": s.stage_pair_update,
               "(d) automaton stress": s.stage_automaton_stress,
               "(f)+(g) forces, leapfrog": fused_fg()}
+    for f in stages.values():             # load the numba cache
+        f()
     t = {k: [] for k in stages}
     t["step (run)"] = []
     for _ in range(reps):
@@ -592,8 +639,20 @@ def time_stages(M, kind, n, reps, vel):
         t0 = time.perf_counter()
         s.run(1, dt)
         t["step (run)"].append(time.perf_counter() - t0)
-    return s, {k: (1e9 * float(np.median(v)) / s.n, 1e9 * float(np.min(v)) / s.n)
-               for k, v in t.items()}
+    out = {k: (1e9 * float(np.median(v)) / s.n, 1e9 * float(np.min(v)) / s.n)
+           for k, v in t.items()}
+    out.update(time_groups(s, M, dt, reps))     # the lattice is elastic: run()'s groups
+    return s, out
+
+
+def _stage_row(rows, kind, stage, b, fl, dv, t):
+    """Append the roofline record of one stage or group (t = (median, min) ns/aut) to
+    ``rows`` and print its table line."""
+    med, mn = t
+    rows.append({"kind": kind, "stage": stage, "bytes": b, "flops": fl, "div_sqrt": dv,
+                 "ns_median": med, "ns_min": mn, "GBs": b / med, "GFs": fl / med})
+    print(f"{stage:26s} {b:6d} {fl:8d} {dv:8d} {fl / b:6.2f} {med:10.1f} ({mn:6.1f}) "
+          f"{b / med:6.1f} {fl / med:6.2f}")
 
 
 def roofline(args, M):
@@ -616,15 +675,15 @@ def roofline(args, M):
               f"average {load0:.2f}-{load1:.2f}")
         print(f"{'stage':26s} {'B/aut':>6s} {'flop/aut':>8s} {'div+sqrt':>8s} {'flop/B':>6s} "
               f"{'ns/aut (median, min)':>21s} {'GB/s':>6s} {'GF/s':>6s}")
-        tot_b = tot_f = 0
         for k, (b, fl, dv) in model.items():
-            med, mn = t[k]
+            _stage_row(rows, kind, k, b, fl, dv, t[k])
+        # run() executes the groups of the elastic step: its bytes and flops are theirs
+        print("stage groups of the elastic step (MCASystem.run and the engine call these):")
+        tot_b = tot_f = 0
+        for k, (b, fl, dv) in group_model(p).items():
             tot_b += b
             tot_f += fl
-            rows.append({"kind": kind, "stage": k, "bytes": b, "flops": fl, "div_sqrt": dv,
-                         "ns_median": med, "ns_min": mn, "GBs": b / med, "GFs": fl / med})
-            print(f"{k:26s} {b:6d} {fl:8d} {dv:8d} {fl / b:6.2f} {med:10.1f} ({mn:6.1f}) "
-                  f"{b / med:6.1f} {fl / med:6.2f}")
+            _stage_row(rows, kind, k, b, fl, dv, t[k])
         med, mn = t["step (run)"]
         rows.append({"kind": kind, "stage": "step (run)", "bytes": tot_b, "flops": tot_f,
                      "ns_median": med, "ns_min": mn, "GBs": tot_b / med, "GFs": tot_f / med})
