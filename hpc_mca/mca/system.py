@@ -336,7 +336,8 @@ class MCASystem:
 
     def run(self, nsteps: int, dt: float, advance_coupled: bool = False, trace: bool = False):
         """``nsteps`` steps with the numba driver (same kernels and order as :meth:`step`,
-        bitwise identical results). Returns (ke, ee) traces per step if ``trace``: kinetic
+        bitwise identical results; elastic steps, where nothing can yield, break or weld,
+        use the engine's stage groups, see ``kernels.run_steps_kernel``). Returns (ke, ee) traces per step if ``trace``: kinetic
         energy at t^n (product form) and elastic energy (pair work) at t^n.
         """
         ke = np.zeros(nsteps if trace else 0)
