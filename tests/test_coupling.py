@@ -72,7 +72,7 @@ def test_horizontal_interface_reflection(tmp_path, wave, comp, packing, n_sub):
 @pytest.mark.parametrize("wave,comp,axis,kinds,packing", [
     ("P", "vy", "y", ("mca", "grid"), "square"), ("S", "vx", "y", ("mca", "grid"), "square"),
     ("P", "vx", "x", ("grid", "mca"), "square"), ("S", "vy", "x", ("grid", "mca"), "square"),
-    ("P", "vx", "x", ("mca", "grid"), "square"),
+    ("P", "vx", "x", ("mca", "grid"), "square"), ("S", "vy", "x", ("mca", "grid"), "square"),
     ("P", "vy", "y", ("mca", "grid"), "hex_x"), ("S", "vx", "y", ("mca", "grid"), "hex_x")])
 def test_other_directions_and_vertical_interface(tmp_path, wave, comp, axis, kinds, packing):
     # MCA -> grid and the vertical interface (rollers on the long sides keep the wave
@@ -82,7 +82,39 @@ def test_other_directions_and_vertical_interface(tmp_path, wave, comp, axis, kin
     _, ds = _records(tmp_path, "o", wave=wave, n_sub=1, axis=axis, kinds=kinds,
                      packing=packing)
     r = reflection(ds, wave, comp, 20)
+    print(f"{wave} {axis} {kinds} {packing}: reflected {r:.3%}")
     assert r < _bar(packing, 1), f"{wave} {axis} {kinds} {packing}: reflected {r:.3%}"
+
+
+# found by the case below (i12, not fixed): a tangential velocity source (v_x on the bottom
+# row) of square automata d = h/3 stops the run at its first energy check (step 51) with
+# "energy growth", at C = 0.4 and 0.2 alike (energy 30x and 200x the boundary's work): no
+# Courant instability, the boundary's work or energy bookkeeping at d = h/3 (d = h, h/2 and
+# hex_x d = h/3 run). strict: the case must pass once that is fixed.
+S3_SQUARE_SOURCE = pytest.mark.xfail(
+    strict=True, reason="square d = h/3 tangential velocity source: 'energy growth' at the "
+    "first energy check (boundary work of the automata side)")
+
+
+@pytest.mark.parametrize("wave,comp,n_sub,packing", [
+    (w, c, n, p) if (w, n, p) != ("S", 3, "square") else
+    pytest.param(w, c, n, p, marks=S3_SQUARE_SOURCE)
+    for (w, c, n) in (("P", "vy", 2), ("S", "vx", 2), ("P", "vy", 3), ("S", "vx", 3))
+    for p in ("square", "hex_x")])
+def test_automata_to_grid_small_automata(tmp_path, wave, comp, n_sub, packing):
+    # MCA -> grid across the horizontal joint with automata d = h/2, h/3 (the pulse starts
+    # in the automata, 200 zones before the joint; the echo is read 100 zones into the
+    # automata). Bar of issue 12 for N = 2, 3: < 1 % at 20 zones per pulse width; the
+    # joint and the pulse are those of grid -> MCA (test_horizontal_interface_reflection:
+    # square P 0.44 / 0.48 %, S 0.30 / 0.42 %, hex_x P 0.46 / 0.49 %, S 0.37 / 0.45 % for
+    # N = 2 / 3), the direction only swaps which lattice the echo runs back through.
+    # Measured hex_x: P 0.50 / 0.54 %, S 0.41 / 0.50 %; square: see the README verification
+    # table. Lower bar 1e-4: a joint that reflects nothing would be suspect.
+    _, ds = _records(tmp_path, "o", wave=wave, n_sub=n_sub, axis="y", kinds=("mca", "grid"),
+                     packing=packing)
+    r = reflection(ds, wave, comp, 20)
+    print(f"{packing} MCA -> grid {wave} N={n_sub}: reflected {r:.3%}")
+    assert 1e-4 < r < 0.01, f"{packing} MCA -> grid {wave} N={n_sub}: reflected {r:.3%}"
 
 
 @pytest.mark.parametrize("packing", ["square", pytest.param("hex_x", marks=SLOW)])
@@ -110,7 +142,15 @@ def test_transmitted_pulse_matches_pure_grid(tmp_path, wave, comp, packing):
     # 2 sqrt(3)/2 h, not 2 h): the reference is taken at that distance (plane wave: the
     # record shifted by the travel time of the difference). Measured: square 0.80 / 0.76 %,
     # hex_x 0.41 / 0.50 % (P / S).
-    hyb, a = _records(tmp_path, "hyb", wave=wave, n_sub=1, kinds=("grid", "mca"),
+    err = _transmitted_misfit(tmp_path, wave, comp, packing, 1)
+    assert err < 0.01, f"{packing} {wave}: transmitted L2 misfit {err:.2%}"
+
+
+def _transmitted_misfit(tmp_path, wave, comp, packing, n_sub):
+    """L2 misfit (relative) of the transmitted pulse 2 zones into the automata of the
+    grid -> MCA plane-wave run against the pure grid of the same step, over the pulse
+    window (the construction of test_transmitted_pulse_matches_pure_grid)."""
+    hyb, a = _records(tmp_path, "hyb", wave=wave, n_sub=n_sub, kinds=("grid", "mca"),
                       packing=packing)
     _, b = _records(tmp_path, "ref", wave=wave, n_sub=1, kinds=("grid", "grid"),
                     courant=0.4 * hyb.m.dt_mca / hyb.m.dt_grid0)
@@ -122,12 +162,26 @@ def test_transmitted_pulse_matches_pure_grid(tmp_path, wave, comp, packing):
     tt = np.linspace(t0 - 2 / f, t0 + 2 / f, 400)
     va = CubicSpline(a.time.values, a[comp].values[:, 2])(tt - shift)
     vb = CubicSpline(b.time.values, b[comp].values[:, 2])(tt)
-    err = np.sqrt(np.sum((va - vb) ** 2) / np.sum(vb ** 2))
-    assert err < 0.01, f"{packing} {wave}: transmitted L2 misfit {err:.2%}"
+    return np.sqrt(np.sum((va - vb) ** 2) / np.sum(vb ** 2))
+
+
+@pytest.mark.parametrize("wave,comp", [("P", "vy"), ("S", "vx")])
+@pytest.mark.parametrize("packing,n_sub", [("square", 2), ("square", 3),
+                                           pytest.param("hex_x", 2, marks=SLOW),
+                                           pytest.param("hex_x", 3, marks=SLOW)])
+def test_transmitted_pulse_small_automata(tmp_path, wave, comp, packing, n_sub):
+    # the transmitted pulse of the test above for automata d = h/2, h/3 (the runs of
+    # test_horizontal_interface_reflection): bar 1 % L2 against the pure grid of the same
+    # step (issue 12); the reflection is 0.3-0.5 % (R ~ (kh)^2 at the grid's h), and the
+    # 2 zones of automata disperse less than at d = h. Measured: README verification table.
+    err = _transmitted_misfit(tmp_path, wave, comp, packing, n_sub)
+    print(f"{packing} N={n_sub} {wave}: transmitted L2 misfit {err:.2%}")
+    assert err < 0.01, f"{packing} {wave} N={n_sub}: transmitted L2 misfit {err:.2%}"
 
 
 @pytest.mark.parametrize("packing,n_sub", [("square", 1), ("square", 2), ("hex_x", 1),
-                                           ("hex_x", 2)])
+                                           ("hex_x", 2), ("square", 3),
+                                           pytest.param("hex_x", 3, marks=SLOW)])
 def test_hybrid_energy_balance(tmp_path, packing, n_sub):
     # leapfrog on both sides with the consistent interface masses: the total energy (grid
     # kinetic + internal, MCA kinetic + pair work, coupled automata counted once) equals
@@ -146,6 +200,7 @@ def test_hybrid_energy_balance(tmp_path, packing, n_sub):
     assert late[-1, 1] > 4.5 * 100 * H / c           # crossed, reflected at the far end
     total = late[:, 2] + late[:, 3]
     err = np.abs(total - late[:, 4]).max() / late[:, 4].max()
+    print(f"{packing} N={n_sub}: energy balance {err:.2e}")
     assert err < 1e-6, err
 
 
@@ -262,6 +317,63 @@ def test_subcycling_energy_round_trip(n_sub):
     assert 3.0 < ratio < 5.0, (err[inside].mean(), err2[inside2].mean())
 
 
+# --- oblique incidence ---------------------------------------------------------------------
+# Arrivals at the sensors 50 zones below the joint (at 100 zones), in zones of the incident
+# wave's travel after it passed the sensor's x on the bottom: incident 50 cos 30 = 43.3,
+# same-kind reflection 150 cos 30 = 129.9; the converted wave (Snell: sin th_c = sin 30 c_c/c)
+# 100 cos 30 + 50 cos th_c c/c_c: P -> S 176.8 (th_s 15.5 deg), S -> P 96.1 (th_p 69.3 deg:
+# sin 30 c_p/c_s = 0.94 < 1, no critical angle). A Ricker pulse of 20 zones per width is
+# 2 % of its peak 20 zones from it. The windows of the P case (incident +-30, the whole echo
+# 105..205, the converted S alone 165..205); of the S case: incident +-30, the whole echo
+# 70..175 (converted P from 76, reflected S to 150; the top's echoes arrive from 182 in both
+# runs), the converted P alone 70..100 (the reflected S starts at 110, the converted P's
+# echo off the rigid bottom, 2 x 50 cos(th_p) c_s/c_p = 19 zones later, at 95). Last: the span
+# read after the incident.
+OBLIQUE_WINDOWS = {"P": ((13.3, 73.3), (105.0, 205.0), (165.0, 205.0), 260.0),
+                   "S": ((13.3, 73.3), (70.0, 175.0), (70.0, 100.0), 180.0)}
+
+
+def oblique_echo(tmp_path, wave="P", packing="square", n_sub=1, **kw):
+    """[(sensor x in zones, whole echo, converted part)] of a plane ``wave`` pulse train at
+    30 degrees onto the horizontal joint (tools/interface_jobs.py:oblique_job, ``kw`` passed
+    on): hybrid minus the pure grid of the same step at the sensors 50 zones below the joint,
+    max |dv| in the echo window and max |p . dv| (p the down-going converted wave's
+    polarisation) in the converted wave's window, each / the incident's max |v|."""
+    import math
+    from interface_jobs import CP, CS, oblique_job
+
+    hyb = run_inprocess(oblique_job(packing=packing, n_sub=n_sub, wave=wave, **kw), tmp_path,
+                        out="hyb")
+    ref = run_inprocess(oblique_job(kinds=("grid", "grid"), wave=wave,
+                                    courant=0.4 * hyb.m.dt_mca / hyb.m.dt_grid0, **kw),
+                        tmp_path, out="ref")
+    a, b = read_sensors(hyb.out_dir), read_sensors(ref.out_dir)
+    c, f, delay = pulse(wave, 20, H)
+    th = math.radians(30.0)
+    if wave == "P":          # down-going converted S, polarised across its path
+        th_c = math.asin(CS / CP * math.sin(th))
+        pol = np.array([math.cos(th_c), math.sin(th_c)])
+    else:                    # down-going converted P, polarised along its path
+        th_c = math.asin(CP / CS * math.sin(th))
+        pol = np.array([math.sin(th_c), -math.cos(th_c)])
+    (i0, i1), (e0, e1), (c0, c1), span = OBLIQUE_WINDOWS[wave]
+    out = []
+    for s, sx in enumerate(kw.get("sensor_x", (100, 200, 300))):
+        base = delay + sx * H * math.sin(th) / c
+        tt = np.linspace(base, base + span * H / c, 3000)
+        va = np.stack([CubicSpline(a.time.values, a[k].values[:, s])(tt) for k in ("vx", "vy")])
+        vb = np.stack([CubicSpline(b.time.values, b[k].values[:, s])(tt) for k in ("vx", "vy")])
+        zones = (tt - base) * c / H
+        incident = np.abs(vb[:, (zones > i0) & (zones < i1)]).max()
+        d = va - vb
+        total = np.abs(d[:, (zones > e0) & (zones < e1)]).max() / incident
+        conv = np.abs(pol @ d[:, (zones > c0) & (zones < c1)]).max() / incident
+        print(f"{packing} N={n_sub} 30 deg {wave}, sensor x = {sx} h: interface field "
+              f"{total:.3%}, converted {conv:.3%}")
+        out.append((sx, total, conv))
+    return out
+
+
 @pytest.mark.parametrize("packing", ["square", pytest.param("hex_x", marks=SLOW)])
 def test_oblique_incidence_converts_little_p_to_s(tmp_path, packing):
     # a P pulse train at 30 degrees (periodic along x, one velocity boundary per bottom node)
@@ -270,26 +382,44 @@ def test_oblique_incidence_converts_little_p_to_s(tmp_path, packing):
     # converted S, which arrives later: window 105..205 zones of travel after the incident)
     # must stay below 1 % of the incident, the S-polarised part in the S window too.
     # Measured 0.3-0.5 % (square), 0.39-0.60 % (hex_x).
-    import math
-    from interface_jobs import oblique_job
+    for sx, total, conv in oblique_echo(tmp_path, "P", packing):
+        assert total < 0.01 and conv < 0.01, (sx, total, conv)
 
-    hyb = run_inprocess(oblique_job(packing=packing), tmp_path, out="hyb")
-    ref = run_inprocess(oblique_job(kinds=("grid", "grid"),
-                                    courant=0.4 * hyb.m.dt_mca / hyb.m.dt_grid0), tmp_path,
-                        out="ref")
-    a, b = read_sensors(hyb.out_dir), read_sensors(ref.out_dir)
-    c, f, delay = pulse("P", 20, H)
-    th = math.radians(30.0)
-    th_s = math.asin(math.sqrt(hyb.job.materials[0].shear_modulus / 7800.0) / c * math.sin(th))
-    s_pol = np.array([math.cos(th_s), math.sin(th_s)])        # down-going converted S
-    for s, sx in enumerate((100, 200, 300)):
-        base = delay + sx * H * math.sin(th) / c
-        tt = np.linspace(base, base + 260 * H / c, 3000)
-        va = np.stack([CubicSpline(a.time.values, a[k].values[:, s])(tt) for k in ("vx", "vy")])
-        vb = np.stack([CubicSpline(b.time.values, b[k].values[:, s])(tt) for k in ("vx", "vy")])
-        zones = (tt - base) * c / H
-        incident = np.abs(vb[:, np.abs(zones - 43.3) < 30]).max()
-        d = va - vb
-        total = np.abs(d[:, (zones > 105) & (zones < 205)]).max() / incident
-        conv = np.abs(s_pol @ d[:, (zones > 165) & (zones < 205)]).max() / incident
+
+@pytest.mark.slow
+@pytest.mark.parametrize("packing", ["square", "hex_x"])
+def test_oblique_s_converts_little_s_to_p(tmp_path, packing):
+    # the S case of the test above (issue 12): an S pulse train at 30 degrees, polarised
+    # (cos 30, -sin 30), automata d = h. Its converted P leaves the joint at 69 degrees and
+    # arrives before the reflected S (windows: OBLIQUE_WINDOWS). The converted P reaching a
+    # sensor left the bottom 190 zones before it along x (57.7 zones to the joint, 132 down
+    # to the sensor), the reflected S 87: the sensors sit at x = 200, 250, 300 zones of the
+    # 400-zone strip, so that both left the bottom where the train starts with its first
+    # pulse (beyond x = 2 (T - delay) = 323 zones the train's previous pulse is under way
+    # from the start, and a 240-zone strip put its echoes into the windows: measured).
+    # The run ends 185 zones of travel after the last sensor's incident. Bar: 1 % of the
+    # incident for the whole echo and for the P-polarised part, as for P (the grid ->
+    # automata bar for N = 1 is 0.8 % at normal incidence, where S reflects 0.35 % square,
+    # 0.08 % hex_x). The whole-echo window also holds the echoes' reflections off the
+    # rigid bottom (converted P at 115, its S at 149 zones), also the joint's doing.
+    # Measured: see the printed values (README, plane-wave matrix).
+    for sx, total, conv in oblique_echo(tmp_path, "S", packing, sensor_x=(200, 250, 300),
+                                        travel=185):
+        assert 1e-4 < total < 0.01 and conv < 0.01, (sx, total, conv)
+
+
+@pytest.mark.extended
+@pytest.mark.timeout(3600)
+@pytest.mark.parametrize("packing,n_sub", [("hex_x", 2), ("hex_x", 3), ("square", 2),
+                                           ("square", 3)])
+def test_oblique_p_onto_small_automata(tmp_path, packing, n_sub):
+    # extended tier: the 30-degree P train of test_oblique_incidence_converts_little_p_to_s
+    # (the 400-zone strip: narrower ones bring the train's previous pulse into the windows,
+    # see test_oblique_s_converts_little_s_to_p) onto automata d = h/N; bar of issue 12
+    # for N = 2, 3: 1 % of the incident for the whole echo and for the S-polarised part.
+    # hex_x N = 2: ~185 000 automata for 3200 steps (over 600 s on the loaded 2-core
+    # machine); measured: interface field 0.71-0.83 %, converted S 0.79-0.94 % (N = 1:
+    # 0.39-0.60 %). square N = 2 (160 000 automata), N = 3 (360 000) and hex_x N = 3
+    # (~415 000): not run yet (HANDOFF of i12).
+    for sx, total, conv in oblique_echo(tmp_path, "P", packing, n_sub):
         assert total < 0.01 and conv < 0.01, (sx, total, conv)

@@ -343,57 +343,7 @@ def test_vertical_hex_y_interface_plane_wave(tmp_path, wave, comp):
 
 
 # --- plane-wave cases of issue 12 not covered in tests/test_coupling.py --------------------
-@pytest.mark.parametrize("wave,comp,n_sub", [("P", "vy", 2), ("S", "vx", 2), ("P", "vy", 3),
-                                             ("S", "vx", 3)])
-def test_hex_x_automata_to_grid_small_automata(tmp_path, wave, comp, n_sub):
-    # MCA -> grid across the horizontal hex_x joint with automata d = h/2, h/3 (the pulse
-    # starts in the automata, 200 zones before the joint; the echo is read 100 zones into
-    # the automata). Bar of issue 12 for N = 2, 3: < 1 % at 20 zones per pulse width; the
-    # joint and the pulse are those of grid -> MCA (tests/test_coupling.py: hex_x P 0.46 /
-    # 0.49 %, S 0.37 / 0.45 % for N = 2 / 3), the direction only swaps which lattice the
-    # echo runs back through. Measured: P 0.50 / 0.54 %, S 0.41 / 0.50 % (N = 2 / 3);
-    # lower bar 1e-4: a joint that reflects nothing would be suspect.
-    kw = dict(wave=wave, n_sub=n_sub, axis="y", kinds=("mca", "grid"), packing="hex_x")
-    sim = run_inprocess(plane_wave_job(**kw), tmp_path, out="o")
-    r = reflection(read_sensors(sim.out_dir), wave, comp, 20)
-    print(f"hex_x MCA -> grid {wave} N={n_sub}: reflected {r:.3%}")
-    assert 1e-4 < r < 0.01, f"hex_x MCA -> grid {wave} N={n_sub}: reflected {r:.3%}"
-
-
-@pytest.mark.extended
-@pytest.mark.timeout(3600)
-@pytest.mark.parametrize("n_sub", [2])
-def test_oblique_p_onto_small_hex_automata(tmp_path, n_sub):
-    # extended tier: ~185 000 automata for 3200 steps (over 600 s on the loaded 2-core
-    # machine)
-    # the 30-degree P pulse train of tests/test_coupling.py (test_oblique_incidence_converts_
-    # little_p_to_s: hybrid minus pure grid of the same step at 3 sensors 50 zones below the
-    # joint; reflected P and converted S in 105..205 zones of travel after the incident,
-    # the S-polarised part in the S window) onto hex_x automata of d = h/N. Bar of issue 12
-    # for N = 2, 3: 1 % of the incident. Measured (N = 2): interface field 0.71-0.83 %,
-    # converted S 0.79-0.94 % (N = 1, tests/test_coupling.py: 0.39-0.60 %); N = 3 not run
-    # (~415 000 automata).
-    from interface_jobs import oblique_job
-
-    hyb = run_inprocess(oblique_job(packing="hex_x", n_sub=n_sub), tmp_path, out="hyb")
-    ref = run_inprocess(oblique_job(kinds=("grid", "grid"),
-                                    courant=0.4 * hyb.m.dt_mca / hyb.m.dt_grid0), tmp_path,
-                        out="ref")
-    a, b = read_sensors(hyb.out_dir), read_sensors(ref.out_dir)
-    c, f, delay = pulse("P", 20, H)
-    th = math.radians(30.0)
-    th_s = math.asin(math.sqrt(hyb.job.materials[0].shear_modulus / RHO) / c * math.sin(th))
-    s_pol = np.array([math.cos(th_s), math.sin(th_s)])        # down-going converted S
-    for s, sx in enumerate((100, 200, 300)):
-        base = delay + sx * H * math.sin(th) / c
-        tt = np.linspace(base, base + 260 * H / c, 3000)
-        va = np.stack([CubicSpline(a.time.values, a[k].values[:, s])(tt) for k in ("vx", "vy")])
-        vb = np.stack([CubicSpline(b.time.values, b[k].values[:, s])(tt) for k in ("vx", "vy")])
-        zones = (tt - base) * c / H
-        incident = np.abs(vb[:, np.abs(zones - 43.3) < 30]).max()
-        d = va - vb
-        total = np.abs(d[:, (zones > 105) & (zones < 205)]).max() / incident
-        conv = np.abs(s_pol @ d[:, (zones > 165) & (zones < 205)]).max() / incident
-        print(f"hex_x N={n_sub} 30 deg P, sensor x = {sx} h: interface field {total:.3%}, "
-              f"converted S {conv:.3%}")
-        assert total < 0.01 and conv < 0.01, (sx, total, conv)
+# MCA -> grid across the hex_x joint with automata d = h/2, h/3 is
+# tests/test_coupling.py:test_automata_to_grid_small_automata (with the square ones);
+# the 30-degree P train onto small hex_x automata (N = 2, 3, extended tier) is
+# tests/test_coupling.py:test_oblique_p_onto_small_automata, with the square ones

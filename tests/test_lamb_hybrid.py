@@ -135,8 +135,11 @@ def runs(tmp_path_factory):
             if ranks:
                 job = d / "job.toml"
                 job.write_text(text)
+                # d = h/3 (350 000 automata, 2758 steps) ran past 900 s on the loaded
+                # 2-core machine while its kernels compiled; the tests' own timeouts
+                # bound the whole
                 res = run_cli(["run", str(job), "--out", str(d / "out")], ranks=ranks,
-                              cwd=d, timeout=900)
+                              cwd=d, timeout=3000 if ":" in key else 900)
                 assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
                 out = str(d / "out")
             else:

@@ -3,6 +3,8 @@
 
     python tools/stability_map.py                 # full sweep, writes stability_map.{csv,png}
     python tools/stability_map.py --quick         # a coarse sweep (about a minute)
+    python tools/stability_map.py --only "hybrid hex_x" "hybrid sub-stepped" \
+        --merge docs/stability_map.csv --out docs/stability_map   # redo some rows only
 
 For each method (grid, MCA, hybrid grid/MCA with automata d = h/N, square or hex_x packing,
 and the hybrid with the automata sub-stepped, ``[mca] substeps = N``) and each Courant
@@ -16,7 +18,10 @@ most 1.0 (grid only) or 0.8 (with automata). The hex joint (hex_x rows on the in
 keeps the automata's limit (stable at 0.95, stopped at 1.0); sub-stepped joints are stable
 up to 0.95 (N = 2) and 0.75 (N = 3 and 4, unstable at 0.8), which is why a job with a
 sub-stepped joint and substeps >= 3 may ask for at most time.courant = 0.75
-(hpc_mca.config.COURANT_LIMIT_SUBSTEPPED, tests/test_stability_map.py).
+(hpc_mca.config.COURANT_LIMIT_SUBSTEPPED, tests/test_stability_map.py); the bound falls
+further for N = 5 to 8 (hpc_mca.config.sections.SUBSTEP_COURANT_LIMITS: 0.7 for 5, 6;
+0.55 for 7, 8). The chart marks each row's bisected limit (black) and the job-file limit
+(orange): the sweep covers the sub-stepped joint for N = 2 .. 8.
 """
 import argparse
 import csv
@@ -27,6 +32,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+from hpc_mca.config.sections import MAX_SUBSTEPS_AT_JOINT as MAX_SUBSTEPS  # noqa: E402
 
 H = 1e-3
 STEEL = """
@@ -103,24 +109,48 @@ def critical_courant(method, n_sub=1, lo=0.5, hi=1.6, tol=0.01, steps=2000, **kw
     return lo
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="stability_map")
-    args = ap.parse_args()
-    cs = [0.5, 0.8, 0.95, 1.05, 1.2] if args.quick else list(np.round(np.arange(0.5, 1.41, 0.05), 3))
-    ratios = [1, 2] if args.quick else [1, 2, 3]
+def job_limit(method, n_sub, substeps):
+    """The largest time.courant a job of this row may ask for (hpc_mca.config): 1.0 on the
+    grid alone, 0.8 with automata, the measured bound of a sub-stepped joint for N >= 3."""
+    from hpc_mca.config.sections import (COURANT_LIMIT_GRID, COURANT_LIMIT_MCA,
+                                         SUBSTEP_COURANT_LIMITS)
+
+    if method == "grid":
+        return COURANT_LIMIT_GRID
+    if method == "hybrid" and substeps > 1:
+        return SUBSTEP_COURANT_LIMITS.get(n_sub, COURANT_LIMIT_MCA)
+    return COURANT_LIMIT_MCA
+
+
+def _label(method, packing, substeps):
+    return method + ("" if packing == "square" else f" {packing}") + \
+        (" sub-stepped" if substeps > 1 else "")
+
+
+def read_rows(path):
+    """Rows of a stability_map.csv; a file written before the packing / sub-step columns
+    existed reads as square packing without sub-steps."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for r in rows:
+        packing = r.get("packing") or "square"
+        substeps = int(r.get("substeps") or 1)
+        out.append({"method": r["method"], "packing": packing, "substeps": substeps,
+                    "h_over_d": int(r["h_over_d"]), "courant": float(r["courant"]),
+                    "stable": int(r["stable"]), "stopped_on": r["stopped_on"],
+                    "critical": float(r["critical"]),
+                    "label": r.get("label") or _label(r["method"], packing, substeps)})
+    return out
+
+
+def sweep(cases, cs, tol):
+    """Rows (one per case and Courant factor) with each case's bisected limit."""
     rows = []
-    cases = [("grid", 1, "square", 1)]
-    for method, packing in (("mca", "square"), ("mca", "hex_x"), ("hybrid", "square"),
-                            ("hybrid", "hex_x")):
-        cases += [(method, n, packing, 1) for n in ratios]
-    cases += [("hybrid", n, "square", n) for n in ratios if n > 1]
     for method, n_sub, packing, substeps in cases:
         kw = dict(packing=packing, substeps=substeps)
-        label = method + ("" if packing == "square" else f" {packing}") + \
-            (" sub-stepped" if substeps > 1 else "")
-        crit = critical_courant(method, n_sub, tol=0.05 if args.quick else 0.01, **kw)
+        label = _label(method, packing, substeps)
+        crit = critical_courant(method, n_sub, tol=tol, **kw)
         for c in cs:
             ok, why = probe(method, c, n_sub, **kw)
             rows.append({"method": method, "packing": packing, "substeps": substeps,
@@ -129,37 +159,80 @@ def main():
             print(f"{label:22s} N={n_sub} C={c:.2f} {'stable' if ok else 'UNSTABLE'} "
                   f"{why}", flush=True)
         print(f"{label:22s} N={n_sub}: critical C = {crit:.3f}", flush=True)
+    return rows
+
+
+def chart(rows, path):
+    """stable (o) / unstable (x) per row and Courant factor, the bisected limit (black bar)
+    and the job-file limit of the row (orange bar)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    keys = list(dict.fromkeys((r["label"], r["h_over_d"]) for r in rows))
+    fig = Figure(figsize=(7.5, 1.8 + 0.3 * len(keys)))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(111)
+    labels = []
+    for y, (label, n_sub) in enumerate(keys):
+        sel = [r for r in rows if r["label"] == label and r["h_over_d"] == n_sub]
+        labels.append(f"{label}, h/d = {n_sub}" if label != "grid" else "grid")
+        for r in sel:
+            ax.plot(r["courant"], y, "o" if r["stable"] else "x",
+                    color="tab:green" if r["stable"] else "tab:red", ms=6)
+        ax.plot([sel[0]["critical"]] * 2, [y - 0.35, y + 0.35], "k-", lw=2,
+                label="bisected limit" if y == 0 else None)
+        lim = job_limit(sel[0]["method"], n_sub, int(sel[0]["substeps"]))
+        ax.plot([lim] * 2, [y - 0.35, y + 0.35], "-", color="tab:orange", lw=2,
+                label="job-file limit" if y == 0 else None)
+    ax.axvline(0.5, color="tab:blue", ls="--", lw=1, label="default C = 0.5")
+    ax.set_yticks(range(len(labels)), labels, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("Courant factor C (x the method's stable step)")
+    ax.set_title("stable (o) / unstable (x) from white noise, 2000 steps", fontsize=10)
+    height = fig.get_figheight()
+    fig.legend(loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.35 / height, 1, 1))         # room for the legend (inches)
+    fig.savefig(path, dpi=110)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="stability_map")
+    ap.add_argument("--only", nargs="+", metavar="LABEL",
+                    help="sweep only the rows with these labels (e.g. 'hybrid hex_x' "
+                         "'hybrid sub-stepped'); with --merge the others come from a CSV")
+    ap.add_argument("--merge", metavar="CSV",
+                    help="keep the rows of an earlier sweep that this one does not redo")
+    args = ap.parse_args()
+    cs = [0.5, 0.8, 0.95, 1.05, 1.2] if args.quick else list(np.round(np.arange(0.5, 1.41, 0.05), 3))
+    ratios = [1, 2] if args.quick else [1, 2, 3]
+    cases = [("grid", 1, "square", 1)]
+    for method, packing in (("mca", "square"), ("mca", "hex_x"), ("hybrid", "square"),
+                            ("hybrid", "hex_x")):
+        cases += [(method, n, packing, 1) for n in ratios]
+    # the sub-stepped joint for every N a job may ask for (d = h/N, substeps = N)
+    cases += [("hybrid", n, "square", n)
+              for n in ([2] if args.quick else range(2, MAX_SUBSTEPS + 1))]
+    if args.only:
+        unknown = set(args.only) - {_label(m, p, s) for m, _, p, s in cases}
+        if unknown:
+            ap.error(f"--only: unknown row label(s) {sorted(unknown)}")
+        cases = [c for c in cases if _label(c[0], c[2], c[3]) in args.only]
+    rows = sweep(cases, cs, 0.05 if args.quick else 0.01)
+    if args.merge:
+        done = {(r["label"], r["h_over_d"]) for r in rows}
+        rows = [r for r in read_rows(args.merge) if (r["label"], r["h_over_d"]) not in done] \
+            + rows
     with open(args.out + ".csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
     try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
+        chart(rows, args.out + ".png")
     except ImportError:
         print("matplotlib missing: no chart")
         return
-    keys = list(dict.fromkeys((r["label"], r["h_over_d"]) for r in rows))
-    fig = Figure(figsize=(7.5, 1.6 + 0.32 * len(keys)))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(111)
-    labels = []
-    for i, (label, n_sub) in enumerate(keys):
-        sel = [r for r in rows if r["label"] == label and r["h_over_d"] == n_sub]
-        y = i
-        labels.append(f"{label}, h/d = {n_sub}" if label != "grid" else "grid")
-        for r in sel:
-            ax.plot(r["courant"], y, "o" if r["stable"] else "x",
-                    color="tab:green" if r["stable"] else "tab:red", ms=7)
-        ax.plot([sel[0]["critical"]] * 2, [y - 0.3, y + 0.3], "k-", lw=2)
-    ax.axvline(0.5, color="tab:blue", ls="--", lw=1, label="default C = 0.5")
-    ax.axvline(0.8, color="tab:orange", ls=":", lw=1, label="job limit with automata (0.8)")
-    ax.set_yticks(range(len(labels)), labels)
-    ax.set_xlabel("Courant factor C (x the method's stable step)")
-    ax.set_title("stable (o) / unstable (x) from white noise; bar: bisected limit")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=8)
-    fig.tight_layout()
-    fig.savefig(args.out + ".png", dpi=110)
     print(f"wrote {args.out}.csv, {args.out}.png")
 
 
