@@ -386,7 +386,8 @@ def test_oblique_incidence_converts_little_p_to_s(tmp_path, packing):
         assert total < 0.01 and conv < 0.01, (sx, total, conv)
 
 
-@pytest.mark.slow
+@pytest.mark.extended
+@pytest.mark.timeout(3600)
 @pytest.mark.parametrize("packing", ["square", "hex_x"])
 def test_oblique_s_converts_little_s_to_p(tmp_path, packing):
     # the S case of the test above (issue 12): an S pulse train at 30 degrees, polarised
@@ -402,7 +403,12 @@ def test_oblique_s_converts_little_s_to_p(tmp_path, packing):
     # automata bar for N = 1 is 0.8 % at normal incidence, where S reflects 0.35 % square,
     # 0.08 % hex_x). The whole-echo window also holds the echoes' reflections off the
     # rigid bottom (converted P at 115, its S at 149 zones), also the joint's doing.
-    # Measured: see the printed values (README, plane-wave matrix).
+    # Measured (2026-12-18): square 0.97 / 0.81 / 0.39 % whole echo, converted P 0.34 /
+    # 0.82 / 0.20 % at x = 200 / 250 / 300; the spread between sensors, which a steady
+    # plane wave would not show, says part of it is the train's start (the bottom nodes
+    # near the seam begin inside a pulse) reaching the joint: an upper bound of the echo.
+    # hex_x: 0.91 / 0.73 / 0.36 %, converted P 0.34 / 0.74 / 0.22 %. Extended tier: 15 min
+    # (square) and 19 min (hex_x) each, hybrid and reference, on the loaded 2-core machine.
     for sx, total, conv in oblique_echo(tmp_path, "S", packing, sensor_x=(200, 250, 300),
                                         travel=185):
         assert 1e-4 < total < 0.01 and conv < 0.01, (sx, total, conv)
