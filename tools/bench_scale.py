@@ -17,8 +17,9 @@ For each P the job runs on P ranks launched with the venv's ``mpiexec``, and eve
 
 Oversubscribing the cores is fine: memory does not depend on timing (set-up times are then
 only indicative). Printed next to each P: the largest rank's peak, the bar
-1.2 x (peak at P = 1 - fixed) / P + fixed (fixed: the peak of the same run of a ~100-item job
-of the same kinds: interpreter, libraries, MPI, the loaded kernels), and what ``hpc-mca check --ranks P`` predicts
+1.2 x (peak at P = 1 - fixed(1)) / P + fixed(P) (fixed(P): the peak of a P-rank run of a
+~100-item job of the same kinds: interpreter, libraries, MPI and its shared-memory segments
+for P ranks, the loaded kernels), and what ``hpc-mca check --ranks P`` predicts
 (``hpc_mca.config.sizes.estimate_memory`` for a run without a checkpoint; ``check`` itself
 also counts one). ``--out PREFIX`` writes PREFIX.csv and PREFIX.png.
 
@@ -136,17 +137,20 @@ def main():
         tiny = os.path.join(work, "tiny.toml")
         with open(tiny, "w") as f:
             f.write(job_text(100 if args.zones else 0, 100 if args.automata else 0))
-        fixed = measure(tiny, 1)[0]["peak_B"]
-        print(f"fixed cost of one process (a ~100-item job of the same kinds): "
-              f"{fixed / MiB:.1f} MiB", flush=True)
+        # measured on P ranks for each P: a process of a P-rank run holds more than one of
+        # a 1-rank run (MPI's shared-memory segments, numba-mpi, the several-rank block)
+        fixed_of = {}
         base = None
         for P in args.ranks:
+            fixed_of[P] = fixed = max(r["peak_B"] for r in measure(tiny, P))
+            print(f"fixed cost of one process of a {P}-rank run (a ~100-item job of the "
+                  f"same kinds): {fixed / MiB:.1f} MiB", flush=True)
             per = measure(path, P)
             peak = max(r["peak_B"] for r in per)
             setup = max(r["setup_s"] for r in per)
             if base is None:
-                base = (peak, P)
-            bar = 1.2 * (base[0] - fixed) * base[1] / P + fixed
+                base = (peak - fixed, P)        # the strip share of the first P, fixed less
+            bar = 1.2 * base[0] * base[1] / P + fixed
             est = estimate_memory(job, P, checkpoint=False).per_rank
             row = {"ranks": P, "peak_MiB": peak / MiB, "fixed_MiB": fixed / MiB,
                    "bar_MiB": bar / MiB, "estimate_MiB": est / MiB, "setup_s": setup,
