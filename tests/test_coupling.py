@@ -86,19 +86,8 @@ def test_other_directions_and_vertical_interface(tmp_path, wave, comp, axis, kin
     assert r < _bar(packing, 1), f"{wave} {axis} {kinds} {packing}: reflected {r:.3%}"
 
 
-# found by the case below (i12, not fixed): a tangential velocity source (v_x on the bottom
-# row) of square automata d = h/3 stops the run at its first energy check (step 51) with
-# "energy growth", at C = 0.4 and 0.2 alike (energy 30x and 200x the boundary's work): no
-# Courant instability, the boundary's work or energy bookkeeping at d = h/3 (d = h, h/2 and
-# hex_x d = h/3 run). strict: the case must pass once that is fixed.
-S3_SQUARE_SOURCE = pytest.mark.xfail(
-    strict=True, reason="square d = h/3 tangential velocity source: 'energy growth' at the "
-    "first energy check (boundary work of the automata side)")
-
-
 @pytest.mark.parametrize("wave,comp,n_sub,packing", [
-    (w, c, n, p) if (w, n, p) != ("S", 3, "square") else
-    pytest.param(w, c, n, p, marks=S3_SQUARE_SOURCE)
+    (w, c, n, p)
     for (w, c, n) in (("P", "vy", 2), ("S", "vx", 2), ("P", "vy", 3), ("S", "vx", 3))
     for p in ("square", "hex_x")])
 def test_automata_to_grid_small_automata(tmp_path, wave, comp, n_sub, packing):

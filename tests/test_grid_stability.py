@@ -30,7 +30,7 @@ cell = 0.001
 """
 
 
-def _noise_run(courant, nu=0.3, steps=3000, seed=1):
+def _noise_run(courant, nu=0.3, steps=3000, seed=1, amplitude=1e-3):
     """Periodic-x box with free top/bottom, white-noise initial velocities (all modes)."""
     job = parse_job(BOX.format(steps=steps, nu=nu))
     sim = Simulation(job, SerialWorld())
@@ -38,8 +38,8 @@ def _noise_run(courant, nu=0.3, steps=3000, seed=1):
     part = sim.grid.parts[0]
     rng = np.random.default_rng(seed)
     own = part.owned_node_slice()
-    part.nodes[L.N_VX, own] = 1e-3 * rng.standard_normal(part.nodes[L.N_VX, own].shape)
-    part.nodes[L.N_VY, own] = 1e-3 * rng.standard_normal(part.nodes[L.N_VY, own].shape)
+    part.nodes[L.N_VX, own] = amplitude * rng.standard_normal(part.nodes[L.N_VX, own].shape)
+    part.nodes[L.N_VY, own] = amplitude * rng.standard_normal(part.nodes[L.N_VY, own].shape)
     sim.grid.exchange_halos()
     return sim, sim.run(progress=Progress(1, enabled=False))
 
@@ -56,6 +56,22 @@ def test_courant_sweep_limit_is_h_over_cp(nu):
         with pytest.raises(SimulationError,
                            match="energy growth|inverted|non-finite|too distorted"):
             _noise_run(c, nu)
+
+
+def test_blow_up_from_noise_below_the_roundoff_floor_is_caught():
+    # The energy test ignores created energy below 1e6 x the energy of a round-off strain
+    # (engine.runner.roundoff_energy: 7e-21 J/m here, floor 7e-15 J/m), so that round-off
+    # motion of a run at rest is no "blow-up". Noise of 1e-12 m/s starts 1e9 below the
+    # sweep's (energy ~4e-24 J/m, under the floor); an unstable run must still stop: at C =
+    # 1.1 the highest mode grows by a factor ~1.5 per step (|g| of the leapfrog at
+    # omega dt = 2.2), so it passes the floor within ~50 steps of the 3000.
+    from hpc_mca.engine.runner import ENERGY_FLOOR_FACTOR, roundoff_energy
+    floor = ENERGY_FLOOR_FACTOR * roundoff_energy(parse_job(BOX.format(steps=1, nu=0.3)))
+    assert 1e-16 < floor < 1e-13            # the formula's value for this box (see above)
+    with pytest.raises(SimulationError, match="energy growth|inverted|non-finite|too distorted"):
+        _noise_run(1.1, amplitude=1e-12)
+    _, stats = _noise_run(0.9, amplitude=1e-12, steps=500)   # stable: runs to its end
+    assert stats["steps"] == 500
 
 
 def test_default_courant_has_margin():

@@ -24,6 +24,9 @@ from hpc_mca.mca.fields import NEAR
 # relative energy created out of nothing above which a run is declared unstable: leapfrog
 # energy oscillates by O((omega dt)^2) << 1 % for resolved waves, a blow-up grows without bound
 ENERGY_GROWTH_LIMIT = 0.1
+# the energy that coordinate round-off alone puts into a run, relative to this estimate
+# (roundoff_energy): below ENERGY_FLOOR_FACTOR x it, created energy is no sign of instability
+ENERGY_FLOOR_FACTOR = 1e6
 ENERGY_INTERVAL = 50            # steps between two energy checks
 FORMAT_VERSION = 1              # of the checkpoint's state (datasets and attributes)
 SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
@@ -116,6 +119,7 @@ class Runner:
         self.e0 = None
         self.e_max = 0.0
         self.w_max = 0.0
+        self.e_floor = ENERGY_FLOOR_FACTOR * roundoff_energy(job)
         self.energy = (0.0, 0.0, 0.0)     # (kinetic, internal, external work) global
         self.energy_history = []          # (step, t, kinetic, internal, work) at checks
         self.snapshots = Schedule(every_time=job.output.snapshot_interval,
@@ -538,7 +542,7 @@ class Runner:
         if self.e0 is None:
             self.e0 = total - w            # energy present at the start (initial fields)
         created = total - w - self.e0
-        scale = max(self.e_max, self.w_max)
+        scale = max(self.e_max, self.w_max, self.e_floor)
         if test and self.step > 1 and scale > 0 and created > ENERGY_GROWTH_LIMIT * scale:
             raise SimulationError(
                 f"energy growth at step {self.step} (t = {self.t:.6g} s): total energy "
@@ -727,6 +731,28 @@ class Runner:
                 for k, v in pr.items():
                     out[f"mca_p_{k}"] = v[op]
         return out if self.world.rank == 0 else None
+
+
+def roundoff_energy(job):
+    """Energy (J/m) of a strain of one rounding error of the largest coordinate over the
+    smallest cell, eps |x|_max / cell_min, in the stiffest material over the whole domain.
+
+    Positions are absolute coordinates, so every position the code computes (an automaton
+    placed between two interface nodes, a lattice site) carries an error of ~eps |x|; over a
+    cell that is a strain. A run that starts at rest holds energies of this size that the
+    energy test must not call a blow-up: a plane-wave job at rest with automata of h/3 at an
+    interface 0.2 m from the origin (estimate 1.6e-17 J/m) holds 1.5e-20 J/m after 50 steps
+    and 6e-17 J/m after 2750, growing as t^2.4 (a steady residual force, not an exponential
+    instability). A real blow-up grows exponentially and passes ENERGY_FLOOR_FACTOR times
+    this estimate within a few dozen steps; every loaded run's work exceeds it by far.
+    """
+    x0, x1, y0, y1 = job.bounds
+    reach = max(abs(x0), abs(x1), abs(y0), abs(y1), x1 - x0, y1 - y0)
+    cell = min(b.cell for b in job.blocks)
+    modulus = max(m.young * (1 - m.poisson) / ((1 + m.poisson) * (1 - 2 * m.poisson))
+                  for m in job.materials)                  # P-wave modulus, Pa
+    strain = np.finfo(float).eps * reach / cell
+    return 0.5 * modulus * strain ** 2 * (x1 - x0) * (y1 - y0)
 
 
 def _overlap_message(mca, bad, step):
