@@ -147,3 +147,14 @@ def test_ring_frequency_follows_a_random_layer():
     # the ridge grid is 4 ps; the wavelet smooths over ~0.06 ns at 30 GHz: lag within 0.1 ns
     assert abs(res["best_lag"]) < 0.1e-9, res["best_lag"]
     assert res["p_value"] < 0.01
+
+
+def test_constant_series_is_named_not_a_nan():
+    # a quasi-fluid layer that no longer changes (the whole layer loose) leaves r = 0/0 at
+    # every lag; the analysis must say so (the long runs' tables showed numpy's "All-NaN
+    # slice encountered" instead)
+    t = np.linspace(0.0, 1e-7, 400)
+    a = (t, np.sin(2e8 * t))
+    b = (t, np.full_like(t, 5.5e-9))
+    with pytest.raises(ValueError, match="series b is constant"):
+        lagged_correlation(a, b, n_surrogates=9)

@@ -80,8 +80,9 @@ def layer_analysis(ds, sensor, quantity, params=None, band=None, t_start=None,
             try:
                 out["correlations"][(sname, aname)] = lagged_correlation(
                     s, a, max_lag=max_lag, n_surrogates=n_surrogates, seed=seed)
-            except ValueError as err:          # too short or no overlap: say so
-                out["correlations"][(sname, aname)] = {"error": str(err)}
+            except ValueError as err:          # too short, no overlap, constant: say so
+                why = str(err).replace("series a", sname).replace("series b", aname)
+                out["correlations"][(sname, aname)] = {"error": why}
     return out
 
 

@@ -217,6 +217,10 @@ def lagged_correlation(a, b, max_lag=None, step=None, n_surrogates=199, method="
 
     grid, x, y = common_grid(a, b, step)
     dt = grid[1] - grid[0] if grid.size > 1 else 0.0
+    for name, v in (("a", x), ("b", y)):
+        if v.size and np.ptp(v) == 0.0:       # r is 0/0: say why instead of a NaN
+            raise ValueError(f"series {name} is constant over the {v.size} common samples "
+                             f"({v[0]:.4g}): no correlation to form")
     if detrend:
         x, y = _detrend(grid, x), _detrend(grid, y)
     n = grid.size
