@@ -158,3 +158,17 @@ def test_constant_series_is_named_not_a_nan():
     b = (t, np.full_like(t, 5.5e-9))
     with pytest.raises(ValueError, match="series b is constant"):
         lagged_correlation(a, b, n_surrogates=9)
+
+
+def test_partner_smoothing_removes_the_washboard_keeps_the_modulation():
+    # mu(t) of the friction scene: a slow fluctuation under a fast washboard line (2 GHz at
+    # +-0.5). The correlations use its moving mean over 4 periods of the ridge frequency
+    # (4 GHz: 1 ns = two washboard periods, which a boxcar removes exactly on a whole number
+    # of samples); a 20 ns fluctuation loses 1 - sinc(1/20) ~ 0.4 % of its amplitude.
+    from hpc_mca.analysis.layer import RIDGE_PERIODS, _moving_mean
+    t = np.arange(0, 200e-9, 0.025e-9)
+    slow = 0.05 * np.sin(2 * np.pi * t / 20e-9)
+    fast = 0.5 * np.sin(2 * np.pi * 2e9 * t)
+    _, m = _moving_mean((t, slow + fast), RIDGE_PERIODS / 4e9)
+    core = slice(100, -100)
+    assert np.max(np.abs(m[core] - slow[core])) < 0.01 * 0.05 + 1e-12  # 1 % of the slow part

@@ -20,6 +20,23 @@ ALPHA = 0.05          # significance level of the correlation table
 __all__ = ["layer_analysis", "plot_layer_analysis", "correlation_rows", "layer_mode"]
 
 
+RIDGE_PERIODS = 4      # periods of the ridge frequency in the partner series' moving mean
+
+
+def _moving_mean(series, window):
+    """(t, v) with v replaced by its centred moving mean over ``window`` seconds (samples
+    taken as uniform at their median spacing; unchanged for a window under two samples)."""
+    from scipy.ndimage import uniform_filter1d
+
+    t, v = np.asarray(series[0], dtype=float), np.asarray(series[1], dtype=float)
+    if t.size < 2 or not window > 0:
+        return t, v
+    k = int(round(window / float(np.median(np.diff(t)))))
+    if k < 2 or not np.all(np.isfinite(v)):
+        return t, v
+    return t, uniform_filter1d(v, size=min(k, v.size), mode="nearest")
+
+
 def layer_mode(params, f_ridge):
     """(label, c, n) of the thickness mode nearest (in log frequency) to ``f_ridge``:
     half-wave (n = 2) or quarter-wave (n = 4) of the P or S speed of the lower body, of
@@ -75,11 +92,18 @@ def layer_analysis(ds, sensor, quantity, params=None, band=None, t_start=None,
         mu = ds["friction_coefficient"]
         against["friction coefficient"] = (t[t >= t_start],
                                            np.asarray(mu.values, dtype=float)[t >= t_start])
+    # The ridge and envelope of a Morlet wavelet at f cannot follow changes faster than a
+    # few periods of f; unsmoothed, the partner's own fast lines (mu(t) carries the
+    # washboard, V/2d = 2 GHz at +-0.5 in the friction scene) would dominate r. Each partner
+    # is a moving mean over RIDGE_PERIODS periods of the ridge's median frequency.
+    window = RIDGE_PERIODS / f_med if math.isfinite(f_med) and f_med > 0 else 0.0
+    out["smoothing"] = window
     for sname, s in series.items():
         for aname, a in against.items():
             try:
                 out["correlations"][(sname, aname)] = lagged_correlation(
-                    s, a, max_lag=max_lag, n_surrogates=n_surrogates, seed=seed)
+                    s, _moving_mean(a, window), max_lag=max_lag,
+                    n_surrogates=n_surrogates, seed=seed)
             except ValueError as err:          # too short, no overlap, constant: say so
                 why = str(err).replace("series a", sname).replace("series b", aname)
                 out["correlations"][(sname, aname)] = {"error": why}
