@@ -136,7 +136,7 @@ def plot_layer_analysis(res, ds, expected=None, title=None):
     from hpc_mca.analysis.friction import running_mean
     from hpc_mca.analysis.run import sparse_series
     from hpc_mca.analysis.spectra import _new_figure, pretty_unit
-    from hpc_mca.analysis.units import pick_unit, plain_axis
+    from hpc_mca.analysis.units import pick_unit, plain_axis, scaled_record
 
     scal, rid = res["scalogram"], res["ridge"]
     f = scal["frequency"].values
@@ -176,8 +176,10 @@ def plot_layer_analysis(res, ds, expected=None, title=None):
                      label=f"${lab}/({n}(H {'+' if key == '+' else '−'} δ_{{QFL}}))$")
     ax1.set_ylabel(f"ridge ({fname})")
     ax1.legend(loc="upper right", fontsize=7, ncol=3)
-    ax2.plot(rid["time"] / tfac, rid["amplitude"], color="k", lw=0.9, label="envelope")
-    ax2.set_ylabel(f"envelope ({units})" if units else "envelope")
+    env, env_unit = scaled_record(rid["amplitude"].values, scal.attrs.get("units", ""))
+    env_unit = pretty_unit(env_unit)           # e.g. a stress envelope in MPa, not Pa
+    ax2.plot(rid["time"] / tfac, env, color="k", lw=0.9, label="envelope")
+    ax2.set_ylabel(f"envelope ({env_unit})" if env_unit else "envelope")
     handles = ax2.get_legend_handles_labels()
     q = sparse_series(ds, "qfl_thickness")
     twin = ax2.twinx()
