@@ -148,6 +148,22 @@ def mca_materials(job):
     return MaterialTable(rows)
 
 
+
+def coupled_grid_step(b, faces, geoms):
+    """The grid step h (m) of mca block ``b``'s coupled ``faces``, after checking that the
+    block's packing can be coupled there and that h is a whole multiple of its automaton
+    size; raises ValueError / SceneError (one line naming the block) otherwise."""
+    from hpc_mca.coupling.lattice import check_coupled_faces
+
+    check_coupled_faces(b, faces)
+    h = geoms[faces[0].part].h
+    ratio = h / b.cell
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise SceneError(f"blocks: mca block '{b.name}': the grid cell ({h:g} m) "
+                         f"must be a whole multiple of the automaton size "
+                         f"({b.cell:g} m) for the coupling")
+    return h
+
 def mca_global_system(job, geoms=None):
     """Every automaton of the job's ``mca`` blocks (gids in block order), or None.
 
@@ -160,7 +176,7 @@ def mca_global_system(job, geoms=None):
     faces (docs/theory.md#interface-nodes-and-half-automata): square on any faces, hex_x on one horizontal face, hex_y on one
     vertical face (:func:`hpc_mca.coupling.lattice.check_coupled_faces`).
     """
-    from hpc_mca.coupling.lattice import (check_coupled_faces, coupling_table,
+    from hpc_mca.coupling.lattice import (coupling_table,
                                           find_coupled_faces, node_centred_packing,
                                           scale_half_automata)
     from hpc_mca.mca.box import Box
@@ -182,13 +198,7 @@ def mca_global_system(job, geoms=None):
         mat = job.material_index(b.material)
         try:
             if faces:
-                check_coupled_faces(b, faces)
-                h = geoms[faces[0].part].h
-                ratio = h / b.cell
-                if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-                    raise SceneError(f"blocks: mca block '{b.name}': the grid cell ({h:g} m) "
-                                     f"must be a whole multiple of the automaton size "
-                                     f"({b.cell:g} m) for the coupling")
+                coupled_grid_step(b, faces, geoms)
                 packings.append(node_centred_packing(b, mat, periodic, job.mca.inertia,
                                                      faces, job.mca.substeps))
             else:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hpc_mca.scenes.build import SceneError, _share_face, mca_materials
+from hpc_mca.scenes.build import SceneError, _share_face, coupled_grid_step, mca_materials
 
 # automata per chunk where a whole block is walked (velocity noise, contact bodies)
 CHUNK = 1 << 18
@@ -200,7 +200,7 @@ def block_indices(job, geoms):
     """The :class:`BlockIndex` of every mca block of the job (empty list: none).
 
     Runs the global builder's checks in its order, with its messages (SceneError)."""
-    from hpc_mca.coupling.lattice import check_coupled_faces, find_coupled_faces, node_lattice
+    from hpc_mca.coupling.lattice import find_coupled_faces, node_lattice
     from hpc_mca.mca.packing import _jfac, block_counts
 
     blocks = [b for b in job.blocks if b.kind == "mca"]
@@ -216,13 +216,7 @@ def block_indices(job, geoms):
         try:
             lat, origin = None, (float(b.x0), float(b.y0))
             if faces:
-                check_coupled_faces(b, faces)
-                h = geoms[faces[0].part].h
-                ratio = h / b.cell
-                if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-                    raise SceneError(f"blocks: mca block '{b.name}': the grid cell ({h:g} m) "
-                                     f"must be a whole multiple of the automaton size "
-                                     f"({b.cell:g} m) for the coupling")
+                coupled_grid_step(b, faces, geoms)
                 node = node_lattice(b, periodic, faces, job.mca.substeps)
                 nk, nm = node.counts()
                 if b.packing == "square":
