@@ -119,3 +119,65 @@ def test_inverted_zone_stops_the_run_naming_zone_and_step(tmp_path):
     msg = lines[0]
     assert msg.startswith("error: simulation stopped:")
     assert "inverted" in msg and "zone (i=" in msg and "at step" in msg
+
+
+@pytest.mark.mpi
+@pytest.mark.slow
+def test_friction_job_failing_on_two_ranks_stops_with_the_failures_message(tmp_path):
+    # the default friction job with a punch ramped to 30 km/s (5 c_p of steel) into the upper
+    # body: its zones tangle after tens of steps, inside a compiled several-rank block that
+    # has taken friction samples; the run must stop with the grid's message (exit 3), not a
+    # traceback of the sample hand-over
+    from hpc_mca.cli.main import default_job_path
+
+    text = open(default_job_path()).read()
+    traction = '[[boundaries]]\nside = "top"\ntype = "traction"\n'
+    assert traction in text
+    text = text.replace(traction, '[[boundaries]]\nside = "top"\ntype = "velocity"\n'
+                        'range = [4.0e-8, 6.0e-8]\n'
+                        'vy = { type = "ramp", value = -30000.0, rise = 5.0e-12 }\n\n' +
+                        traction + 'range = [6.5e-8, 1.0e-7]\n', 1)
+    job = tmp_path / "punch.toml"
+    job.write_text(text)
+    res = run_cli(["run", str(job), "--out", str(tmp_path / "out")], ranks=2, cwd=tmp_path)
+    assert res.returncode == 3, res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    errors = [ln for ln in res.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: simulation stopped:")
+    assert "at step" in errors[0]
+    step = int(errors[0].split("at step ")[1].split()[0])
+    assert step > 2                # samples (every 2nd step) were taken before the failure
+
+
+def test_energy_check_is_the_documented_test():
+    # engine.stages.energy_check, which the compiled blocks and the step-by-step path both
+    # call: the first check fixes the energy present at the start; energy created beyond 10 %
+    # of the scale (largest |total|, |work| seen, at least the round-off floor) is a blow-up,
+    # less is not; a non-finite total always is; there is no growth test at the first step.
+    from hpc_mca.engine import stages as S
+
+    clk = np.zeros(S.C_N)
+    clk[S.C_E0] = np.nan
+    clk[S.C_E_FLOOR] = 1e-12
+    clk[S.C_E_LIMIT] = 0.1
+    clk[S.C_STEP] = 51.0
+    assert S.energy_check(clk, 2.0, 1.0, 0.5, True) == S.E_OK
+    assert clk[S.C_E0] == 2.5 and clk[S.C_E_MAX] == 3.0 and clk[S.C_W_MAX] == 0.5
+    # created = total - work - e0 = 3.4 - 0.6 - 2.5 = 0.3, scale 3.4: 8.8 % (no blow-up)
+    assert S.energy_check(clk, 2.4, 1.0, 0.6, True) == S.E_OK
+    # created = 4.0 - 0.6 - 2.5 = 0.9 > 0.1 x 4.0: a blow-up, unless it is not a test
+    assert S.energy_check(clk.copy(), 3.0, 1.0, 0.6, True) == S.E_GROWTH
+    assert S.energy_check(clk.copy(), 3.0, 1.0, 0.6, False) == S.E_OK
+    first = clk.copy()
+    first[S.C_STEP] = 1.0
+    assert S.energy_check(first, 3.0, 1.0, 0.6, True) == S.E_OK
+    assert S.energy_check(clk.copy(), np.nan, 1.0, 0.6, True) == S.E_NONFINITE
+    assert S.energy_check(clk.copy(), np.inf, 1.0, 0.6, False) == S.E_NONFINITE
+    # below the floor nothing is a blow-up: the same relative growth on 1e-20 J/m
+    tiny = np.zeros(S.C_N)
+    tiny[S.C_E0] = np.nan
+    tiny[S.C_E_FLOOR] = 1e-12
+    tiny[S.C_E_LIMIT] = 0.1
+    tiny[S.C_STEP] = 51.0
+    assert S.energy_check(tiny, 1e-20, 0.0, 0.0, True) == S.E_OK
+    assert S.energy_check(tiny, 1e-18, 0.0, 0.0, True) == S.E_OK

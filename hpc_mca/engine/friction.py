@@ -71,21 +71,26 @@ class FrictionMonitor:
         if len(self._pending) != m:
             raise RuntimeError(f"friction monitor holds {len(self._pending)} samples, the "
                                f"recorder {m}")
-        parts = self.world.gather(self._pending, root=0)
+        parts = self.world.gather(_packed(self._pending), root=0)
         self._pending = []
         if self.world.rank != 0:
             return None
         out = np.empty((m, 5))
+        if parts[0][0] is None:                         # summed already (one rank)
+            ft, fn = parts[0][1][:, 0], parts[0][1][:, 1]
+            broken, welded = parts[0][2], parts[0][3]
+        else:
+            ft, fn = np.empty(m), np.empty(m)
+            for k in range(m):
+                key = np.concatenate([_segment(pr, 0, k) for pr in parts])
+                fx = ordered_sum(key, np.concatenate([_segment(pr, 1, k) for pr in parts]))
+                fy = ordered_sum(key, np.concatenate([_segment(pr, 2, k) for pr in parts]))
+                ft[k], fn[k] = -fx, fy
+            broken = sum(pr[2] for pr in parts)
+            welded = sum(pr[3] for pr in parts)
         for k in range(m):
-            if parts[0][k][0] is None:                 # summed already (one rank)
-                ft, fn = parts[0][k][1], parts[0][k][2]
-            else:
-                key = np.concatenate([pr[k][0] for pr in parts])
-                fx = ordered_sum(key, np.concatenate([pr[k][1] for pr in parts]))
-                fy = ordered_sum(key, np.concatenate([pr[k][2] for pr in parts]))
-                ft, fn = -fx, fy
-            out[k] = (ft, fn, ft / fn if fn > 0 else np.nan,
-                      sum(pr[k][3] for pr in parts), sum(pr[k][4] for pr in parts))
+            out[k] = (ft[k], fn[k], ft[k] / fn[k] if fn[k] > 0 else np.nan, broken[k],
+                      welded[k])
         return out
 
     def qfl_thickness(self):
@@ -102,6 +107,29 @@ class FrictionMonitor:
         free_vol = a["vol"][:n][~bonded[:n]]
         parts = self.world.allgather(exact_parts(free_vol))
         return combine_parts(parts) / self.width
+
+
+def _packed(pending):
+    """The pending samples of this rank in a few arrays (one message, not 3 m small arrays):
+    (None, (m, 2) summed (F_t, F_n), broken (m,), welded (m,)) on the one-rank path, else
+    (offsets (m + 1,), (keys, F_x, F_y) concatenated, broken (m,), welded (m,))."""
+    m = len(pending)
+    broken = np.array([p[3] for p in pending], dtype=np.int64).reshape(m)
+    welded = np.array([p[4] for p in pending], dtype=np.int64).reshape(m)
+    if m and pending[0][0] is None:
+        return (None, np.array([(p[1], p[2]) for p in pending], dtype=float).reshape(m, 2),
+                broken, welded)
+    off = np.zeros(m + 1, dtype=np.int64)
+    off[1:] = np.cumsum([len(p[0]) for p in pending])
+    cat = tuple(np.concatenate([np.asarray(p[c]) for p in pending]) if m else np.zeros(0)
+                for c in range(3))
+    return (off, cat, broken, welded)
+
+
+def _segment(packed, c, k):
+    """Field c (0 keys, 1 F_x, 2 F_y) of sample k of a packed rank's samples."""
+    off, cat = packed[0], packed[1]
+    return cat[c][off[k]:off[k + 1]]
 
 
 def bonded_to_body(world, neighbours, gid, pi, pj, anchor):

@@ -23,8 +23,8 @@ engine.stages; the stepper does the rest): a neighbour rebuild, a column hand-ov
 every ``follow_every`` steps in the step's reduction: it returns only where some rank's
 columns may move), energy checks, a full sample buffer, failures, a stop. A stop or
 wall-checkpoint request of this rank (``flags``) enters the reductions of this block.
-This module calls no MPI itself (jitcomm's callbacks, handed in as COMM, do) and does no
-I/O; its functions are cached on disk like the stages.
+This module calls no MPI itself (jitcomm's callbacks, at the addresses handed in as COMM,
+do) and does no I/O; its functions are cached on disk like the stages.
 """
 import numpy as np
 from numba import njit
@@ -95,15 +95,17 @@ def _sample(clk, report, GRID, SENS, MCA, MX, FR, samples, s_t, s_step, s_dt, s_
 @njit(cache=True)
 def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, ABS, has_mca,
                     coupled, MCA, MX, MBC, BAND, SENS, FR, XK, XV, XD, XS, XF, XH, PK, PV,
-                    PD, PS, PF, PH, traffic, seconds, op_min, COMM, follow_every, FOL, sampling,
-                    samples, s_t, s_step, s_dt, s_ev, t_key, t_fx, t_fy, t_ptr):
+                    PD, PS, PF, PH, traffic, seconds, op_min, op_sum, COMM, follow_every, FOL,
+                    sampling, samples, s_t, s_step, s_dt, s_ev, t_key, t_fx, t_fy, t_ptr, erec):
     """Up to K whole steps of this rank (collective: every rank takes the same steps and
     returns with the same status, report[R_STATUS]). Arguments as engine.stages.run_block,
     and: flags (3,) this rank's stop / wall-checkpoint requests and MCA error (F_*); red (6,)
     the last step's reduction (RED_*); X*: the compiled stages' exchange descriptors; P*:
     the jitcomm plans of the same exchanges; traffic, seconds: jitcomm's counters; COMM:
-    jitcomm.calls(); op_min:
-    jitcomm.OP_MIN; follow_every: steps between two column hand-over checks (0: none), FOL:
+    jitcomm.calls(); op_min, op_sum: jitcomm.OP_MIN, jitcomm.OP_SUM (the energies of a check
+    step are summed over the ranks in the block, as World.sum_array sums them, and tested
+    there: engine.stages.record_energy); follow_every: steps between two column hand-over
+    checks (0: none), FOL:
     this rank's strip (engine.stages.FOL_*; the block returns for the hand-over only where
     some rank's columns may move, engine.stages.columns_may_move); sampling:
     whether samples are recorded; s_ev (cap, 2) links broken and welded at each sample;
@@ -111,8 +113,11 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
     [t_ptr[k], t_ptr[k + 1]). Returns the number of steps taken."""
     report[S.R_STATUS] = S.ST_DONE
     report[S.R_NSAMPLES] = 0.0
+    report[S.R_NENERGY] = 0.0
     t_ptr[0] = 0
     vals = np.empty(RED_N)
+    e_loc = np.empty(3)
+    e_sum = np.empty(3)
     done = 0
     while done < K:
         if S.finished(clk):
@@ -178,8 +183,14 @@ def run_block_ranks(K, clk, report, err, flags, red, GRID, GNUM, GBC, H, CPL, AB
             report[S.R_STATUS] = S.ST_STOP
             break
         if check:
-            report[S.R_STATUS] = S.ST_ENERGY
-            break
+            e_loc[0] = ke_g + ke_m
+            e_loc[1] = ie
+            e_loc[2] = clk[S.C_WORK]
+            J.allreduce(e_loc, e_sum, op_sum, traffic, seconds[SL_R:], COMM)
+            if S.record_energy(clk, erec, report, e_sum[0], e_sum[1], e_sum[2]):
+                report[S.R_STATUS] = S.ST_ENERGY_FAILED if report[S.R_E_FAIL] != S.E_OK \
+                    else S.ST_SAMPLES
+                break
         if full:
             report[S.R_STATUS] = S.ST_SAMPLES
             break

@@ -16,25 +16,38 @@ class SensorRecorder:
         self.n_sensors = n_sensors
         self.n_extras = n_extras
         self.flush_every = flush_every
-        self.times, self.steps, self.values, self.extra = [], [], [], []
+        self._clear()
         # object whose flush(m) (collective) returns, on rank 0, the first columns of the
         # m buffered samples' extras, computed only now (engine.friction.FrictionMonitor)
         self.extra_source = None
 
-    def record(self, t, step, values, extra=None):
-        """values (n_sensors, 4) and extra (n_extras,): NaN where this rank has nothing."""
-        self.times.append(t)
-        self.steps.append(step)
-        self.values.append(values)
-        self.extra.append(np.full(self.n_extras, np.nan) if extra is None else extra)
-        if len(self.times) >= self.flush_every:
+    def _clear(self):
+        self.times, self.steps, self.values, self.extra = [], [], [], []    # chunks
+        self.n = 0
+
+    def record_block(self, t, step, values, extra):
+        """The samples of one block: t (k,) s, step (k,), values (k, n_sensors, 4) and
+        extra (k, n_extras), NaN where this rank has nothing (copied). Flushes once
+        ``flush_every`` samples or more are held (the same point on every rank: every
+        rank records the same blocks)."""
+        k = len(t)
+        if k == 0:
+            return
+        self.times.append(np.array(t, dtype=float))
+        self.steps.append(np.array(step).astype(np.int64))
+        self.values.append(np.array(values, dtype=float).reshape(k, self.n_sensors, 4))
+        self.extra.append(np.array(extra, dtype=float).reshape(k, self.n_extras))
+        self.n += k
+        if self.n >= self.flush_every:
             self.flush()
 
     def flush(self):
         """Collective: every rank must call it at the same point."""
-        m = len(self.times)
-        local = (np.array(self.values).reshape(m, self.n_sensors, 4),
-                 np.array(self.extra).reshape(m, self.n_extras))
+        m = self.n
+        if m:
+            local = (np.concatenate(self.values), np.concatenate(self.extra))
+        else:
+            local = (np.zeros((0, self.n_sensors, 4)), np.zeros((0, self.n_extras)))
         parts = self.world.gather(local, root=0)
         late = self.extra_source.flush(m) if self.extra_source is not None else None
         if self.writer is not None and m:
@@ -45,5 +58,6 @@ class SensorRecorder:
                 extra = np.where(np.isnan(extra), pe, extra)
             if late is not None:
                 extra[:, :late.shape[1]] = late
-            self.writer.append(self.times, self.steps, merged, extra)
-        self.times, self.steps, self.values, self.extra = [], [], [], []
+            self.writer.append(np.concatenate(self.times), np.concatenate(self.steps),
+                               merged, extra)
+        self._clear()

@@ -30,6 +30,12 @@ ENERGY_FLOOR_FACTOR = 1e6
 ENERGY_INTERVAL = 50            # steps between two energy checks
 FORMAT_VERSION = 1              # of the checkpoint's state (datasets and attributes)
 SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
+ENERGY_RECORDS = 32             # energy checks one compiled block may take
+# steps of one compiled block at most: BLOCK_ITEM_STEPS / (zones + automata of the job), within
+# [ENERGY_INTERVAL, BLOCK_STEPS_MAX] (the same on every rank; the block returns to Python,
+# where signals, the wall-time guard and the progress line are seen, at least this often)
+BLOCK_ITEM_STEPS = 2e7
+BLOCK_STEPS_MAX = 1000
 BALANCE_EVERY = 200             # steps between two load-balance measurements (P > 1)
 BALANCE_RECORDS = 400           # at most this many in summary.json (older ones thinned)
 
@@ -46,6 +52,7 @@ class SampleBuffer:
 
     def __init__(self, n_sensors, cap=SAMPLE_CAPACITY):
         self.values = np.zeros((cap, max(n_sensors, 0), 4))
+        self.energy = np.zeros((ENERGY_RECORDS, S.E_NF))   # the block's energy checks
         self.t = np.zeros(cap)
         self.step = np.zeros(cap)
         self.dt = np.zeros(cap)         # the step that ends at the sample, s
@@ -116,10 +123,12 @@ class Runner:
         else:
             c[S.C_MD2_LIMIT] = math.inf
         self.energy_interval = ENERGY_INTERVAL
-        self.e0 = None
-        self.e_max = 0.0
-        self.w_max = 0.0
-        self.e_floor = ENERGY_FLOOR_FACTOR * roundoff_energy(job)
+        c[S.C_E0] = math.nan              # the energy test's state (engine.stages.energy_check)
+        c[S.C_E_MAX] = 0.0
+        c[S.C_W_MAX] = 0.0
+        c[S.C_E_FLOOR] = ENERGY_FLOOR_FACTOR * roundoff_energy(job)
+        c[S.C_E_LIMIT] = ENERGY_GROWTH_LIMIT
+        self._block_steps = None          # steps per compiled block (_steps_per_block)
         self.energy = (0.0, 0.0, 0.0)     # (kinetic, internal, external work) global
         self.energy_history = []          # (step, t, kinetic, internal, work) at checks
         self.snapshots = Schedule(every_time=job.output.snapshot_interval,
@@ -173,6 +182,25 @@ class Runner:
     def work(self):
         return float(self.clk[S.C_WORK])
 
+    # the energy test's state lives in the clock, where the compiled blocks update it
+    @property
+    def e0(self):
+        """Energy present at the first check (J/m), or None before it."""
+        e0 = float(self.clk[S.C_E0])
+        return None if math.isnan(e0) else e0
+
+    @property
+    def e_max(self):
+        return float(self.clk[S.C_E_MAX])
+
+    @property
+    def w_max(self):
+        return float(self.clk[S.C_W_MAX])
+
+    @property
+    def e_floor(self):
+        return float(self.clk[S.C_E_FLOOR])
+
     def sample_index(self, step):
         """Index (0, 1, ...) of the sensor sample taken at this step."""
         return step // self.job.output.sensor_interval - 1
@@ -211,7 +239,8 @@ class Runner:
             # one rank: the whole step is run_block (K = 0 steps: compiles, runs nothing)
             S.run_block(0, self.clk.copy(), st.report.copy(), st.err, st.GRID, st.GNUM,
                         st.GBC, st.H, st.CPL, st.ABS, self.m.mca is not None, st.MCA, st.MX,
-                        st.MBC, st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.dt, b.fric)
+                        st.MBC, st.BAND, st.SENS, st.FR, b.values, b.t, b.step, b.dt, b.fric,
+                        b.energy)
         else:
             # several ranks never call run_block: its compilation (the largest kernel) would
             # only cost start-up time; the staged calls compile at the first step
@@ -219,7 +248,7 @@ class Runner:
             f = (np.zeros(1), np.zeros(1))
             pack_fields(f, np.zeros(0, np.int64), np.zeros((0, 2)))
             unpack_fields(np.zeros((0, 2)), f, 0)
-            st.warm_up(self.clk, b)      # the compiled several-rank block (not cacheable)
+            st.warm_up(self.clk, b)      # the compiled several-rank block
         seconds = _time.perf_counter() - t0
         return -float(self.world.min_array([-seconds])[0])
 
@@ -274,7 +303,17 @@ class Runner:
         if self.ckpt_dir is not None:
             stop_time = min(stop_time, self.checkpoints.next_event_time())
         c[S.C_STOP_TIME] = stop_time
-        return ENERGY_INTERVAL
+        if self.world.size > 1:
+            # the load-balance measurement (and re-cut) every BALANCE_EVERY steps
+            c[S.C_STOP_STEP] = min(c[S.C_STOP_STEP], self._balance_step + BALANCE_EVERY)
+        if self._block_steps is None:
+            self._block_steps = self._steps_per_block()
+        return self._block_steps
+
+    def _steps_per_block(self):
+        """Steps one compiled block may take (the same on every rank; collective)."""
+        items = self.zone_count() + self.automaton_count()
+        return int(min(BLOCK_STEPS_MAX, max(ENERGY_INTERVAL, BLOCK_ITEM_STEPS / max(items, 1))))
 
     def run(self, progress=None, wall_guard=None):
         """Run to the end or to an agreed stop; returns run statistics (same on all ranks).
@@ -317,6 +356,7 @@ class Runner:
             done = st.block(K, self.clk, self.samples)
             status = int(st.report[S.R_STATUS])
             self._drain_samples()
+            self._drain_energy()
             if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE):
                 self._fail(status)
             if status == S.ST_ENERGY:
@@ -440,6 +480,7 @@ class Runner:
         self.stepper.block(1, self.clk, self.samples)
         self.clk[S.C_STOP_STEP] = K_save
         self._drain_samples()
+        self._drain_energy()
         status = int(self.stepper.report[S.R_STATUS])
         if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE):
             self._fail(status)
@@ -455,20 +496,21 @@ class Runner:
             b.terms = []
             return
         fr = self.m.friction
-        n_x = self.recorder.n_extras
-        for k in range(b.n):
-            extra = np.full(n_x, np.nan)
-            extra[self._vt_col] = b.t[k] - 0.5 * b.dt[k]
-            if fr is not None:
-                if self.stepper.fused:
+        n = b.n
+        extra = np.full((n, self.recorder.n_extras), np.nan)
+        extra[:, self._vt_col] = b.t[:n] - 0.5 * b.dt[:n]
+        if fr is not None:
+            if self.stepper.fused:
+                for k in range(n):
                     fr.add_values(b.fric[k, 0], b.fric[k, 1], int(b.fric[k, 2]),
                                   int(b.fric[k, 3]))
-                    if k == b.n - 1 and fr.qfl_due(self.sample_index(int(b.step[k]))):
-                        b.qfl[k] = fr.qfl_thickness()
-                else:
+                if fr.qfl_due(self.sample_index(int(b.step[n - 1]))):
+                    b.qfl[n - 1] = fr.qfl_thickness()
+            else:
+                for k in range(n):
                     fr.add_pending(b.terms[k])
-                extra[self._qfl_col] = b.qfl[k]
-            self.recorder.record(float(b.t[k]), int(b.step[k]), b.values[k].copy(), extra)
+            extra[:, self._qfl_col] = b.qfl[:n]
+        self.recorder.record_block(b.t[:n], b.step[:n], b.values[:n], extra)
         b.qfl[:b.n] = np.nan
         b.terms = []
         b.n = 0
@@ -527,28 +569,42 @@ class Runner:
         (the kinetic and internal energies are then half a step apart, so they are no test
         of the scheme)."""
         ke, ie, w = self.world.sum_array([ke_local, ie_local, self.work])
-        self.energy = (ke, ie, w)
         if test:
-            self.energy_history.append((self.step - 1, self.t - self.clk[S.C_DT_PREV], ke,
-                                        ie, w))
+            step, t = self.step - 1, self.t - self.clk[S.C_DT_PREV]
         else:
-            self.energy_history.append((self.step, self.t, ke, ie, w))
-        total = ke + ie
-        if not np.isfinite(total):
+            step, t = self.step, self.t
+        self._energy_record(step, t, ke, ie, w, S.energy_check(self.clk, ke, ie, w, test))
+
+    def _energy_record(self, step, t, ke, ie, w, code):
+        """Keep the global energies of a check (step n, t^n; J/m) and stop on a failed
+        test (code: engine.stages.E_*)."""
+        self.energy = (ke, ie, w)
+        self.energy_history.append((step, t, ke, ie, w))
+        if code == S.E_NONFINITE:
             raise SimulationError(f"non-finite energy at step {self.step} (t = {self.t:.6g} s): "
                                   "numerical blow-up")
-        self.e_max = max(self.e_max, abs(total))
-        self.w_max = max(self.w_max, abs(w))
-        if self.e0 is None:
-            self.e0 = total - w            # energy present at the start (initial fields)
-        created = total - w - self.e0
-        scale = max(self.e_max, self.w_max, self.e_floor)
-        if test and self.step > 1 and scale > 0 and created > ENERGY_GROWTH_LIMIT * scale:
+        if code == S.E_GROWTH:
+            total = ke + ie
+            created = total - w - self.e0
+            scale = max(self.e_max, self.w_max, self.e_floor)
             raise SimulationError(
                 f"energy growth at step {self.step} (t = {self.t:.6g} s): total energy "
                 f"{total:.4g} J/m exceeds the work done on the body {w:.4g} J/m by "
                 f"{created / scale:.0%}; the explicit scheme is unstable (reduce "
                 "time.courant)")
+
+    def _drain_energy(self):
+        """The energy checks of the block just taken (compiled paths: summed and tested
+        there); raises where the last one failed."""
+        rep = self.stepper.report
+        n = int(rep[S.R_NENERGY])
+        rep[S.R_NENERGY] = 0.0
+        rec = self.samples.energy
+        for k in range(n):
+            code = int(rep[S.R_E_FAIL]) if k == n - 1 else S.E_OK
+            self._energy_record(int(rec[k, S.E_STEP]), float(rec[k, S.E_T]),
+                                float(rec[k, S.E_KE]), float(rec[k, S.E_IE]),
+                                float(rec[k, S.E_W]), code)
 
     def _maybe_fault(self):
         """Fault injection of the test-suite: HPC_MCA_FAULT = "RANK:STEP" raises on that rank
@@ -668,10 +724,9 @@ class Runner:
         c[S.C_T] = float(attrs["time"])
         c[S.C_DT_PREV] = float(attrs["dt_prev"])
         c[S.C_DT_STABLE] = float(attrs["dt_stable"])
-        e0 = float(attrs["e0"])
-        self.e0 = None if np.isnan(e0) else e0
-        self.e_max = float(attrs["e_max"])
-        self.w_max = float(attrs["w_max"])
+        c[S.C_E0] = float(attrs["e0"])
+        c[S.C_E_MAX] = float(attrs["e_max"])
+        c[S.C_W_MAX] = float(attrs["w_max"])
         c[S.C_WORK] = float(attrs["work_total"]) if self.world.rank == 0 else 0.0
         self.checkpoints.restart_at(self.t, float(attrs["next_time_checkpoint"]))
         self.snapshots.restart_at(self.t)

@@ -60,7 +60,11 @@ C_T, C_STEP, C_DT_PREV, C_DT_STABLE, C_COURANT, C_DT_MCA, C_END, C_NSTEPS = 0, 1
 C_DT_GRID0, C_COLLAPSED, C_WORK, C_STOP_TIME, C_KE_LAST, C_E_EVERY, C_S_EVERY = \
     8, 9, 10, 11, 12, 13, 14
 C_MD2_LIMIT, C_STOP_STEP = 15, 16
-C_N = 17
+# the energy test's state (engine.runner: the energies at the checks, global sums): the
+# energy present at the start (NaN until the first check), the largest |total| and |work|
+# seen, the round-off floor of the scale and the growth limit (fractions of the scale)
+C_E0, C_E_MAX, C_W_MAX, C_E_FLOOR, C_E_LIMIT = 17, 18, 19, 20, 21
+C_N = 22
 
 # a grid whose stable step fell below this fraction of the initial one for this many steps is
 # too distorted for a Lagrangian grid (zones sheared into needles): the run stops
@@ -69,18 +73,27 @@ DT_COLLAPSE_STEPS = 50
 
 # status of a block (why it returned)
 ST_DONE = 0          # K steps, or the run's end
-ST_ENERGY = 1        # an energy check step was taken: energies in the report
+ST_ENERGY = 1        # an energy check is due in Python (staged path): energies in the report
 ST_REBUILD = 2       # the automata's neighbour lists are stale: rebuild before the next step
 ST_ZONE = 3          # a zone inverted or turned non-finite
 ST_OVERLAP = 4       # two automata overlap beyond the material's limit
 ST_COLLAPSE = 5      # the grid's stable step collapsed
 ST_SAMPLES = 6       # the sample buffer is full, or a sample that needs Python was taken
 ST_STOP = 7          # the clock reached its stop time or stop step
+ST_ENERGY_FAILED = 8  # the energy test of the last record failed (report[R_E_FAIL] says how)
 
 # report of a block (float64 array), filled by run_block / step_core
 R_STATUS, R_DT_LOCAL, R_ZONE_CODE, R_ZONE_P, R_ZONE_K, R_ZONE_J, R_BAD_PAIR = 0, 1, 2, 3, 4, 5, 6
 R_KE, R_IE, R_MD2, R_NSAMPLES, R_DTMIN_P, R_DTMIN_K, R_DTMIN_J = 7, 8, 9, 10, 11, 12, 13
-R_N = 14
+R_NENERGY, R_E_FAIL = 14, 15
+R_N = 16
+
+# outcome of the energy test (energy_check)
+E_OK, E_NONFINITE, E_GROWTH = 0, 1, 2
+# an energy record (the rows of a block's energy buffer): step n and t^n of the checked
+# state, kinetic and internal energy, external work (global, J/m)
+E_STEP, E_T, E_KE, E_IE, E_W = 0, 1, 2, 3, 4
+E_NF = 5
 
 
 @njit(cache=True)
@@ -115,6 +128,46 @@ def close_step(clk, dt, dt_stable):
         return clk[C_COLLAPSED] >= DT_COLLAPSE_STEPS
     clk[C_COLLAPSED] = 0.0
     return False
+
+
+# --- the energy test ---------------------------------------------------------------------------
+@njit(cache=True)
+def energy_check(clk, ke, ie, w, test):
+    """The blow-up test on the global energies of a check (J/m): kinetic ke and internal ie
+    at t^n, external work w. Updates the test's state in clk (C_E0, C_E_MAX, C_W_MAX).
+    Returns E_NONFINITE for a non-finite total, E_GROWTH when ``test`` and the energy
+    created (total less work less the energy at the start) exceeds C_E_LIMIT x the scale
+    (the largest |total|, |work| seen, at least C_E_FLOOR), else E_OK."""
+    total = ke + ie
+    if not math.isfinite(total):
+        return E_NONFINITE
+    clk[C_E_MAX] = max(clk[C_E_MAX], abs(total))
+    clk[C_W_MAX] = max(clk[C_W_MAX], abs(w))
+    if math.isnan(clk[C_E0]):
+        clk[C_E0] = total - w            # energy present at the start (initial fields)
+    created = total - w - clk[C_E0]
+    scale = max(clk[C_E_MAX], clk[C_W_MAX], clk[C_E_FLOOR])
+    if test and clk[C_STEP] > 1 and scale > 0 and created > clk[C_E_LIMIT] * scale:
+        return E_GROWTH
+    return E_OK
+
+
+@njit(cache=True)
+def record_energy(clk, erec, report, ke, ie, w):
+    """Record the global energies of the check step just closed (its n and t^n) in the
+    block's buffer erec (cap, E_NF) and test them (energy_check; the outcome in
+    report[R_E_FAIL]). Returns True when the block must end: the test failed or the buffer
+    is full."""
+    k = int(report[R_NENERGY])
+    erec[k, E_STEP] = clk[C_STEP] - 1.0
+    erec[k, E_T] = clk[C_T] - clk[C_DT_PREV]
+    erec[k, E_KE] = ke
+    erec[k, E_IE] = ie
+    erec[k, E_W] = w
+    report[R_NENERGY] = k + 1
+    code = energy_check(clk, ke, ie, w, True)
+    report[R_E_FAIL] = code
+    return code != E_OK or k + 1 >= erec.shape[0]
 
 
 # --- grid views ------------------------------------------------------------------------------
@@ -437,9 +490,11 @@ def _strip_distance(x, lo, hi, x0, period):
 def columns_may_move(GRID, FOL):
     """Whether grid.solver.Grid.follow_positions might hand a column of this rank over
     now: a periodic part's first or last owned column (the hand-over takes columns from
-    the ends only) has its centre more than half the hysteresis outside this rank's strip.
-    Conservative (half the margin, less 1e-9 zone for a zero hysteresis): never False
-    where follow_positions moves one, so the steps where no rank says True can skip it."""
+    the ends only) has its centre more than the hysteresis outside this rank's strip, less
+    1e-6 zone. follow_positions computes the same distance with numpy (its mean of the
+    node displacements may differ in the last bits, far below 1e-6 zone) and also asks
+    that the column lands on the neighbour: so the flag is never False where
+    follow_positions moves one, and the steps where no rank says True can skip it."""
     nodes, ptab, pgeo, off = GRID[0], GRID[7], GRID[8], GRID[9]
     for p in range(ptab.shape[0]):
         n = ptab[p, L.P_NOWN]
@@ -452,7 +507,7 @@ def columns_may_move(GRID, FOL):
             c = pgeo[p, L.G_X0] + (ptab[p, L.P_START] + i - 1) * h + \
                 np.mean(nd[L.N_DX, i, :])
             if _strip_distance(c, FOL[FOL_LO], FOL[FOL_HI], FOL[FOL_X0],
-                               FOL[FOL_PERIOD]) > (0.5 * FOL[FOL_HYST] - 1e-9) * h:
+                               FOL[FOL_PERIOD]) > (FOL[FOL_HYST] - 1e-6) * h:
                 return True
     return False
 
@@ -565,16 +620,18 @@ def step_mca(GRID, CPL, MCA, MX, MBC, ABS, BAND, H, dt, t, report):
 
 @njit(cache=True)
 def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, MX, MBC, BAND,
-              SENS, FR, samples, s_t, s_step, s_dt, s_fric):
+              SENS, FR, samples, s_t, s_step, s_dt, s_fric, erec):
     """Up to K whole steps on one rank (no ghosts; periodic seams are copied). Stops early
     after a step that needs Python (see ST_*; the status is report[R_STATUS]). Sensor samples
     go to samples (cap, n_sensors, 4), s_t, s_step, s_dt (the step that ends at the sample:
     its velocities belong to s_t - s_dt / 2), and the friction measures of each sample
     (friction force, normal force, links broken, links welded) to s_fric (cap, 4); at most
-    ``cap`` samples per block. Returns the number of steps taken."""
+    ``cap`` samples per block. The energies of every check step go to erec (cap_e, E_NF) and
+    are tested there (record_energy). Returns the number of steps taken."""
     report[R_STATUS] = ST_DONE
     report[R_BAD_PAIR] = -1.0
     report[R_NSAMPLES] = 0.0
+    report[R_NENERGY] = 0.0
     cap = samples.shape[0]
     n_owned = MX[1]
     A = MCA[0]
@@ -634,8 +691,10 @@ def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, M
         if check:
             report[R_KE] = ke_g + ke_m
             report[R_IE] = ie
-            report[R_STATUS] = ST_ENERGY
-            break
+            if record_energy(clk, erec, report, ke_g + ke_m, ie, clk[C_WORK]):
+                report[R_STATUS] = ST_ENERGY_FAILED if report[R_E_FAIL] != E_OK \
+                    else ST_SAMPLES
+                break
         if md2 / clk[C_MD2_LIMIT] > 1.0:
             report[R_STATUS] = ST_REBUILD
             break

@@ -209,7 +209,7 @@ class Stepper:
         done = S.run_block(K, clk, self.report, self.err, self.GRID, self.GNUM, self.GBC,
                            self.H, self.CPL, self.ABS, self.m.mca is not None, self.MCA,
                            self.MX, self.MBC, self.BAND, self.SENS, self.FR, b.values, b.t,
-                           b.step, b.dt, b.fric)
+                           b.step, b.dt, b.fric, b.energy)
         b.n = int(self.report[S.R_NSAMPLES])
         if self.report[S.R_STATUS] == S.ST_REBUILD:
             self.rebuild_pending = True
@@ -239,10 +239,10 @@ class Stepper:
         return (self.err, self._flags, self._red, self.GRID, self.GNUM, self.GBC, self.H,
                 self.CPL, self.ABS, m.mca is not None, coupled, self.MCA, self.MX, self.MBC,
                 self.BAND, self.SENS, self.FR, XK, XV, XD, XS, XF, self.XH, PK, PV,
-                PD, PS, PF, PH, self._traffic, self._seconds, J.OP_MIN, J.calls(), follow,
-                self._follow_strip(), True,
+                PD, PS, PF, PH, self._traffic, self._seconds, J.OP_MIN, J.OP_SUM, J.calls(),
+                follow, self._follow_strip(), True,
                 samples.values, samples.t, samples.step, samples.dt, self._s_ev,
-                self._t_key, self._t_fx, self._t_fy, self._t_ptr)
+                self._t_key, self._t_fx, self._t_fy, self._t_ptr, samples.energy)
 
     def warm_up(self, clk, samples):
         """Compile the several-rank block now (K = 0: runs nothing, sends nothing)."""
@@ -287,15 +287,17 @@ class Stepper:
                                follow=red[RB.RED_FOLLOW] < 0)
         self.rebuild_pending = self.last.rebuild
         status = int(self.report[S.R_STATUS])
-        if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE):
-            return done
         fr = m.friction
         if fr is not None and n:
+            # the samples' terms go to the recorder even when the block ends on a failure
             p, ev = self._t_ptr, self._s_ev
             samples.terms = [(self._t_key[p[k]:p[k + 1]].copy(),
                               self._t_fx[p[k]:p[k + 1]].copy(),
                               self._t_fy[p[k]:p[k + 1]].copy(), int(ev[k, 0]), int(ev[k, 1]))
                              for k in range(n)]
+        if status in (S.ST_ZONE, S.ST_OVERLAP, S.ST_COLLAPSE, S.ST_ENERGY_FAILED):
+            return done
+        if fr is not None and n:
             # a sample with a QFL evaluation closes its block (Runner._block_limits)
             if samples.runner is not None and \
                     fr.qfl_due(samples.runner.sample_index(int(samples.step[n - 1]))):

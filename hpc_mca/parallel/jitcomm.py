@@ -9,7 +9,8 @@ tags, from nopython code through numba-mpi, so that K steps run in one call:
   function can take: per message (peer rank, offset, size, tag) in the flat send or
   receive buffer, the two flat buffers and the traffic kind;
 * :func:`exchange` posts the plan's receives and sends and waits for them;
-* :func:`min_reduce` is the step's one element-wise global minimum.
+* :func:`min_reduce` is the step's one element-wise global minimum, :func:`allreduce` any
+  other element-wise reduction (the energies of a check step: a sum).
 
 Both count what they send into ``traffic`` (int64 (N_KINDS, 2): messages, bytes, by the
 kinds of :data:`KINDS`, the same kinds as :class:`~hpc_mca.parallel.comm.Traffic`) and the
@@ -20,21 +21,15 @@ staged path, and the compiled path also says where a rank waits.
 
 Only ``COMM_WORLD`` is used, as by :class:`~hpc_mca.parallel.comm.World`.
 """
-import warnings
-
 import numba_mpi as nm
 import numpy as np
+from llvmlite import ir
 from numba import carray, cfunc, njit, types
-from numba.core.errors import NumbaExperimentalFeatureWarning
+from numba.extending import intrinsic
 from numba_mpi.common import RequestType
 from numba_mpi.utils import _address_as_void_pointer as _void_ptr
 
 from hpc_mca.parallel import tags
-
-# the compiled block takes these callbacks as first-class function arguments, which numba
-# flags as experimental whenever it types such a call: not a message for the user
-warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning,
-                        message="First-class function type")
 
 KINDS = ("halo", "stages", "reductions")
 K_HALO, K_STAGES, K_REDUCTIONS = 0, 1, 2
@@ -43,7 +38,8 @@ N_KINDS = len(KINDS)
 # step's reduction: the wait at each (load imbalance) and the transfers
 SLOTS = ("kinematics", "velocities", "mean_stress", "stress", "forces", "halo", "reduction")
 N_SLOTS = len(SLOTS)
-OP_MIN = int(nm.Operator.MIN)       # the MPI_Op handle's address (passed in: not cached)
+OP_MIN = int(nm.Operator.MIN)       # the MPI_Op handles (passed in: not cached)
+OP_SUM = int(nm.Operator.SUM)
 
 
 class PlanError(ValueError):
@@ -104,14 +100,17 @@ def add_counters(world_traffic, traffic, seconds, by_slot=None):
 
 
 # The MPI calls are C callbacks (numba cfunc, compiled when this module is imported: about a
-# second) that the cached compiled code calls through a function pointer handed in at run
-# time. numba-mpi binds MPI through ctypes pointers, which numba cannot write to its cache:
-# a block calling numba-mpi directly would be recompiled, with every stage it calls, at the
-# start of every run (minutes); through the pointer the block is cached like the others.
+# second) that the cached compiled code calls through their addresses, handed in at run time
+# as a uint64 array (COMM, :func:`calls`). numba-mpi binds MPI through ctypes pointers, which
+# numba cannot write to its cache: a block calling numba-mpi directly would be recompiled,
+# with every stage it calls, at the start of every run (minutes); through the addresses the
+# block is cached like the others. An array, not the cfunc objects themselves (numba's
+# first-class functions): numba's dispatcher types an array argument from a fast fingerprint,
+# a function object in Python (~0.5 ms at every call of the block).
 _EXCHANGE_SIG = types.int32(types.uintp, types.int64, types.uintp, types.int64, types.uintp,
                             types.uintp, types.uintp, types.int64, types.uintp)
 _REDUCE_SIG = types.int32(types.uintp, types.uintp, types.int64, types.int64, types.uintp,
-                          types.uintp)
+                          types.uintp)          # values, out, n, op, traffic, seconds
 
 
 @cfunc(_EXCHANGE_SIG)
@@ -151,23 +150,55 @@ def _c_exchange(s_tab, n_s, r_tab, n_r, sbuf, rbuf, traffic, kind, seconds):
 
 
 @cfunc(_REDUCE_SIG)
-def _c_min_reduce(values, out, n, op_min, traffic, seconds):
-    """out[:n] <- the element-wise minimum over all ranks of values[:n] (see min_reduce)."""
+def _c_allreduce(values, out, n, op, traffic, seconds):
+    """out[:n] <- the element-wise reduction ``op`` over all ranks of values[:n] (see
+    allreduce)."""
     t0 = nm.wtime()
     v = carray(_void_ptr(values), (n,), np.float64)
     o = carray(_void_ptr(out), (n,), np.float64)
     cnt = carray(_void_ptr(traffic), (N_KINDS, 2), np.int64)
     sec = carray(_void_ptr(seconds), (1,), np.float64)
-    st = nm.allreduce(v, o, op_min)
+    st = nm.allreduce(v, o, op)
     sec[0] += nm.wtime() - t0
     cnt[K_REDUCTIONS, 0] += 1
     cnt[K_REDUCTIONS, 1] += 8 * n
     return st
 
 
+_COMM = np.array([_c_exchange.address, _c_allreduce.address], dtype=np.uint64)
+_COMM.flags.writeable = False
+
+
 def calls():
-    """COMM = (exchange callback, min-reduce callback): hand it to the compiled block."""
-    return (_c_exchange, _c_min_reduce)
+    """COMM: the addresses of the exchange and reduction callbacks (uint64 (2,)), for the
+    compiled block."""
+    return _COMM
+
+
+def _c_call_codegen(sig):
+    """Code that calls the C function of signature ``sig`` at the address that is the
+    first argument (uint64), with the others cast to the signature's types."""
+    def codegen(context, builder, signature, llargs):
+        fnty = ir.FunctionType(context.get_value_type(sig.return_type),
+                               [context.get_value_type(t) for t in sig.args])
+        fn = builder.inttoptr(llargs[0], fnty.as_pointer())
+        cast = [context.cast(builder, v, t, want)
+                for v, t, want in zip(llargs[1:], signature.args[1:], sig.args)]
+        return builder.call(fn, cast)
+    return codegen
+
+
+@intrinsic
+def _call_exchange(typingctx, addr, a0, a1, a2, a3, a4, a5, a6, a7, a8):
+    """_c_exchange at the address ``addr`` (the arguments as its signature)."""
+    return (types.int32(addr, a0, a1, a2, a3, a4, a5, a6, a7, a8),
+            _c_call_codegen(_EXCHANGE_SIG))
+
+
+@intrinsic
+def _call_allreduce(typingctx, addr, a0, a1, a2, a3, a4, a5):
+    """_c_allreduce at the address ``addr`` (the arguments as its signature)."""
+    return types.int32(addr, a0, a1, a2, a3, a4, a5), _c_call_codegen(_REDUCE_SIG)
 
 
 @njit(cache=True)
@@ -178,9 +209,18 @@ def exchange(plan, traffic, seconds, COMM):
     sends, recvs, sbuf, rbuf, kind = plan
     if sends.shape[0] + recvs.shape[0] == 0:
         return 0
-    return COMM[0](sends.ctypes.data, sends.shape[0], recvs.ctypes.data, recvs.shape[0],
-                   sbuf.ctypes.data, rbuf.ctypes.data, traffic.ctypes.data, kind,
-                   seconds.ctypes.data)
+    return _call_exchange(COMM[0], sends.ctypes.data, sends.shape[0], recvs.ctypes.data,
+                          recvs.shape[0], sbuf.ctypes.data, rbuf.ctypes.data,
+                          traffic.ctypes.data, kind, seconds.ctypes.data)
+
+
+@njit(cache=True)
+def allreduce(values, out, op, traffic, seconds, COMM):
+    """out <- the element-wise reduction ``op`` (OP_MIN, OP_SUM) of ``values`` (float64
+    (n,)) over all ranks, as MPI_Allreduce gives it; counts into traffic and seconds[0] as
+    exchange. Returns the MPI status."""
+    return _call_allreduce(COMM[1], values.ctypes.data, out.ctypes.data, values.shape[0],
+                           op, traffic.ctypes.data, seconds.ctypes.data)
 
 
 @njit(cache=True)
@@ -188,5 +228,4 @@ def min_reduce(values, out, op_min, traffic, seconds, COMM):
     """out <- element-wise minimum of ``values`` (float64 (n,)) over all ranks (exact,
     order free); op_min: OP_MIN; counts into seconds[0] as exchange. Returns the MPI
     status."""
-    return COMM[1](values.ctypes.data, out.ctypes.data, values.shape[0], op_min,
-                   traffic.ctypes.data, seconds.ctypes.data)
+    return allreduce(values, out, op_min, traffic, seconds, COMM)
