@@ -93,10 +93,8 @@ class Coupling:
         right nodes (local column, row, global column; rli = -1 without a right node), the
         force gather entries of the owned interface nodes in (node, gid) order, and the
         distinct owned interface nodes; *_ptr (n_parts + 1,) are the first entry of each
-        part. Cached until the automata or the grid columns change."""
-        key = (mca.version, solver.version)
-        if key == self._key:
-            return self._cpl
+        part. Cached until the grid columns or the coupled automata's local indices change
+        (a neighbour rebuild that leaves them where they were keeps the tables)."""
         t = self.t
         a = mca.sys.a
         n_own = mca.n_owned
@@ -109,6 +107,9 @@ class Coupling:
             return np.where(sorted_g[pos] == g, order[pos], -1)
 
         t_loc = local_of(t["gid"]) if len(sorted_g) else np.full(len(t["gid"]), -1)
+        key = (solver.version, n_own, t_loc.tobytes())
+        if key == self._key:
+            return self._cpl
         drive = {k: [] for k in ("ai", "lli", "lr", "lc", "rli", "rr", "rc", "xi")}
         d_ptr = [0]
         for p, gpart in enumerate(solver.parts):
