@@ -214,8 +214,14 @@ def test_contact_bodies_band_and_boundaries(case):
     from hpc_mca.mca.boundary import boundary_table
     job, geoms, system, table, specs = _build(CASES[case])
     side, anchor = SA.contact_bodies(specs, system.n)
-    assert np.array_equal(side, system.contact_side)
-    assert np.array_equal(anchor, system.contact_anchor)
+    every = np.arange(system.n)
+    assert np.array_equal(side.of(every), system.contact_side)
+    assert np.array_equal(anchor.of(every) != 0, system.contact_anchor)
+    # runs, not tables by gid: within a column of the contact block the rows below / above
+    # the surface and the outer rows are consecutive gids, so at most 2 (side) and 3
+    # (anchor) runs per column, and one run before and one after the block
+    cols = sum(s.nk for s in specs if s.block.contact is not None)
+    assert len(side) <= 2 * cols + 2 and len(anchor) <= 3 * cols + 2
     x_lo, x_hi, y_lo, y_hi = job.bounds
     d_max = max(s.d for s in specs)
     sides = SA.near_lines(job, geoms, specs, [], [y_lo, y_hi], 2.0 * d_max).system.a

@@ -18,7 +18,8 @@ import numpy as np
 LOWER, UPPER, BOTH, FREE = 0, 1, 2, 3
 NAMES = {LOWER: "lower body", UPPER: "upper body", BOTH: "welded to both", FREE: "loose (QFL)"}
 
-__all__ = ["LOWER", "UPPER", "BOTH", "FREE", "NAMES", "linked_body", "default_anchors"]
+__all__ = ["LOWER", "UPPER", "BOTH", "FREE", "NAMES", "linked_body", "default_anchors",
+           "classify"]
 
 
 def default_anchors(y, d, coupled=None):
@@ -75,8 +76,12 @@ def linked_body(gid, pair_i, pair_j, pair_state, anchor, side=None, y=None):
             return np.full(n, np.inf)
         return dijkstra(graph, directed=False, indices=idx, unweighted=True, min_only=True)
 
-    d_lo, d_up = hops(lower_anchor), hops(upper_anchor)
-    cls = np.full(n, FREE, dtype=np.int8)
+    return classify(hops(lower_anchor), hops(upper_anchor))
+
+
+def classify(d_lo, d_up):
+    """Class (int8) from the links to the nearest lower and upper anchor (inf: none)."""
+    cls = np.full(len(d_lo), FREE, dtype=np.int8)
     cls[d_lo < d_up] = LOWER
     cls[d_up < d_lo] = UPPER
     cls[(d_lo == d_up) & np.isfinite(d_lo)] = BOTH

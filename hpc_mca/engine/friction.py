@@ -30,16 +30,17 @@ from hpc_mca.engine.stages import friction_terms, ordered_sum
 class FrictionMonitor:
     """Friction diagnostics of one contact block (collective calls).
 
-    mca : the rank's DistributedMCA; world : communicator wrapper; side : (n_automata,)
-    int8 by gid: 1 above the contact surface at start, 0 below, -1 not in the contact block;
-    anchor : (n_automata,) bool by gid, automata that belong to a body by construction
-    (outer rows); width : domain width, m.
+    mca : the rank's DistributedMCA; world : communicator wrapper; side : the contact side
+    of each gid as :class:`hpc_mca.mca.runs.GidRuns` (1 above the contact surface at start,
+    0 below, -1 not in the contact block); anchor : GidRuns, 1 for automata that belong to a
+    body by construction (outer rows); width : domain width, m. Both are a few runs per
+    column of the contact block (scenes.strip_automata.contact_bodies), not tables by gid.
     """
 
     def __init__(self, mca, world, side, anchor, width, qfl_every=50):
         self.mca = mca
         self.world = world
-        self.side = np.ascontiguousarray(side, dtype=np.int8)
+        self.side = side
         self.anchor = anchor
         self.width = width
         self.qfl_every = qfl_every
@@ -55,7 +56,7 @@ class FrictionMonitor:
         broken, links welded), to be added with :meth:`add_pending` when the sample goes to
         the recorder."""
         mca = self.mca
-        keys, fx, fy = friction_terms(self.side, mca.bundle(), mca.n_owned)
+        keys, fx, fy = friction_terms(self.side.args(), mca.bundle(), mca.n_owned)
         return (keys, fx, fy, mca.links_broken, mca.links_welded)
 
     def add_pending(self, terms):
@@ -97,7 +98,7 @@ class FrictionMonitor:
         gid = a["gid"][:n_local]
         linked = p["state"] == 1
         bonded = bonded_to_body(self.world, mca.neighbours, gid, p["i"][linked],
-                                p["j"][linked], self.anchor[gid])
+                                p["j"][linked], self.anchor.of(gid) != 0)
         n = mca.n_owned
         free_vol = a["vol"][:n][~bonded[:n]]
         parts = self.world.allgather(exact_parts(free_vol))

@@ -564,17 +564,42 @@ class Runner:
 
     # -- output ---------------------------------------------------------------------------------------
     def save_snapshot(self):
-        """Write a field snapshot of the whole domain (collective; rank 0 writes)."""
+        """Write a field snapshot of the whole domain (collective: rank 0 writes what the
+        ranks bring it one bounded range at a time, io.snapshots.SnapshotSource)."""
         from hpc_mca.io.snapshots import snapshot_path, write_snapshot
 
-        state = self.gather_state()
-        if self.world.rank == 0:
-            meta = {"time": self.t, "step": self.step, "job_name": self.job.name,
-                    "geoms": self.m.grid.geoms, "job": self.job}
-            if self.m.friction is not None:
-                meta["contact_side"] = self.m.friction.side
-                meta["anchor"] = self.m.friction.anchor
-            write_snapshot(snapshot_path(self.out_dir, self.step), state, meta)
+        meta = {"time": self.t, "step": self.step, "job_name": self.job.name,
+                "geoms": self.m.grid.geoms, "job": self.job}
+        if self.m.friction is not None:
+            meta["contact_side"] = self.m.friction.side
+            meta["anchor"] = self.m.friction.anchor
+        write_snapshot(snapshot_path(self.out_dir, self.step), self.snapshot_source(meta),
+                       meta)
+
+    def snapshot_source(self, meta):
+        """This rank's rows of a snapshot: its owned grid columns, automata and pairs, and
+        the body each owned automaton is linked to (collective)."""
+        from hpc_mca.io.snapshots import SnapshotSource
+
+        grid = []
+        for (start, nd, zn), g in zip(self.m.grid.owned_state(), self.m.grid.geoms):
+            cols = (start + np.arange(len(nd))) % g.n_node_cols
+            z = cols < g.nxz
+            grid.append((cols, nd, cols[z], zn[z]))
+        auto = pairs = None
+        mca = self.m.mca
+        if mca is not None:
+            from hpc_mca.engine.bodies import linked_body_ranks
+
+            a, p = mca.sys.a, mca.sys.p
+            n = mca.n_owned
+            auto = {k: a[k][:n] for k in ("gid", "x", "y", "vx", "vy", "d", "sint", "smean",
+                                           "mat", "coupled")}
+            auto["linked_to"] = linked_body_ranks(self.world, mca, meta.get("anchor"),
+                                                  meta.get("contact_side")).astype(np.int32)
+            own = (p["i"] < n) & (p["state"] != NEAR)
+            pairs = {k: p[k][own] for k in ("gid_i", "gid_j", "state")}
+        return SnapshotSource(self.world, self.m.grid.geoms, grid, auto, pairs)
 
     def state_attrs(self, n_records):
         """File attributes that describe the run state (identical on all ranks)."""

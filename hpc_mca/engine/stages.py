@@ -49,6 +49,7 @@ from hpc_mca.grid.kernels import (load_interface_nodes_kernel, node_update_kerne
 from hpc_mca.grid.linear import part_zone_update
 from hpc_mca.mca import kernels as MK
 from hpc_mca.mca.damping import pair_damping_kernel
+from hpc_mca.mca.runs import run_value
 
 # the automaton fields the compiled exchanges pack, by their place in mca.kernels.DRIVER_A
 assert MK.DRIVER_A[1:7] == ("x", "y", "vx", "vy", "theta", "omega")
@@ -492,22 +493,24 @@ def ordered_sum(keys, values):
 
 
 @njit(cache=True)
-def friction_terms(side, MCA, n_owned):
-    """(keys, F_x terms, F_y terms) of the pairs across the contact (engine.friction); side:
-    int8 by gid (1 above the contact surface at the start, 0 below, -1 elsewhere)."""
+def friction_terms(FR, MCA, n_owned):
+    """(keys, F_x terms, F_y terms) of the pairs across the contact (engine.friction); FR:
+    the contact sides as runs of gids (mca.runs.GidRuns.args(): 1 above the contact surface
+    at the start, 0 below, -1 elsewhere)."""
     A, P = MCA[0], MCA[1]
-    return contact_terms(side, A[0], P[0], P[1], P[2], n_owned, P[8], P[9], P[10], P[11],
+    return contact_terms(FR, A[0], P[0], P[1], P[2], n_owned, P[8], P[9], P[10], P[11],
                          P[21], P[22], P[12])
 
 
 @njit(cache=True)
-def contact_terms(side, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau_ji, nx, ny,
+def contact_terms(FR, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau_ji, nx, ny,
                   S):
     """Per owned active pair (i < n_owned, state >= 0) whose members started on opposite
     sides of the contact surface, the force on the upper member: (key, F_x, F_y) arrays, N/m,
-    key = min gid * n + max gid (n = len(side)), so that the terms can be summed in one global
-    order. side : by gid, 1 above, 0 below, -1 outside the contact block."""
-    n_total = side.shape[0]
+    key = min gid * n + max gid (n = FR[2], the number of automata of the job), so that the
+    terms can be summed in one global order. FR = (starts, values, n): the side of each gid
+    as runs (mca.runs), 1 above, 0 below, -1 outside the contact block."""
+    starts, values, n_total = FR
     m = 0
     key = np.empty(pi.shape[0], dtype=np.int64)
     fx = np.empty(pi.shape[0])
@@ -518,8 +521,8 @@ def contact_terms(side, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau
             continue
         gi = gid[i]
         gj = gid[pj[k]]
-        si = side[gi]
-        sj = side[gj]
+        si = run_value(starts, values, gi)
+        sj = run_value(starts, values, gj)
         if si < 0 or sj < 0 or si == sj:
             continue
         sh = 0.5 * (sig_ij[k] + sig_ji[k])
@@ -621,7 +624,7 @@ def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, M
             s_t[k] = clk[C_T]
             s_step[k] = clk[C_STEP]
             s_dt[k] = clk[C_DT_PREV]
-            if FR.shape[0] > 0:
+            if FR[0].shape[0] > 0:
                 keys, fx, fy = friction_terms(FR, MCA, n_owned)
                 s_fric[k, 0] = -ordered_sum(keys, fx)
                 s_fric[k, 1] = ordered_sum(keys, fy)

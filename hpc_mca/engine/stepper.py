@@ -133,7 +133,8 @@ class Stepper:
         self.XH = m.grid.halo_bundle()
         self._XF = (m.mca.descriptor("forces") if m.mca is not None
                     else (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), 0))
-        self.FR = m.friction.side if m.friction is not None else np.zeros(0, np.int8)
+        self.FR = m.friction.side.args() if m.friction is not None else \
+            (np.zeros(0, np.int64), np.zeros(0, np.int8), 0)
         if self.compiled_ranks:
             self._bind_plans()
 
@@ -189,8 +190,9 @@ class Stepper:
         A, P = self.MCA[0], self.MCA[1]
         gid, pi, pj = A[0], P[0], P[1]
         own = pi < self.MX[1]
-        si = self.FR[gid[pi[own]]]
-        sj = self.FR[gid[pj[own]]]
+        side = self.m.friction.side
+        si = side.of(gid[pi[own]])
+        sj = side.of(gid[pj[own]])
         return int(np.count_nonzero((si >= 0) & (sj >= 0) & (si != sj)))
 
     # -- one rank: K steps compiled ----------------------------------------------------------------

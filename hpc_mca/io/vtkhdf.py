@@ -26,7 +26,7 @@ import numpy as np
 VTK_VERTEX, VTK_LINE, VTK_QUAD = 1, 3, 9
 VERSION = (2, 1)
 
-__all__ = ["Block", "write_vtkhdf", "VTK_VERTEX", "VTK_LINE", "VTK_QUAD"]
+__all__ = ["Block", "StreamBlock", "BlockWriter", "VTKHDFWriter", "write_vtkhdf", "VTK_VERTEX", "VTK_LINE", "VTK_QUAD"]
 
 
 @dataclass
@@ -53,43 +53,143 @@ def _ascii(text):
     return np.bytes_(text.encode("ascii"))
 
 
-def _write_block(group, blk, index):
-    group.attrs["Version"] = np.array(VERSION, dtype=np.int64)
-    group.attrs["Type"] = _ascii("UnstructuredGrid")
-    group.attrs["Index"] = np.int64(index)
-    pts = np.asarray(blk.points, dtype=np.float64).reshape(-1, 3)
-    group.create_dataset("NumberOfPoints", data=np.array([pts.shape[0]], dtype=np.int64))
-    group.create_dataset("NumberOfCells", data=np.array([blk.n_cells], dtype=np.int64))
-    group.create_dataset("NumberOfConnectivityIds",
-                         data=np.array([len(blk.connectivity)], dtype=np.int64))
-    group.create_dataset("Points", data=pts)
-    group.create_dataset("Types", data=np.asarray(blk.types, dtype=np.uint8))
-    group.create_dataset("Offsets", data=np.asarray(blk.offsets, dtype=np.int64))
-    group.create_dataset("Connectivity", data=np.asarray(blk.connectivity, dtype=np.int64))
-    for sub, data, n in (("PointData", blk.point_data, pts.shape[0]),
-                         ("CellData", blk.cell_data, blk.n_cells)):
-        g = group.create_group(sub, track_order=True)
-        for name, arr in data.items():
-            arr = np.asarray(arr)
-            if arr.shape[0] != n:
-                raise ValueError(f"{blk.name}/{sub}/{name}: {arr.shape[0]} values for {n}")
-            g.create_dataset(name, data=arr)
-    group.create_group("FieldData", track_order=True)
+@dataclass
+class StreamBlock:
+    """A block given as ``pieces``: an iterable of dicts with any of "points" (n, 3),
+    "cells" (types (m,), connectivity (k,), sizes (m,)), "point_data" / "cell_data"
+    {name: rows} to append, or None (nothing: a piece another rank wrote)."""
+    name: str
+    pieces: object
 
 
-def write_vtkhdf(path, blocks, attrs=None):
-    """Write ``blocks`` (list of :class:`Block`) to ``path`` as one VTKHDF partitioned
-    dataset collection; ``attrs`` go to the root group (e.g. time, step, job name)."""
-    import h5py
+class BlockWriter:
+    """One block of an open VTKHDF file, written a piece at a time (the snapshot writer
+    streams the job through bounded buffers): :meth:`add_points`, :meth:`add_cells`,
+    :meth:`add_point_data` / :meth:`add_cell_data` append; :meth:`close` sets the counts.
+    The datasets are chunked and extendible (ParaView reads them as any other)."""
 
-    with h5py.File(os.fspath(path), "w", track_order=True) as f:
-        root = f.create_group("VTKHDF", track_order=True)
+    def __init__(self, group, name, index):
+        self.name = name
+        self.group = group
+        group.attrs["Version"] = np.array(VERSION, dtype=np.int64)
+        group.attrs["Type"] = _ascii("UnstructuredGrid")
+        group.attrs["Index"] = np.int64(index)
+        for key in ("NumberOfPoints", "NumberOfCells", "NumberOfConnectivityIds"):
+            group.create_dataset(key, data=np.zeros(1, dtype=np.int64))
+        self._ds = {}
+        for key, dtype, width in (("Points", np.float64, 3), ("Types", np.uint8, 0),
+                                  ("Offsets", np.int64, 0), ("Connectivity", np.int64, 0)):
+            self._ds[key] = self._extendible(group, key, dtype, (width,) if width else ())
+        self._append(self._ds["Offsets"], np.zeros(1, np.int64))
+        self._sub = {sub: group.create_group(sub, track_order=True)
+                     for sub in ("PointData", "CellData", "FieldData")}
+        self.n_points = self.n_cells = self.n_conn = 0
+        self._counts = {"PointData": {}, "CellData": {}}
+
+    @staticmethod
+    def _extendible(group, key, dtype, tail):
+        return group.create_dataset(key, shape=(0,) + tail, maxshape=(None,) + tail,
+                                    dtype=dtype, chunks=True)
+
+    @staticmethod
+    def _append(ds, arr):
+        n = ds.shape[0]
+        if len(arr):
+            ds.resize(n + len(arr), axis=0)
+            ds[n:] = arr
+
+    def add_points(self, pts):
+        """pts : (n, 3) m."""
+        pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+        self._append(self._ds["Points"], pts)
+        self.n_points += pts.shape[0]
+
+    def add_cells(self, types, connectivity, sizes):
+        """types (m,) VTK cell types, connectivity (k,) point indices (of the whole block),
+        sizes (m,) points per cell."""
+        self._append(self._ds["Types"], np.asarray(types, dtype=np.uint8))
+        offsets = self.n_conn + np.cumsum(np.asarray(sizes, dtype=np.int64))
+        self._append(self._ds["Offsets"], offsets)
+        self._append(self._ds["Connectivity"], np.asarray(connectivity, dtype=np.int64))
+        self.n_cells += len(types)
+        self.n_conn += int(np.sum(sizes))
+
+    def _add_data(self, sub, name, arr):
+        arr = np.asarray(arr)
+        g = self._sub[sub]
+        if name not in g:
+            self._extendible(g, name, arr.dtype, arr.shape[1:])
+        self._append(g[name], arr)
+        self._counts[sub][name] = self._counts[sub].get(name, 0) + arr.shape[0]
+
+    def add_point_data(self, name, arr):
+        self._add_data("PointData", name, arr)
+
+    def add_cell_data(self, name, arr):
+        self._add_data("CellData", name, arr)
+
+    def close(self):
+        for sub, n in (("PointData", self.n_points), ("CellData", self.n_cells)):
+            for name, m in self._counts[sub].items():
+                if m != n:
+                    raise ValueError(f"{self.name}/{sub}/{name}: {m} values for {n}")
+        self.group["NumberOfPoints"][0] = self.n_points
+        self.group["NumberOfCells"][0] = self.n_cells
+        self.group["NumberOfConnectivityIds"][0] = self.n_conn
+
+
+class VTKHDFWriter:
+    """An open VTKHDF partitioned dataset collection whose blocks (``names``, in this order)
+    are written by :class:`BlockWriter` (``writer.blocks[name]``); ``attrs`` go to the root.
+    A context manager: closing it closes the blocks and the file."""
+
+    def __init__(self, path, names, attrs=None):
+        import h5py
+
+        self.file = h5py.File(os.fspath(path), "w", track_order=True)
+        root = self.file.create_group("VTKHDF", track_order=True)
         root.attrs["Version"] = np.array(VERSION, dtype=np.int64)
         root.attrs["Type"] = _ascii("PartitionedDataSetCollection")
         assembly = root.create_group("Assembly", track_order=True)
-        for k, blk in enumerate(blocks):
-            _write_block(root.create_group(blk.name, track_order=True), blk, k)
-            node = assembly.create_group(blk.name, track_order=True)
-            node[blk.name] = h5py.SoftLink(f"/VTKHDF/{blk.name}")
+        self.blocks = {}
+        for k, name in enumerate(names):
+            self.blocks[name] = BlockWriter(root.create_group(name, track_order=True), name, k)
+            node = assembly.create_group(name, track_order=True)
+            node[name] = h5py.SoftLink(f"/VTKHDF/{name}")
         for key, value in (attrs or {}).items():
-            f.attrs[key] = value
+            self.file.attrs[key] = value
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if exc_type is None:
+                for blk in self.blocks.values():
+                    blk.close()
+        finally:
+            self.file.close()
+
+
+def write_vtkhdf(path, blocks, attrs=None):
+    """Write ``blocks`` (list of :class:`Block` or :class:`StreamBlock`) to ``path`` as one
+    VTKHDF partitioned dataset collection; ``attrs`` go to the root group (e.g. time, step,
+    job name)."""
+    with VTKHDFWriter(path, [b.name for b in blocks], attrs) as w:
+        for blk in blocks:
+            out = w.blocks[blk.name]
+            pieces = blk.pieces if isinstance(blk, StreamBlock) else [
+                {"points": blk.points,
+                 "cells": (blk.types, blk.connectivity, np.diff(blk.offsets)),
+                 "point_data": blk.point_data, "cell_data": blk.cell_data}]
+            for piece in pieces:
+                if piece is None:
+                    continue
+                if "points" in piece:
+                    out.add_points(piece["points"])
+                if "cells" in piece:
+                    out.add_cells(*piece["cells"])
+                for name, arr in piece.get("point_data", {}).items():
+                    out.add_point_data(name, arr)
+                for name, arr in piece.get("cell_data", {}).items():
+                    out.add_cell_data(name, arr)

@@ -487,10 +487,13 @@ def build_strip(job, geoms, specs, decomp, rank, margin):
 
 
 def contact_bodies(specs, n_total):
-    """(side (n_total,) int8, anchor (n_total,) bool) by gid of the last block with a
-    contact surface (as scenes.build.apply_contact_surface leaves them), or (None, None).
-    Walks that block twice in chunks; raises SceneError (the global builder's message) if
-    the surface passes between two rows."""
+    """(side, anchor) of the last block with a contact surface (as
+    scenes.build.apply_contact_surface leaves them: side 1 above the surface at the start, 0
+    below, -1 outside the block; anchor 1 for the outer rows), as
+    :class:`hpc_mca.mca.runs.GidRuns` over gids 0 .. n_total-1 (a few runs per column of the
+    block, no table by gid), or (None, None). Walks that block twice in chunks; raises
+    SceneError (the global builder's message) if the surface passes between two rows."""
+    from hpc_mca.mca.runs import RunsBuilder
     side = anchor = None
     for s in specs:
         contact = s.block.contact
@@ -511,14 +514,14 @@ def contact_bodies(specs, n_total):
                              f"{y_down:.6g} and {y_up:.6g} m) and cuts the lattice flat; "
                              "put contact.y on a row or make the amplitude at least half the "
                              "distance between rows")
-        side = np.full(n_total, -1, dtype=np.int8)
-        anchor = np.zeros(n_total, dtype=bool)
+        side, anchor = RunsBuilder(-1), RunsBuilder(0)     # a later block starts afresh
         half = 0.5 * s.d
         for k, m in s.chunks():
             x, y = s.position(k, m)
             g = s.gids(k, m)
-            side[g] = (y > contact.height(x)).astype(np.int8)
-            anchor[g] = (y - half <= y_min + 1e-3 * half) | (y + half >= y_max - 1e-3 * half)
+            side.add(g, y > contact.height(x))
+            anchor.add(g, (y - half <= y_min + 1e-3 * half) | (y + half >= y_max - 1e-3 * half))
+        side, anchor = side.finish(n_total), anchor.finish(n_total)
     return side, anchor
 
 
