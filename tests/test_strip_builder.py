@@ -213,15 +213,12 @@ def test_contact_bodies_band_and_boundaries(case):
     from hpc_mca.coupling.band import band_table
     from hpc_mca.mca.boundary import boundary_table
     job, geoms, system, table, specs = _build(CASES[case])
-    side, anchor = SA.contact_bodies(specs, system.n)
-    every = np.arange(system.n)
-    assert np.array_equal(side.of(every), system.contact_side)
-    assert np.array_equal(anchor.of(every) != 0, system.contact_anchor)
-    # runs, not tables by gid: within a column of the contact block the rows below / above
-    # the surface and the outer rows are consecutive gids, so at most 2 (side) and 3
-    # (anchor) runs per column, and one run before and one after the block
-    cols = sum(s.nk for s in specs if s.block.contact is not None)
-    assert len(side) <= 2 * cols + 2 and len(anchor) <= 3 * cols + 2
+    bodies = SA.contact_bodies(specs)
+    # from the gids, in any order (a strip's automata)
+    order = np.random.default_rng(1).permutation(system.n)
+    side, anchor = bodies.of(system.a["gid"][order])
+    assert np.array_equal(side, system.contact_side[order])
+    assert np.array_equal(anchor != 0, system.contact_anchor[order])
     x_lo, x_hi, y_lo, y_hi = job.bounds
     d_max = max(s.d for s in specs)
     sides = SA.near_lines(job, geoms, specs, [], [y_lo, y_hi], 2.0 * d_max).system.a
@@ -254,7 +251,7 @@ def test_unresolved_contact_surface_has_the_global_message():
     with pytest.raises(SceneError) as ref:
         mca_global_system(job, geoms)
     with pytest.raises(SceneError) as got:
-        SA.contact_bodies(SA.block_indices(job, geoms), 10 ** 6)
+        SA.contact_bodies(SA.block_indices(job, geoms))
     assert str(got.value) == str(ref.value)
 
 

@@ -16,22 +16,21 @@ from hpc_mca.analysis.bodies import classify
 __all__ = ["linked_body_ranks", "hop_counts", "default_anchors_ranks"]
 
 
-def linked_body_ranks(world, mca, anchor=None, side=None):
+def linked_body_ranks(world, mca, bodies):
     """linked_body class (int8) of this rank's owned automata, (n_owned,) (collective).
 
-    mca : the rank's DistributedMCA; anchor, side : :class:`hpc_mca.mca.runs.GidRuns`
-    (the friction monitor's) or None (then the anchors are the coupled automata or the
-    outer rows, and an anchor's body is whether it lies above the middle of the anchors'
-    span, as linked_body decides without them)."""
+    mca : the rank's DistributedMCA; bodies : whether its automata's ``anchor`` and
+    ``contact_side`` fields are set (a contact block: the friction monitor's); without them
+    the anchors are the coupled automata or the outer rows, and an anchor's body is whether
+    it lies above the middle of the anchors' span, as linked_body decides without them."""
     a, p = mca.sys.a, mca.sys.p
     n = mca.n_owned
     gid = a["gid"][:len(a["gid"])]
-    own = gid[:n]
     y = a["y"][:n]
-    anc = anchor.of(own) != 0 if anchor is not None else \
+    anc = a["anchor"][:n] != 0 if bodies else \
         default_anchors_ranks(world, y, a["d"][:n], a["coupled"][:n])
-    if side is not None:
-        s = side.of(own)
+    if bodies:
+        s = a["contact_side"][:n]
         upper, lower = anc & (s == 1), anc & (s == 0)
     else:
         ya = y[anc]

@@ -30,18 +30,18 @@ from hpc_mca.engine.stages import friction_terms, ordered_sum
 class FrictionMonitor:
     """Friction diagnostics of one contact block (collective calls).
 
-    mca : the rank's DistributedMCA; world : communicator wrapper; side : the contact side
-    of each gid as :class:`hpc_mca.mca.runs.GidRuns` (1 above the contact surface at start,
-    0 below, -1 not in the contact block); anchor : GidRuns, 1 for automata that belong to a
-    body by construction (outer rows); width : domain width, m. Both are a few runs per
-    column of the contact block (scenes.strip_automata.contact_bodies), not tables by gid.
+    mca : the rank's DistributedMCA, whose automata carry their ``contact_side`` (1 above
+    the contact surface at start, 0 below, -1 not in the contact block) and ``anchor`` (1:
+    belongs to a body by construction, the outer rows) fields (mca.fields: they migrate
+    with the automata, so no rank holds a table of the whole job); world : communicator
+    wrapper; n_total : automata of the job (the terms' summation key); width : domain
+    width, m.
     """
 
-    def __init__(self, mca, world, side, anchor, width, qfl_every=50):
+    def __init__(self, mca, world, n_total, width, qfl_every=50):
         self.mca = mca
         self.world = world
-        self.side = side
-        self.anchor = anchor
+        self.n_total = int(n_total)
         self.width = width
         self.qfl_every = qfl_every
         self._pending = []          # per sample since the last flush (see flush)
@@ -56,7 +56,7 @@ class FrictionMonitor:
         broken, links welded), to be added with :meth:`add_pending` when the sample goes to
         the recorder."""
         mca = self.mca
-        keys, fx, fy = friction_terms(self.side.args(), mca.bundle(), mca.n_owned)
+        keys, fx, fy = friction_terms((mca.sys.a["contact_side"], self.n_total), mca.bundle(), mca.n_owned)
         return (keys, fx, fy, mca.links_broken, mca.links_welded)
 
     def add_pending(self, terms):
@@ -98,7 +98,7 @@ class FrictionMonitor:
         gid = a["gid"][:n_local]
         linked = p["state"] == 1
         bonded = bonded_to_body(self.world, mca.neighbours, gid, p["i"][linked],
-                                p["j"][linked], self.anchor.of(gid) != 0)
+                                p["j"][linked], a["anchor"][:n_local] != 0)
         n = mca.n_owned
         free_vol = a["vol"][:n][~bonded[:n]]
         parts = self.world.allgather(exact_parts(free_vol))

@@ -76,7 +76,7 @@ def _sample(clk, report, GRID, SENS, MCA, MX, FR, samples, s_t, s_step, s_dt, s_
     s_step[k] = clk[S.C_STEP]
     s_dt[k] = clk[S.C_DT_PREV]
     o = t_ptr[k]
-    if FR[0].shape[0] > 0:
+    if FR[1] > 0:
         keys, fx, fy = S.friction_terms(FR, MCA, MX[1])
         m = keys.shape[0]
         t_key[o:o + m] = keys
@@ -89,7 +89,7 @@ def _sample(clk, report, GRID, SENS, MCA, MX, FR, samples, s_t, s_step, s_dt, s_
     report[S.R_NSAMPLES] = k + 1
     # the next sample may hold every pair of this rank
     return k + 1 >= samples.shape[0] or \
-        (FR[0].shape[0] > 0 and t_key.shape[0] - o < MCA[1][0].shape[0])
+        (FR[1] > 0 and t_key.shape[0] - o < MCA[1][0].shape[0])
 
 
 @njit(cache=True)

@@ -28,7 +28,8 @@ ENERGY_GROWTH_LIMIT = 0.1
 # (roundoff_energy): below ENERGY_FLOOR_FACTOR x it, created energy is no sign of instability
 ENERGY_FLOOR_FACTOR = 1e6
 ENERGY_INTERVAL = 50            # steps between two energy checks
-FORMAT_VERSION = 1              # of the checkpoint's state (datasets and attributes)
+FORMAT_VERSION = 2              # of the checkpoint's state (datasets and attributes; 2: the
+#                                 automata's contact_side and anchor fields)
 SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
 BALANCE_EVERY = 200             # steps between two load-balance measurements (P > 1)
 BALANCE_RECORDS = 400           # at most this many in summary.json (older ones thinned)
@@ -570,9 +571,8 @@ class Runner:
 
         meta = {"time": self.t, "step": self.step, "job_name": self.job.name,
                 "geoms": self.m.grid.geoms, "job": self.job}
-        if self.m.friction is not None:
-            meta["contact_side"] = self.m.friction.side
-            meta["anchor"] = self.m.friction.anchor
+        if self.m.friction is not None:           # the automata's own fields
+            meta["contact_side"] = meta["anchor"] = True
         write_snapshot(snapshot_path(self.out_dir, self.step), self.snapshot_source(meta),
                        meta)
 
@@ -594,9 +594,9 @@ class Runner:
             a, p = mca.sys.a, mca.sys.p
             n = mca.n_owned
             auto = {k: a[k][:n] for k in ("gid", "x", "y", "vx", "vy", "d", "sint", "smean",
-                                           "mat", "coupled")}
-            auto["linked_to"] = linked_body_ranks(self.world, mca, meta.get("anchor"),
-                                                  meta.get("contact_side")).astype(np.int32)
+                                           "mat", "coupled", "contact_side", "anchor")}
+            auto["linked_to"] = linked_body_ranks(
+                self.world, mca, bodies=self.m.friction is not None).astype(np.int32)
             own = (p["i"] < n) & (p["state"] != NEAR)
             pairs = {k: p[k][own] for k in ("gid_i", "gid_j", "state")}
         return SnapshotSource(self.world, self.m.grid.geoms, grid, auto, pairs)

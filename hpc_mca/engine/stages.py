@@ -49,7 +49,6 @@ from hpc_mca.grid.kernels import (load_interface_nodes_kernel, node_update_kerne
 from hpc_mca.grid.linear import part_zone_update
 from hpc_mca.mca import kernels as MK
 from hpc_mca.mca.damping import pair_damping_kernel
-from hpc_mca.mca.runs import run_value
 
 # the automaton fields the compiled exchanges pack, by their place in mca.kernels.DRIVER_A
 assert MK.DRIVER_A[1:7] == ("x", "y", "vx", "vy", "theta", "omega")
@@ -494,23 +493,23 @@ def ordered_sum(keys, values):
 
 @njit(cache=True)
 def friction_terms(FR, MCA, n_owned):
-    """(keys, F_x terms, F_y terms) of the pairs across the contact (engine.friction); FR:
-    the contact sides as runs of gids (mca.runs.GidRuns.args(): 1 above the contact surface
-    at the start, 0 below, -1 elsewhere)."""
+    """(keys, F_x terms, F_y terms) of the pairs across the contact (engine.friction); FR =
+    (contact side of the local automata (n_local,) int8: the automata's ``contact_side``
+    field, 1 above the contact surface at the start, 0 below, -1 elsewhere; number of
+    automata of the job)."""
     A, P = MCA[0], MCA[1]
-    return contact_terms(FR, A[0], P[0], P[1], P[2], n_owned, P[8], P[9], P[10], P[11],
-                         P[21], P[22], P[12])
+    return contact_terms(FR[0], FR[1], A[0], P[0], P[1], P[2], n_owned, P[8], P[9], P[10],
+                         P[11], P[21], P[22], P[12])
 
 
 @njit(cache=True)
-def contact_terms(FR, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau_ji, nx, ny,
-                  S):
+def contact_terms(side, n_total, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau_ji,
+                  nx, ny, S):
     """Per owned active pair (i < n_owned, state >= 0) whose members started on opposite
     sides of the contact surface, the force on the upper member: (key, F_x, F_y) arrays, N/m,
-    key = min gid * n + max gid (n = FR[2], the number of automata of the job), so that the
-    terms can be summed in one global order. FR = (starts, values, n): the side of each gid
-    as runs (mca.runs), 1 above, 0 below, -1 outside the contact block."""
-    starts, values, n_total = FR
+    key = min gid * n_total + max gid (n_total: automata of the job), so that the terms can be
+    summed in one global order. side : by local index, 1 above, 0 below, -1 outside the
+    contact block."""
     m = 0
     key = np.empty(pi.shape[0], dtype=np.int64)
     fx = np.empty(pi.shape[0])
@@ -521,8 +520,8 @@ def contact_terms(FR, gid, pi, pj, state, n_owned, sig_ij, sig_ji, tau_ij, tau_j
             continue
         gi = gid[i]
         gj = gid[pj[k]]
-        si = run_value(starts, values, gi)
-        sj = run_value(starts, values, gj)
+        si = side[i]
+        sj = side[pj[k]]
         if si < 0 or sj < 0 or si == sj:
             continue
         sh = 0.5 * (sig_ij[k] + sig_ji[k])
@@ -624,7 +623,7 @@ def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, M
             s_t[k] = clk[C_T]
             s_step[k] = clk[C_STEP]
             s_dt[k] = clk[C_DT_PREV]
-            if FR[0].shape[0] > 0:
+            if FR[1] > 0:
                 keys, fx, fy = friction_terms(FR, MCA, n_owned)
                 s_fric[k, 0] = -ordered_sum(keys, fx)
                 s_fric[k, 1] = ordered_sum(keys, fy)

@@ -133,8 +133,10 @@ class Stepper:
         self.XH = m.grid.halo_bundle()
         self._XF = (m.mca.descriptor("forces") if m.mca is not None
                     else (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), 0))
-        self.FR = m.friction.side.args() if m.friction is not None else \
-            (np.zeros(0, np.int64), np.zeros(0, np.int8), 0)
+        # the contact side of the local automata (their own field, bound with MCA) and the
+        # number of automata of the job (> 0: friction measured)
+        self.FR = (m.mca.sys.a["contact_side"], m.friction.n_total) \
+            if m.friction is not None else (np.zeros(0, np.int8), 0)
         if self.compiled_ranks:
             self._bind_plans()
 
@@ -187,12 +189,12 @@ class Stepper:
         """The most friction pair terms one sample can give on this rank until the next
         rebuild: the owned pairs whose members started on opposite sides of the contact
         surface (engine.stages.contact_terms takes those that are still active)."""
-        A, P = self.MCA[0], self.MCA[1]
-        gid, pi, pj = A[0], P[0], P[1]
+        P = self.MCA[1]
+        pi, pj = P[0], P[1]
         own = pi < self.MX[1]
-        side = self.m.friction.side
-        si = side.of(gid[pi[own]])
-        sj = side.of(gid[pj[own]])
+        side = self.FR[0]
+        si = side[pi[own]]
+        sj = side[pj[own]]
         return int(np.count_nonzero((si >= 0) & (sj >= 0) & (si != sj)))
 
     # -- one rank: K steps compiled ----------------------------------------------------------------

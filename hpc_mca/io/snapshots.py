@@ -114,7 +114,7 @@ def scene_geometry(state, meta):
 # where the snapshot's content lies
 # --------------------------------------------------------------------------------------------
 AUTOMATON_KEYS = ("gid", "x", "y", "vx", "vy", "d", "sint", "smean", "mat", "coupled",
-                  "linked_to")
+                  "contact_side", "anchor", "linked_to")
 
 
 class SnapshotSource:
@@ -214,11 +214,12 @@ class SnapshotSource:
         return [(k, min(k + CHUNK, end)) for k in range(0, end, CHUNK)] if end > 0 else []
 
 
-def _by_gid(values, gids):
-    """contact_side / anchor of these gids: ``values`` is a GidRuns or an array by gid."""
-    if hasattr(values, "of"):
-        return values.of(gids)
-    return np.asarray(values)[gids]
+def _by_gid(values, a, key):
+    """contact_side / anchor of the automata ``a`` (a dict of rows): ``values`` is True
+    (the automata's own field ``key``) or an array by gid."""
+    if values is True:
+        return np.asarray(a[key])
+    return np.asarray(values)[a["gid"]]
 
 
 def _wrap(x, domain, periodic):
@@ -335,7 +336,7 @@ def _netcdf_ops(src, meta, domain, periodic, interfaces):
         yield ("put", "mca_pressure", row, -a["smean"])
         for key in extra:
             yield ("put", f"mca_{key}", row,
-                   np.asarray(_by_gid(meta[key], a["gid"])).astype(np.int8))
+                   _by_gid(meta[key], a, key).astype(np.int8))
         row += len(a["gid"])
     if src.pairs is None:
         return
@@ -446,7 +447,7 @@ def _automata_pieces(src, meta, domain, periodic):
         for key in ("mat", "coupled"):
             if key in a:
                 pdata["material" if key == "mat" else key] = np.asarray(a[key], np.int32)
-        pdata["contact_side"] = (np.asarray(_by_gid(side, a["gid"])).astype(np.int32)
+        pdata["contact_side"] = (_by_gid(side, a, "contact_side").astype(np.int32)
                                  if side is not None else np.full(n, -1, np.int32))
         pdata["linked_to"] = np.asarray(a["linked_to"], np.int32)
         yield {"points": pts, "cells": (np.full(n, VTK_VERTEX, np.uint8),
@@ -503,10 +504,10 @@ def _linked_to(auto, pairs, meta):
     from hpc_mca.analysis.bodies import default_anchors, linked_body
 
     anchor = meta.get("anchor")
-    anchor = (np.asarray(_by_gid(anchor, auto["gid"])).astype(bool) if anchor is not None
+    anchor = (_by_gid(anchor, auto, "anchor").astype(bool) if anchor is not None
               else default_anchors(auto["y"], auto["d"], auto.get("coupled")))
     side = meta.get("contact_side")
-    side = _by_gid(side, auto["gid"]) if side is not None else None
+    side = _by_gid(side, auto, "contact_side") if side is not None else None
     return linked_body(auto["gid"], pairs["gid_i"], pairs["gid_j"], pairs["state"], anchor,
                        side, auto["y"]).astype(np.int32)
 
@@ -520,10 +521,11 @@ def write_snapshot(path, state, meta, paraview=True):
     engine: ``part<p>_nodes``, ``part<p>_zones``, ``mca_a_*`` by gid, ``mca_p_*``).
     meta : {"time": s, "step": int, "job_name": str, "geoms": list of grid PartGeometry},
     and optionally "job" (the :class:`hpc_mca.config.Job`: domain, periodicity, block
-    boundaries, job text), "contact_side" (by gid, :class:`hpc_mca.mca.runs.GidRuns` or
-    an int8 array: 1 above the contact surface at the start, 0 below, -1 outside the
-    contact block), "anchor" (by gid, GidRuns or a bool array). Without "job" the domain
-    is the bounding box of what is there ("domain", "periodic_x" override).
+    boundaries, job text), "contact_side" (an int8 array by gid: 1 above the contact
+    surface at the start, 0 below, -1 outside the contact block; or True: the automata's
+    own ``contact_side`` field), "anchor" (a bool array by gid, or True: the automata's
+    ``anchor`` field). Without "job" the domain is the bounding box of what is there
+    ("domain", "periodic_x" override).
     Raises :class:`hpc_mca.io.OutputError` if a file cannot be written (no file of this
     snapshot is left behind then).
     """

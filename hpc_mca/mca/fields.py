@@ -69,6 +69,10 @@ AUTOMATON_FIELDS: dict[str, tuple] = {
     "fx_ext":    (np.float64, "N m-1",  "state", "external force x (user set, constant)"),
     "fy_ext":    (np.float64, "N m-1",  "state", "external force y"),
     "tq_ext":    (np.float64, "N",      "state", "external torque"),
+    "contact_side": (np.int8, "1",      "state", "1 above the contact surface at the start, "
+                                                 "0 below, -1 outside the contact block"),
+    "anchor":    (np.int8,    "1",      "state", "1: anchors a body (outer rows of the contact "
+                                                 "block; friction monitor, snapshots)"),
     # --- per-step work arrays
     "dsm":       (np.float64, "Pa",     "work",  "d(sigma_mean) of this step, stage (b)"),
     "wsum":      (np.float64, "1",      "work",  "W_i = sum of active Love weights, stage (b)"),

@@ -176,7 +176,7 @@ def _attach_automata(model, job, world, geoms, specs):
     # partners one automaton further
     margin = h_max + 2.0 * d_max + skin
     strip = SA.build_strip(job, geoms, specs, model.decomp, world.rank, margin)
-    side, anchor = SA.contact_bodies(specs, SA.total_automata(specs))
+    bodies = SA.contact_bodies(specs)   # the strip's automata carry side and anchor
     if job.mca.velocity_noise > 0.0:
         SA.add_velocity_noise_local(job, geoms, specs, strip.system.a,
                                     len(table["gid"]) if table is not None else 0,
@@ -200,8 +200,9 @@ def _attach_automata(model, job, world, geoms, specs):
         masses = ca["mass"][np.searchsorted(ca["gid"], table["gid"])]
         model.coupling = Coupling(table, geoms, masses)
         model.grid.extra_mass = model.coupling.add_masses
-    if side is not None:
-        model.friction = FrictionMonitor(model.mca, world, side, anchor, x_hi - x_lo)
+    if bodies is not None:
+        model.friction = FrictionMonitor(model.mca, world, SA.total_automata(specs),
+                                         x_hi - x_lo)
     rate = job.mca.interface_damping
     if rate > 0.0:
         if model.coupling is None:

@@ -302,6 +302,8 @@ def apply_contact_surface(system, sl, contact, material):
     anchor = np.zeros(len(side), dtype=bool)
     anchor[a["gid"][idx][outer]] = True
     system.contact_anchor = anchor
+    a["contact_side"][:] = side[a["gid"]]          # the automata's own fields (they migrate)
+    a["anchor"][:] = anchor[a["gid"]]
     cut = contact_layer_and_cut(system, idx, ys, above, inside, contact, material)
     system.build_adjacency()
     return cut

@@ -329,8 +329,10 @@ class Selection:
             if s.block.contact is not None:
                 _contact_layer(sysm, sl, s.block.contact,
                                job.material_index(s.block.contact.material))
-        if any(s.block.contact is not None for s in specs):
+        bodies = contact_bodies(specs)
+        if bodies is not None:
             sysm.build_adjacency()
+            sysm.a["contact_side"][:], sysm.a["anchor"][:] = bodies.of(g)
 
 
 def _contact_layer(system, sl, contact, material):
@@ -486,18 +488,19 @@ def build_strip(job, geoms, specs, decomp, rank, margin):
     return Selection(job, geoms, specs, picks, pairs=True, centres=centres)
 
 
-def contact_bodies(specs, n_total):
-    """(side, anchor) of the last block with a contact surface (as
-    scenes.build.apply_contact_surface leaves them: side 1 above the surface at the start, 0
-    below, -1 outside the block; anchor 1 for the outer rows), as
-    :class:`hpc_mca.mca.runs.GidRuns` over gids 0 .. n_total-1 (a few runs per column of the
-    block, no table by gid), or (None, None). Walks that block twice in chunks; raises
-    SceneError (the global builder's message) if the surface passes between two rows."""
-    from hpc_mca.mca.runs import RunsBuilder
-    side = anchor = None
+def contact_bodies(specs):
+    """The :class:`ContactBodies` of the last block with a contact surface (as
+    scenes.build.apply_contact_surface leaves them), or None. Walks that block once in
+    chunks (its lowest and highest rows), the first time it is asked (kept on the block's
+    BlockIndex); raises SceneError (the global builder's message) if the surface passes
+    between two rows."""
+    out = None
     for s in specs:
         contact = s.block.contact
         if contact is None:
+            continue
+        if getattr(s, "_bodies", None) is not None:
+            out = s._bodies
             continue
         y_min = y_up = np.inf
         y_max = y_down = -np.inf
@@ -514,15 +517,39 @@ def contact_bodies(specs, n_total):
                              f"{y_down:.6g} and {y_up:.6g} m) and cuts the lattice flat; "
                              "put contact.y on a row or make the amplitude at least half the "
                              "distance between rows")
-        side, anchor = RunsBuilder(-1), RunsBuilder(0)     # a later block starts afresh
+        out = s._bodies = ContactBodies(s, contact, y_min, y_max)
+    return out
+
+
+class ContactBodies:
+    """Side and anchor of the automata of a contact block, from their gids (the lattice
+    position each gid started at, as the global builder computes it): side 1 above the
+    contact surface, 0 below, -1 outside the block; anchor 1 for the block's outer rows
+    (within half a size of its lowest and highest rows). Holds no table by gid."""
+
+    def __init__(self, spec, contact, y_min, y_max):
+        self.spec, self.contact = spec, contact
+        self.y_min, self.y_max = y_min, y_max
+
+    def of(self, gid):
+        """(side, anchor), int8 each, of the automata with these gids (any order)."""
+        s = self.spec
+        gid = np.asarray(gid, dtype=np.int64)
+        side = np.full(gid.shape, -1, np.int8)
+        anchor = np.zeros(gid.shape, np.int8)
+        inside = (gid >= s.gid0) & (gid < s.gid0 + s.n)
+        g = gid[inside] - s.gid0
+        if g.size == 0:
+            return side, anchor
+        # every automaton of the columns these gids lie in, in gid order
+        K, M = s.columns(np.unique(np.searchsorted(s.col_start, g, side="right") - 1))
+        at = np.searchsorted(s.gids(K, M) - s.gid0, g)
+        x, y = s.position(K[at], M[at])
         half = 0.5 * s.d
-        for k, m in s.chunks():
-            x, y = s.position(k, m)
-            g = s.gids(k, m)
-            side.add(g, y > contact.height(x))
-            anchor.add(g, (y - half <= y_min + 1e-3 * half) | (y + half >= y_max - 1e-3 * half))
-        side, anchor = side.finish(n_total), anchor.finish(n_total)
-    return side, anchor
+        side[inside] = y > self.contact.height(x)
+        anchor[inside] = (y - half <= self.y_min + 1e-3 * half) | \
+            (y + half >= self.y_max - 1e-3 * half)
+        return side, anchor
 
 
 class _Stream:
