@@ -486,12 +486,17 @@ def _links_pieces(src, domain, periodic):
 def _vtk_blocks(src, meta, domain, periodic):
     from hpc_mca.io.vtkhdf import StreamBlock
 
-    blocks = [StreamBlock(f"grid{p}", _grid_pieces(src, p, g))
+    blocks = [StreamBlock(f"grid{p}", _grid_pieces(src, p, g),
+                          (_node_count(g) * (g.ny + 1), g.nxz * g.ny, 4 * g.nxz * g.ny))
               for p, g in enumerate(meta["geoms"])]
     if src.auto is not None and src.auto.count:
-        blocks.append(StreamBlock("automata", _automata_pieces(src, meta, domain, periodic)))
+        n = src.auto.count
+        blocks.append(StreamBlock("automata", _automata_pieces(src, meta, domain, periodic),
+                                  (n, n, n)))
         if src.pairs is not None and src.pairs.count:
-            blocks.append(StreamBlock("links", _links_pieces(src, domain, periodic)))
+            m = src.pairs.count
+            blocks.append(StreamBlock("links", _links_pieces(src, domain, periodic),
+                                      (n, m, 2 * m)))
     return blocks
 
 

@@ -57,18 +57,24 @@ def _ascii(text):
 class StreamBlock:
     """A block given as ``pieces``: an iterable of dicts with any of "points" (n, 3),
     "cells" (types (m,), connectivity (k,), sizes (m,)), "point_data" / "cell_data"
-    {name: rows} to append, or None (nothing: a piece another rank wrote)."""
+    {name: rows} to append, or None (nothing: a piece another rank wrote); ``rows``: at
+    most how many (points, cells, connectivity ids) it will have (sets the HDF5 chunks)."""
     name: str
     pieces: object
+    rows: tuple = (None, None, None)
 
 
 class BlockWriter:
     """One block of an open VTKHDF file, written a piece at a time (the snapshot writer
     streams the job through bounded buffers): :meth:`add_points`, :meth:`add_cells`,
     :meth:`add_point_data` / :meth:`add_cell_data` append; :meth:`close` sets the counts.
-    The datasets are chunked and extendible (ParaView reads them as any other)."""
+    The datasets are chunked and extendible (ParaView reads them as any other); ``rows``:
+    at most how many points, cells and connectivity ids the block will have (the chunks
+    are that long, up to CHUNK_ROWS rows: a small block stays small), None: unknown."""
 
-    def __init__(self, group, name, index):
+    CHUNK_ROWS = 1 << 16
+
+    def __init__(self, group, name, index, rows=(None, None, None)):
         self.name = name
         self.group = group
         group.attrs["Version"] = np.array(VERSION, dtype=np.int64)
@@ -76,20 +82,25 @@ class BlockWriter:
         group.attrs["Index"] = np.int64(index)
         for key in ("NumberOfPoints", "NumberOfCells", "NumberOfConnectivityIds"):
             group.create_dataset(key, data=np.zeros(1, dtype=np.int64))
+        self._rows = {"PointData": rows[0], "CellData": rows[1]}
         self._ds = {}
-        for key, dtype, width in (("Points", np.float64, 3), ("Types", np.uint8, 0),
-                                  ("Offsets", np.int64, 0), ("Connectivity", np.int64, 0)):
-            self._ds[key] = self._extendible(group, key, dtype, (width,) if width else ())
+        for key, dtype, width, n in (("Points", np.float64, 3, rows[0]),
+                                     ("Types", np.uint8, 0, rows[1]),
+                                     ("Offsets", np.int64, 0, None if rows[1] is None
+                                      else rows[1] + 1),
+                                     ("Connectivity", np.int64, 0, rows[2])):
+            self._ds[key] = self._extendible(group, key, dtype, (width,) if width else (), n)
         self._append(self._ds["Offsets"], np.zeros(1, np.int64))
         self._sub = {sub: group.create_group(sub, track_order=True)
                      for sub in ("PointData", "CellData", "FieldData")}
         self.n_points = self.n_cells = self.n_conn = 0
         self._counts = {"PointData": {}, "CellData": {}}
 
-    @staticmethod
-    def _extendible(group, key, dtype, tail):
+    @classmethod
+    def _extendible(cls, group, key, dtype, tail, rows):
+        chunks = True if rows is None else (int(min(max(rows, 1), cls.CHUNK_ROWS)),) + tail
         return group.create_dataset(key, shape=(0,) + tail, maxshape=(None,) + tail,
-                                    dtype=dtype, chunks=True)
+                                    dtype=dtype, chunks=chunks)
 
     @staticmethod
     def _append(ds, arr):
@@ -118,7 +129,7 @@ class BlockWriter:
         arr = np.asarray(arr)
         g = self._sub[sub]
         if name not in g:
-            self._extendible(g, name, arr.dtype, arr.shape[1:])
+            self._extendible(g, name, arr.dtype, arr.shape[1:], self._rows[sub])
         self._append(g[name], arr)
         self._counts[sub][name] = self._counts[sub].get(name, 0) + arr.shape[0]
 
@@ -140,10 +151,11 @@ class BlockWriter:
 
 class VTKHDFWriter:
     """An open VTKHDF partitioned dataset collection whose blocks (``names``, in this order)
-    are written by :class:`BlockWriter` (``writer.blocks[name]``); ``attrs`` go to the root.
+    are written by :class:`BlockWriter` (``writer.blocks[name]``; ``rows``: per block, its
+    BlockWriter's); ``attrs`` go to the root.
     A context manager: closing it closes the blocks and the file."""
 
-    def __init__(self, path, names, attrs=None):
+    def __init__(self, path, names, attrs=None, rows=None):
         import h5py
 
         self.file = h5py.File(os.fspath(path), "w", track_order=True)
@@ -153,7 +165,8 @@ class VTKHDFWriter:
         assembly = root.create_group("Assembly", track_order=True)
         self.blocks = {}
         for k, name in enumerate(names):
-            self.blocks[name] = BlockWriter(root.create_group(name, track_order=True), name, k)
+            self.blocks[name] = BlockWriter(root.create_group(name, track_order=True), name, k,
+                                            (rows or {}).get(name, (None, None, None)))
             node = assembly.create_group(name, track_order=True)
             node[name] = h5py.SoftLink(f"/VTKHDF/{name}")
         for key, value in (attrs or {}).items():
@@ -175,7 +188,9 @@ def write_vtkhdf(path, blocks, attrs=None):
     """Write ``blocks`` (list of :class:`Block` or :class:`StreamBlock`) to ``path`` as one
     VTKHDF partitioned dataset collection; ``attrs`` go to the root group (e.g. time, step,
     job name)."""
-    with VTKHDFWriter(path, [b.name for b in blocks], attrs) as w:
+    rows = {b.name: b.rows if isinstance(b, StreamBlock) else
+            (len(b.points), b.n_cells, len(b.connectivity)) for b in blocks}
+    with VTKHDFWriter(path, [b.name for b in blocks], attrs, rows) as w:
         for blk in blocks:
             out = w.blocks[blk.name]
             pieces = blk.pieces if isinstance(blk, StreamBlock) else [
