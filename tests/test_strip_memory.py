@@ -50,8 +50,10 @@ WORKER = textwrap.dedent("""
         model = assemble(job, world)
         out[path] = tracemalloc.get_traced_memory()[1]      # peak, bytes
         tracemalloc.stop()
-        runner = Runner(model, out_dir=os.path.join(out_dir, os.path.basename(path)),
-                        log=lambda *a, **k: None)
+        run_dir = os.path.join(out_dir, os.path.basename(path)[:-len(".toml")])
+        os.makedirs(run_dir, exist_ok=True)
+        world.barrier()
+        runner = Runner(model, out_dir=run_dir, log=lambda *a, **k: None)
         world.barrier()
         tracemalloc.start()
         runner.save_snapshot()
