@@ -213,9 +213,12 @@ def test_contact_bodies_band_and_boundaries(case):
     from hpc_mca.coupling.band import band_table
     from hpc_mca.mca.boundary import boundary_table
     job, geoms, system, table, specs = _build(CASES[case])
-    side, anchor = SA.contact_bodies(specs, system.n)
-    assert np.array_equal(side, system.contact_side)
-    assert np.array_equal(anchor, system.contact_anchor)
+    bodies = SA.contact_bodies(specs)
+    # from the gids, in any order (a strip's automata)
+    order = np.random.default_rng(1).permutation(system.n)
+    side, anchor = bodies.of(system.a["gid"][order])
+    assert np.array_equal(side, system.contact_side[order])
+    assert np.array_equal(anchor != 0, system.contact_anchor[order])
     x_lo, x_hi, y_lo, y_hi = job.bounds
     d_max = max(s.d for s in specs)
     sides = SA.near_lines(job, geoms, specs, [], [y_lo, y_hi], 2.0 * d_max).system.a
@@ -248,7 +251,7 @@ def test_unresolved_contact_surface_has_the_global_message():
     with pytest.raises(SceneError) as ref:
         mca_global_system(job, geoms)
     with pytest.raises(SceneError) as got:
-        SA.contact_bodies(SA.block_indices(job, geoms), 10 ** 6)
+        SA.contact_bodies(SA.block_indices(job, geoms))
     assert str(got.value) == str(ref.value)
 
 
