@@ -8,11 +8,18 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-# The everyday tier is `pytest -m "not slow"` (under 90 s on a quiet 2-core machine with the
-# kernels already compiled). Marked slow here, besides the tests marked by hand: every test
-# that launches mpiexec (marker `mpi`), and the modules of long physics checks, whose tests
-# each run whole wave or contact jobs (measured 2026-12-18: these modules take 3/4 of the
-# serial tests' time).
+# Test tiers (README, "Tests"; .ci/run runs the last two, one after the other):
+#   pytest -n auto -m "not slow"   everyday work: no mpiexec launch, no long run (< 90 s)
+#   pytest -n auto -m "not long"   the README's command, what checks an install: the above
+#                                  plus the MPI launches (bitwise on 1, 2, 3 ranks, restart,
+#                                  signals) and the short physics checks (< 5 min)
+#   pytest -n auto -m long         the long verification runs: whole wave and contact jobs
+#                                  and the fault-injection chains (every long test is slow)
+# `extended` tests (skipped unless HPC_MCA_EXTENDED=1) are long too.
+#
+# Marked slow here, besides the tests marked by hand: every test that launches mpiexec
+# (marker `mpi`), the modules of physics checks that run whole wave or contact jobs, and
+# single tests of other modules.
 SLOW_MODULES = {
     "test_coupling.py", "test_lamb_hybrid.py", "test_lamb_grid.py", "test_friction.py",
     "test_stability_map.py", "test_hex_coupling.py", "test_substeps.py",
@@ -23,6 +30,24 @@ SLOW_TESTS = {
     "tests/test_analysis.py::test_analyze_selection_and_bad_selection",
     "tests/test_plot.py::test_cli_plot",
     "tests/test_plot.py::test_plot_run_lamb",
+}
+# Marked long (and slow): the modules whose tests are long runs, and single long tests
+# (node ids without parameters: every parametrisation). Measured 2026-12-18, CPU s per file
+# in FILE_CPU_S below.
+LONG_MODULES = {
+    "test_lamb_hybrid.py",       # Lamb's problem across the joint: 9 runs of 1e4-1e5 cells
+    "test_coupling.py",          # the plane-wave matrix: ~60 wave runs
+    "test_friction.py",          # the friction scene, 6000 steps on 2 ranks and more
+    "test_faults.py",            # chains of killed and restarted 2-rank runs
+    "test_compiled_ranks.py",    # compiled against staged path, 12 launches of 2-3 ranks
+    "test_strip_memory.py",      # tracemalloc peaks of the set-up on 1, 2 and 3 ranks
+}
+LONG_TESTS = {
+    "tests/test_mca_mpi.py::test_lamb_mca_arrivals_within_2_percent",   # 120 000 automata
+    "tests/test_sizes.py::test_memory_estimate_against_measured_peak",
+    # fault injection (as test_faults.py); restart and SIGTERM stay in the README's command
+    "tests/test_restart.py::test_sigkill_of_one_rank_then_restart",
+    "tests/test_restart.py::test_sigkill_during_checkpoint_write",
 }
 
 
@@ -112,18 +137,32 @@ def _order_by_file_cost(config, items):
 EXTENDED = os.environ.get("HPC_MCA_EXTENDED", "") not in ("", "0")
 
 
+def tier_marks(nodeid, marks):
+    """The tier markers ("long", "slow") a test of id `nodeid` ("tests/FILE.py::NAME[PARAMS]")
+    that carries the markers named in `marks` (a set) gets here, those it has already left
+    out: long for the extended tests, LONG_MODULES and LONG_TESTS; slow for every long test,
+    every mpi test, SLOW_MODULES and SLOW_TESTS."""
+    name = os.path.basename(nodeid.split("::")[0])
+    base_id = nodeid.split("[")[0]
+    add = []
+    if "long" not in marks and ("extended" in marks or name in LONG_MODULES
+                                or base_id in LONG_TESTS):
+        add.append("long")
+    if "slow" not in marks and (add or marks & {"long", "mpi"} or name in SLOW_MODULES
+                                or base_id in SLOW_TESTS):
+        add.append("slow")
+    return add
+
+
 def pytest_collection_modifyitems(config, items):
-    slow = pytest.mark.slow
     skip_extended = pytest.mark.skip(
         reason="extended verification (long runs); run with HPC_MCA_EXTENDED=1 pytest -m extended")
     for item in items:
-        if item.get_closest_marker("extended") and not EXTENDED:
+        marks = {m.name for m in item.iter_markers()}
+        if "extended" in marks and not EXTENDED:
             item.add_marker(skip_extended)
-        name = os.path.basename(str(item.fspath))
-        base_id = item.nodeid.split("[")[0]
-        if (item.get_closest_marker("mpi") or name in SLOW_MODULES
-                or base_id in SLOW_TESTS):
-            item.add_marker(slow)
+        for mark in tier_marks(item.nodeid, marks):
+            item.add_marker(getattr(pytest.mark, mark))
     _order_by_file_cost(config, items)
 
 

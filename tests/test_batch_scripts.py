@@ -205,6 +205,9 @@ sys.exit(max(p.wait() for p in procs))
 FAKE_HPC_MCA = _RECORD + r'''
 import signal, time
 rank = int(os.environ.get("PMI_RANK", "0"))
+# every process marks its start (the SIGTERM test waits until all have started); only
+# rank 0 plays the run, the others end at once
+open(os.path.join(STATE, f"started.{rank}"), "w").close()
 if rank != 0:
     sys.exit(0)
 record("hpc-mca")
@@ -236,9 +239,7 @@ if action == "exit":
     sys.exit(int(rest[0]))
 if action == "hang":
     signal.signal(signal.SIGTERM, lambda s, f: stop("SIGTERM", 77))
-    # one marker per process: under mpiexec every rank must have its handler installed
-    # before the test sends the signal (a rank that starts late would miss it)
-    rank = os.environ.get("PMI_RANK", os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
+    # the rank that hangs marks that its handler is installed (the others have ended)
     open(os.path.join(STATE, f"hanging.{rank}"), "w").close()
     time.sleep(60)
     sys.exit(9)
@@ -576,8 +577,12 @@ def test_run_segments_sigterm_stops_cleanly(tmp_path):
     c = Cluster(tmp_path)
     c.plan("hang", "finish 100")
     p = _segments(c, "2", "00:10:00")
+    # signal once both processes have started and rank 0 (the one that hangs: the fake's
+    # other ranks end at once) has its handler installed; waiting for a marker from
+    # every rank, as before, always ran out the 60 s
+    ready = [c.state / "started.0", c.state / "started.1", c.state / "hanging.0"]
     deadline = time.time() + 60
-    while len(list(c.state.glob("hanging.*"))) < 2 and time.time() < deadline:
+    while not all(m.exists() for m in ready) and time.time() < deadline:
         time.sleep(0.1)
     p.send_signal(signal.SIGTERM)
     out, _ = p.communicate(timeout=SCRIPT_TIMEOUT)
