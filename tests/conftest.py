@@ -17,35 +17,36 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 #                                  and the fault-injection chains (every long test is slow)
 # `extended` tests (skipped unless HPC_MCA_EXTENDED=1) are long too.
 #
-# Marked slow here, besides the tests marked by hand: every test that launches mpiexec
-# (marker `mpi`), the modules of physics checks that run whole wave or contact jobs, and
-# single tests of other modules.
-SLOW_MODULES = {
-    "test_coupling.py", "test_lamb_hybrid.py", "test_lamb_grid.py", "test_friction.py",
-    "test_stability_map.py", "test_hex_coupling.py", "test_substeps.py",
-    "test_grid_linear.py",
-}
+# Marked slow here, besides the tests marked by hand: every long test, every test that
+# launches mpiexec (marker `mpi`), two modules of short wave runs and single tests.
+SLOW_MODULES = {"test_lamb_grid.py", "test_grid_linear.py"}
 SLOW_TESTS = {
-    "tests/test_analysis.py::test_analyze_friction_run",
-    "tests/test_analysis.py::test_analyze_selection_and_bad_selection",
     "tests/test_plot.py::test_cli_plot",
     "tests/test_plot.py::test_plot_run_lamb",
 }
 # Marked long (and slow): the modules whose tests are long runs, and single long tests
-# (node ids without parameters: every parametrisation). Measured 2026-12-18, CPU s per file
-# in FILE_CPU_S below.
+# (node ids without parameters: every parametrisation). CPU s measured 2026-12-18 with the
+# kernels compiled (docs/performance.md#test-suite-time), load 4-18.
 LONG_MODULES = {
-    "test_lamb_hybrid.py",       # Lamb's problem across the joint: 9 runs of 1e4-1e5 cells
-    "test_coupling.py",          # the plane-wave matrix: ~60 wave runs
-    "test_friction.py",          # the friction scene, 6000 steps on 2 ranks and more
-    "test_faults.py",            # chains of killed and restarted 2-rank runs
-    "test_compiled_ranks.py",    # compiled against staged path, 12 launches of 2-3 ranks
-    "test_strip_memory.py",      # tracemalloc peaks of the set-up on 1, 2 and 3 ranks
+    "test_lamb_hybrid.py",       # Lamb's problem across the joint, 2-rank runs: 485 CPU s
+    "test_coupling.py",          # the plane-wave matrix, ~60 wave runs in one process: 323
+    "test_friction.py",          # the friction scene, 6000 steps on 2 ranks and more: 108
+    "test_compiled_ranks.py",    # compiled against staged path, 12 launches of 2-3 ranks: 149
+    "test_faults.py",            # chains of killed and restarted 2-rank runs: 61
+    "test_stability_map.py",     # bisected Courant limits of the joints: 49
+    "test_substeps.py",          # the previous sub-stepping scheme taken apart: 38
+    "test_hex_coupling.py",      # the hex_y joint's plane waves (the matrix's vertical row): 30
+    "test_grid_handover.py",     # column hand-over at strip edges, 3 launches: 33 (the
+                                 # bitwise sliding block of test_mpi.py hands over columns too)
+    "test_strip_memory.py",      # tracemalloc peaks of the set-up on 1, 2 and 3 ranks: 20
 }
 LONG_TESTS = {
-    "tests/test_mca_mpi.py::test_lamb_mca_arrivals_within_2_percent",   # 120 000 automata
-    "tests/test_sizes.py::test_memory_estimate_against_measured_peak",
-    # fault injection (as test_faults.py); restart and SIGTERM stay in the README's command
+    "tests/test_mca_mpi.py::test_lamb_mca_arrivals_within_2_percent",   # 120 000 automata: 35
+    "tests/test_analysis.py::test_analyze_friction_run",                # with the next: 33
+    "tests/test_analysis.py::test_analyze_selection_and_bad_selection",
+    "tests/test_rebalance.py::test_drifting_block_is_recut_and_stays_bitwise",       # 25
+    "tests/test_sizes.py::test_memory_estimate_against_measured_peak",               # 5
+    # fault injection (as test_faults.py): 52; restart and SIGTERM stay in the README's command
     "tests/test_restart.py::test_sigkill_of_one_rank_then_restart",
     "tests/test_restart.py::test_sigkill_during_checkpoint_write",
 }
@@ -67,58 +68,68 @@ def pytest_configure(config):
     config.pluginmanager.register(FileProgress(config), "hpc_mca_file_progress")
 
 
-# CPU seconds per test file (the tests a default run selects), measured with
-# HPC_MCA_TEST_PROFILE (see below) on 2026-12-18, whole suite under `-n 2` at load 7-24. Used only to ORDER the files when xdist
-# runs them (`-n 2`, one file per worker at a time: --dist loadfile): the costliest first, so
-# that no long file starts last while the other worker idles. A file not listed (new) or a
-# stale figure changes the order, never what runs.
+# CPU seconds per test file (every test of the file that runs without HPC_MCA_EXTENDED),
+# measured with HPC_MCA_TEST_PROFILE (see below) on 2026-12-18: the whole suite under `-n 2`
+# at load 7-24, then the not-slow tier under `-n 2` and the slow tests file by file at load
+# 4-18 (the larger figure kept; docs/performance.md#test-suite-time). Used only to ORDER the
+# files when xdist runs them (one file per worker at a time: --dist loadfile), in every
+# tier: the costliest first, so that no long file starts last while the other worker
+# idles. A file not listed (new) or a stale figure changes the order, never what runs.
 FILE_CPU_S = {
-    "tests/test_lamb_hybrid.py": 236,
-    "tests/test_coupling.py": 199,
-    "tests/test_friction.py": 98,
-    "tests/test_mca_mpi.py": 87,
-    "tests/test_restart.py": 74,
-    "tests/test_mpi.py": 40,
+    "tests/test_lamb_hybrid.py": 485,
+    "tests/test_coupling.py": 323,
+    "tests/test_compiled_ranks.py": 147,
+    "tests/test_restart.py": 147,
+    "tests/test_friction.py": 106,
+    "tests/test_mca_mpi.py": 95,
+    "tests/test_faults.py": 60,
+    "tests/test_mpi.py": 49,
+    "tests/test_stability_map.py": 47,
+    "tests/test_analysis.py": 45,
     "tests/test_batch_scripts.py": 37,
-    "tests/test_analysis.py": 36,
-    "tests/test_faults.py": 36,
-    "tests/test_config_fuzz.py": 30,
+    "tests/test_substeps.py": 36,
+    "tests/test_config_fuzz.py": 34,
+    "tests/test_grid_handover.py": 32,
+    "tests/test_hex_coupling.py": 27,
     "tests/test_sizes.py": 26,
+    "tests/test_rebalance.py": 25,
     "tests/test_strip_memory.py": 18,
-    "tests/test_grid_handover.py": 16,
-    "tests/mca/test_mca_pair_damping.py": 14,
-    "tests/test_hex_coupling.py": 10,
-    "tests/test_cli.py": 9,
+    "tests/mca/test_mca_pair_damping.py": 16,
+    "tests/test_cli.py": 14,
+    "tests/test_grid_linear.py": 12,
+    "tests/test_interface_band.py": 11,
+    "tests/test_plot.py": 11,
     "tests/test_grid_kernels_bitwise.py": 9,
-    "tests/test_grid_linear.py": 9,
-    "tests/test_plot.py": 9,
-    "tests/test_stability_map.py": 7,
-    "tests/test_substeps.py": 7,
     "tests/test_checkpoint_io.py": 6,
-    "tests/test_interface_band.py": 6,
-    "tests/test_absorbers.py": 3,
-    "tests/test_grid_stability.py": 3,
-    "tests/test_lamb_analytic.py": 3,
-    "tests/test_compat.py": 3,
-    "tests/test_lamb_grid.py": 3,
+    "tests/test_hex_waves.py": 6,
+    "tests/test_qfl_distributed.py": 5,
+    "tests/test_absorbers.py": 4,
+    "tests/test_compat.py": 4,
+    "tests/test_grid_stability.py": 4,
+    "tests/test_lamb_analytic.py": 4,
+    "tests/test_lamb_grid.py": 4,
+    "tests/test_strip_builder.py": 4,
     "tests/test_ridge.py": 3,
-    "tests/mca/test_mca_energy.py": 1,
-    "tests/test_config.py": 1,
-    "tests/mca/test_mca_patch.py": 1,
-    "tests/mca/test_mca_waves.py": 1,
-    "tests/test_launcher.py": 1,
+    "tests/mca/test_mca_waves.py": 2,
+    "tests/test_config.py": 2,
     "tests/mca/test_mca_contact.py": 1,
-    "tests/mca/test_mca_kernels_reference.py": 1,
+    "tests/mca/test_mca_energy.py": 1,
     "tests/mca/test_mca_fracture.py": 1,
+    "tests/mca/test_mca_kernels_reference.py": 1,
+    "tests/mca/test_mca_patch.py": 1,
+    "tests/test_grid_waves.py": 1,
+    "tests/test_launcher.py": 1,
+    "tests/test_mpi_batch.py": 1,
     "tests/test_preflight.py": 1,
     "tests/test_sensor_format.py": 1,
-    "tests/test_grid_waves.py": 1,
-    "tests/test_cli_suggest.py": 0,
     "tests/mca/test_mca_determinism.py": 0,
-    "tests/test_paraview.py": 0,
-    "tests/test_grid_plasticity.py": 0,
+    "tests/test_cli_suggest.py": 0,
     "tests/test_grid_kernels.py": 0,
+    "tests/test_grid_plasticity.py": 0,
+    "tests/test_handover_flag.py": 0,
+    "tests/test_paraview.py": 0,
     "tests/test_sensor_time.py": 0,
+    "tests/test_tiers.py": 0,
 }
 
 
