@@ -8,7 +8,8 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-# Test tiers (README, "Tests"; .ci/run runs the last two, one after the other):
+# Test tiers (README, "Tests"; .ci/run runs the last two, one after the other; times on 2
+# cores with the kernels compiled, a fresh clone compiles them first):
 #   pytest -n auto -m "not slow"   everyday work: no mpiexec launch, no long run (< 90 s)
 #   pytest -n auto -m "not long"   the README's command, what checks an install: the above
 #                                  plus the MPI launches (bitwise on 1, 2, 3 ranks, restart,
@@ -150,8 +151,8 @@ EXTENDED = os.environ.get("HPC_MCA_EXTENDED", "") not in ("", "0")
 
 def tier_marks(nodeid, marks):
     """The tier markers ("long", "slow") a test of id `nodeid` ("tests/FILE.py::NAME[PARAMS]")
-    that carries the markers named in `marks` (a set) gets here, those it has already left
-    out: long for the extended tests, LONG_MODULES and LONG_TESTS; slow for every long test,
+    that carries the markers named in `marks` (a set) gets here (none it carries already):
+    long for the extended tests, LONG_MODULES and LONG_TESTS; slow for every long test,
     every mpi test, SLOW_MODULES and SLOW_TESTS."""
     name = os.path.basename(nodeid.split("::")[0])
     base_id = nodeid.split("[")[0]
