@@ -415,7 +415,7 @@ def test_oblique_p_onto_small_automata(tmp_path, packing, n_sub):
     # hex_x N = 2: ~185 000 automata for 3200 steps (over 600 s on the loaded 2-core
     # machine); measured: interface field 0.71-0.83 %, converted S 0.79-0.94 % (N = 1:
     # 0.39-0.60 %). Quiet machine, 2026-12-18: square N = 2 (160 000 automata, 87 s) 0.68-0.82 %,
-    # converted 0.77-0.93 %; square N = 3 (360 000, 233 s) 0.77-0.89 %, converted 0.84-0.99 %;
+    # converted 0.76-0.93 %; square N = 3 (360 000, 233 s) 0.77-0.89 %, converted 0.84-0.99 %;
     # hex_x N = 3 (~415 000, 393 s) 0.78-0.89 %, converted 0.85-0.98 %: little margin at N = 3.
     for sx, total, conv in oblique_echo(tmp_path, "P", packing, n_sub):
         assert total < 0.01 and conv < 0.01, (sx, total, conv)
