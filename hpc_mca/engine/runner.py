@@ -41,6 +41,16 @@ BALANCE_EVERY = 200             # steps between two load-balance measurements (P
 BALANCE_RECORDS = 400           # at most this many in summary.json (older ones thinned)
 
 
+def _clock_entry(index, doc, kind=float, writable=False):
+    """A Runner attribute that is entry ``index`` of its clock (engine.stages.C_*)."""
+    def get(self):
+        return kind(self.clk[index])
+
+    def put(self, value):
+        self.clk[index] = value
+    return property(get, put if writable else None, doc=doc)
+
+
 class SimulationError(RuntimeError):
     """The run stopped because the numerical solution failed (message says where/why)."""
 
@@ -163,44 +173,20 @@ class Runner:
             self._open_recorder(restart is not None, n_records)
 
     # -- bookkeeping ------------------------------------------------------------------------------
-    @property
-    def t(self):
-        return float(self.clk[S.C_T])
+    # the run's scalars live in the clock, where the compiled blocks update them
+    t = _clock_entry(S.C_T, "simulated time, s")
+    step = _clock_entry(S.C_STEP, "steps taken", int)
+    courant = _clock_entry(S.C_COURANT, "Courant factor of the step", writable=True)
+    work = _clock_entry(S.C_WORK, "external work done on this rank's part, J/m")
+    e_max = _clock_entry(S.C_E_MAX, "largest |kinetic + internal energy| at a check, J/m")
+    w_max = _clock_entry(S.C_W_MAX, "largest |external work| at a check, J/m")
+    e_floor = _clock_entry(S.C_E_FLOOR, "round-off floor of the energy test's scale, J/m")
 
-    @property
-    def step(self):
-        return int(self.clk[S.C_STEP])
-
-    @property
-    def courant(self):
-        return float(self.clk[S.C_COURANT])
-
-    @courant.setter
-    def courant(self, value):
-        self.clk[S.C_COURANT] = value
-
-    @property
-    def work(self):
-        return float(self.clk[S.C_WORK])
-
-    # the energy test's state lives in the clock, where the compiled blocks update it
     @property
     def e0(self):
         """Energy present at the first check (J/m), or None before it."""
         e0 = float(self.clk[S.C_E0])
         return None if math.isnan(e0) else e0
-
-    @property
-    def e_max(self):
-        return float(self.clk[S.C_E_MAX])
-
-    @property
-    def w_max(self):
-        return float(self.clk[S.C_W_MAX])
-
-    @property
-    def e_floor(self):
-        return float(self.clk[S.C_E_FLOOR])
 
     def sample_index(self, step):
         """Index (0, 1, ...) of the sensor sample taken at this step."""
