@@ -138,7 +138,7 @@ def main():
         with open(tiny, "w") as f:
             f.write(job_text(100 if args.zones else 0, 100 if args.automata else 0))
         # measured on P ranks for each P: a process of a P-rank run holds more than one of
-        # a 1-rank run (MPI's shared-memory segments, numba-mpi, the several-rank block)
+        # a 1-rank run (MPI's shared-memory segments, the several-rank block)
         fixed_of = {}
         base = None
         for P in args.ranks:

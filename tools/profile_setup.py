@@ -52,8 +52,12 @@ _stack = []
 
 
 def _rss():
-    import psutil
-    return psutil.Process().memory_info().rss
+    """Resident memory of this process now, bytes (Linux: /proc/self/status)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    raise OSError("no VmRSS in /proc/self/status")
 
 
 def _wrap(name, fn):

@@ -23,8 +23,8 @@ engine.stages; the stepper does the rest): a neighbour rebuild, a column hand-ov
 every ``follow_every`` steps in the step's reduction: it returns only where some rank's
 columns may move), energy checks, a full sample buffer, failures, a stop. A stop or
 wall-checkpoint request of this rank (``flags``) enters the reductions of this block.
-This module calls no MPI itself (jitcomm's callbacks, at the addresses handed in as COMM,
-do) and does no I/O; its functions are cached on disk like the stages.
+This module calls no MPI itself (jitcomm does, through the MPI functions at the addresses in
+COMM) and does no I/O; its functions are cached on disk like the stages.
 """
 import numpy as np
 from numba import njit

@@ -7,7 +7,7 @@ arrays change) and advances the run:
   compiled call (:func:`hpc_mca.engine.stages.run_block`);
 * on several ranks without sub-steps, :meth:`Stepper.block` runs up to K whole steps in one
   compiled call too (:func:`hpc_mca.engine.rank_block.run_block_ranks`): the stages with
-  the ghost exchanges between them (numba-mpi, :mod:`hpc_mca.parallel.jitcomm`) and one
+  the ghost exchanges between them (MPI from compiled code, :mod:`hpc_mca.parallel.jitcomm`) and one
   reduction per step (the next stable step and every rank's flags, :class:`StepReport`);
 * with sub-steps, or where the compiled exchanges cannot be used (or are switched off by
   ``HPC_MCA_STAGED=1`` in the environment), :meth:`Stepper.block` runs :meth:`Stepper.step`

@@ -1,9 +1,10 @@
-"""Compiled neighbour exchanges and reductions (numba-mpi), for the compiled step on P ranks.
+"""Compiled neighbour exchanges and reductions, for the compiled step on P ranks.
 
 The staged path moves its fixed per-step messages with mpi4py persistent requests
 (:class:`~hpc_mca.parallel.comm.PersistentExchange`) from Python. The compiled block on
 several ranks (:mod:`hpc_mca.engine.rank_block`) moves the *same* buffers, with the same
-tags, from nopython code through numba-mpi, so that K steps run in one call:
+tags, from nopython code (the MPI library's own C functions, called at their addresses),
+so that K steps run in one call:
 
 * :func:`plan_of` turns a persistent exchange into a *plan*, a tuple of arrays a compiled
   function can take: per message (peer rank, offset, size, tag) in the flat send or
@@ -14,20 +15,17 @@ tags, from nopython code through numba-mpi, so that K steps run in one call:
 
 Both count what they send into ``traffic`` (int64 (N_KINDS, 2): messages, bytes, by the
 kinds of :data:`KINDS`, the same kinds as :class:`~hpc_mca.parallel.comm.Traffic`) and the
-wall seconds spent in them into ``seconds[0]`` (numba-mpi's ``wtime``; the caller hands in
+wall seconds spent in them into ``seconds[0]`` (``MPI_Wtime``; the caller hands in
 ``seconds[slot:]`` to time each exchange of the step on its own, :data:`SLOTS`), so
 summary.json's counts and its compute vs communication split stay what they are on the
 staged path, and the compiled path also says where a rank waits.
 
 Only ``COMM_WORLD`` is used, as by :class:`~hpc_mca.parallel.comm.World`.
 """
-import numba_mpi as nm
 import numpy as np
 from llvmlite import ir
-from numba import carray, cfunc, njit, types
+from numba import njit, types
 from numba.extending import intrinsic
-from numba_mpi.common import RequestType
-from numba_mpi.utils import _address_as_void_pointer as _void_ptr
 
 from hpc_mca.parallel import tags
 
@@ -38,8 +36,6 @@ N_KINDS = len(KINDS)
 # step's reduction: the wait at each (load imbalance) and the transfers
 SLOTS = ("kinematics", "velocities", "mean_stress", "stress", "forces", "halo", "reduction")
 N_SLOTS = len(SLOTS)
-OP_MIN = int(nm.Operator.MIN)       # the MPI_Op handles (passed in: not cached)
-OP_SUM = int(nm.Operator.SUM)
 
 
 class PlanError(ValueError):
@@ -99,85 +95,60 @@ def add_counters(world_traffic, traffic, seconds, by_slot=None):
     seconds[:] = 0.0
 
 
-# The MPI calls are C callbacks (numba cfunc, compiled when this module is imported: about a
-# second) that the cached compiled code calls through their addresses, handed in at run time
-# as a uint64 array (COMM, :func:`calls`). numba-mpi binds MPI through ctypes pointers, which
-# numba cannot write to its cache: a block calling numba-mpi directly would be recompiled,
-# with every stage it calls, at the start of every run (minutes); through the addresses the
-# block is cached like the others. An array, not the cfunc objects themselves (numba's
-# first-class functions): numba's dispatcher types an array argument from a fast fingerprint,
-# a function object in Python (~0.5 ms at every call of the block).
-_EXCHANGE_SIG = types.int32(types.uintp, types.int64, types.uintp, types.int64, types.uintp,
-                            types.uintp, types.uintp, types.int64, types.uintp)
-_REDUCE_SIG = types.int32(types.uintp, types.uintp, types.int64, types.int64, types.uintp,
-                          types.uintp)          # values, out, n, op, traffic, seconds
+# The MPI calls: the C functions of the MPI library that mpi4py loaded (MPI_Isend, MPI_Irecv,
+# MPI_Waitall, MPI_Allreduce, MPI_Wtime), called from the cached compiled code through their
+# addresses, handed in at run time with the handles of COMM_WORLD, MPI_DOUBLE and the two
+# operations as one uint64 array (COMM, :func:`calls`). Addresses and handles differ from
+# process to process, so nothing of them is compiled in: the block is cached on disk like the
+# stages, and importing this module compiles nothing (numba cfuncs around numba-mpi, the
+# earlier form, cost 1.5 s of compilation at every start of every rank). Handles are C ints (MPICH
+# and its derivatives) or pointers (Open MPI, the standard ABI): both forms are compiled and
+# COMM says which one this library uses. An array rather than function objects: numba's
+# dispatcher types an array argument from a fast fingerprint.
+C_ISEND, C_IRECV, C_WAITALL, C_ALLREDUCE, C_WTIME, C_COMM, C_DOUBLE = range(7)
+OP_MIN, OP_SUM = 7, 8               # the operations: their slots in COMM
+C_WIDE, C_STATUS = 9, 10            # handles are 8-byte (else C int); bytes of an MPI_Status
+C_N = 11
 
 
-@cfunc(_EXCHANGE_SIG)
-def _c_exchange(s_tab, n_s, r_tab, n_r, sbuf, rbuf, traffic, kind, seconds):
-    """Post the receives, then the sends of an exchange; wait for all (see exchange)."""
-    n = n_s + n_r
-    if n == 0:
-        return 0
-    t0 = nm.wtime()
-    sends = carray(_void_ptr(s_tab), (n_s, 4), np.int64)
-    recvs = carray(_void_ptr(r_tab), (n_r, 4), np.int64)
-    cnt = carray(_void_ptr(traffic), (N_KINDS, 2), np.int64)
-    sec = carray(_void_ptr(seconds), (1,), np.float64)
-    reqs = np.empty(n, dtype=RequestType)
-    err = 0
-    for m in range(n_r):
-        q, lo, size, tag = recvs[m, 0], recvs[m, 1], recvs[m, 2], recvs[m, 3]
-        r = carray(_void_ptr(rbuf + 8 * lo), (size,), np.float64)
-        st, req = nm.irecv(r, q, tag)
-        reqs[m] = req[0]
-        if st != 0 and err == 0:
-            err = st
-    for m in range(n_s):
-        q, lo, size, tag = sends[m, 0], sends[m, 1], sends[m, 2], sends[m, 3]
-        b = carray(_void_ptr(sbuf + 8 * lo), (size,), np.float64)
-        st, req = nm.isend(b, q, tag)
-        reqs[n_r + m] = req[0]
-        if st != 0 and err == 0:
-            err = st
-        cnt[kind, 0] += 1
-        cnt[kind, 1] += 8 * size
-    st = nm.waitall(reqs)
-    if st != 0 and err == 0:
-        err = st
-    sec[0] += nm.wtime() - t0
-    return err
+class MPIABIError(RuntimeError):
+    """The MPI library's handles are neither C ints nor pointers (not an ABI this knows)."""
 
 
-@cfunc(_REDUCE_SIG)
-def _c_allreduce(values, out, n, op, traffic, seconds):
-    """out[:n] <- the element-wise reduction ``op`` over all ranks of values[:n] (see
-    allreduce)."""
-    t0 = nm.wtime()
-    v = carray(_void_ptr(values), (n,), np.float64)
-    o = carray(_void_ptr(out), (n,), np.float64)
-    cnt = carray(_void_ptr(traffic), (N_KINDS, 2), np.int64)
-    sec = carray(_void_ptr(seconds), (1,), np.float64)
-    st = nm.allreduce(v, o, op)
-    sec[0] += nm.wtime() - t0
-    cnt[K_REDUCTIONS, 0] += 1
-    cnt[K_REDUCTIONS, 1] += 8 * n
-    return st
+def _library_calls():
+    """COMM for the MPI library of this process (uint64 (C_N,), read-only)."""
+    import ctypes
+    from mpi4py import MPI
+    lib = ctypes.CDLL(MPI.__file__)       # its symbol lookup reaches the MPI library it links
+    sizes = {MPI._sizeof(t) for t in (MPI.Comm, MPI.Datatype, MPI.Op, MPI.Request)}
+    if sizes not in ({4}, {8}):
+        raise MPIABIError(f"MPI handles of {sorted(sizes)} bytes: the compiled exchanges "
+                          "take C-int or pointer handles only (run with HPC_MCA_STAGED=1)")
+    addr = [ctypes.cast(getattr(lib, f), ctypes.c_void_p).value
+            for f in ("MPI_Isend", "MPI_Irecv", "MPI_Waitall", "MPI_Allreduce", "MPI_Wtime")]
+    handles = [MPI._handleof(h) & 0xFFFFFFFFFFFFFFFF
+               for h in (MPI.COMM_WORLD, MPI.DOUBLE, MPI.MIN, MPI.SUM)]
+    out = np.array(addr + handles + [int(sizes == {8}), MPI._sizeof(MPI.Status)],
+                   dtype=np.uint64)
+    out.flags.writeable = False
+    return out
 
 
-_COMM = np.array([_c_exchange.address, _c_allreduce.address], dtype=np.uint64)
-_COMM.flags.writeable = False
+_COMM = None
 
 
 def calls():
-    """COMM: the addresses of the exchange and reduction callbacks (uint64 (2,)), for the
-    compiled block."""
+    """COMM: the addresses of the MPI calls and the handles they take (uint64 (C_N,)), for
+    the compiled block."""
+    global _COMM
+    if _COMM is None:
+        _COMM = _library_calls()
     return _COMM
 
 
-def _c_call_codegen(sig):
+def _foreign_codegen(sig):
     """Code that calls the C function of signature ``sig`` at the address that is the
-    first argument (uint64), with the others cast to the signature's types."""
+    first argument (uint64), each other argument cast to its type in ``sig``."""
     def codegen(context, builder, signature, llargs):
         fnty = ir.FunctionType(context.get_value_type(sig.return_type),
                                [context.get_value_type(t) for t in sig.args])
@@ -188,39 +159,102 @@ def _c_call_codegen(sig):
     return codegen
 
 
-@intrinsic
-def _call_exchange(typingctx, addr, a0, a1, a2, a3, a4, a5, a6, a7, a8):
-    """_c_exchange at the address ``addr`` (the arguments as its signature)."""
-    return (types.int32(addr, a0, a1, a2, a3, a4, a5, a6, a7, a8),
-            _c_call_codegen(_EXCHANGE_SIG))
+def _foreign(ret, *argtypes):
+    """An intrinsic ``call(addr, a0, ...)`` of the C function ret(*argtypes) at the address
+    ``addr`` (numba's intrinsics take a fixed number of arguments: one form per arity)."""
+    sig = ret(*argtypes)
+    gen = _foreign_codegen(sig)
+    n = len(argtypes)
+    if n == 0:
+        def typer(typingctx, addr):
+            return ret(addr), gen
+    elif n == 3:
+        def typer(typingctx, addr, a0, a1, a2):
+            return ret(addr, a0, a1, a2), gen
+    elif n == 6:
+        def typer(typingctx, addr, a0, a1, a2, a3, a4, a5):
+            return ret(addr, a0, a1, a2, a3, a4, a5), gen
+    elif n == 7:
+        def typer(typingctx, addr, a0, a1, a2, a3, a4, a5, a6):
+            return ret(addr, a0, a1, a2, a3, a4, a5, a6), gen
+    else:
+        raise TypeError(f"no call form of {n} arguments")
+    return intrinsic(typer)
 
 
-@intrinsic
-def _call_allreduce(typingctx, addr, a0, a1, a2, a3, a4, a5):
-    """_c_allreduce at the address ``addr`` (the arguments as its signature)."""
-    return types.int32(addr, a0, a1, a2, a3, a4, a5), _c_call_codegen(_REDUCE_SIG)
+# pointers and counts; H: a handle (C int or pointer)
+_P, _I = types.uintp, types.int32
+_send_recv_c = _foreign(_I, _P, _I, _I, _I, _I, _I, _P)       # buf, n, type, peer, tag, comm, req
+_send_recv_w = _foreign(_I, _P, _I, _P, _I, _I, _P, _P)
+_waitall = _foreign(_I, _I, _P, _P)                           # n, requests, statuses
+_allreduce_c = _foreign(_I, _P, _P, _I, _I, _I, _I)           # in, out, n, type, op, comm
+_allreduce_w = _foreign(_I, _P, _P, _I, _P, _P, _P)
+_wtime = _foreign(types.float64)
+
+
+@njit(cache=True)
+def _post(COMM, fn, buf, size, peer, tag, reqs, m):
+    """MPI_Isend or MPI_Irecv (``fn``, a slot of COMM) of size float64 at address ``buf``
+    with peer and tag; its request into reqs[m] (C-int or pointer form as COMM says)."""
+    if COMM[C_WIDE]:
+        return _send_recv_w(COMM[fn], buf, size, COMM[C_DOUBLE], peer, tag, COMM[C_COMM],
+                            reqs.ctypes.data + 8 * m)
+    return _send_recv_c(COMM[fn], buf, size, COMM[C_DOUBLE], peer, tag, COMM[C_COMM],
+                        reqs.ctypes.data + 4 * m)
 
 
 @njit(cache=True)
 def exchange(plan, traffic, seconds, COMM):
     """Run the plan's messages (receives posted first) and wait for all of them; counts
-    into traffic (N_KINDS, 2) and seconds[0] (a view at the exchange's slot). Returns the first non-zero MPI status, or
-    0. COMM: :func:`calls`."""
+    into traffic (N_KINDS, 2) and seconds[0] (a view at the exchange's slot). Returns the
+    first non-zero MPI status, or 0. COMM: :func:`calls`."""
     sends, recvs, sbuf, rbuf, kind = plan
-    if sends.shape[0] + recvs.shape[0] == 0:
+    n_s, n_r = sends.shape[0], recvs.shape[0]
+    n = n_s + n_r
+    if n == 0:
         return 0
-    return _call_exchange(COMM[0], sends.ctypes.data, sends.shape[0], recvs.ctypes.data,
-                          recvs.shape[0], sbuf.ctypes.data, rbuf.ctypes.data,
-                          traffic.ctypes.data, kind, seconds.ctypes.data)
+    t0 = _wtime(COMM[C_WTIME])
+    # room for n pointer requests (C-int requests take the first half); MPI_Status of
+    # C_STATUS bytes each, 8-aligned
+    reqs = np.zeros(n, np.int64)
+    statuses = np.empty((n * COMM[C_STATUS] + 7) // 8, np.int64)
+    err = 0
+    for m in range(n_r):
+        q, lo, size, tag = recvs[m, 0], recvs[m, 1], recvs[m, 2], recvs[m, 3]
+        st = _post(COMM, C_IRECV, rbuf.ctypes.data + 8 * lo, size, q, tag, reqs, m)
+        if st != 0 and err == 0:
+            err = st
+    for m in range(n_s):
+        q, lo, size, tag = sends[m, 0], sends[m, 1], sends[m, 2], sends[m, 3]
+        st = _post(COMM, C_ISEND, sbuf.ctypes.data + 8 * lo, size, q, tag, reqs, n_r + m)
+        if st != 0 and err == 0:
+            err = st
+        traffic[kind, 0] += 1
+        traffic[kind, 1] += 8 * size
+    st = _waitall(COMM[C_WAITALL], n, reqs.ctypes.data, statuses.ctypes.data)
+    if st != 0 and err == 0:
+        err = st
+    seconds[0] += _wtime(COMM[C_WTIME]) - t0
+    return err
 
 
 @njit(cache=True)
 def allreduce(values, out, op, traffic, seconds, COMM):
     """out <- the element-wise reduction ``op`` (OP_MIN, OP_SUM) of ``values`` (float64
-    (n,)) over all ranks, as MPI_Allreduce gives it; counts into traffic and seconds[0] as
-    exchange. Returns the MPI status."""
-    return _call_allreduce(COMM[1], values.ctypes.data, out.ctypes.data, values.shape[0],
-                           op, traffic.ctypes.data, seconds.ctypes.data)
+    (n,), contiguous) over all ranks, as MPI_Allreduce gives it; counts into traffic and
+    seconds[0] as exchange. Returns the MPI status."""
+    t0 = _wtime(COMM[C_WTIME])
+    n = values.shape[0]
+    if COMM[C_WIDE]:
+        st = _allreduce_w(COMM[C_ALLREDUCE], values.ctypes.data, out.ctypes.data, n,
+                          COMM[C_DOUBLE], COMM[op], COMM[C_COMM])
+    else:
+        st = _allreduce_c(COMM[C_ALLREDUCE], values.ctypes.data, out.ctypes.data, n,
+                          COMM[C_DOUBLE], COMM[op], COMM[C_COMM])
+    seconds[0] += _wtime(COMM[C_WTIME]) - t0
+    traffic[K_REDUCTIONS, 0] += 1
+    traffic[K_REDUCTIONS, 1] += 8 * n
+    return st
 
 
 @njit(cache=True)
