@@ -24,7 +24,7 @@ thickness of the quasi-fluid layer (QFL).
 import numpy as np
 
 from hpc_mca.engine.exactsum import combine_parts, exact_parts
-from hpc_mca.engine.stages import friction_terms, ordered_sum
+from hpc_mca.engine.stages import friction_terms, segment_sums
 
 
 class FrictionMonitor:
@@ -81,12 +81,8 @@ class FrictionMonitor:
             ft, fn = parts[0][1][:, 0], parts[0][1][:, 1]
             broken, welded = parts[0][2], parts[0][3]
         else:
-            ft, fn = np.empty(m), np.empty(m)
-            for k in range(m):
-                key = np.concatenate([_segment(pr, 0, k) for pr in parts])
-                fx = ordered_sum(key, np.concatenate([_segment(pr, 1, k) for pr in parts]))
-                fy = ordered_sum(key, np.concatenate([_segment(pr, 2, k) for pr in parts]))
-                ft[k], fn[k] = -fx, fy
+            fx, fy = _ordered_sums(parts, m)
+            ft, fn = -fx, fy
             broken = sum(pr[2] for pr in parts)
             welded = sum(pr[3] for pr in parts)
         for k in range(m):
@@ -127,10 +123,16 @@ def _packed(pending):
     return (off, cat, broken, welded)
 
 
-def _segment(packed, c, k):
-    """Field c (0 keys, 1 F_x, 2 F_y) of sample k of a packed rank's samples."""
-    off, cat = packed[0], packed[1]
-    return cat[c][off[k]:off[k + 1]]
+def _ordered_sums(parts, m):
+    """(sum F_x, sum F_y) of each of the m samples, (m,) each, over the packed samples of
+    every rank: the terms of a sample in ascending key order, ties in rank order (what
+    engine.stages.ordered_sum gives over the sample's terms of rank 0, 1, ... in turn)."""
+    sample = np.concatenate([np.repeat(np.arange(m), np.diff(pr[0])) for pr in parts])
+    key = np.concatenate([pr[1][0] for pr in parts]).astype(np.int64)
+    order = np.lexsort((key, sample))            # stable: ties keep the rank order
+    fx = np.concatenate([pr[1][1] for pr in parts]).astype(float)
+    fy = np.concatenate([pr[1][2] for pr in parts]).astype(float)
+    return segment_sums(sample, order, fx, m), segment_sums(sample, order, fy, m)
 
 
 def bonded_to_body(world, neighbours, gid, pi, pj, anchor):

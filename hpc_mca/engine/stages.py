@@ -547,6 +547,18 @@ def ordered_sum(keys, values):
 
 
 @njit(cache=True)
+def segment_sums(segment, order, values, m):
+    """Per segment 0..m-1, the sum of values[order[k]] over k in turn where
+    segment[order[k]] is that segment (``order`` groups the segments, each in ascending key
+    order: ordered_sum of every segment at once), (m,)."""
+    out = np.zeros(m)
+    for k in range(order.shape[0]):
+        o = order[k]
+        out[segment[o]] += values[o]
+    return out
+
+
+@njit(cache=True)
 def friction_terms(FR, MCA, n_owned):
     """(keys, F_x terms, F_y terms) of the pairs across the contact (engine.friction); FR =
     (contact side of the local automata (n_local,) int8: the automata's ``contact_side``

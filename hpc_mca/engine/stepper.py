@@ -101,6 +101,15 @@ class Stepper:
                 m.mca.pairs_version if m.mca is not None else None)
         if keys == self._keys:
             return
+        if self._keys is not None and keys[:2] == self._keys[:2]:
+            # only the pair list changed (a neighbour rebuild that kept every automaton
+            # where it was): nothing that maps automata or grid nodes is rebound
+            self._keys = keys
+            self.MCA = m.mca.bundle()
+            if self.compiled_ranks:
+                self._terms_bound = self._contact_pairs() if m.friction is not None else 0
+                self._t_key = None
+            return
         self._keys = keys
         self.GRID = m.grid.bundle()
         self.GNUM = m.grid.numerics()

@@ -207,9 +207,16 @@ class DistributedMCA:
         del order
         n_own = len(owned["gid"])
         width = self._ghost_width_now(owned["x"])
+        # the layer is sent wider than this build needs, so that later rebuilds can keep it
+        # (refresh_neighbours): by `shear` for the interface row carried farther past the
+        # strip edge (it drifts up to about half an automaton before its column changes
+        # hands), by `drift` for automata moving toward a neighbour (up to half the skin
+        # between rebuilds). The extra ghosts are beyond the reach of every pair.
+        shear, drift = max(self.skin, 0.5 * self.d_max), self.skin
+        send_width = width + shear + drift
         sends, send_idx = [], {}
         for q in self.neighbours:
-            idx = np.flatnonzero(self.decomp.distance_to_strip(owned["x"], q) < width)
+            idx = np.flatnonzero(self.decomp.distance_to_strip(owned["x"], q) < send_width)
             send_idx[q] = idx
         counts = self.world.exchange_objects({q: len(send_idx[q]) for q in self.neighbours},
                                              self.neighbours)
@@ -236,6 +243,13 @@ class DistributedMCA:
             off += counts[q]
         self.send_idx = send_idx
         self.n_owned = n_own
+        # what this build's ghost layer covers (refresh_neighbours keeps it while it does)
+        self._built_width = width + shear
+        self._built_offset = width - self.ghost_width + shear
+        self._sent = {}
+        for q in self.neighbours:
+            self._sent[q] = np.zeros(n_own, bool)
+            self._sent[q][send_idx[q]] = True
         # keep pairs with an owned member whose both members are here
         gids = a["gid"]
         owned_g = gids[:n_own]
@@ -276,14 +290,40 @@ class DistributedMCA:
         if d.period is None:
             # beyond the domain's outer edges there is no neighbour to reach
             x_owned = np.clip(x_owned, d.mca_strip[0], d.mca_strip[-1])
-        out = d.distance_to_strip(x_owned, self.world.rank)
-        offset = -float(self.world.min_array([-float(out.max(initial=0.0))])[0])
+        offset = -float(self.world.min_array([-self._outside_strip(x_owned)])[0])
         width = self.ghost_width + offset
         if self.decomp.narrowest_strip() < width:
             raise MCAError(f"the interface row has sheared {offset:.4g} m past a strip edge: "
                            f"the MCA ghost layer ({width:.4g} m) is wider than the narrowest "
                            f"strip ({self.decomp.narrowest_strip():.4g} m); use fewer ranks")
         return width
+
+    def _outside_strip(self, x_owned):
+        """The farthest any of the owned automata at x_owned (m, (n,)) sits outside this
+        rank's strip, m (0 if none does)."""
+        d = self.decomp
+        if d.period is None:
+            x_owned = np.clip(x_owned, d.mca_strip[0], d.mca_strip[-1])
+        return float(d.distance_to_strip(x_owned, self.world.rank).max(initial=0.0))
+
+    def _ghosts_still_serve(self):
+        """Whether a neighbour rebuild may keep every automaton where it is (collective: one
+        reduction). True where, on every rank, no owned automaton has left the strip, none
+        sits farther outside it than at the last full build (so the ghost layer a full
+        build would make is no wider) and every automaton within that build's layer of a
+        neighbour is among those sent to it. The ghosts then include every automaton a
+        full build would send (and perhaps a few more, farther out, which no pair
+        reaches): new pair candidates over the same local automata are the full build's."""
+        a, n = self.sys.a, self.n_owned
+        x = a["x"][:n]
+        ok = bool(np.all(self.decomp.automaton_owner(x, a["gid"][:n]) == self.world.rank))
+        ok = ok and self._outside_strip(x) <= self._built_offset
+        for q in self.neighbours:
+            if not ok:
+                break
+            near = self.decomp.distance_to_strip(x, q) < self._built_width
+            ok = not np.any(near & ~self._sent[q])
+        return float(self.world.min_array([1.0 if ok else 0.0])[0]) == 1.0
 
     def _drop_ghost_pairs(self):
         """Pairs of two ghosts (found by the neighbour search) are not needed here."""
@@ -380,19 +420,20 @@ class DistributedMCA:
         return (0.5 * self.skin) ** 2
 
     def refresh_neighbours(self):
-        """New neighbour lists where no automaton can change hands (one rank, or no
-        neighbours): the automata keep their local indices, only the pair list changes, so
-        nothing that maps automata (coupling, band, sensors) is rebuilt. The pairs are those
-        the full rebuild makes (linked and contact pairs in their order, then the fresh
-        candidates), so the result is the same bit for bit."""
-        if self.neighbours:
+        """New neighbour lists (collective). Where no automaton changes hands (one rank, no
+        neighbours, or the ghost layer still serves: :meth:`_ghosts_still_serve`) the
+        automata keep their local indices and only the pair list changes, so nothing that
+        maps automata (coupling, band, sensors, the stage exchanges) is rebuilt; the pairs
+        are those the full rebuild makes (linked and contact pairs in their order, then the
+        fresh candidates), so the result is the same bit for bit. Else the automata
+        migrate and the ghost layer is rebuilt (:meth:`redistribute`)."""
+        if self.neighbours and not self._ghosts_still_serve():
             self.redistribute()
             return
         self.sys.rebuild_neighbours()
+        if self.neighbours:
+            self._drop_ghost_pairs()
         self._bundles = None
-        for plan in self._exchanges.values():
-            plan.plan.free()
-        self._exchanges = {}
         self.pairs_version += 1
 
     def redistribute(self):
