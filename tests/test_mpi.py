@@ -1,4 +1,6 @@
 """Decomposition independence: bitwise-identical states on 1, 2 and 3 ranks; failures abort."""
+import json
+
 import numpy as np
 import pytest
 
@@ -152,7 +154,6 @@ def test_lamb_bitwise_identical_on_1_2_3_ranks(runs):
 
 
 def test_sliding_periodic_block_bitwise_and_hands_over_columns(runs):
-    import json
     import xarray as xr
 
     ref, out1 = _run(runs, "slide", 1)
@@ -178,8 +179,13 @@ def test_sheared_interface_row_keeps_automata_with_their_columns(runs):
     offset = dx[:, -1].mean() - dx.mean(axis=1).mean()
     assert offset > 1.5, offset                             # the case that used to fail
     for n in (2, 3):
-        st, _ = _run(runs, "shear", n)
+        st, out = _run(runs, "shear", n)
         _assert_same(ref, st)
+        # both kinds of neighbour rebuild ran (so both are within the bitwise comparison):
+        # those that keep every automaton where it is (the ghost layers still cover what
+        # they must) and those that migrate automata (the interface row changes strips)
+        rebuilds = json.loads((out / "summary.json").read_text())["neighbour_rebuilds"]
+        assert rebuilds["kept"] > 0 and rebuilds["migrated"] > 0, rebuilds
 
 
 def test_exception_on_one_rank_aborts_all(tmp_path):

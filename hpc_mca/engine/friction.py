@@ -25,6 +25,7 @@ import numpy as np
 
 from hpc_mca.engine.exactsum import combine_parts, exact_parts
 from hpc_mca.engine.stages import friction_terms, segment_sums
+from hpc_mca.mca.graph import component_roots, spread_over_components
 
 
 class FrictionMonitor:
@@ -150,21 +151,12 @@ def bonded_to_body(world, neighbours, gid, pi, pj, anchor):
     it stops when no rank received a gid it had not marked (every chain that crosses ranks
     crosses them through automata both ranks hold).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     n = len(gid)
     bonded = np.asarray(anchor, dtype=bool).copy()
-    if n == 0:
-        label = np.zeros(0, dtype=np.int64)
-    else:
-        graph = coo_matrix((np.ones(len(pi)), (pi, pj)), shape=(n, n))
-        _, label = connected_components(graph, directed=False)
+    roots = component_roots(n, np.asarray(pi, dtype=np.int64), np.asarray(pj, dtype=np.int64))
     told = np.zeros(n, dtype=bool)              # already sent to the neighbours
     while True:
-        comp = np.zeros(label.max() + 1 if n else 0, dtype=bool)
-        comp[label[bonded]] = True
-        bonded = comp[label]
+        bonded = spread_over_components(roots, bonded)
         news = gid[bonded & ~told]
         told |= bonded
         got = world.exchange_objects({q: news for q in neighbours}, neighbours)

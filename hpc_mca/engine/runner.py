@@ -403,6 +403,9 @@ class Runner:
                 "steps_per_s": done / wall if wall > 0 else float("nan"),
                 "automaton_steps_per_s": automata * done / wall if wall > 0 else 0.0,
                 "columns_handed_over": moved, "handover_s": -hand_s,
+                # the same decisions on every rank (collective): rank 0's counts
+                "neighbour_rebuilds": dict(zip(("kept", "migrated"), self.m.mca.rebuilds))
+                if self.m.mca is not None else {"kept": 0, "migrated": 0},
                 **links,
                 "zone_steps_per_s": zones * done / wall if wall > 0 else float("nan"),
                 "kinetic_energy": self.energy[0], "internal_energy": self.energy[1],

@@ -183,6 +183,8 @@ class DistributedMCA:
         self.nstep = 0
         self.version = 0                # bumped when the local automata change (index maps)
         self.pairs_version = 0          # bumped when only the pair list changes
+        # neighbour rebuilds of this run: [automata kept where they were, migrated]
+        self.rebuilds = [0, 0]
         self.error = None
         # links broken / welded since the start of the run, counted once over all ranks
         # (the engine sums them; a checkpoint carries the totals on rank 0)
@@ -435,6 +437,7 @@ class DistributedMCA:
             self._drop_ghost_pairs()
         self._bundles = None
         self.pairs_version += 1
+        self.rebuilds[0] += 1
 
     def redistribute(self):
         """Migrate automata that left the strip (with their pairs); rebuild ghosts and
@@ -481,6 +484,7 @@ class DistributedMCA:
         _, first = np.unique(gi * gmax + gj, return_index=True)
         pairs = {k: v[np.sort(first)] for k, v in pairs.items()}
         self._rebuild_local(owned, pairs)
+        self.rebuilds[1] += 1
 
     # -- diagnostics and state ------------------------------------------------------------
     def pair_counts(self):
