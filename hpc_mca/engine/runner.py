@@ -30,6 +30,8 @@ ENERGY_FLOOR_FACTOR = 1e6
 ENERGY_INTERVAL = 50            # steps between two energy checks
 FORMAT_VERSION = 2              # of the checkpoint's state (datasets and attributes; 2: the
 #                                 automata's contact_side and anchor fields)
+RESTART_VERSIONS = (1, 2)       # state formats a restart reads (1: those two fields are
+#                                 taken from the job's lattice, as the set-up gives them)
 SAMPLE_CAPACITY = 64            # sensor samples one compiled block may take
 ENERGY_RECORDS = 32             # energy checks one compiled block may take
 # steps of one compiled block at most: BLOCK_ITEM_STEPS / (zones + automata of the job), within
@@ -711,9 +713,11 @@ class Runner:
 
         comm = getattr(self.world, "comm", None)
         attrs, _ = read_checkpoint(path, comm, select={}, verify=True, others=False)
-        if int(attrs.get("state_format_version", -1)) != FORMAT_VERSION:
-            raise RestartError(f"{path}: checkpoint format version "
-                               f"{attrs.get('state_format_version')} is not {FORMAT_VERSION}")
+        version = attrs.get("state_format_version")
+        if not isinstance(version, (int, np.integer)) or int(version) not in RESTART_VERSIONS:
+            raise RestartError(f"{path}: checkpoint state format version {version} is not one "
+                               f"this code restarts from "
+                               f"({', '.join(map(str, RESTART_VERSIONS))})")
         warnings = []
         changed = check_compatible(path, str(attrs["job_text"]), self.job.text, allow_change,
                                    warnings=warnings)
@@ -727,7 +731,13 @@ class Runner:
 
         self.m.grid.restore(read)
         if self.m.mca is not None:
-            self.m.mca.restore(read, attrs)
+            fill = None
+            if int(version) == 1:
+                from hpc_mca.scenes.strip_automata import lattice_fields
+                fill = lattice_fields(self.job, self.m.grid.geoms)
+                self.log("restart: checkpoint state format 1, contact_side/anchor taken from "
+                         "the job's lattice")
+            self.m.mca.restore(read, attrs, fill)
             self.stepper.rebuild_pending = False
         self.stepper.bind()
         c = self.clk

@@ -565,10 +565,12 @@ class DistributedMCA:
             out[f"mca/pairs/{k}"] = Distributed((n_pairs,), prow, sp[k][own])
         return out
 
-    def restore(self, read, attrs):
+    def restore(self, read, attrs, fill=None):
         """Replace the automata by the checkpointed ones (collective). Reads the positions in
         bounded chunks to find the automata this rank owns, then only their rows and the
-        rows of their pairs; a pair whose other member another rank owns travels to it."""
+        rows of their pairs; a pair whose other member another rank owns travels to it.
+        ``fill``: None, or fill(gids) -> {field: array (len(gids),)}, the state fields an
+        older checkpoint lacks, computed for this rank's automata (those are not read)."""
         n_total = int(attrs.get("mca_automata", -1))
         if n_total < 0:                                 # written before the counts were
             n_total = self._dataset_rows(read, "mca/automata/x")
@@ -579,9 +581,11 @@ class DistributedMCA:
             own = self.decomp.automaton_owner(xs["mca/automata/x"], rows) == self.world.rank
             mine.append(rows[own])
         mine = np.concatenate(mine) if mine else np.zeros(0, np.int64)
-        names = [k for k in STATE_A if k not in ("xb", "yb")]
+        filled = fill(mine) if fill is not None else {}
+        names = [k for k in STATE_A if k not in ("xb", "yb") and k not in filled]
         _, av = read({f"mca/automata/{k}": mine for k in names})
         owned = {k: av[f"mca/automata/{k}"] for k in names}
+        owned.update(filled)
         owned["xb"] = owned["x"].copy()
         owned["yb"] = owned["y"].copy()
         pairs = self._read_pairs(read, attrs, mine, n_total)

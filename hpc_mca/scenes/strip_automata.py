@@ -521,6 +521,23 @@ def contact_bodies(specs):
     return out
 
 
+def lattice_fields(job, geoms):
+    """The automata's state fields that follow from the lattice alone, as the set-up gives
+    them: a function gids -> {"contact_side": int8 array, "anchor": int8 array} (of the
+    gids' length). With a contact block :meth:`ContactBodies.of`; without one the fields
+    keep their zero fill (no part of the set-up writes them then). For a restart from a
+    checkpoint of state format 1, which lacks both; holds no table by gid."""
+    bodies = contact_bodies(block_indices(job, geoms))
+
+    def fields(gid):
+        if bodies is None:
+            zero = np.zeros(np.shape(gid), np.int8)
+            return {"contact_side": zero, "anchor": zero.copy()}
+        side, anchor = bodies.of(gid)
+        return {"contact_side": side, "anchor": anchor}
+    return fields
+
+
 class ContactBodies:
     """Side and anchor of the automata of a contact block, from their gids (the lattice
     position each gid started at, as the global builder computes it): side 1 above the
