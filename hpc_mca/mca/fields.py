@@ -70,7 +70,8 @@ AUTOMATON_FIELDS: dict[str, tuple] = {
     "fy_ext":    (np.float64, "N m-1",  "state", "external force y"),
     "tq_ext":    (np.float64, "N",      "state", "external torque"),
     "contact_side": (np.int8, "1",      "state", "1 above the contact surface at the start, "
-                                                 "0 below, -1 outside the contact block"),
+                                                 "0 below, -1 outside the contact block (0 "
+                                                 "everywhere in a job without one: unused)"),
     "anchor":    (np.int8,    "1",      "state", "1: anchors a body (outer rows of the contact "
                                                  "block; friction monitor, snapshots)"),
     # --- per-step work arrays
