@@ -166,6 +166,7 @@ class Stepper:
             n = m.mca.n_owned if m.mca is not None else 0
             return (np.zeros(0, np.int64), np.zeros((0, nf)), np.zeros((0, nf)), n)
         try:
+            J.calls()           # an MPI whose handles they cannot take: the staged path
             if m.mca is not None:
                 mca = m.mca
                 X = {w: mca.descriptor(w) for w in ("kinematics", "mean_stress", "stress")}

@@ -111,8 +111,9 @@ C_WIDE, C_STATUS = 9, 10            # handles are 8-byte (else C int); bytes of 
 C_N = 11
 
 
-class MPIABIError(RuntimeError):
-    """The MPI library's handles are neither C ints nor pointers (not an ABI this knows)."""
+class MPIABIError(PlanError):
+    """The MPI library's handles are neither C ints nor pointers (not an ABI this knows):
+    the stepper then takes the staged path (mpi4py), as for any exchange it cannot plan."""
 
 
 def _library_calls():
@@ -123,7 +124,7 @@ def _library_calls():
     sizes = {MPI._sizeof(t) for t in (MPI.Comm, MPI.Datatype, MPI.Op, MPI.Request)}
     if sizes not in ({4}, {8}):
         raise MPIABIError(f"MPI handles of {sorted(sizes)} bytes: the compiled exchanges "
-                          "take C-int or pointer handles only (run with HPC_MCA_STAGED=1)")
+                          "take C-int or pointer handles only")
     addr = [ctypes.cast(getattr(lib, f), ctypes.c_void_p).value
             for f in ("MPI_Isend", "MPI_Irecv", "MPI_Waitall", "MPI_Allreduce", "MPI_Wtime")]
     handles = [MPI._handleof(h) & 0xFFFFFFFFFFFFFFFF
