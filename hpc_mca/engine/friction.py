@@ -57,7 +57,8 @@ class FrictionMonitor:
         broken, links welded), to be added with :meth:`add_pending` when the sample goes to
         the recorder."""
         mca = self.mca
-        keys, fx, fy = friction_terms((mca.sys.a["contact_side"], self.n_total), mca.bundle(), mca.n_owned)
+        keys, fx, fy = friction_terms((mca.sys.a["contact_side"], self.n_total), mca.bundle(),
+                                      mca.n_owned)
         return (keys, fx, fy, mca.links_broken, mca.links_welded)
 
     def add_pending(self, terms):

@@ -107,8 +107,7 @@ class Stepper:
             self._keys = keys
             self.MCA = m.mca.bundle()
             if self.compiled_ranks:
-                self._terms_bound = self._contact_pairs() if m.friction is not None else 0
-                self._t_key = None
+                self._size_terms()
             return
         self._keys = keys
         self.GRID = m.grid.bundle()
@@ -192,8 +191,13 @@ class Stepper:
             self._flags = np.zeros(3)
             self._red = np.zeros(RB.RED_N)
             self._counters = True
-        self._terms_bound = self._contact_pairs() if m.friction is not None else 0
-        self._t_key = None                  # sized for the block (_rank_block_args)
+        self._size_terms()
+
+    def _size_terms(self):
+        """Bound the friction terms of a sample by the present pairs; the term buffers are
+        sized for the next block (_rank_block_args)."""
+        self._terms_bound = self._contact_pairs() if self.m.friction is not None else 0
+        self._t_key = None
 
     def _contact_pairs(self):
         """The most friction pair terms one sample can give on this rank until the next

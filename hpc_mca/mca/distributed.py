@@ -288,10 +288,6 @@ class DistributedMCA:
         strip edge); the partners of such an automaton must still be ghosts here."""
         if self.world.size == 1:
             return self.ghost_width
-        d = self.decomp
-        if d.period is None:
-            # beyond the domain's outer edges there is no neighbour to reach
-            x_owned = np.clip(x_owned, d.mca_strip[0], d.mca_strip[-1])
         offset = -float(self.world.min_array([-self._outside_strip(x_owned)])[0])
         width = self.ghost_width + offset
         if self.decomp.narrowest_strip() < width:
@@ -305,6 +301,7 @@ class DistributedMCA:
         rank's strip, m (0 if none does)."""
         d = self.decomp
         if d.period is None:
+            # beyond the domain's outer edges there is no neighbour to reach
             x_owned = np.clip(x_owned, d.mca_strip[0], d.mca_strip[-1])
         return float(d.distance_to_strip(x_owned, self.world.rank).max(initial=0.0))
 
@@ -432,9 +429,8 @@ class DistributedMCA:
         if self.neighbours and not self._ghosts_still_serve():
             self.redistribute()
             return
-        self.sys.rebuild_neighbours()
-        if self.neighbours:
-            self._drop_ghost_pairs()
+        # (candidates of two ghosts are not needed here: not kept)
+        self.sys.rebuild_neighbours(self.n_owned if self.neighbours else None)
         self._bundles = None
         self.pairs_version += 1
         self.rebuilds[0] += 1

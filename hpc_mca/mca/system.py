@@ -218,8 +218,10 @@ class MCASystem:
         K.build_adjacency_kernel(n, self.p["i"], self.p["j"], self.a["gid"], self.row_ptr,
                                  self.col_pair, self.col_side, self._col_gid)
 
-    def rebuild_neighbours(self):
-        """Cell-list search: keep linked pairs and contacts, replace the NEAR candidates."""
+    def rebuild_neighbours(self, n_owned=None):
+        """Cell-list search: keep linked pairs and contacts, replace the NEAR candidates.
+        ``n_owned``: only candidates with a member below this local index are added (the
+        owned automata of a rank; pairs of two ghosts are not needed there)."""
         a, p = self.a, self.p
         rad = 0.5 * a["d"]
         cell = 2.0 * float(rad.max()) + self.skin
@@ -233,6 +235,9 @@ class MCASystem:
                 break
             cap = cnt
         oi, oj = oi[:cnt].copy(), oj[:cnt].copy()       # the 8 n buffers go
+        if n_owned is not None:
+            mine = (oi < n_owned) | (oj < n_owned)
+            oi, oj = oi[mine], oj[mine]
         keep = p["state"] >= 0
         gmax = int(a["gid"].max()) + 1 if self.n else 1
         kk = p["gid_i"][keep] * gmax + p["gid_j"][keep]
