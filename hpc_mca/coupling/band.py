@@ -22,8 +22,8 @@ so it is the same on every rank and after a restart; each automaton's update dep
 its own and its foot's state only, so results do not depend on the decomposition.
 """
 import numpy as np
-from numba import njit
 
+from hpc_mca.jit import njit
 from hpc_mca.mca.damping import set_relaxed_velocity
 
 

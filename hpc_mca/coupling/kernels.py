@@ -8,9 +8,9 @@ Node arrays are (n_local_cols, n_rows, n_fields) with the fields of
 :mod:`hpc_mca.grid.layout`; index arrays are int64, weights float64.
 """
 import numpy as np
-from numba import njit
 
 from hpc_mca.grid import layout as L
+from hpc_mca.jit import njit
 
 _DX, _DY, _VX, _VY = L.N_DX, L.N_DY, L.N_VX, L.N_VY
 

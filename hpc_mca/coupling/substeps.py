@@ -31,12 +31,12 @@ until either changes) and the compiled loops; :meth:`hpc_mca.engine.stepper.Step
 _mca_substeps` runs the sub-steps and the exchanges between them. Nothing here calls MPI.
 """
 import numpy as np
-from numba import njit
 
 from hpc_mca.coupling.interface import CouplingError
 from hpc_mca.engine.histories import history_value
 from hpc_mca.engine.stages import mca_elastic_energy, step_mca
 from hpc_mca.grid import layout as L
+from hpc_mca.jit import njit
 
 
 class SubstepTables:

@@ -15,9 +15,9 @@ The kernels act on one rank's arrays (no MPI): the factor of a node or automaton
 its own position only, so results do not depend on the decomposition.
 """
 import numpy as np
-from numba import njit
 
 from hpc_mca.grid.layout import N_DX, N_DY, N_MASS, N_VX, N_VY
+from hpc_mca.jit import njit
 from hpc_mca.mca.damping import set_relaxed_velocity
 
 AXIS = {"left": 0, "right": 0, "bottom": 1, "top": 1}

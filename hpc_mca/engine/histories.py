@@ -13,7 +13,8 @@ quantity (m/s for velocities, Pa for tractions).
 import math
 
 import numpy as np
-from numba import njit
+
+from hpc_mca.jit import njit
 
 K_CONSTANT, K_RICKER, K_RICKER_TRAIN, K_GAUSSIAN, K_RAMP, K_TABLE = 0, 1, 2, 3, 4, 5
 NO_HISTORY = -1

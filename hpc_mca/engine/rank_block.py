@@ -27,9 +27,9 @@ This module calls no MPI itself (jitcomm does, through the MPI functions at the 
 COMM) and does no I/O; its functions are cached on disk like the stages.
 """
 import numpy as np
-from numba import njit
 
 from hpc_mca.engine import stages as S
+from hpc_mca.jit import njit
 from hpc_mca.parallel import jitcomm as J
 
 # flags (float64) handed in: this rank's stop request, wall-checkpoint request, MCA error

@@ -35,7 +35,6 @@ the bookkeeping the blocks share with Python. Nothing here calls MPI or does I/O
 import math
 
 import numpy as np
-from numba import njit
 
 from hpc_mca.coupling.band import damp_band_kernel
 from hpc_mca.coupling.kernels import drive_kernel, gather_forces_kernel
@@ -47,6 +46,7 @@ from hpc_mca.grid.kernels import (load_interface_nodes_kernel, node_update_kerne
                                   sample_part_kernel, unload_interface_nodes_kernel,
                                   zone_energy_kernel, zone_update_kernel)
 from hpc_mca.grid.linear import part_zone_update
+from hpc_mca.jit import njit
 from hpc_mca.mca import kernels as MK
 from hpc_mca.mca.damping import pair_damping_kernel
 

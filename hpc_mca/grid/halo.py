@@ -4,9 +4,9 @@
 NODE_NF * (ny + 1) doubles, field by field (the field-first layout of grid.layout). The
 engine's exchange plan (grid.solver) decides which columns go where; these loops only copy.
 """
-from numba import njit
 
 from hpc_mca.grid import layout as L
+from hpc_mca.jit import njit
 
 
 @njit(cache=True)

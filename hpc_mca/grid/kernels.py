@@ -50,13 +50,13 @@ loops) moved more data than they saved and ran slower.
 import math
 
 import numpy as np
-from numba import njit
 
 from hpc_mca.grid.layout import (
     ERR_INVERTED, ERR_NONE, ERR_NONFINITE, M_CP, M_G, M_H, M_K, M_Y0, N_DX, N_DY, N_MASS,
     N_VX, N_VY, Z_AREA, Z_EINT, Z_EPSP, Z_F0, Z_MASS, Z_MAT, Z_P, Z_Q, Z_SXX, Z_SXY, Z_SYY,
     Z_SZZ,
 )
+from hpc_mca.jit import njit
 
 CHUNK = 256        # rows of a column per chunk (the chunks of a column are of equal size)
 # elements per buffer slot: at least CHUNK + 1 rows (node slots), and at least 256 apart:

@@ -47,7 +47,6 @@ Wilkins kernel on views. No MPI, no I/O here.
 import math
 
 import numpy as np
-from numba import njit
 
 from hpc_mca.grid.kernels import zone_update_kernel
 from hpc_mca.grid.layout import (
@@ -55,6 +54,7 @@ from hpc_mca.grid.layout import (
     P_LIN_J1, P_LIN_K0, P_LIN_K1, P_NXZ, P_PERIODIC, P_START, Z_EINT, Z_F0, Z_MAT, Z_P,
     Z_SXX, Z_SXY, Z_SYY, Z_SZZ,
 )
+from hpc_mca.jit import njit
 
 MODELS = ("lagrangian", "linear")
 """Zone models of a grid block: Wilkins' finite-strain Lagrangian zone, or this module's."""

@@ -17,7 +17,8 @@ hexagonal one); the engine requires beta dt <= 0.5. Pairs with a coupled member 
 (its velocity belongs to the grid).
 """
 import numpy as np
-from numba import njit
+
+from hpc_mca.jit import njit
 
 STABLE_BETA_DT = 0.5
 

@@ -29,8 +29,8 @@ Communication goes through the ``world`` object (:mod:`hpc_mca.parallel.comm`); 
 module never calls MPI itself.
 """
 import numpy as np
-from numba import njit
 
+from hpc_mca.jit import njit
 from hpc_mca.mca import kernels as K
 from hpc_mca.mca.damping import has_damping
 from hpc_mca.mca.fields import AUTOMATON_FIELDS, PAIR_FIELDS, field_names

@@ -7,7 +7,8 @@ takes microseconds where scipy's sparse-matrix route cost ~0.25 ms per call at a
 hundred automata.
 """
 import numpy as np
-from numba import njit
+
+from hpc_mca.jit import njit
 
 
 @njit(cache=True)

@@ -39,7 +39,8 @@ H^-1, and dH/dt (affine box velocity, used for the relative velocity of periodic
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from hpc_mca.jit import njit
 
 
 # --------------------------------------------------------------------------------------------
@@ -1411,11 +1412,12 @@ DRIVER_M = ("G", "D", "Y0", "H", "fcrit", "sigma_c", "sigma_t", "sigma_crit", "h
 # stage that follows it are pipelined (see CHUNK above); the results are bitwise those of
 # the stage kernels above called one after the other (tests/mca/test_mca_determinism.py,
 # tests/mca/test_mca_kernels_reference.py).
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _stage_tuples(A, P, C, M):
     """The per-stage argument tuples (the argument lists of the stage kernels) of the driver
     tuples: KA (a, without the box), KB (b), KC (c), KD (d), KE (e), KF (f), KG (d'),
-    KI (g)."""
+    KI (g). Inlined into its callers (numba IR): returning these eight tuples from a call
+    took numba 17-19 s to compile, each caller building what it uses ~1 s."""
     (gid, x, y, vx, vy, theta, omega, mass, inertia, mat, coupled, sxx, syy, sxy, szz,
      smean, sint, smean_acc, eps_p, fx_ext, fy_ext, tq_ext, dsm, wsum, rsm, rM, fx, fy, tq,
      xb, yb) = A

@@ -24,9 +24,10 @@ Only ``COMM_WORLD`` is used, as by :class:`~hpc_mca.parallel.comm.World`.
 """
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import types
 from numba.extending import intrinsic
 
+from hpc_mca.jit import njit
 from hpc_mca.parallel import tags
 
 KINDS = ("halo", "stages", "reductions")
