@@ -41,7 +41,7 @@ RED_N = 7
 SL_K, SL_V, SL_D, SL_S, SL_F, SL_H, SL_R = range(J.N_SLOTS)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")     # into run_block_ranks: see engine.stages, staged_*
 def _mca_step(MCA, MX, MBC, ABS, BAND, H, GRID, CPL, XK, XV, XD, XS, XF, PK, PV, PD, PS,
               dt, t, report, traffic, seconds, COMM):
     """S0-S4 with their exchanges (Stepper._mca_stages and the driving of the coupled

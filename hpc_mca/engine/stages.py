@@ -723,6 +723,9 @@ def run_block(K, clk, report, err, GRID, GNUM, GBC, H, CPL, ABS, has_mca, MCA, M
 # automata to send (all neighbours, in order), the packed buffers of the persistent messages,
 # and the first ghost index (ghosts are stored contiguously after the owned automata, in
 # neighbour order). Empty arrays when the rank has no neighbours.
+# The staged_* calls and pack_kinematics are inlined (numba IR) into the compiled several-rank
+# block, which calls each once per step: its cold compilation ~48 -> ~35 s per process, the
+# same step (the staged path of the stepper calls them from Python as before).
 @njit(cache=True)
 def _kin_fields(A):
     return (A[1], A[2], A[3], A[4], A[6], A[5])          # x, y, vx, vy, omega, theta
@@ -766,12 +769,12 @@ def _unpack(fields, X):
             f[first + k] = buf[k, c]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pack_kinematics(MCA, XK):
     _pack(_kin_fields(MCA[0]), XK)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def staged_damping(MCA, MX, XK, XV, dt):
     """Unpack the ghosts' kinematics, pair damping, pack the damped velocities."""
     _unpack(_kin_fields(MCA[0]), XK)
@@ -779,7 +782,7 @@ def staged_damping(MCA, MX, XK, XV, dt):
     _pack(_vel_fields(MCA[0]), XV)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def staged_kinematics(MCA, MX, MBC, H, XIN, XD, dt, t, damped):
     """Unpack the ghosts' kinematics (or damped velocities), boundary forces, stages (a)
     and (b), pack dsm and wsum. Returns the overlapping pair or -1."""
@@ -794,7 +797,7 @@ def staged_kinematics(MCA, MX, MBC, H, XIN, XD, dt, t, damped):
     return bad
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def staged_pair_stress(MCA, MX, XD, XS):
     """Unpack dsm and wsum, stages (c) and (d) (and (f) in elastic steps, see
     _elastic_step), pack the stresses."""
@@ -807,7 +810,7 @@ def staged_pair_stress(MCA, MX, XD, XS):
     _pack(_stress_fields(A), XS)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def staged_finish(MCA, MX, MBC, ABS, BAND, H, XS, XF, dt, t):
     """Unpack the stresses, stages (d') (e) (f), the leapfrog with layers and boundaries,
     pack the forces. Returns (ke, work, md2) as mca_integrate."""
@@ -819,7 +822,7 @@ def staged_finish(MCA, MX, MBC, ABS, BAND, H, XS, XF, dt, t):
     return mca_integrate(MCA, MX, MBC, ABS, BAND, H, dt, t)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def staged_nodes(GRID, GBC, H, CPL, ABS, MCA, XF, XH, t, dt_v, dt, coupled):
     """Unpack the ghosts' forces, the coupling forces, the node update, pack the ghost node
     columns. Returns (ke, work) as grid_nodes."""
@@ -833,7 +836,7 @@ def staged_nodes(GRID, GBC, H, CPL, ABS, MCA, XF, XH, t, dt_v, dt, coupled):
     return ke, work
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def staged_zones(GRID, GNUM, XH, dt, err, report):
     """Unpack the ghost node columns (and copy the periodic seams held here), the zones."""
     nodes, ptab, off = GRID[0], GRID[7], GRID[9]
