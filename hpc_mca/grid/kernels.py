@@ -687,18 +687,29 @@ def zone_update_kernel(nodes, zones, mats, h, dt, cq, cl, kappa, err):
     factor), s; +inf when there are no active zones. A zone whose area turned non-positive
     (or non-finite) is left as it was and does not count in the step.
     """
-    nzl, ny = zones.shape[1], zones.shape[2]
+    return zone_update_range(nodes, zones, mats, h, dt, cq, cl, kappa, err, 0,
+                             zones.shape[1], 0, zones.shape[2])
+
+
+@njit(cache=True, error_model="numpy")
+def zone_update_range(nodes, zones, mats, h, dt, cq, cl, kappa, err, k0, k1, j0, j1):
+    """:func:`zone_update_kernel` of the zones [k0, k1) x [j0, j1) only (the Wilkins pieces
+    of a part with linear zones, grid.linear): the same arrays, chunks of the rows j0 ..
+    j1-1 as the kernel makes them of a view of those rows, so bitwise the kernel on that
+    view; (k, j) in err are of the whole arrays. (On the arrays themselves rather than on
+    views: views of the pieces have another numba layout and were a second compilation.)"""
+    ny = j1 - j0
     buf = np.empty(ZONE_SLOTS * SLOT)
     any_plastic = False                   # eps_p is read only if some material can yield
     for mi in range(mats.shape[0]):
         any_plastic = any_plastic or _can_yield(mats[mi, M_Y0])
     n_chunks = (ny + CHUNK - 1) // CHUNK  # chunks of (nearly) equal size
     dt_min = np.inf
-    for k in range(nzl):
+    for k in range(k0, k1):
         for c in range(n_chunks):
-            j0 = c * ny // n_chunks
-            dt_min = _zone_chunk(nodes, zones, mats, h, dt, cq, cl, kappa, err, buf, k, j0,
-                                 (c + 1) * ny // n_chunks - j0, any_plastic, dt_min)
+            lo = c * ny // n_chunks
+            dt_min = _zone_chunk(nodes, zones, mats, h, dt, cq, cl, kappa, err, buf, k,
+                                 j0 + lo, (c + 1) * ny // n_chunks - lo, any_plastic, dt_min)
     return dt_min
 
 

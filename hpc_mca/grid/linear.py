@@ -48,7 +48,7 @@ import math
 
 import numpy as np
 
-from hpc_mca.grid.kernels import zone_update_kernel
+from hpc_mca.grid.kernels import zone_update_range
 from hpc_mca.grid.layout import (
     ERR_NONE, ERR_NONFINITE, M_CP, M_G, M_K, M_RHO, M_Y0, N_DX, N_DY, N_VX, N_VY, P_LIN_J0,
     P_LIN_J1, P_LIN_K0, P_LIN_K1, P_NXZ, P_PERIODIC, P_START, Z_EINT, Z_F0, Z_MAT, Z_P,
@@ -247,21 +247,21 @@ def local_linear_rect(prow, nzl, ny):
 
 @njit(cache=True)
 def _lagrangian_rect(nodes, zones, mats, h, dt, gopt, a, b, c, d, err, sub, dt_min):
-    """Wilkins update of the zones [a, b) x [c, d) (a view); merges its error and stable
-    step into err (offsets added) and returns the new smallest step."""
+    """Wilkins update of the zones [a, b) x [c, d); merges its error and stable step into
+    err and returns the new smallest step."""
     if b <= a or d <= c:
         return dt_min
     sub[:] = 0
-    dd = zone_update_kernel(nodes[:, a:b + 1, c:d + 1], zones[:, a:b, c:d], mats, h, dt,
-                            gopt[0], gopt[1], gopt[2], sub)
+    dd = zone_update_range(nodes, zones, mats, h, dt, gopt[0], gopt[1], gopt[2], sub, a, b,
+                           c, d)
     if sub[0] != ERR_NONE and err[0] == ERR_NONE:
         err[0] = sub[0]
-        err[1] = sub[1] + a
-        err[2] = sub[2] + c
+        err[1] = sub[1]
+        err[2] = sub[2]
     if dd < dt_min:
         dt_min = dd
-        err[3] = sub[3] + a
-        err[4] = sub[4] + c
+        err[3] = sub[3]
+        err[4] = sub[4]
     return dt_min
 
 
