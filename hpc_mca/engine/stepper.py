@@ -266,8 +266,55 @@ class Stepper:
         """Compile the several-rank block now (K = 0: runs nothing, sends nothing)."""
         if self.compiled_ranks and self._plans is not None:
             from hpc_mca.engine import rank_block as RB
-            RB.run_block_ranks(0, clk.copy(), self.report.copy(),
-                               *self._rank_block_args(samples))
+            args = self._rank_block_args(samples)
+            self._share_compilation(clk, samples)
+            RB.run_block_ranks(0, clk.copy(), self.report.copy(), *args)
+
+    def _block_callees(self, clk, samples):
+        """The largest calls of the several-rank block: (compiled function, arguments of the
+        types the block passes, cold compilation s on one core measured 2026-12-18); ~2/3
+        of the block's compilation. After _rank_block_args (the sample buffers)."""
+        from hpc_mca.engine import rank_block as RB
+
+        dt, t = float(clk[S.C_DT_PREV]), float(clk[S.C_T])
+        calls = [(S.grid_zones, (self.GRID, self.GNUM, dt, self.err, self.report), 20.0),
+                 (RB._sample, (clk, self.report, self.GRID, self.SENS, self.MCA, self.MX,
+                               self.FR, samples.values, samples.t, samples.step, samples.dt,
+                               self._s_ev, self._t_key, self._t_fx, self._t_fy, self._t_ptr),
+                  6.0),
+                 (S.grid_nodes, (self.GRID, self.GBC, self.H, self.CPL, self.ABS, t, dt, dt),
+                  4.0)]
+        if self.m.mca is not None:
+            A, P, C, M, B = self.MCA
+            MX, n = self.MX, self.MX[1]
+            calls += [(MK.stage_kinematics_mean, (A, P, C, M, B, dt, n), 7.5),
+                      (MK.stage_pair_stress, (A, P, C, M, n), 6.0),
+                      (MK.stage_pair_stress_forces, (A, P, C, M, n), 8.0),
+                      (MK.stage_fracture_forces, (A, P, C, M, dt, n, MX[2], MX[5]), 6.5),
+                      (S.mca_integrate, (self.MCA, MX, self.MBC, self.ABS, self.BAND, self.H,
+                                         dt, t), 6.0),
+                      (S.mca_boundary_forces, (self.MBC, self.H, A, t), 2.4),
+                      (S.drive_coupled, (self.GRID, self.CPL, A), 2.6),
+                      (S.coupling_forces, (self.GRID, self.CPL, A), 1.7)]
+        return calls
+
+    def _share_compilation(self, clk, samples):
+        """Each rank compiles (or loads from numba's cache) its share of the block's largest
+        callees, then all wait: the block's own compilation then loads the others' shares
+        from the cache on disk instead of compiling all of them on every rank. Where a type
+        differs from the block's, the block compiles that callee itself (same result, no
+        gain)."""
+        import numba
+
+        world = self.world
+        calls = sorted(self._block_callees(clk, samples), key=lambda c: -c[2])
+        load = [0.0] * world.size
+        for func, args, cost in calls:          # largest first, to the least loaded rank
+            r = load.index(min(load))
+            load[r] += cost
+            if r == world.rank:
+                func.compile(tuple(numba.typeof(a) for a in args))
+        world.barrier()
 
     def _compiled_block(self, K, clk, samples):
         """Up to K steps in one compiled call (collective), then what the staged path does
