@@ -106,6 +106,30 @@ def test_automata_to_grid_small_automata(tmp_path, wave, comp, n_sub, packing):
     assert 1e-4 < r < 0.01, f"{packing} MCA -> grid {wave} N={n_sub}: reflected {r:.3%}"
 
 
+@pytest.mark.parametrize("kinds", [("grid", "mca"), ("mca", "grid")])
+@pytest.mark.parametrize("wave,comp_v,comp_h,n_sub", [
+    ("P", "vx", "vy", 2), ("S", "vy", "vx", 2), ("P", "vx", "vy", 3), ("S", "vy", "vx", 3)])
+def test_vertical_square_joint_small_automata(tmp_path, wave, comp_v, comp_h, n_sub, kinds):
+    # the vertical square joint with automata d = h/2, h/3, both directions (issue 12's
+    # matrix): bar 1 % as at the horizontal joint. A 90-degree rotation maps the square
+    # lattice, its half automata and the grid onto themselves, so the vertical joint must
+    # reflect as the horizontal one: what differs is the order of the zone kernel's finite-
+    # strain arithmetic under rotation and the long sides (rollers against a periodic
+    # seam), terms of the order of the strain (~3e-7 here) against R ~ 5e-3. Measured
+    # relative differences <= 2.1e-4 (2026-12-18); bar 1e-3, while an interface node mass or
+    # weight wrong along x only would change R by O(1).
+    _, dv = _records(tmp_path, "v", wave=wave, n_sub=n_sub, axis="x", kinds=kinds,
+                     packing="square")
+    _, dh = _records(tmp_path, "h", wave=wave, n_sub=n_sub, axis="y", kinds=kinds,
+                     packing="square")
+    rv = reflection(dv, wave, comp_v, 20)
+    rh = reflection(dh, wave, comp_h, 20)
+    print(f"square vertical {kinds} {wave} N={n_sub}: reflected {rv:.3%} "
+          f"(horizontal {rh:.3%}, relative difference {rv / rh - 1:.1e})")
+    assert 1e-4 < rv < 0.01, f"vertical {kinds} {wave} N={n_sub}: reflected {rv:.3%}"
+    assert abs(rv / rh - 1.0) < 1e-3, (rv, rh)
+
+
 @pytest.mark.parametrize("packing", ["square", pytest.param("hex_x", marks=SLOW)])
 def test_reflection_falls_as_resolution_doubles(tmp_path, packing):
     # R ~ (kh)^2 (docs/theory.md#plane-wave-reflection): doubling the pulse width should cut R by ~4; an R that
