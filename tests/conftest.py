@@ -36,7 +36,7 @@ LONG_MODULES = {
     "test_faults.py",            # chains of killed and restarted 2-rank runs: 61
     "test_stability_map.py",     # bisected Courant limits of the joints: 49
     "test_substeps.py",          # the previous sub-stepping scheme taken apart: 38
-    "test_hex_coupling.py",      # the hex_y joint's plane waves (the matrix's vertical row): 30
+    "test_hex_coupling.py",      # the hex_y joint's plane waves (the matrix's vertical row): 105
     "test_grid_handover.py",     # column hand-over at strip edges, 3 launches: 33 (the
                                  # bitwise sliding block of test_mpi.py hands over columns too)
     "test_strip_memory.py",      # tracemalloc peaks of the set-up on 1, 2 and 3 ranks: 20
@@ -78,7 +78,7 @@ def pytest_configure(config):
 # idles. A file not listed (new) or a stale figure changes the order, never what runs.
 FILE_CPU_S = {
     "tests/test_lamb_hybrid.py": 485,
-    "tests/test_coupling.py": 323,
+    "tests/test_coupling.py": 373,            # + the vertical square joint at N = 2, 3 (~50)
     "tests/test_compiled_ranks.py": 147,
     "tests/test_restart.py": 147,
     "tests/test_friction.py": 106,
@@ -91,7 +91,7 @@ FILE_CPU_S = {
     "tests/test_substeps.py": 36,
     "tests/test_config_fuzz.py": 34,
     "tests/test_grid_handover.py": 32,
-    "tests/test_hex_coupling.py": 27,
+    "tests/test_hex_coupling.py": 105,        # + hex_y vertical at N = 2 (~78)
     "tests/test_sizes.py": 26,
     "tests/test_rebalance.py": 25,
     "tests/test_strip_memory.py": 18,

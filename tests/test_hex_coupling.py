@@ -342,6 +342,25 @@ def test_vertical_hex_y_interface_plane_wave(tmp_path, wave, comp):
     assert err < 0.01, f"transmitted L2 misfit {err:.2%}"
 
 
+@pytest.mark.parametrize("wave,comp,n_sub", [
+    ("P", "vx", 2), ("S", "vy", 2),
+    pytest.param("P", "vx", 3, marks=pytest.mark.extended),
+    pytest.param("S", "vy", 3, marks=pytest.mark.extended)])
+def test_vertical_hex_y_small_automata(tmp_path, wave, comp, n_sub):
+    # hex_y at the vertical joint with automata d = h/2, h/3 (the N admitted there), grid ->
+    # automata: the construction of test_vertical_hex_y_interface_plane_wave, whose strip
+    # width keeps the zig-zag sides' radiation out of the windows for every d (it depends
+    # on distances in zones, not in automata). Bar of issue 12 for N = 2, 3: 1 %. Measured
+    # 2026-12-18: P 0.50 / 0.53 %, S 0.35 / 0.46 % (hex_x at the horizontal joint, its
+    # transpose up to the sides: P 0.46 / 0.49 %, S 0.37 / 0.45 %); 26 / 52 s for N = 2,
+    # 87 / 156 s for N = 3 (83 000 and 188 000 automata), so N = 3 is in the extended tier.
+    kw = dict(wave=wave, packing="hex_y", axis="x", width=180, length=100, n_sub=n_sub)
+    hyb = run_inprocess(plane_wave_job(kinds=("grid", "mca"), **kw), tmp_path, out="hyb")
+    r = reflection(read_sensors(hyb.out_dir), wave, comp, 20, source_zones=100)
+    print(f"hex_y vertical {wave} N={n_sub}: reflected {r:.3%}")
+    assert 1e-4 < r < 0.01, f"hex_y vertical {wave} N={n_sub}: reflected {r:.3%}"
+
+
 # --- plane-wave cases of issue 12 not covered in tests/test_coupling.py --------------------
 # MCA -> grid across the hex_x joint with automata d = h/2, h/3 is
 # tests/test_coupling.py:test_automata_to_grid_small_automata (with the square ones);
