@@ -36,3 +36,15 @@ def njit(*args, **options):
     if args:
         raise TypeError("njit takes keyword options only (or the function itself)")
     return wrap
+
+
+def is_cached(dispatcher, args):
+    """Whether numba's on-disk cache holds ``dispatcher`` compiled for the types of ``args``
+    (Python values, as a call would pass them). False where that cannot be told."""
+    try:
+        sig = tuple(numba.typeof(a) for a in args)
+        cache = dispatcher._cache
+        key = cache._index_key(sig, dispatcher.targetctx.codegen())
+        return key in cache._cache_file._load_index()
+    except Exception:          # numba's cache internals (not a public API) or no cache
+        return False

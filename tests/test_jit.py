@@ -34,3 +34,16 @@ def test_decorator_forms():
 
     assert bare(1) == 2
     assert with_options(1.0) == np.inf      # error_model reached numba: no ZeroDivisionError
+
+
+@njit(cache=True)
+def _cached_square(x):
+    return x * x
+
+
+def test_is_cached_tells_a_cached_signature():
+    from hpc_mca.jit import is_cached
+    assert _cached_square(3.0) == 9.0              # compiled (or loaded) and saved: float64
+    assert is_cached(_cached_square, (2.0,))
+    assert not is_cached(_cached_square, (np.zeros(2, np.complex64),))   # never compiled
+    assert not is_cached(len, (1,))                # not a dispatcher: False, no error

@@ -266,9 +266,16 @@ class Stepper:
         """Compile the several-rank block now (K = 0: runs nothing, sends nothing)."""
         if self.compiled_ranks and self._plans is not None:
             from hpc_mca.engine import rank_block as RB
+            from hpc_mca.jit import is_cached
+
             args = self._rank_block_args(samples)
-            self._share_compilation(clk, samples)
-            RB.run_block_ranks(0, clk.copy(), self.report.copy(), *args)
+            report = self.report.copy()
+            # a cached block holds its callees' code: then nothing to compile (loading the
+            # shares would cost ~85 ms per start); every rank still meets the barrier, so
+            # ranks that see the cache differently cannot deadlock
+            cached = is_cached(RB.run_block_ranks, (0, clk, report) + args)
+            self._share_compilation(clk, samples, compile_share=not cached)
+            RB.run_block_ranks(0, clk.copy(), report, *args)
 
     def _block_callees(self, clk, samples):
         """The largest calls of the several-rank block: (compiled function, arguments of the
@@ -298,7 +305,7 @@ class Stepper:
                       (S.coupling_forces, (self.GRID, self.CPL, A), 1.7)]
         return calls
 
-    def _share_compilation(self, clk, samples):
+    def _share_compilation(self, clk, samples, compile_share=True):
         """Each rank compiles (or loads from numba's cache) its share of the block's largest
         callees, then all wait: the block's own compilation then loads the others' shares
         from the cache on disk instead of compiling all of them on every rank. Where a type
@@ -307,6 +314,9 @@ class Stepper:
         import numba
 
         world = self.world
+        if not compile_share:
+            world.barrier()
+            return
         calls = sorted(self._block_callees(clk, samples), key=lambda c: -c[2])
         load = [0.0] * world.size
         for func, args, cost in calls:          # largest first, to the least loaded rank
